@@ -24,27 +24,17 @@
 //! # }
 //! ```
 
-pub mod config;
-pub mod context;
-pub mod convert;
-pub mod correlation;
+// Layers, from the bottom: `kernels` (CPU custom ops) ← `model` (the network and
+// its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
+// `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.
+pub mod checkpoint;
 pub mod error;
 pub mod eval;
-pub mod features;
 pub mod io;
 pub mod kernels;
-pub mod layers;
-pub mod lookup;
-pub mod memory;
 pub mod model;
-pub mod padding;
-pub mod pretrained;
-pub mod pth;
-pub mod update;
-pub mod upsample;
 pub mod verify;
-pub mod weights;
 
-pub use config::{Config, Stage, UpdateBlockConfig};
 pub use error::{Error, Result};
+pub use model::config::{Config, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

@@ -6,13 +6,13 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 
-use crate::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use crate::error::{Error, Result};
 use crate::io::{read_npy_f32, read_npy_i64};
-use crate::lookup::multi_peak_lookup;
+use crate::model::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
+use crate::model::lookup::multi_peak_lookup;
+use crate::model::update::refine;
+use crate::model::upsample::upsample_disparity;
 use crate::model::MCStereo;
-use crate::update::refine;
-use crate::upsample::upsample_disparity;
 
 /// One row of the report.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -140,7 +140,7 @@ fn iterations(
     model: &MCStereo,
     dump: &Dump,
     volume: &Tensor,
-    cnet: &crate::context::ContextOutputs,
+    cnet: &crate::model::context::ContextOutputs,
 ) -> Result<Vec<StageError>> {
     let pyramid = CostPyramid::new(volume, model.config.corr_levels)?;
     let (_, gates) = model.context_zqr_convs.split(cnet)?;

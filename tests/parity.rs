@@ -5,10 +5,10 @@ mod common;
 
 use candle_core::{DType, Tensor};
 use common::{assert_close, diff_stats, load, model};
-use mcstereo::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
-use mcstereo::lookup::multi_peak_lookup;
-use mcstereo::update::refine;
-use mcstereo::upsample::upsample_disparity;
+use mcstereo::model::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
+use mcstereo::model::lookup::multi_peak_lookup;
+use mcstereo::model::update::refine;
+use mcstereo::model::upsample::upsample_disparity;
 
 const TOL: f64 = 1e-4;
 /// Iterations with full dumps in case-a: each block, and every change of radius or K.

@@ -12,8 +12,8 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use mcstereo::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
-use mcstereo::weights::{expected_tensors, read_state_dict, validate, StateDict};
+use mcstereo::checkpoint::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
+use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, validate, StateDict};
 use mcstereo::{Config, Error, MCStereo};
 use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, ZipArchive, ZipWriter};
@@ -139,7 +139,7 @@ fn model_folder() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = fresh_dir("model");
-        mcstereo::convert::convert(&checkpoint(), &dir, &Config::default())
+        mcstereo::checkpoint::convert::convert(&checkpoint(), &dir, &Config::default())
             .unwrap_or_else(|e| panic!("convert must accept the real checkpoint: {e}"));
         dir
     })
@@ -876,7 +876,7 @@ fn missing_files_are_named() {
         &["does not exist"],
     );
     err_naming(
-        mcstereo::convert::convert(&path, &dir.join("out"), &Config::default()),
+        mcstereo::checkpoint::convert::convert(&path, &dir.join("out"), &Config::default()),
         &path,
         &["does not exist"],
     );

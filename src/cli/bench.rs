@@ -40,7 +40,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let device = Device::Cpu;
     let model = match (&args.weights, args.random_weights) {
         (Some(w), false) => MCStereo::from_pretrained(w, &device)?,
-        (None, true) => MCStereo::new(&Config::default(), mcstereo::weights::random(&device))?,
+        (None, true) => MCStereo::new(
+            &Config::default(),
+            mcstereo::checkpoint::weights::random(&device),
+        )?,
         _ => bail!("give --weights FILE or --random-weights"),
     };
     let image = |seed: f64| -> Result<Tensor> {

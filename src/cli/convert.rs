@@ -15,7 +15,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
-    let s = mcstereo::convert::convert(&args.input, &args.out_dir, &Config::default())?;
+    let s = mcstereo::checkpoint::convert::convert(&args.input, &args.out_dir, &Config::default())?;
     println!("wrote {} and {}", s.weights.display(), s.config.display());
     println!("tensors:    {}", s.tensors);
     println!("parameters: {}", s.parameters);

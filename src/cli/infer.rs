@@ -160,7 +160,7 @@ pub fn disparity(
             r.height
         );
     }
-    mcstereo::memory::check(l.height, l.width, max_pixels)
+    mcstereo::model::memory::check(l.height, l.width, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
     let device = Device::Cpu;
     let disp = model.disparity(&l.to_tensor(&device)?, &r.to_tensor(&device)?, iters)?;

@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use mcstereo::pretrained::WHERE_TO_GET_WEIGHTS;
+use mcstereo::checkpoint::pretrained::WHERE_TO_GET_WEIGHTS;
 use mcstereo::MCStereo;
 
 /// MC-Stereo stereo matching (multi-peak lookup, cascade search range) on the CPU.

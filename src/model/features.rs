@@ -4,9 +4,9 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::config::Config;
 use crate::kernels;
-use crate::layers::{ChannelLayerNorm, Conv2d, Linear};
+use crate::model::config::Config;
+use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
 
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;

@@ -4,10 +4,10 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::config::{Config, UpdateBlockConfig};
-use crate::context::GateContext;
 use crate::kernels;
-use crate::layers::Conv2d;
+use crate::model::config::{Config, UpdateBlockConfig};
+use crate::model::context::GateContext;
+use crate::model::layers::Conv2d;
 
 /// ConvGRU with 3x3 gates and per-level context biases `cz, cr, cq`.
 #[derive(Debug, Clone)]

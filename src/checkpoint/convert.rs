@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use sha2::{Digest, Sha256};
 
-use crate::config::Config;
+use crate::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
+use crate::checkpoint::weights::{read_state_dict, validate};
 use crate::error::{Error, Result};
 use crate::io::write_atomic;
-use crate::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
-use crate::weights::{read_state_dict, validate};
+use crate::model::config::Config;
 
 /// What `convert` wrote.
 #[derive(Debug, Clone, serde::Serialize)]

@@ -1,7 +1,7 @@
 //! Refusing inputs that would not fit in memory, before allocating anything.
 
 use crate::error::{Error, Result};
-use crate::padding::InputPadder;
+use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
 /// the weights and the runtime. Measured with `mcstereo bench` (see README.md).

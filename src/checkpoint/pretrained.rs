@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 
-use crate::config::Config;
 use crate::error::{Error, Result};
+use crate::model::config::Config;
 use crate::model::MCStereo;
 
 pub const CONFIG_FILE: &str = "config.json";
@@ -65,6 +65,13 @@ fn looks_like_hub_id(source: &str) -> bool {
 }
 
 impl MCStereo {
+    /// Loads a `.pth` or `.safetensors` checkpoint, checked strictly against `cfg`.
+    pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<Self> {
+        cfg.validate()?;
+        let vb = super::weights::load(path, cfg, device)?;
+        Ok(Self::new(cfg, vb)?)
+    }
+
     /// Loads a model from a folder (config.json + model.safetensors), a `.pth` or
     /// `.safetensors` file (released configuration), or a hub repo id such as
     /// `owner/mc-stereo-sceneflow` (needs the `hub` feature).

@@ -1,19 +1,31 @@
-//! `MCStereo`: encoders, volume, and the cascade of lookups and updates.
+//! The network, one module per stage of the original: `fnet` ([`features`]),
+//! `cnet` ([`context`]), the cost volume and its pyramid ([`correlation`]), the
+//! multi-peak lookup ([`lookup`]), the update blocks ([`update`]) and the convex
+//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade.
 
-use std::path::Path;
+pub mod config;
+pub mod context;
+pub mod correlation;
+pub mod features;
+pub mod layers;
+pub mod lookup;
+pub mod memory;
+pub mod padding;
+pub mod update;
+pub mod upsample;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::config::{Config, Stage};
-use crate::context::{ContextEncoder, ContextZqrConvs, GateContext};
-use crate::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
+use self::config::{Config, Stage};
+use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
+use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
+use self::features::FeatureEncoder;
+use self::lookup::multi_peak_lookup;
+use self::padding::InputPadder;
+use self::update::{refine, UpdateBlock};
+use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
-use crate::features::FeatureEncoder;
-use crate::lookup::multi_peak_lookup;
-use crate::padding::InputPadder;
-use crate::update::{refine, UpdateBlock};
-use crate::upsample::upsample_disparity;
 
 /// What the model hands an observer after each iteration (see `MCStereo::run`).
 pub struct IterationTrace<'a> {
@@ -66,13 +78,6 @@ impl MCStereo {
             context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
             update_blocks,
         })
-    }
-
-    /// Loads a `.pth` or `.safetensors` checkpoint, checked strictly against `cfg`.
-    pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<Self> {
-        cfg.validate()?;
-        let vb = crate::weights::load(path, cfg, device)?;
-        Ok(Self::new(cfg, vb)?)
     }
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,

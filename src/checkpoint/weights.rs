@@ -13,8 +13,8 @@ use std::sync::Mutex;
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::{SimpleBackend, VarBuilder};
 
-use crate::config::Config;
 use crate::error::{Error, Result};
+use crate::model::config::Config;
 use crate::model::MCStereo;
 
 /// The tensors of a checkpoint, keyed without the `module.` prefix.
@@ -35,7 +35,7 @@ pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
     }
     let tensors = match extension(path).as_str() {
         "safetensors" => read_safetensors(path, device)?,
-        "pth" | "pt" | "bin" | "ckpt" => crate::pth::read_pth(path, device)?,
+        "pth" | "pt" | "bin" | "ckpt" => crate::checkpoint::pth::read_pth(path, device)?,
         other => {
             return Err(Error::weights(
                 path,

@@ -5,9 +5,9 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::config::Config;
-use crate::features::Backbone;
-use crate::layers::{BatchNorm, Conv2d};
+use crate::model::config::Config;
+use crate::model::features::Backbone;
+use crate::model::layers::{BatchNorm, Conv2d};
 
 /// RAFT's ResidualBlock with batch norm: two 3x3 convs, and a 1x1 projection
 /// (`downsample.0`, normalised by `downsample.1`) when the shape changes.

@@ -1,0 +1,9 @@
+//! Checkpoints: the released `.pth` files as they are ([`pth`]), safetensors, the
+//! strict check of their tensors against a [`Config`](crate::Config)
+//! ([`weights`]), the converter ([`convert`]) and `from_pretrained` with the hub
+//! ([`pretrained`]).
+
+pub mod convert;
+pub mod pretrained;
+pub mod pth;
+pub mod weights;
