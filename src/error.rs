@@ -1,37 +1,48 @@
 //! The crate's error type: every failure names the file or argument it concerns.
+//!
+//! Each message is whole in its `Display` (an I/O error shows the path and the
+//! reason), and no variant repeats it through `source()`, so a printed chain
+//! says each thing once. `Io` keeps the `std::io::Error` in a field for callers
+//! that match on its kind.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// Everything that can go wrong in `mcstereo`, from reading files to running the model.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A file or folder could not be read or written.
+    #[error("{}: {error}", path.display())]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// An input image is missing, unreadable or unusable.
+    #[error("image {}: {message}", path.display())]
     Image { path: PathBuf, message: String },
     /// A checkpoint does not hold what the model needs.
+    #[error("weights {}: {message}", path.display())]
     Weights { path: PathBuf, message: String },
     /// A config.json is invalid or disagrees with the weights.
+    #[error("config {}: {message}", path.display())]
     Config { path: PathBuf, message: String },
     /// A data file (npy, pfm, png disparity, dataset layout) is malformed.
+    #[error("{}: {message}", path.display())]
     Format { path: PathBuf, message: String },
     /// An argument or input value is out of range.
+    #[error("{0}")]
     Input(String),
     /// A tensor operation failed.
-    Candle(candle_core::Error),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
-    pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
+    pub fn io(path: impl AsRef<Path>, error: std::io::Error) -> Self {
         Error::Io {
             path: path.as_ref().to_path_buf(),
-            source,
+            error,
         }
     }
     pub fn image(path: impl AsRef<Path>, message: impl Into<String>) -> Self {
@@ -60,35 +71,5 @@ impl Error {
     }
     pub fn input(message: impl Into<String>) -> Self {
         Error::Input(message.into())
-    }
-}
-
-impl fmt::Display for Error {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Error::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            Error::Image { path, message } => write!(f, "image {}: {message}", path.display()),
-            Error::Weights { path, message } => write!(f, "weights {}: {message}", path.display()),
-            Error::Config { path, message } => write!(f, "config {}: {message}", path.display()),
-            Error::Format { path, message } => write!(f, "{}: {message}", path.display()),
-            Error::Input(message) => write!(f, "{message}"),
-            Error::Candle(e) => write!(f, "tensor error: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for Error {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            Error::Io { source, .. } => Some(source),
-            Error::Candle(e) => Some(e),
-            _ => None,
-        }
-    }
-}
-
-impl From<candle_core::Error> for Error {
-    fn from(e: candle_core::Error) -> Self {
-        Error::Candle(e)
     }
 }

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    cli::notes::install();
     // candle's element-wise pool spins while our rayon kernels run and the two
     // fight over the cores; element-wise ops are memory-bound, so one thread
     // for them loses nothing (see README, "Speed").

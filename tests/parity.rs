@@ -189,7 +189,7 @@ fn refinement_and_convex_upsampling_match() {
 fn end_to_end(case: &str, iters: usize) {
     let (left, right) = (load(case, "image_left"), load(case, "image_right"));
     let mut report = Vec::new();
-    let mut observer = |t: &mcstereo::model::IterationTrace| -> candle_core::Result<()> {
+    let mut observer = |t: &mcstereo::model::IterationTrace| -> mcstereo::Result<()> {
         let name = |what: &str| format!("it{:02}_{what}", t.index);
         let topk = diff_stats(t.disp_topk, &load(case, &name("in_disp_topk")), 0.0);
         let up = diff_stats(t.disparity_up, &load(case, &name("disp_up")), 0.01);

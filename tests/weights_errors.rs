@@ -624,7 +624,7 @@ fn another_models_checkpoint_lists_missing_and_unexpected_keys() {
     .collect();
     let path = dir.join("resnet.safetensors");
     candle_core::safetensors::save(&other, &path).unwrap();
-    let expected = expected_tensors(&Config::default()).unwrap().len();
+    let expected = expected_tensors(&Config::default()).len();
     let message = err_naming(
         validate(
             &path,
@@ -647,7 +647,7 @@ fn another_models_checkpoint_lists_missing_and_unexpected_keys() {
 #[test]
 fn wrong_shape_and_dtype_name_the_tensor() {
     let dir = scratch("shape-dtype");
-    let expected = expected_tensors(&Config::default()).unwrap();
+    let expected = expected_tensors(&Config::default());
     let four_d = expected
         .iter()
         .find(|(_, s)| s.rank() == 4)
@@ -829,26 +829,23 @@ fn config_that_disagrees_with_the_weights_is_named() {
             "{e}"
         );
     }
-    // Found by the config fuzz (numbers seed 51): a zero width validates but no
-    // model can be built from it; this was an untyped Error::Candle naming no file.
+    // Found by the config fuzz (numbers seed 51): a zero width used to validate
+    // and then fail inside the model as an untyped tensor error naming no file.
     let zero = Config {
         backbone_dims: [128, 0],
         ..Config::default()
     };
-    zero.validate().unwrap();
+    let says = "must all be at least 1";
+    assert!(zero.validate().unwrap_err().to_string().contains(says));
     let dir = folder_with_config("disagree-zero", &serde_json::to_string(&zero).unwrap());
     let (config, weights) = (dir.join(CONFIG_FILE), dir.join(WEIGHTS_FILE));
-    let e = err_naming(
+    err_naming(
         MCStereo::from_pretrained(dir.to_str().unwrap(), &Device::Cpu),
         &config,
-        &["the model cannot be built from this config", "empty weight"],
+        &[says],
     );
-    assert_eq!(weights_path(&e), weights);
-    err_naming(
-        MCStereo::load(&weights, &zero, &Device::Cpu),
-        &weights,
-        &["the model cannot be built from this config"],
-    );
+    let e = MCStereo::load(&weights, &zero, &Device::Cpu).expect_err("refused");
+    assert!(e.to_string().contains(says), "{e}");
     // The config it was converted with loads.
     let dir = model_folder();
     MCStereo::from_pretrained(dir.to_str().unwrap(), &Device::Cpu)

@@ -1,9 +1,10 @@
 //! Checkpoints: the released `.pth` files as they are ([`pth`]), safetensors, the
 //! strict check of their tensors against a [`Config`](crate::Config)
-//! ([`weights`]), the converter ([`convert`]) and `from_pretrained` with the hub
+//! ([`weights`], [`schema`]), the converter ([`convert`]) and `from_pretrained` with the hub
 //! ([`pretrained`]).
 
 pub mod convert;
 pub mod pretrained;
 pub mod pth;
+pub mod schema;
 pub mod weights;

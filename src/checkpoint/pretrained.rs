@@ -67,9 +67,10 @@ fn looks_like_hub_id(source: &str) -> bool {
 impl MCStereo {
     /// Loads a `.pth` or `.safetensors` checkpoint, checked strictly against `cfg`.
     pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<Self> {
+        // Before the file: a config that describes no model has no schema to check.
         cfg.validate()?;
         let vb = super::weights::load(path, cfg, device)?;
-        Ok(Self::new(cfg, vb)?)
+        Self::new(cfg, vb)
     }
 
     /// Loads a model from a folder (config.json + model.safetensors), a `.pth` or

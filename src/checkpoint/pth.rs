@@ -17,12 +17,12 @@ use crate::error::{Error, Result};
 const NESTING_KEYS: [&str; 2] = ["state_dict", "model"];
 
 /// Reads every tensor of a zip-format checkpoint. A state dict nested under
-/// `state_dict` or `model` is accepted, with a note on stderr.
+/// `state_dict` or `model` is accepted, with a `log` warning naming the key.
 pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
     let (key, entries) = inspect_zip(path)?;
     if let Some(key) = key {
-        eprintln!(
-            "note: {}: using the state dict nested under '{key}'",
+        log::warn!(
+            "{}: using the state dict nested under '{key}'",
             path.display()
         );
     }

@@ -8,14 +8,13 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
-use std::sync::Mutex;
 
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::{SimpleBackend, VarBuilder};
 
+pub use super::schema::expected_tensors;
 use crate::error::{Error, Result};
 use crate::model::config::Config;
-use crate::model::MCStereo;
 
 /// The tensors of a checkpoint, keyed without the `module.` prefix.
 pub type StateDict = HashMap<String, Tensor>;
@@ -63,60 +62,10 @@ fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)
     Ok(tensors.into_iter().collect())
 }
 
-/// Every tensor the model built from `cfg` reads, with its shape (all float32).
-pub fn expected_tensors(cfg: &Config) -> Result<BTreeMap<String, Shape>> {
-    let recorder = Recorder::default();
-    let backend: Box<dyn SimpleBackend> = Box::new(recorder.clone());
-    let vb = VarBuilder::from_backend(backend, DType::F32, Device::Cpu);
-    MCStereo::new(cfg, vb)?;
-    let seen = recorder
-        .seen
-        .lock()
-        .map_err(|_| Error::input("weight recorder poisoned"))?;
-    Ok(seen.clone())
-}
-
-/// A VarBuilder backend that hands out zero tensors and notes what was asked for.
-#[derive(Clone, Default)]
-struct Recorder {
-    seen: std::sync::Arc<Mutex<BTreeMap<String, Shape>>>,
-}
-
-impl SimpleBackend for Recorder {
-    fn get(
-        &self,
-        s: Shape,
-        name: &str,
-        _: candle_nn::Init,
-        dtype: DType,
-        dev: &Device,
-    ) -> candle_core::Result<Tensor> {
-        if let Ok(mut seen) = self.seen.lock() {
-            seen.insert(name.to_owned(), s.clone());
-        }
-        // A broadcast scalar: building the whole model this way allocates nothing.
-        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
-    }
-
-    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        candle_core::bail!("{name}: the model must ask for tensors with a shape")
-    }
-
-    fn contains_tensor(&self, _: &str) -> bool {
-        true
-    }
-}
-
 /// Checks `tensors` against what the model needs and drops the known extras.
 /// The error lists every problem: missing, unexpected, wrong shape, wrong dtype.
 pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<StateDict> {
-    // A config can validate and still describe no buildable model (a zero width).
-    let expected = expected_tensors(cfg).map_err(|e| {
-        Error::weights(
-            path,
-            format!("the model cannot be built from this config: {e}"),
-        )
-    })?;
+    let expected = expected_tensors(cfg);
     let mut problems = Vec::new();
     let missing: Vec<&String> = expected
         .keys()

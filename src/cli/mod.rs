@@ -4,6 +4,7 @@ mod bench;
 mod convert;
 mod eval;
 mod infer;
+pub mod notes;
 mod output;
 mod pairs;
 mod verify;

@@ -76,8 +76,12 @@ impl DisparityMap {
     }
 
     /// The map as a (1, H, W) f32 tensor.
-    pub fn to_tensor(&self, device: &Device) -> candle_core::Result<Tensor> {
-        Tensor::from_slice(&self.data, (1, self.height, self.width), device)
+    pub fn to_tensor(&self, device: &Device) -> Result<Tensor> {
+        Ok(Tensor::from_slice(
+            &self.data,
+            (1, self.height, self.width),
+            device,
+        )?)
     }
 
     /// Number of finite values (the pixels with a usable disparity).

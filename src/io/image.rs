@@ -54,8 +54,12 @@ pub struct StereoImage {
 
 impl StereoImage {
     /// The image as a (1, 3, H, W) f32 tensor, the network's input layout.
-    pub fn to_tensor(&self, device: &Device) -> candle_core::Result<Tensor> {
-        Tensor::from_slice(&self.data, (1, 3, self.height, self.width), device)
+    pub fn to_tensor(&self, device: &Device) -> Result<Tensor> {
+        Ok(Tensor::from_slice(
+            &self.data,
+            (1, 3, self.height, self.width),
+            device,
+        )?)
     }
 
     /// Channel `c` (0 = R) at column `x`, row `y`.

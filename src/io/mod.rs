@@ -272,9 +272,9 @@ mod tests {
         let path = folder.join("out.txt");
         let err = write_atomic(&path, |_| Ok(())).unwrap_err();
         match &err {
-            Error::Io { path: p, source } => {
+            Error::Io { path: p, error } => {
                 assert_eq!(p, &folder);
-                assert_eq!(source.kind(), io::ErrorKind::NotFound);
+                assert_eq!(error.kind(), io::ErrorKind::NotFound);
             }
             other => panic!("unexpected error {other:?}"),
         }

@@ -139,6 +139,25 @@ impl Config {
                 self.corr_levels
             ));
         }
+        self.check_widths()?;
+        self.check_schedule()
+    }
+
+    /// Every layer needs at least one channel, every stage at least one block.
+    fn check_widths(&self) -> Result<()> {
+        let widths = self.hidden_dims.iter().chain(&self.backbone_dims);
+        if widths.chain(&self.backbone_depths).any(|&n| n == 0) {
+            return Err(Error::input(format!(
+                "invalid config: hidden_dims {:?}, backbone_dims {:?} and backbone_depths {:?} must all be at least 1",
+                self.hidden_dims, self.backbone_dims, self.backbone_depths
+            )));
+        }
+        Ok(())
+    }
+
+    /// Each stage runs an existing block with the radius and peaks it was built for.
+    fn check_schedule(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::input(format!("invalid config: {m}")));
         match self.schedule.first() {
             Some(s) if s.first_iteration == 0 => {}
             _ => return bad("the schedule must start with a stage at iteration 0".into()),

@@ -38,7 +38,7 @@ pub struct IterationTrace<'a> {
 }
 
 /// Called after every iteration; returning an error stops the run.
-pub type Observer<'o> = dyn FnMut(&IterationTrace) -> candle_core::Result<()> + 'o;
+pub type Observer<'o> = dyn FnMut(&IterationTrace) -> Result<()> + 'o;
 
 /// The MC-Stereo network. Field names follow the original module names.
 #[derive(Debug, Clone)]
@@ -62,8 +62,10 @@ pub struct Prepared {
 
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
-    /// (without `module.`).
-    pub fn new(cfg: &Config, vb: VarBuilder) -> candle_core::Result<Self> {
+    /// (without `module.`), after checking that `cfg` describes a model this
+    /// code can run (the schedule indexes the blocks).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype(vb.device()));
         let update_blocks = cfg
             .update_blocks
@@ -82,7 +84,7 @@ impl MCStereo {
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
     /// (B, 3, H, W) with H and W multiples of 32.
-    pub fn prepare(&self, left: &Tensor, right: &Tensor) -> candle_core::Result<Prepared> {
+    pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
         let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
         let outputs = self.cnet.forward(&left)?;
@@ -95,7 +97,7 @@ impl MCStereo {
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
         let net: [Tensor; 3] = net
             .try_into()
-            .map_err(|_| candle_core::Error::Msg("3 GRU levels".into()))?;
+            .map_err(|_| Error::input("the context encoder must give 3 GRU levels"))?;
         Ok(Prepared {
             context: net[0].clone(),
             net,
@@ -114,7 +116,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
         mut observer: Option<&mut Observer>,
-    ) -> candle_core::Result<Tensor> {
+    ) -> Result<Tensor> {
         let Prepared {
             mut net,
             gates,
@@ -158,7 +160,7 @@ impl MCStereo {
             }
             disp_topk = refined.disp_topk;
         }
-        last.ok_or_else(|| candle_core::Error::Msg("iters must be at least 1".into()))
+        last.ok_or_else(|| Error::input("--iters must be at least 1"))
     }
 
     /// Disparity of the left image, in pixels, at the input size: (B, H, W).
@@ -174,11 +176,11 @@ impl MCStereo {
 
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
     /// feature extraction). The result has the input's dtype.
-    pub fn features(&self, image: &Tensor) -> candle_core::Result<Tensor> {
+    pub fn features(&self, image: &Tensor) -> Result<Tensor> {
         let x = image
             .affine(2.0 / 255.0, -1.0)?
             .to_dtype(self.fnet.dtype())?;
-        self.fnet.forward(&x)?.to_dtype(image.dtype())
+        Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
     }
 }
 

@@ -117,7 +117,7 @@ impl UpdateBlock {
         let [h0, h1, h2] = cfg.hidden_dims;
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
-        let motion = 256;
+        let motion = 128 + h0; // encoder features and hypotheses (128), then the context (h0)
         let mask_channels = 9 * cfg.factor() * cfg.factor();
         let cost = vb.pp("local_cost_head");
         let mask = vb.pp("mask");
