@@ -8,12 +8,14 @@
 //! use mcstereo::io::{load_image, DisparityMap};
 //! use mcstereo::MCStereo;
 //!
-//! # let parity = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/parity");
-//! # let checkpoint = format!("{parity}/case-a/checkpoint.pth");
-//! # let (left_png, right_png) = (format!("{parity}/case-b/left.png"), format!("{parity}/case-b/right.png"));
+//! # use mcstereo::testing::{fixture, parity_dir};
+//! # let checkpoint = fixture(parity_dir(), "case-a/checkpoint.pth")?;
+//! # let checkpoint = checkpoint.to_str().unwrap();
+//! # let left_png = fixture(parity_dir(), "case-b/left.png")?;
+//! # let right_png = fixture(parity_dir(), "case-b/right.png")?;
 //! let device = Device::Cpu;
 //! // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
-//! let model = MCStereo::from_pretrained(&checkpoint, &device)?;
+//! let model = MCStereo::from_pretrained(checkpoint, &device)?;
 //! let left = load_image(&left_png)?.to_tensor(&device)?;
 //! let right = load_image(&right_png)?.to_tensor(&device)?;
 //! // Any size: padded to a multiple of 32 inside, cropped back.
@@ -33,6 +35,7 @@ pub mod eval;
 pub mod io;
 pub mod kernels;
 pub mod model;
+pub mod testing;
 pub mod verify;
 
 pub use error::{Error, Result};

@@ -1,6 +1,11 @@
 //! Stage-by-stage comparison with a dump of the original model (a folder laid
 //! out like `shared/parity/case-a`, as `convert/dump_reference.py` writes it).
 //! Each stage gets the dumped inputs, so an error points at one layer.
+//!
+//! The pass rules live here, so `mcstereo verify` and the parity tests apply the
+//! same ones: a float stage within [`STAGE_TOLERANCE`] relative L2, a top-k
+//! pick exactly equal, and free running within [`END_TO_END_MAX_PX`] everywhere
+//! with every iteration's hypotheses equal to the dump's.
 
 use std::path::{Path, PathBuf};
 
@@ -12,7 +17,15 @@ use crate::model::correlation::{correlation_volume, initial_hypotheses, CostPyra
 use crate::model::lookup::multi_peak_lookup;
 use crate::model::update::refine;
 use crate::model::upsample::upsample_disparity;
-use crate::model::MCStereo;
+use crate::model::{IterationTrace, MCStereo};
+use crate::testing::{max_abs_diff, rel_l2};
+
+/// Relative L2 error a float stage may show and still be float32 noise (the
+/// stages measure 1e-7..1e-6; an error in a layer gives 1e-2 or more).
+pub const STAGE_TOLERANCE: f64 = 1e-4;
+/// The largest end-to-end difference in pixels that passes (measured: 4.6e-5
+/// on case-a, 2.3e-5 on case-b).
+pub const END_TO_END_MAX_PX: f64 = 1e-3;
 
 /// One row of the report.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -21,6 +34,37 @@ pub struct StageError {
     /// ||ours - original|| / ||original||.
     pub rel_l2: f64,
     pub max_abs: f64,
+    /// Integer picks (top-k indices) must be equal; float stages close.
+    pub exact: bool,
+}
+
+impl StageError {
+    pub fn passes(&self) -> bool {
+        if self.exact {
+            self.max_abs == 0.0
+        } else {
+            self.rel_l2 <= STAGE_TOLERANCE
+        }
+    }
+}
+
+/// Free running from the dumped images.
+#[derive(Debug, Clone)]
+pub struct EndToEnd {
+    pub iterations: usize,
+    /// Largest and median |ours - original| of the output, in pixels.
+    pub max_abs: f64,
+    pub median_abs: f64,
+    /// Fraction of pixels within 0.01 px.
+    pub within_0_01: f64,
+    /// Per iteration: how many hypotheses differ from the dump's.
+    pub hypotheses_differing: Vec<usize>,
+}
+
+impl EndToEnd {
+    pub fn passes(&self) -> bool {
+        self.max_abs <= END_TO_END_MAX_PX && self.hypotheses_differing.iter().all(|&n| n == 0)
+    }
 }
 
 /// A dump folder.
@@ -70,24 +114,19 @@ fn it(i: usize, name: &str) -> String {
 }
 
 fn compare(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageError> {
-    if ours.dims() != theirs.dims() {
-        return Err(Error::input(format!(
-            "{stage}: shape {:?} but the dump has {:?}",
-            ours.dims(),
-            theirs.dims()
-        )));
-    }
-    let a = ours.to_dtype(DType::F64)?;
-    let b = theirs.to_dtype(DType::F64)?;
-    let diff = (&a - &b)?;
-    let num = diff.sqr()?.sum_all()?.to_scalar::<f64>()?;
-    let den = b.sqr()?.sum_all()?.to_scalar::<f64>()?;
-    let max_abs = diff.abs()?.max_all()?.to_scalar::<f64>()?;
+    let named = |e: Error| Error::input(format!("{stage}: {e}"));
     Ok(StageError {
+        rel_l2: rel_l2(ours, theirs).map_err(named)?,
+        max_abs: max_abs_diff(ours, theirs).map_err(named)?,
+        exact: false,
         stage,
-        rel_l2: (num / den.max(f64::MIN_POSITIVE)).sqrt(),
-        max_abs,
     })
+}
+
+/// A comparison of picks: passes only when equal.
+fn compare_picks(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageError> {
+    let row = compare(stage, ours, theirs)?;
+    Ok(StageError { exact: true, ..row })
 }
 
 /// Runs every stage the dump holds and returns its errors, in network order.
@@ -121,7 +160,7 @@ pub fn verify(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
         &dumped_volume,
     )?);
     let topk = initial_hypotheses(&dumped_volume, model.config.peaks)?;
-    rows.push(compare(
+    rows.push(compare_picks(
         "initial top-k".into(),
         &topk,
         &dump.load("init_topk_index")?,
@@ -183,33 +222,60 @@ fn iterations(
             &up,
             &dump.load(&it(i, "disp_up"))?,
         )?);
+        let next = it(i + 1, "in_disp_topk");
+        if dump.has(&next) {
+            let theirs = dump.load(&next)?;
+            rows.push(compare_picks(
+                it(i, "next top-k"),
+                &refined.disp_topk,
+                &theirs,
+            )?);
+        }
     }
     Ok(rows)
 }
 
-/// Free-running end to end: the fraction of pixels within `tol` px of the dump's
-/// `disparity`, and the largest difference.
-pub fn end_to_end(model: &MCStereo, dump: &Dump, iters: usize, tol: f32) -> Result<(f64, f32)> {
-    let disp = model.run(
-        &dump.load("image_left")?,
-        &dump.load("image_right")?,
-        iters,
-        None,
-    )?;
-    let ours = disp.flatten_all()?.to_vec1::<f32>()?;
-    let theirs = dump.load("disparity")?.flatten_all()?.to_vec1::<f32>()?;
-    if ours.len() != theirs.len() {
+/// Runs the model freely from the dumped images for `iters` iterations and
+/// compares every iteration's hypotheses and the output with the dump.
+pub fn end_to_end(model: &MCStereo, dump: &Dump, iters: usize) -> Result<EndToEnd> {
+    let mut hypotheses_differing = Vec::with_capacity(iters);
+    let mut observer = |t: &IterationTrace| -> Result<()> {
+        let theirs = dump.load(&it(t.index, "in_disp_topk"))?;
+        hypotheses_differing.push(count_differing(t.disp_topk, &theirs)?);
+        Ok(())
+    };
+    let (left, right) = (dump.load("image_left")?, dump.load("image_right")?);
+    let disp = model.run(&left, &right, iters, Some(&mut observer))?;
+    let theirs = dump.load("disparity")?;
+    let max_abs = max_abs_diff(&disp, &theirs)?;
+    let mut diffs = abs_diffs(&disp, &theirs)?;
+    diffs.sort_by(f64::total_cmp);
+    let within = diffs.iter().filter(|&&d| d <= 0.01).count();
+    Ok(EndToEnd {
+        iterations: iters,
+        max_abs,
+        median_abs: diffs.get(diffs.len() / 2).copied().unwrap_or(0.0),
+        within_0_01: within as f64 / diffs.len().max(1) as f64,
+        hypotheses_differing,
+    })
+}
+
+fn abs_diffs(ours: &Tensor, theirs: &Tensor) -> Result<Vec<f64>> {
+    let flat = |t: &Tensor| t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>();
+    let (a, b) = (flat(ours)?, flat(theirs)?);
+    if a.len() != b.len() {
         return Err(Error::input(
             "the dump's disparity has another size than its images",
         ));
     }
-    let diffs: Vec<f32> = ours
+    Ok(a.iter().zip(&b).map(|(x, y)| (x - y).abs()).collect())
+}
+
+fn count_differing(ours: &Tensor, theirs: &Tensor) -> Result<usize> {
+    Ok(abs_diffs(ours, theirs)?
         .iter()
-        .zip(&theirs)
-        .map(|(a, b)| (a - b).abs())
-        .collect();
-    let within = diffs.iter().filter(|&&d| d <= tol).count() as f64 / diffs.len() as f64;
-    Ok((within, diffs.iter().copied().fold(0.0, f32::max)))
+        .filter(|&&d| d != 0.0)
+        .count())
 }
 
 /// The number of iterations the dump ran (its highest `itNN_disp_up` + 1).

@@ -289,3 +289,56 @@ fn eval_on_the_motorcycle_pair_prints_metrics() {
     assert!(epe.is_finite() && epe > 0.0, "{json}");
     assert!(stdout.contains("Motorcycle"), "{stdout}");
 }
+
+/// `verify` on case-a passes every stage; the same dump with one update-block
+/// output nudged by 1 % makes it flag that stage and exit 1.
+#[test]
+fn verify_passes_on_the_dump_and_flags_a_wrong_stage() {
+    let case_a = fixture_path("case-a", "");
+    let weights = checkpoint();
+    let args = |dumps: &Path| -> Vec<String> {
+        ["verify", "--dumps", s(dumps), "--weights", s(&weights)]
+            .map(String::from)
+            .to_vec()
+    };
+    let run = |dumps: &Path| {
+        let a = args(dumps);
+        mcstereo(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let out = run(&case_a);
+    assert_ok(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for row in [
+        "fnet left",
+        "initial top-k",
+        "it31_upsampled",
+        "it16_next top-k",
+    ] {
+        assert!(stdout.contains(row), "no row {row}: {stdout}");
+    }
+    assert!(stdout.contains("end to end (32 iterations)"), "{stdout}");
+    assert!(!stdout.contains("<--"), "{stdout}");
+
+    let nudged = scratch("verify-nudged");
+    for entry in std::fs::read_dir(&case_a).unwrap() {
+        let path = entry.unwrap().path();
+        std::os::unix::fs::symlink(&path, nudged.join(path.file_name().unwrap())).unwrap();
+    }
+    let net1 = nudged.join("it05_out_net1.npy");
+    let (shape, data) = mcstereo::io::read_npy_f32(&net1).unwrap();
+    std::fs::remove_file(&net1).unwrap();
+    let scaled: Vec<f32> = data.iter().map(|v| v * 1.01).collect();
+    mcstereo::io::write_npy_f32(&net1, &shape, &scaled).unwrap();
+    let out = run(&nudged);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let flagged: Vec<&str> = stdout.lines().filter(|l| l.contains("<--")).collect();
+    assert_eq!(flagged.len(), 1, "{stdout}");
+    assert!(flagged[0].starts_with("it05_net1"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&nudged);
+}

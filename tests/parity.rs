@@ -1,233 +1,103 @@
-//! Stage-by-stage parity with the original PyTorch model (teacher forcing: each
-//! stage gets the dumped inputs), then free-running end-to-end parity.
+//! Parity with the original PyTorch model. Stage by stage through
+//! `mcstereo::verify` (teacher forcing: each stage gets the dumped inputs, so the
+//! walk and its pass rules exist once, shared with `mcstereo verify`), then free
+//! running end to end.
 
 mod common;
 
-use candle_core::{DType, Tensor};
-use common::{assert_close, diff_stats, load, model};
-use mcstereo::model::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
-use mcstereo::model::lookup::multi_peak_lookup;
-use mcstereo::model::update::refine;
-use mcstereo::model::upsample::upsample_disparity;
+use candle_core::Tensor;
+use common::{diff_stats, dump, load, model};
+use mcstereo::verify::{end_to_end, verify, END_TO_END_MAX_PX};
 
-const TOL: f64 = 1e-4;
 /// Iterations with full dumps in case-a: each block, and every change of radius or K.
 const DUMPED: [usize; 6] = [0, 5, 6, 15, 16, 31];
 
-fn it(i: usize, name: &str) -> Tensor {
-    load("case-a", &format!("it{i:02}_{name}"))
-}
-
 #[test]
-fn fnet_matches_on_both_images() {
-    for side in ["left", "right"] {
-        let fmap = model()
-            .features(&load("case-a", &format!("image_{side}")))
-            .unwrap();
-        assert_close(
-            &format!("fnet {side}"),
-            &fmap,
-            &load("case-a", &format!("fmap_{side}")),
-            TOL,
-        );
-    }
-}
-
-#[test]
-fn cnet_outputs_match() {
-    let image = load("case-a", "image_left")
-        .affine(2.0 / 255.0, -1.0)
-        .unwrap();
-    let outputs = model().cnet.forward(&image).unwrap();
-    for (l, level) in outputs.iter().enumerate() {
-        for (j, out) in level.iter().enumerate() {
-            assert_close(
-                &format!("cnet_{l}_{j}"),
-                out,
-                &load("case-a", &format!("cnet_{l}_{j}")),
-                TOL,
-            );
-        }
-    }
-}
-
-#[test]
-fn correlation_volume_matches() {
-    let volume = correlation_volume(
-        &load("case-a", "fmap_left"),
-        &load("case-a", "fmap_right"),
-        48,
-    )
-    .unwrap();
-    assert_close(
-        "volume",
-        &volume,
-        &load("case-a", "corr_volume").squeeze(1).unwrap(),
-        TOL,
-    );
-}
-
-#[test]
-fn initial_topk_is_exactly_equal() {
-    let volume = load("case-a", "corr_volume").squeeze(1).unwrap();
-    let topk = initial_hypotheses(&volume, 3).unwrap();
-    let expected = load("case-a", "init_topk_index")
-        .to_dtype(DType::F32)
-        .unwrap();
-    let diffs = common::abs_diffs(&topk, &expected);
-    let wrong = diffs.iter().filter(|&&d| d != 0.0).count();
-    assert_eq!(
-        wrong,
-        0,
-        "{wrong} of {} initial hypotheses differ",
-        diffs.len()
-    );
-    // The first iteration starts from exactly these.
-    assert_eq!(
-        common::abs_diffs(&topk, &it(0, "in_disp_topk"))
-            .iter()
-            .filter(|&&d| d != 0.0)
-            .count(),
-        0
-    );
-}
-
-fn pyramid() -> CostPyramid {
-    CostPyramid::new(&load("case-a", "corr_volume").squeeze(1).unwrap(), 2).unwrap()
-}
-
-#[test]
-fn lookup_matches_at_every_stage_change() {
-    let pyramid = pyramid();
-    for i in DUMPED {
-        let stage = model().config.stage(i);
-        let lookup = multi_peak_lookup(&pyramid, &it(i, "in_disp_topk"), stage.radius).unwrap();
-        assert_close(
-            &format!("lookup it{i:02}"),
-            &lookup.corr,
-            &it(i, "in_corr"),
-            TOL,
-        );
-    }
-}
-
-#[test]
-fn update_blocks_match_at_every_stage_change() {
-    let m = model();
-    let cnet = [0, 1, 2].map(|l| [0, 1].map(|j| load("case-a", &format!("cnet_{l}_{j}"))));
-    let (_, gates) = m.context_zqr_convs.split(&cnet).unwrap();
-    // The motion encoder's context is the hidden state before the first update.
-    let context = it(0, "in_net0");
-    for i in DUMPED {
-        let stage = m.config.stage(i);
-        let mut net = [0, 1, 2].map(|l| it(i, &format!("in_net{l}")));
-        let block = &m.update_blocks[stage.update_block];
-        let out = block
-            .forward(
-                &mut net,
-                &gates,
-                &it(i, "in_corr"),
-                &it(i, "in_disp_topk"),
-                &context,
-                true,
-            )
-            .unwrap();
-        for (l, h) in net.iter().enumerate() {
-            assert_close(
-                &format!("it{i:02} net{l}"),
-                h,
-                &it(i, &format!("out_net{l}")),
-                TOL,
-            );
-        }
-        assert_close(
-            &format!("it{i:02} delta"),
-            &out.delta_cost,
-            &it(i, "out_delta_cost"),
-            TOL,
-        );
-        assert_close(
-            &format!("it{i:02} mask"),
-            &out.mask.unwrap(),
-            &it(i, "out_mask"),
-            TOL,
-        );
-    }
-}
-
-#[test]
-fn refinement_and_convex_upsampling_match() {
-    let pyramid = pyramid();
-    for i in DUMPED {
-        let stage = model().config.stage(i);
-        let disp_topk = it(i, "in_disp_topk");
-        let lookup = multi_peak_lookup(&pyramid, &disp_topk, stage.radius).unwrap();
-        let local_cost = lookup.local_cost;
-        let refined = refine(
-            &local_cost,
-            &it(i, "out_delta_cost"),
-            &disp_topk,
-            stage.radius,
-            stage.peaks_kept,
-        )
-        .unwrap();
-        let up = upsample_disparity(&refined.disparity, &it(i, "out_mask"), 4).unwrap();
-        assert_close(&format!("it{i:02} upsampled"), &up, &it(i, "disp_up"), TOL);
-        if i + 1 < 32 {
-            let next = it(i + 1, "in_disp_topk");
-            let wrong = common::abs_diffs(&refined.disp_topk, &next)
-                .iter()
-                .filter(|&&d| d != 0.0)
-                .count();
-            assert_eq!(wrong, 0, "it{i:02}: {wrong} next hypotheses differ");
-        }
-    }
-}
-
-/// Free running from the images: per-iteration hypotheses and upsampled
-/// disparities are compared to show where a drift starts, then the output.
-fn end_to_end(case: &str, iters: usize) {
-    let (left, right) = (load(case, "image_left"), load(case, "image_right"));
-    let mut report = Vec::new();
-    let mut observer = |t: &mcstereo::model::IterationTrace| -> mcstereo::Result<()> {
-        let name = |what: &str| format!("it{:02}_{what}", t.index);
-        let topk = diff_stats(t.disp_topk, &load(case, &name("in_disp_topk")), 0.0);
-        let up = diff_stats(t.disparity_up, &load(case, &name("disp_up")), 0.01);
-        report.push((t.index, topk.2, up.0, up.2));
-        Ok(())
-    };
-    let disp = model()
-        .run(&left, &right, iters, Some(&mut observer))
-        .unwrap();
-    for (i, topk_equal, up_max, up_within) in &report {
+fn every_stage_of_case_a_matches() {
+    let rows = verify(model(), &dump("case-a")).unwrap();
+    for r in &rows {
         println!(
-            "{case} it{i:02}: hypotheses equal {:.4}%, upsampled max diff {up_max:.2e} px, within 0.01 px {:.4}%",
-            topk_equal * 100.0,
-            up_within * 100.0
+            "{:<24} rel L2 {:.3e}  max abs {:.3e}{}",
+            r.stage,
+            r.rel_l2,
+            r.max_abs,
+            if r.exact { "  (picks)" } else { "" }
         );
     }
-    assert_eq!(report.len(), iters, "the observer must see every iteration");
-    let expected = load(case, "disparity");
-    let (max, median, within) = diff_stats(&disp, &expected, 0.01);
+    let failing: Vec<&str> = rows
+        .iter()
+        .filter(|r| !r.passes())
+        .map(|r| r.stage.as_str())
+        .collect();
+    assert!(failing.is_empty(), "stages off the original: {failing:?}");
+    // The walk must have covered every stage the dump holds.
+    let mut expected: Vec<String> = ["fnet left", "fnet right", "correlation volume"]
+        .map(String::from)
+        .to_vec();
+    expected.push("initial top-k".into());
+    expected.extend((0..3).flat_map(|l| (0..2).map(move |j| format!("cnet_{l}_{j}"))));
+    for i in DUMPED {
+        for what in [
+            "lookup",
+            "net0",
+            "net1",
+            "net2",
+            "delta cost",
+            "mask",
+            "upsampled",
+        ] {
+            expected.push(format!("it{i:02}_{what}"));
+        }
+        if i < 31 {
+            expected.push(format!("it{i:02}_next top-k"));
+        }
+    }
+    let mut seen: Vec<&str> = rows.iter().map(|r| r.stage.as_str()).collect();
+    let mut expected: Vec<&str> = expected.iter().map(String::as_str).collect();
+    seen.sort_unstable();
+    expected.sort_unstable();
+    assert_eq!(seen, expected);
+}
+
+/// Free running from the images: every iteration's hypotheses equal to the
+/// dump's, the output within `END_TO_END_MAX_PX` everywhere.
+fn end_to_end_matches(case: &str, iters: usize) {
+    let e2e = end_to_end(model(), &dump(case), iters).unwrap();
+    for (i, n) in e2e.hypotheses_differing.iter().enumerate() {
+        println!("{case} it{i:02}: {n} hypotheses differ");
+    }
     println!(
-        "{case}: max diff {max:.3e} px, median {median:.3e} px, {:.4}% within 0.01 px",
-        within * 100.0
+        "{case}: max diff {:.3e} px, median {:.3e} px, {:.4}% within 0.01 px",
+        e2e.max_abs,
+        e2e.median_abs,
+        e2e.within_0_01 * 100.0
+    );
+    assert_eq!(
+        e2e.hypotheses_differing.len(),
+        iters,
+        "every iteration checked"
     );
     assert!(
-        within >= 0.999,
-        "{case}: only {:.4}% of pixels within 0.01 px",
-        within * 100.0
+        e2e.hypotheses_differing.iter().all(|&n| n == 0),
+        "{case}: hypotheses differ at some iteration: {:?}",
+        e2e.hypotheses_differing
     );
+    assert!(
+        e2e.max_abs <= END_TO_END_MAX_PX,
+        "{case}: max diff {:.3e} px > {END_TO_END_MAX_PX:.0e}",
+        e2e.max_abs
+    );
+    assert!(e2e.passes());
 }
 
 #[test]
 fn end_to_end_case_a() {
-    end_to_end("case-a", 32);
+    end_to_end_matches("case-a", 32);
 }
 
 #[test]
 fn end_to_end_case_b() {
-    end_to_end("case-b", 10);
+    end_to_end_matches("case-b", 10);
 }
 
 #[test]

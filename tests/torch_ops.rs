@@ -28,13 +28,14 @@ fn from_tch(t: &TchTensor) -> Result<(Vec<f32>, Vec<usize>)> {
 fn assert_close(name: &str, got: &Tensor, want: &TchTensor, tol: f32) -> Result<()> {
     let (want, want_dims) = from_tch(want)?;
     assert_eq!(got.dims(), want_dims.as_slice(), "{name}: shape");
-    let got: Vec<f32> = got.flatten_all()?.to_vec1()?;
-    let diff = got
-        .iter()
-        .zip(&want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0f32, f32::max);
-    assert!(diff <= tol, "{name}: max abs diff {diff} > {tol}");
+    let got: Vec<f64> = got
+        .to_dtype(candle_core::DType::F64)?
+        .flatten_all()?
+        .to_vec1()?;
+    let want: Vec<f64> = want.iter().map(|&v| v as f64).collect();
+    // NaN-aware: a NaN on either side fails the comparison.
+    let diff = mcstereo::testing::max_abs_diff_slices(&got, &want);
+    assert!(diff <= tol as f64, "{name}: max abs diff {diff} > {tol}");
     Ok(())
 }
 

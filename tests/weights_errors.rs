@@ -14,6 +14,7 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor};
 use mcstereo::checkpoint::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, validate, StateDict};
+use mcstereo::testing::{crc32, Rng};
 use mcstereo::{Config, Error, MCStereo};
 use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, ZipArchive, ZipWriter};
@@ -23,15 +24,8 @@ use zip::{CompressionMethod, ZipArchive, ZipWriter};
 // ---------------------------------------------------------------------------
 
 fn checkpoint() -> PathBuf {
-    let path =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/parity/case-a/checkpoint.pth");
-    assert!(
-        path.is_file(),
-        "the real checkpoint {} is missing: these tests need the parity fixtures \
-         (../shared/parity/case-a/checkpoint.pth beside the crate)",
-        path.display()
-    );
-    path
+    let parity = mcstereo::testing::parity_dir();
+    mcstereo::testing::fixture(parity, "case-a/checkpoint.pth").unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// This run's scratch folder under the target dir. The folders of earlier runs
@@ -1088,24 +1082,6 @@ fn crafted_pickles_give_errors() {
 // 10: generated inputs never panic
 // ---------------------------------------------------------------------------
 
-/// xorshift64*: deterministic, seeded per case.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64) -> Self {
-        Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
-    }
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
-
 /// Applies one to three random mutations to `bytes`; returns what was done.
 fn mutate(bytes: &mut Vec<u8>, rng: &mut Rng) -> String {
     let mut done = Vec::new();
@@ -1125,7 +1101,7 @@ fn mutate(bytes: &mut Vec<u8>, rng: &mut Rng) -> String {
             }
             3 => {
                 let n = 1 + rng.below(8);
-                let inserted: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+                let inserted: Vec<u8> = (0..n).map(|_| rng.next_u64() as u8).collect();
                 done.push(format!("insert {inserted:?} at {at}"));
                 bytes.splice(at..at, inserted);
             }
@@ -1260,28 +1236,6 @@ struct TailZip {
     /// (name, crc, size, local header offset) of every entry but data.pkl.
     entries: Vec<(String, u32, u32, u32)>,
     prefix: u64,
-}
-
-fn crc32(bytes: &[u8]) -> u32 {
-    static TABLE: OnceLock<[u32; 256]> = OnceLock::new();
-    let table = TABLE.get_or_init(|| {
-        let mut table = [0u32; 256];
-        for (i, slot) in table.iter_mut().enumerate() {
-            let mut c = i as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0xedb8_8320 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-            *slot = c;
-        }
-        table
-    });
-    !bytes.iter().fold(!0u32, |c, &b| {
-        table[((c ^ b as u32) & 0xff) as usize] ^ (c >> 8)
-    })
 }
 
 fn local_header(name: &str, crc: u32, size: u32) -> Vec<u8> {

@@ -4,12 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Result;
-use mcstereo::verify::{dumped_iterations, end_to_end, verify, Dump};
+use mcstereo::verify::{dumped_iterations, end_to_end, verify, Dump, STAGE_TOLERANCE};
 
 use super::ModelArgs;
-
-/// Relative L2 error a stage may show and still be float32 noise.
-const STAGE_TOLERANCE: f64 = 1e-4;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -20,6 +17,8 @@ pub struct Args {
     model: ModelArgs,
 }
 
+/// Prints one row per stage and the free-running comparison; exits 1 when any
+/// of them fails the rules of `mcstereo::verify`.
 pub fn run(args: Args) -> Result<ExitCode> {
     let dump = Dump::open(&args.dumps)?;
     let model = args.model.load()?;
@@ -27,12 +26,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
     println!("{:<24} {:>12} {:>12}", "stage", "rel L2", "max abs");
     let mut failed = 0;
     for r in &rows {
-        let flag = if r.rel_l2 > STAGE_TOLERANCE {
-            "  <-- above 1e-4"
-        } else {
-            ""
+        let flag = match (r.passes(), r.exact) {
+            (true, _) => String::new(),
+            (false, true) => "  <-- picks differ".into(),
+            (false, false) => format!("  <-- above {STAGE_TOLERANCE:.0e}"),
         };
-        failed += usize::from(!flag.is_empty());
+        failed += usize::from(!r.passes());
         println!(
             "{:<24} {:>12.3e} {:>12.3e}{flag}",
             r.stage, r.rel_l2, r.max_abs
@@ -40,8 +39,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let iters = dumped_iterations(&dump);
     if iters > 0 {
-        let (within, max) = end_to_end(&model, &dump, iters, 0.01)?;
-        println!("end to end ({iters} iterations): {:.3}% of pixels within 0.01 px, max diff {max:.3e} px", within * 100.0);
+        let e2e = end_to_end(&model, &dump, iters)?;
+        let differing = e2e.hypotheses_differing.iter().filter(|&&n| n > 0).count();
+        println!(
+            "end to end ({iters} iterations): max diff {:.3e} px, median {:.3e} px, {:.3}% within 0.01 px, {differing} iterations with other hypotheses{}",
+            e2e.max_abs,
+            e2e.median_abs,
+            e2e.within_0_01 * 100.0,
+            if e2e.passes() { "" } else { "  <-- fails" }
+        );
+        failed += usize::from(!e2e.passes());
     }
     Ok(if failed == 0 {
         ExitCode::SUCCESS

@@ -494,7 +494,7 @@ mod tests {
     }
 
     fn middlebury_root() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/middlebury")
+        crate::testing::fixture(crate::testing::data_dir(), "middlebury").unwrap()
     }
 
     #[test]
@@ -598,10 +598,6 @@ mod tests {
     #[test]
     fn real_motorcycle_ground_truth() {
         let gt_path = middlebury_root().join("Motorcycle/disp0GT.pfm");
-        if !gt_path.exists() {
-            eprintln!("skipping: {} not found", gt_path.display());
-            return;
-        }
         let gt = read_ground_truth(&gt_path).unwrap();
         assert_eq!((gt.width, gt.height), (741, 500));
         let unknown = gt.data.len() - gt.finite_count();
@@ -623,10 +619,6 @@ mod tests {
     #[test]
     fn middlebury_discovery_on_real_data() {
         let root = middlebury_root();
-        if !root.exists() {
-            eprintln!("skipping: {} not found", root.display());
-            return;
-        }
         let pairs = middlebury_pairs(&root).unwrap();
         let moto = pairs
             .iter()

@@ -317,12 +317,8 @@ mod tests {
 
     #[test]
     fn real_middlebury_image() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/middlebury/Motorcycle/im0.png");
-        if !path.exists() {
-            eprintln!("skipping: {} not found", path.display());
-            return;
-        }
+        let data = crate::testing::data_dir();
+        let path = crate::testing::fixture(data, "middlebury/Motorcycle/im0.png").unwrap();
         let s = load_image(&path).unwrap();
         assert_eq!((s.width, s.height), (741, 500));
         assert!(s.data.iter().all(|&v| (0.0..=255.0).contains(&v)));

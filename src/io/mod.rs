@@ -171,58 +171,7 @@ pub(crate) mod testutil {
             .unwrap_or(default)
     }
 
-    /// SplitMix64: tiny, deterministic, good enough to generate test inputs.
-    pub struct Rng(u64);
-
-    impl Rng {
-        pub fn new(seed: u64) -> Self {
-            Rng(seed)
-        }
-        pub fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        /// Uniform in `0..n` (n > 0); the tiny modulo bias does not matter here.
-        pub fn below(&mut self, n: usize) -> usize {
-            (self.next_u64() % n as u64) as usize
-        }
-        pub fn bytes(&mut self, n: usize) -> Vec<u8> {
-            (0..n).map(|_| self.next_u64() as u8).collect()
-        }
-        /// A copy of `base` with a few bytes changed, inserted, removed or cut off.
-        pub fn mutate(&mut self, base: &[u8]) -> Vec<u8> {
-            let mut out = base.to_vec();
-            for _ in 0..1 + self.below(4) {
-                match self.below(5) {
-                    0 if !out.is_empty() => {
-                        let i = self.below(out.len());
-                        out[i] = self.next_u64() as u8;
-                    }
-                    1 => {
-                        let i = self.below(out.len() + 1);
-                        out.insert(i, self.next_u64() as u8);
-                    }
-                    2 if !out.is_empty() => {
-                        let i = self.below(out.len());
-                        out.remove(i);
-                    }
-                    3 => {
-                        let keep = self.below(out.len() + 1);
-                        out.truncate(keep);
-                    }
-                    _ if !out.is_empty() => {
-                        let i = self.below(out.len());
-                        out[i] ^= 1 << self.below(8);
-                    }
-                    _ => {}
-                }
-            }
-            out
-        }
-    }
+    pub use crate::testing::Rng;
 }
 
 #[cfg(test)]

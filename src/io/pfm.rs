@@ -330,12 +330,8 @@ mod tests {
 
     #[test]
     fn real_middlebury_motorcycle() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/middlebury/Motorcycle/disp0GT.pfm");
-        if !path.exists() {
-            eprintln!("skipping: {} not found", path.display());
-            return;
-        }
+        let data = crate::testing::data_dir();
+        let path = crate::testing::fixture(data, "middlebury/Motorcycle/disp0GT.pfm").unwrap();
         let map = read_pfm(&path).unwrap();
         assert_eq!((map.width, map.height), (741, 500));
         let inf = map.data.iter().filter(|v| v.is_infinite()).count();

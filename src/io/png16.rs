@@ -94,6 +94,7 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
 mod tests {
     use super::super::testutil::{fuzz_iters, Rng, TempDir};
     use super::*;
+    use crate::testing::crc32;
 
     fn decode(bytes: &[u8]) -> Result<DisparityMap> {
         decode_kitti_png(bytes, Path::new("disp.png"))
@@ -106,22 +107,6 @@ mod tests {
             .write_image(&bytes, w, h, ExtendedColorType::L16)
             .unwrap();
         out
-    }
-
-    /// CRC-32 (IEEE, reflected 0xEDB88320) as PNG chunks use it, bit by bit.
-    fn crc32(bytes: &[u8]) -> u32 {
-        let mut crc = !0u32;
-        for &b in bytes {
-            crc ^= b as u32;
-            for _ in 0..8 {
-                crc = if crc & 1 != 0 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
-            }
-        }
-        !crc
     }
 
     /// Recomputes every chunk CRC so mutated files get past the CRC check and

@@ -209,3 +209,55 @@ impl Module for Linear {
         y.reshape(dims)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use candle_core::{DType, Device, Module, Tensor};
+    use candle_nn::VarBuilder;
+
+    use super::ChannelLayerNorm;
+
+    /// One pixel with channels (1, 2, 6): mean 3, squared deviations 4 + 1 + 9 = 14,
+    /// so the variance is 14 / 3 biased and 14 / 2 = 7 unbiased (timm 0.5.4's
+    /// `stages_1.downsample.0`). Scale (1, 2, 1), shift (0, 0, 0.5), eps 0.
+    #[test]
+    fn unbiased_layer_norm_by_hand() {
+        let dev = Device::Cpu;
+        let params = HashMap::from([
+            (
+                "weight".to_owned(),
+                Tensor::new(&[1f32, 2.0, 1.0], &dev).unwrap(),
+            ),
+            (
+                "bias".to_owned(),
+                Tensor::new(&[0f32, 0.0, 0.5], &dev).unwrap(),
+            ),
+        ]);
+        let vb = VarBuilder::from_tensors(params, DType::F32, &dev);
+        let x = Tensor::new(&[1f32, 2.0, 6.0], &dev)
+            .unwrap()
+            .reshape((1, 3, 1, 1))
+            .unwrap();
+        let out = |unbiased: bool| -> Vec<f32> {
+            let norm = ChannelLayerNorm::new(vb.clone(), 3, 0.0, unbiased).unwrap();
+            norm.forward(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let sd = 7f32.sqrt();
+        let expected = [-2.0 / sd, -2.0 / sd, 3.0 / sd + 0.5];
+        for (got, want) in out(true).iter().zip(expected) {
+            assert!((got - want).abs() < 1e-6, "unbiased: {got} vs {want}");
+        }
+        let sd = (14f32 / 3.0).sqrt();
+        let expected = [-2.0 / sd, -2.0 / sd, 3.0 / sd + 0.5];
+        for (got, want) in out(false).iter().zip(expected) {
+            assert!((got - want).abs() < 1e-6, "biased: {got} vs {want}");
+        }
+    }
+}

@@ -6,24 +6,15 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use candle_core::{DType, Device, Tensor};
+use mcstereo::testing::max_abs_diff;
+pub use mcstereo::testing::parity_dir;
+use mcstereo::verify::Dump;
 use mcstereo::{Config, MCStereo};
 
-/// `MCSTEREO_PARITY_DIR`, or `../shared/parity` beside the crate.
-pub fn parity_dir() -> PathBuf {
-    match std::env::var_os("MCSTEREO_PARITY_DIR") {
-        Some(dir) => PathBuf::from(dir),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/parity"),
-    }
-}
-
+/// `<parity dir>/<case>/<name>`; a missing file fails the test, naming it.
 pub fn fixture_path(case: &str, name: &str) -> PathBuf {
-    let path = parity_dir().join(case).join(name);
-    assert!(
-        path.is_file(),
-        "parity fixture {} is missing: set MCSTEREO_PARITY_DIR to the folder holding case-a/ and case-b/",
-        path.display()
-    );
-    path
+    mcstereo::testing::fixture(parity_dir(), &format!("{case}/{name}"))
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Reads `<case>/<name>.npy` (float32 or int64) as a tensor on the CPU.
@@ -54,45 +45,23 @@ pub fn model() -> &'static MCStereo {
     })
 }
 
-/// ||a - b|| / ||b|| over all elements.
-pub fn rel_l2(actual: &Tensor, expected: &Tensor) -> f64 {
-    assert_eq!(actual.dims(), expected.dims(), "shape mismatch");
-    let a = actual.to_dtype(DType::F64).unwrap();
-    let b = expected.to_dtype(DType::F64).unwrap();
-    let sum_sq = |t: &Tensor| {
-        t.sqr()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar::<f64>()
-            .unwrap()
-    };
-    let (num, den) = (sum_sq(&(&a - &b).unwrap()), sum_sq(&b));
-    (num / den.max(f64::MIN_POSITIVE)).sqrt()
+/// The dump folder of a parity case, through `mcstereo::verify`.
+pub fn dump(case: &str) -> Dump {
+    Dump::open(&fixture_path(case, "")).unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// Asserts relative L2 error within `tol` and prints it.
-pub fn assert_close(what: &str, actual: &Tensor, expected: &Tensor, tol: f64) {
-    let err = rel_l2(actual, expected);
-    println!("{what}: relative L2 error {err:.3e}");
-    assert!(
-        err <= tol,
-        "{what}: relative L2 error {err:.3e} > {tol:.0e}"
-    );
-}
-
-/// Absolute differences, flattened.
-pub fn abs_diffs(actual: &Tensor, expected: &Tensor) -> Vec<f32> {
-    assert_eq!(actual.dims(), expected.dims(), "shape mismatch");
-    let a = actual.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let b = expected.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    a.iter().zip(&b).map(|(x, y)| (x - y).abs()).collect()
-}
-
-/// (max, median, fraction within `tol`) of |actual - expected|.
-pub fn diff_stats(actual: &Tensor, expected: &Tensor, tol: f32) -> (f32, f32, f64) {
-    let mut d = abs_diffs(actual, expected);
-    d.sort_by(f32::total_cmp);
+/// (max, median, fraction within `tol`) of |actual - expected|; NaN anywhere
+/// makes the max NaN, which fails every `<=`.
+pub fn diff_stats(actual: &Tensor, expected: &Tensor, tol: f64) -> (f64, f64, f64) {
+    let max = max_abs_diff(actual, expected).unwrap();
+    let flat = |t: &Tensor| t.flatten_all().unwrap().to_dtype(DType::F64).unwrap();
+    let mut d = (flat(actual) - flat(expected))
+        .unwrap()
+        .abs()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    d.sort_by(f64::total_cmp);
     let within = d.iter().filter(|&&x| x <= tol).count() as f64 / d.len() as f64;
-    (d[d.len() - 1], d[d.len() / 2], within)
+    (max, d[d.len() / 2], within)
 }
