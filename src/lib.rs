@@ -30,6 +30,7 @@
 pub mod checkpoint;
 pub mod error;
 pub mod eval;
+pub mod geometry;
 pub mod io;
 pub mod kernels;
 pub mod model;

@@ -26,6 +26,8 @@ fn main() -> ExitCode {
     };
     match cli::run(args) {
         Ok(code) => code,
+        // The reader of stdout has seen enough (`mcstereo eval ... | head -1`).
+        Err(e) if e.is::<cli::StdoutClosed>() => ExitCode::SUCCESS,
         Err(e) => {
             // One line: the error and its causes, no backtrace.
             let causes: Vec<String> = e.chain().map(|c| c.to_string()).collect();

@@ -3,6 +3,7 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
+use super::stdout::outln;
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
 use mcstereo::{Config, MCStereo};
@@ -64,22 +65,25 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let rss = peak_rss_bytes();
     let threads = rayon::current_num_threads();
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({
                 "height": args.height, "width": args.width, "iters": args.iters,
                 "threads": threads, "repeats": args.repeats,
                 "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
             })
-        );
+        )?;
     } else {
-        println!(
+        outln!(
             "{}x{}, {} iterations, {threads} threads, {} runs",
-            args.height, args.width, args.iters, args.repeats
-        );
-        println!("median {median:.3} s, min {min:.3} s, max {max:.3} s");
+            args.height,
+            args.width,
+            args.iters,
+            args.repeats
+        )?;
+        outln!("median {median:.3} s, min {min:.3} s, max {max:.3} s")?;
         if let Some(rss) = rss {
-            println!("peak RSS {:.1} MiB", rss as f64 / (1 << 20) as f64);
+            outln!("peak RSS {:.1} MiB", rss as f64 / (1 << 20) as f64)?;
         }
     }
     Ok(ExitCode::SUCCESS)

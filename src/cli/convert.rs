@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use super::stdout::outln;
 use anyhow::Result;
 use mcstereo::Config;
 
@@ -16,10 +17,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     let s = mcstereo::checkpoint::convert::convert(&args.input, &args.out_dir, &Config::default())?;
-    println!("wrote {} and {}", s.weights.display(), s.config.display());
-    println!("tensors:    {}", s.tensors);
-    println!("parameters: {}", s.parameters);
-    println!("bytes:      {}", s.bytes);
-    println!("sha256:     {}", s.sha256);
+    outln!("wrote {} and {}", s.weights.display(), s.config.display())?;
+    outln!("tensors:    {}", s.tensors)?;
+    outln!("parameters: {}", s.parameters)?;
+    outln!("bytes:      {}", s.bytes)?;
+    outln!("sha256:     {}", s.sha256)?;
     Ok(ExitCode::SUCCESS)
 }

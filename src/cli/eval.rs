@@ -1,12 +1,16 @@
-//! `mcstereo eval`: benchmark metrics over a dataset.
+//! `mcstereo eval`: benchmark metrics over a dataset, or a merge of shards' results.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
-use mcstereo::eval::{self, DatasetMetrics, EvalPair, Metrics};
+use anyhow::{bail, Result};
+use mcstereo::eval::sparsification::{sparsification, STEPS};
+use mcstereo::eval::{self, EvalPair};
+use mcstereo::MCStereo;
 
-use super::ModelArgs;
+use super::report::{self, PairRecord, Report};
+use super::shard::{self, Shard};
+use super::{pairs, ModelArgs};
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum Dataset {
@@ -33,45 +37,76 @@ pub struct Args {
     /// Refuse images whose padded size exceeds this many pixels.
     #[arg(long)]
     max_pixels: Option<usize>,
+    /// Also score the model's confidence: the area under the sparsification
+    /// curve of EPE (AUC, px) and the optimal AUC (pixels ranked by true error).
+    #[arg(long)]
+    confidence: bool,
+    /// Only part I (from 0) of N of the sorted pairs (see `infer --shard`).
+    #[arg(long, value_name = "I/N")]
+    shard: Option<Shard>,
+    /// Also write one JSON line per pair and one with the totals to FILE, for --merge.
+    #[arg(long, value_name = "FILE")]
+    json_out: Option<PathBuf>,
+    /// Combine the --json-out files of all shards into the table and JSON of
+    /// one unsharded run (runs no model).
+    #[arg(long, value_name = "FILE", num_args = 1..,
+          conflicts_with_all = ["dataset", "root", "pairs", "shard", "confidence", "weights"])]
+    merge: Vec<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
-    let pairs = match (&args.dataset, &args.root, &args.pairs) {
+    if let Some(out) = &args.json_out {
+        report::check_output(out)?;
+    }
+    if !args.merge.is_empty() {
+        let (records, listed) = report::read_shards(&args.merge)?;
+        let confidence = records.iter().any(|r| r.sparsification.is_some());
+        let mut report = Report::new(confidence, listed)?;
+        for record in records {
+            report.add(record)?;
+        }
+        return report.finish(args.json_out.as_deref());
+    }
+    let mut pairs = match (&args.dataset, &args.root, &args.pairs) {
         (Some(d), Some(root), None) => discover(*d, root)?,
         (None, _, Some(list)) => read_pair_list(list)?,
-        _ => bail!("give --dataset NAME --root DIR, or --pairs FILE"),
+        _ => bail!("give --dataset NAME --root DIR, --pairs FILE, or --merge FILE..."),
     };
+    pairs.sort_by(|a, b| a.left.cmp(&b.left));
+    let listed = pairs.len();
     let model = args.model.load()?;
-    let mut total = DatasetMetrics::new();
-    println!(
-        "{:<28} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}",
-        "pair", "EPE", "bad1%", "bad2%", "bad3%", "bad4%", "D1%"
-    );
-    for pair in &pairs {
-        let pred = super::infer::disparity(
-            &model,
-            &pair.left,
-            &pair.right,
-            args.model.iters,
-            args.max_pixels,
-        )?;
-        let gt = eval::read_ground_truth(&pair.gt)?;
-        let counts = eval::error_counts(&pred, &gt, None).with_context(|| pair.name.clone())?;
-        print_row(&pair.name, &counts.metrics());
-        total.accumulate(&counts);
+    let mut report = Report::new(args.confidence, listed)?;
+    for (index, pair) in shard::select(args.shard, pairs) {
+        let record = match score(&model, &pair, &args) {
+            Ok((counts, sparsification)) => {
+                PairRecord::scored(index, pair.name, counts, sparsification)
+            }
+            Err(e) => PairRecord::failed(index, pair.name, format!("{e:#}")),
+        };
+        report.add(record)?;
     }
-    let summary = total.summary();
-    print_row("mean over images", &summary.per_image_mean);
-    print_row("all pixels pooled", &summary.per_pixel);
-    println!("{}", serde_json::to_string(&summary)?);
-    Ok(ExitCode::SUCCESS)
+    report.finish(args.json_out.as_deref())
 }
 
-fn print_row(name: &str, m: &Metrics) {
-    println!(
-        "{name:<28} {:>8.3} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}",
-        m.epe, m.bad1, m.bad2, m.bad3, m.bad4, m.d1_all
-    );
+/// One pair's error counts and, with --confidence, its sparsification.
+fn score(
+    model: &MCStereo,
+    pair: &EvalPair,
+    args: &Args,
+) -> Result<(
+    eval::ErrorCounts,
+    Option<eval::sparsification::Sparsification>,
+)> {
+    let (left, right) = super::infer::load_pair(&pair.left, &pair.right, args.max_pixels)?;
+    let gt = eval::read_ground_truth(&pair.gt)?;
+    let (pred, confidence) =
+        super::infer::predict(model, &left, &right, args.model.iters, args.confidence)?;
+    let counts = eval::error_counts(&pred, &gt, None)?;
+    let sparsification = match &confidence {
+        Some(c) => sparsification(&pred, &gt, c, None, STEPS)?,
+        None => None,
+    };
+    Ok((counts, sparsification))
 }
 
 fn discover(dataset: Dataset, root: &Path) -> Result<Vec<EvalPair>> {
@@ -87,33 +122,24 @@ fn discover(dataset: Dataset, root: &Path) -> Result<Vec<EvalPair>> {
 }
 
 fn read_pair_list(list: &Path) -> Result<Vec<EvalPair>> {
-    let text =
-        std::fs::read_to_string(list).with_context(|| format!("--pairs {}", list.display()))?;
+    let rows = pairs::read_list(list, &["LEFT", "RIGHT", "GROUND_TRUTH"], 0)?;
     let base = list.parent().unwrap_or(Path::new("."));
-    let mut pairs = Vec::new();
-    for (n, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
-    {
-        let fields: Vec<&str> = line.split_whitespace().collect();
-        let [left, right, gt] = fields[..] else {
-            bail!(
-                "--pairs {} line {}: expected LEFT RIGHT GROUND_TRUTH",
-                list.display(),
-                n + 1
-            );
-        };
-        pairs.push(EvalPair {
-            name: left.to_owned(),
-            left: base.join(left),
-            right: base.join(right),
-            gt: base.join(gt),
-            nocc_mask: None,
-        });
-    }
-    if pairs.is_empty() {
-        bail!("--pairs {}: no pairs listed", list.display());
-    }
-    Ok(pairs)
+    Ok(rows
+        .into_iter()
+        .map(|row| {
+            let [left, right, gt]: [PathBuf; 3] = row.try_into().expect("3 columns");
+            let name = left
+                .strip_prefix(base)
+                .unwrap_or(&left)
+                .display()
+                .to_string();
+            EvalPair {
+                name,
+                left,
+                right,
+                gt,
+                nocc_mask: None,
+            }
+        })
+        .collect())
 }

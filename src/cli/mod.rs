@@ -3,10 +3,16 @@
 mod bench;
 mod convert;
 mod eval;
+mod extras;
 mod infer;
 mod output;
 mod pairs;
+mod report;
+mod shard;
+mod stdout;
 mod verify;
+
+pub use stdout::Closed as StdoutClosed;
 
 use std::process::ExitCode;
 
@@ -26,7 +32,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Disparity maps for one stereo pair or many.
-    Infer(infer::Args),
+    Infer(Box<infer::Args>),
     /// Convert a released .pth checkpoint to OUT_DIR/model.safetensors + config.json.
     Convert(convert::Args),
     /// Metrics (EPE, bad-N, D1) on Middlebury, KITTI 2015 or ETH3D.
@@ -39,7 +45,7 @@ enum Command {
 
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Infer(a) => infer::run(a),
+        Command::Infer(a) => infer::run(*a),
         Command::Convert(a) => convert::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),

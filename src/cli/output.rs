@@ -1,4 +1,4 @@
-//! Writing a disparity map in the format its file extension names.
+//! Writing the maps `infer` produces in the format their file extension names.
 
 use std::path::Path;
 
@@ -12,16 +12,18 @@ pub struct PngStyle {
     pub max_disp: Option<f32>,
 }
 
-/// The extensions `infer` writes.
-pub const EXTENSIONS: [&str; 3] = ["npy", "pfm", "png"];
+/// The extensions a float map (disparity, confidence, depth) is written as.
+pub const MAP_EXTENSIONS: &[&str] = &["npy", "pfm", "png"];
 
-/// Refuses an output path whose extension we do not write, before any work is done.
-pub fn check_extension(path: &Path) -> Result<()> {
+/// Refuses an output whose extension is not one of `allowed`, before any work.
+pub fn check_extension(flag: &str, path: &Path, allowed: &[&str]) -> Result<()> {
     let ext = extension(path);
-    if !EXTENSIONS.contains(&ext.as_str()) {
+    if !allowed.contains(&ext.as_str()) {
+        let names: Vec<String> = allowed.iter().map(|e| format!(".{e}")).collect();
         bail!(
-            "output {}: unknown extension '.{ext}': write .npy (float32), .pfm (Middlebury) or .png (KITTI 16-bit, or a picture with --color)",
-            path.display()
+            "{flag} {}: unknown extension '.{ext}': write {}",
+            path.display(),
+            names.join(", ")
         );
     }
     Ok(())
@@ -34,14 +36,35 @@ fn extension(path: &Path) -> String {
         .to_ascii_lowercase()
 }
 
-/// Writes `map` atomically (temp file + rename).
-pub fn write(path: &Path, map: &DisparityMap, png: PngStyle) -> Result<()> {
-    match (extension(path).as_str(), png.color) {
-        ("npy", _) => io::write_disparity_npy(path, map)?,
-        ("pfm", _) => io::write_pfm(path, map)?,
-        ("png", None) => io::write_kitti_png(path, map)?,
-        ("png", Some(colormap)) => io::write_colormap_png(path, map, colormap, png.max_disp)?,
-        _ => check_extension(path)?,
+/// Writes a float map atomically: `.npy` float32, `.pfm`, or `.png` through
+/// `png` (each map has its own picture).
+pub fn write_map(
+    path: &Path,
+    map: &DisparityMap,
+    png: impl FnOnce(&Path, &DisparityMap) -> mcstereo::Result<()>,
+) -> Result<()> {
+    match extension(path).as_str() {
+        "npy" => io::write_disparity_npy(path, map)?,
+        "pfm" => io::write_pfm(path, map)?,
+        "png" => png(path, map)?,
+        _ => check_extension("output", path, MAP_EXTENSIONS)?,
     }
     Ok(())
+}
+
+/// A disparity: `.png` is KITTI 16-bit, or a colour picture with `--color`.
+pub fn write_disparity(path: &Path, map: &DisparityMap, style: PngStyle) -> Result<()> {
+    write_map(path, map, |p, m| match style.color {
+        None => io::write_kitti_png(p, m),
+        Some(colormap) => io::write_colormap_png(p, m, colormap, style.max_disp),
+    })
+}
+
+/// A confidence in [0, 1]: `.png` is 8-bit gray `round(255 c)`, or a colour
+/// picture of 0..1 with `--color`.
+pub fn write_confidence(path: &Path, map: &DisparityMap, color: Option<Colormap>) -> Result<()> {
+    write_map(path, map, |p, m| match color {
+        None => io::write_png8(p, m, |c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
+        Some(colormap) => io::write_colormap_png(p, m, colormap, Some(1.0)),
+    })
 }

@@ -60,3 +60,33 @@ pub fn pair(left: &str, right: &str) -> Result<Vec<(PathBuf, PathBuf)>> {
     }
     Ok(l.into_iter().zip(r).collect())
 }
+
+/// A `--pairs` list: one line of `columns` whitespace-separated paths per
+/// pair, the last `optional` of them may be left out; blank lines and `#`
+/// comments are skipped. Paths are relative to the list's folder.
+pub fn read_list(list: &Path, columns: &[&str], optional: usize) -> Result<Vec<Vec<PathBuf>>> {
+    let text =
+        std::fs::read_to_string(list).with_context(|| format!("--pairs {}", list.display()))?;
+    let base = list.parent().unwrap_or(Path::new("."));
+    let mut rows = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if !(columns.len() - optional..=columns.len()).contains(&fields.len()) {
+            bail!(
+                "--pairs {} line {}: expected {}",
+                list.display(),
+                n + 1,
+                columns.join(" ")
+            );
+        }
+        rows.push(fields.iter().map(|f| base.join(f)).collect());
+    }
+    if rows.is_empty() {
+        bail!("--pairs {}: no pairs listed", list.display());
+    }
+    Ok(rows)
+}

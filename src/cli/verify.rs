@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use super::stdout::outln;
 use anyhow::Result;
 use mcstereo::verify::{dumped_iterations, end_to_end, verify, Dump};
 
@@ -24,7 +25,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let dump = Dump::open(&args.dumps)?;
     let model = args.model.load()?;
     let rows = verify(&model, &dump)?;
-    println!("{:<24} {:>12} {:>12}", "stage", "rel L2", "max abs");
+    outln!("{:<24} {:>12} {:>12}", "stage", "rel L2", "max abs")?;
     let mut failed = 0;
     for r in &rows {
         let flag = if r.rel_l2 > STAGE_TOLERANCE {
@@ -33,15 +34,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
             ""
         };
         failed += usize::from(!flag.is_empty());
-        println!(
+        outln!(
             "{:<24} {:>12.3e} {:>12.3e}{flag}",
-            r.stage, r.rel_l2, r.max_abs
-        );
+            r.stage,
+            r.rel_l2,
+            r.max_abs
+        )?;
     }
     let iters = dumped_iterations(&dump);
     if iters > 0 {
         let (within, max) = end_to_end(&model, &dump, iters, 0.01)?;
-        println!("end to end ({iters} iterations): {:.3}% of pixels within 0.01 px, max diff {max:.3e} px", within * 100.0);
+        outln!("end to end ({iters} iterations): {:.3}% of pixels within 0.01 px, max diff {max:.3e} px", within * 100.0)?;
     }
     Ok(if failed == 0 {
         ExitCode::SUCCESS

@@ -25,9 +25,11 @@
 //! `d1_all` is the KITTI benchmark's D1 (> 3 px and > 5 %), which the
 //! original script does not report.
 
+pub mod sparsification;
+
 use std::path::{Path, PathBuf};
 
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Serialize, Serializer};
 
 use crate::error::{Error, Result};
 use crate::io::{decode_kitti_png, decode_pfm, read_npy_disparity, DisparityMap};
@@ -36,7 +38,7 @@ use crate::io::{decode_kitti_png, decode_pfm, read_npy_disparity, DisparityMap};
 pub const BAD_THRESHOLDS: [f32; 4] = [1.0, 2.0, 3.0, 4.0];
 
 /// Raw counts for one image (or many, merged): what every metric derives from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct ErrorCounts {
     /// Pixels scored.
     pub valid_pixels: u64,
@@ -126,6 +128,42 @@ pub fn error_counts(
     gt: &DisparityMap,
     mask: Option<&[bool]>,
 ) -> Result<ErrorCounts> {
+    check_sizes(pred, gt, mask)?;
+    let mut counts = ErrorCounts::default();
+    for (i, (&p, &g)) in pred.data.iter().zip(&gt.data).enumerate() {
+        if !gt_valid(g, mask, i) {
+            continue;
+        }
+        if p.is_finite() {
+            counts.add_pixel(p, g);
+        } else {
+            counts.non_finite_predictions += 1;
+        }
+    }
+    Ok(counts)
+}
+
+/// The pixels [`error_counts`] scores, as (index, |pred - gt|).
+pub(crate) fn scored_pixels<'a>(
+    pred: &'a DisparityMap,
+    gt: &'a DisparityMap,
+    mask: Option<&'a [bool]>,
+) -> Result<impl Iterator<Item = (usize, f32)> + 'a> {
+    check_sizes(pred, gt, mask)?;
+    Ok(pred
+        .data
+        .iter()
+        .zip(&gt.data)
+        .enumerate()
+        .filter(move |&(i, (p, &g))| gt_valid(g, mask, i) && p.is_finite())
+        .map(|(i, (p, g))| (i, (p - g).abs())))
+}
+
+fn gt_valid(g: f32, mask: Option<&[bool]>, i: usize) -> bool {
+    g.is_finite() && g > 0.0 && mask.is_none_or(|m| m[i])
+}
+
+fn check_sizes(pred: &DisparityMap, gt: &DisparityMap, mask: Option<&[bool]>) -> Result<()> {
     if (pred.width, pred.height) != (gt.width, gt.height) {
         return Err(Error::input(format!(
             "prediction is {}x{} but ground truth is {}x{}",
@@ -143,19 +181,7 @@ pub fn error_counts(
             )));
         }
     }
-    let mut counts = ErrorCounts::default();
-    for (i, (&p, &g)) in pred.data.iter().zip(&gt.data).enumerate() {
-        let gt_valid = g.is_finite() && g > 0.0 && mask.is_none_or(|m| m[i]);
-        if !gt_valid {
-            continue;
-        }
-        if p.is_finite() {
-            counts.add_pixel(p, g);
-        } else {
-            counts.non_finite_predictions += 1;
-        }
-    }
-    Ok(counts)
+    Ok(())
 }
 
 /// A validity mask keeping ground truth below `max` (the original scores

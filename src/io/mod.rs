@@ -17,7 +17,7 @@ pub use colormap::{colorize, write_colormap_png, Colormap};
 pub use disparity::DisparityMap;
 pub use npy::{read_npy_disparity, read_npy_f32, read_npy_i64, write_disparity_npy, write_npy_f32};
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
-pub use png16::{decode_kitti_png, read_kitti_png, write_kitti_png};
+pub use png16::{decode_kitti_png, read_kitti_png, write_kitti_png, write_png16, write_png8};
 
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};

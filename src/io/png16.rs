@@ -25,18 +25,45 @@ pub fn kitti_value(d: f32) -> u16 {
 
 /// Writes `map` as a KITTI 16-bit disparity PNG.
 pub fn write_kitti_png(path: impl AsRef<Path>, map: &DisparityMap) -> Result<()> {
-    let path = path.as_ref();
-    map.validate()?;
-    let (w, h) = map.dims_u32()?;
+    write_png16(path, map, kitti_value)
+}
+
+/// Writes `map` as a 16-bit grayscale PNG of `value(pixel)`.
+pub fn write_png16(
+    path: impl AsRef<Path>,
+    map: &DisparityMap,
+    value: impl Fn(f32) -> u16,
+) -> Result<()> {
     // PngEncoder takes 16-bit samples as native-endian bytes.
     let bytes: Vec<u8> = map
         .data
         .iter()
-        .flat_map(|&d| kitti_value(d).to_ne_bytes())
+        .flat_map(|&d| value(d).to_ne_bytes())
         .collect();
+    write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L16)
+}
+
+/// Writes `map` as an 8-bit grayscale PNG of `value(pixel)`.
+pub fn write_png8(
+    path: impl AsRef<Path>,
+    map: &DisparityMap,
+    value: impl Fn(f32) -> u8,
+) -> Result<()> {
+    let bytes: Vec<u8> = map.data.iter().map(|&d| value(d)).collect();
+    write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L8)
+}
+
+fn write_gray_png(
+    path: &Path,
+    map: &DisparityMap,
+    bytes: &[u8],
+    color: ExtendedColorType,
+) -> Result<()> {
+    map.validate()?;
+    let (w, h) = map.dims_u32()?;
     write_atomic(path, |out| {
         PngEncoder::new(out)
-            .write_image(&bytes, w, h, ExtendedColorType::L16)
+            .write_image(bytes, w, h, color)
             .map_err(|e| Error::format(path, format!("cannot encode PNG: {e}")))
     })
 }

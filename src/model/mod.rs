@@ -113,8 +113,22 @@ impl MCStereo {
         left: &Tensor,
         right: &Tensor,
         iters: usize,
-        mut observer: Option<&mut Observer>,
+        observer: Option<&mut Observer>,
     ) -> candle_core::Result<Tensor> {
+        Ok(self.iterate(left, right, iters, observer, false)?.disparity)
+    }
+
+    /// [`MCStereo::run`], and with `confidence` also the last iteration's
+    /// confidence (see [`update::Refined::confidence`]) upsampled with the same
+    /// convex mask as the disparity.
+    fn iterate(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+        mut observer: Option<&mut Observer>,
+        confidence: bool,
+    ) -> candle_core::Result<Output> {
         let Prepared {
             mut net,
             gates,
@@ -128,14 +142,14 @@ impl MCStereo {
             let stage = self.config.stage(index);
             let block = &self.update_blocks[stage.update_block];
             let lookup = multi_peak_lookup(&pyramid, &disp_topk, stage.radius)?;
-            let want_mask = observer.is_some() || index + 1 == iters;
+            let is_last = index + 1 == iters;
             let out = block.forward(
                 &mut net,
                 &gates,
                 &lookup.corr,
                 &disp_topk,
                 &context,
-                want_mask,
+                observer.is_some() || is_last,
             )?;
             let refined = refine(
                 &lookup.local_cost,
@@ -154,7 +168,14 @@ impl MCStereo {
                         disparity_up: &disparity_up,
                     })?;
                 }
-                last = Some(disparity_up);
+                let confidence = match confidence && is_last {
+                    true => Some(upsample_confidence(&refined.confidence()?, &mask, factor)?),
+                    false => None,
+                };
+                last = Some(Output {
+                    disparity: disparity_up,
+                    confidence,
+                });
             }
             disp_topk = refined.disp_topk;
         }
@@ -165,11 +186,52 @@ impl MCStereo {
     /// Images are 0..255 float (B, 3, H, W) of any size; they are padded to a
     /// multiple of 32 by replication and the result is cropped back.
     pub fn disparity(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<Tensor> {
+        Ok(self.padded(left, right, iters, false)?.disparity)
+    }
+
+    /// [`MCStereo::disparity`] and, from the same forward pass, a per-pixel
+    /// confidence in [0, 1], (B, H, W): the probability mass that the last
+    /// iteration's refined cost puts within one 1/4-scale sample step of its
+    /// expected disparity ([`update::Refined::confidence`]), brought to the
+    /// input size by the same convex upsampling as the disparity. The
+    /// disparity is bit-identical to [`MCStereo::disparity`]'s.
+    pub fn disparity_with_confidence(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+    ) -> Result<(Tensor, Tensor)> {
+        let out = self.padded(left, right, iters, true)?;
+        let confidence = out
+            .confidence
+            .ok_or_else(|| Error::input("no confidence was computed"))?;
+        Ok((out.disparity, confidence))
+    }
+
+    /// Pads, runs, and crops both outputs back to the input size, (B, H, W).
+    fn padded(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+        confidence: bool,
+    ) -> Result<Output> {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
         let padder = InputPadder::new(h, w);
-        let disp = self.run(&padder.pad(left)?, &padder.pad(right)?, iters, None)?;
-        Ok(padder.unpad(&disp.squeeze(1)?)?.contiguous()?)
+        let out = self.iterate(
+            &padder.pad(left)?,
+            &padder.pad(right)?,
+            iters,
+            None,
+            confidence,
+        )?;
+        let crop =
+            |t: &Tensor| -> Result<Tensor> { Ok(padder.unpad(&t.squeeze(1)?)?.contiguous()?) };
+        Ok(Output {
+            disparity: crop(&out.disparity)?,
+            confidence: out.confidence.as_ref().map(crop).transpose()?,
+        })
     }
 
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
@@ -180,6 +242,22 @@ impl MCStereo {
             .to_dtype(self.fnet.dtype())?;
         self.fnet.forward(&x)?.to_dtype(image.dtype())
     }
+}
+
+/// The last iteration's upsampled outputs.
+struct Output {
+    disparity: Tensor,
+    confidence: Option<Tensor>,
+}
+
+/// Convex upsampling of a map that, unlike a disparity, does not scale with
+/// the resolution: the kernel multiplies by `factor`, so divide first (exact,
+/// the factor is a power of two). The mix of 9 values in [0, 1] stays in
+/// [0, 1] up to rounding, which the clamp removes. On the outer ring of
+/// coarse cells the zero padding pulls the confidence down, as it pulls the
+/// disparity there down.
+fn upsample_confidence(conf: &Tensor, mask: &Tensor, factor: usize) -> candle_core::Result<Tensor> {
+    upsample_disparity(&(conf / factor as f64)?, mask, factor)?.clamp(0f32, 1f32)
 }
 
 /// The precision of `fnet` and the volume. The initial top-k and every later

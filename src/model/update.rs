@@ -191,6 +191,31 @@ pub struct Refined {
     pub disparity: Tensor,
     /// The `keep` most likely samples, largest probability first, (B, keep, H, W).
     pub disp_topk: Tensor,
+    /// Softmax of the refined cost over every window sample, (B, K (2r+1), H, W).
+    pub prob: Tensor,
+    /// The disparity of each window sample, same shape as `prob`.
+    pub samples: Tensor,
+}
+
+/// Half-width, in 1/4-scale pixels (one sample step), of the band around the
+/// expected disparity whose probability mass is the confidence.
+pub const CONFIDENCE_BAND: f64 = 1.0;
+
+impl Refined {
+    /// The probability mass the refined cost puts within [`CONFIDENCE_BAND`] of
+    /// the expected disparity: `sum_j p_j [|s_j - d| <= 1]`, (B, 1, H, W) in
+    /// [0, 1]. Near 1 where the distribution is one sharp peak at the answer;
+    /// low where it is flat or split between distant peaks, i.e. where the
+    /// model's own evidence does not single out one disparity.
+    pub fn confidence(&self) -> Result<Tensor> {
+        let near = self
+            .samples
+            .broadcast_sub(&self.disparity)?
+            .abs()?
+            .le(CONFIDENCE_BAND)?
+            .to_dtype(self.prob.dtype())?;
+        (&self.prob * near)?.sum_keepdim(1)
+    }
 }
 
 /// `local_cost + delta`, softmax over all windows, then the expected disparity and
@@ -210,6 +235,8 @@ pub fn refine(
     Ok(Refined {
         disparity,
         disp_topk,
+        prob,
+        samples,
     })
 }
 

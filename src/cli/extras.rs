@@ -1,0 +1,252 @@
+//! What `infer` can write besides the disparity: confidence, the left-right
+//! check's mask, depth and point clouds. The flags are parsed here; the work
+//! is done by `mcstereo::geometry`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+use mcstereo::geometry::{self, depth_map, point_cloud, write_depth_png, write_ply, Calibration};
+use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
+
+use super::output::{self, check_extension, MAP_EXTENSIONS};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Also write a per-pixel confidence in [0, 1] (.npy, .pfm, or .png 8-bit
+    /// 255 c): the softmax mass of the last refined cost within one sample of
+    /// the chosen disparity, from the same forward pass.
+    #[arg(long, value_name = "OUT")]
+    pub confidence: Option<PathBuf>,
+    /// Left-right consistency check: also compute the right view's disparity
+    /// and mark left pixels whose match points back more than PX away as
+    /// invalid (inf in .npy/.pfm, 0 in KITTI PNG).
+    #[arg(long, value_name = "PX", num_args = 0..=1, default_missing_value = "1.0",
+          value_parser = parse_tolerance)]
+    pub lr_check: Option<f32>,
+    /// Write the --lr-check result as an 8-bit PNG: 255 valid, 0 invalid.
+    #[arg(long, value_name = "OUT.png", requires = "lr_check")]
+    pub mask: Option<PathBuf>,
+    /// Calibration file: Middlebury 2014 calib.txt or KITTI calib_cam_to_cam.txt.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["focal", "baseline"])]
+    pub calib: Option<PathBuf>,
+    /// Focal length in pixels (calibration by hand, with --baseline).
+    #[arg(long, requires = "baseline")]
+    pub focal: Option<f64>,
+    /// Baseline in millimetres (calibration by hand, with --focal).
+    #[arg(long, requires = "focal")]
+    pub baseline: Option<f64>,
+    /// Principal point x in pixels (by hand; default: the image centre).
+    #[arg(long, requires = "focal")]
+    pub cx: Option<f64>,
+    /// Principal point y in pixels (by hand; default: the image centre).
+    #[arg(long, requires = "focal")]
+    pub cy: Option<f64>,
+    /// Disparity offset cx_right - cx_left in pixels (by hand; default 0).
+    #[arg(long, requires = "focal")]
+    pub doffs: Option<f64>,
+    /// Write depth Z = f * baseline / (d + doffs) in the baseline's unit
+    /// (.npy, .pfm; .png: 16-bit millimetres, 0 invalid). Needs a calibration.
+    #[arg(long, value_name = "OUT")]
+    pub depth: Option<PathBuf>,
+    /// Write the valid pixels as a coloured point cloud (binary PLY). Needs a calibration.
+    #[arg(long, value_name = "OUT.ply")]
+    pub ply: Option<PathBuf>,
+    /// Leave points farther than this (baseline's unit) out of --ply; top of
+    /// the --depth colour scale with --color.
+    #[arg(long, value_name = "Z")]
+    pub max_depth: Option<f64>,
+}
+
+fn parse_tolerance(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(px) if px.is_finite() && px >= 0.0 => Ok(px),
+        _ => Err(format!("'{s}' is not a tolerance in pixels >= 0")),
+    }
+}
+
+/// Where one pair's extra outputs go.
+#[derive(Debug, Clone, Default)]
+pub struct Paths {
+    pub confidence: Option<PathBuf>,
+    pub mask: Option<PathBuf>,
+    pub depth: Option<PathBuf>,
+    pub ply: Option<PathBuf>,
+}
+
+impl Paths {
+    pub fn all(&self) -> impl Iterator<Item = &PathBuf> {
+        [&self.confidence, &self.mask, &self.depth, &self.ply]
+            .into_iter()
+            .flatten()
+    }
+}
+
+/// A calibration read once, or the hand-given values, whose default
+/// principal point depends on each image's size.
+#[derive(Debug, Clone)]
+pub enum Camera {
+    File(Calibration),
+    ByHand {
+        focal: f64,
+        baseline: f64,
+        cx: Option<f64>,
+        cy: Option<f64>,
+        doffs: f64,
+    },
+}
+
+impl Camera {
+    fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
+        let calib = match *self {
+            Camera::File(c) => c,
+            Camera::ByHand {
+                focal,
+                baseline,
+                cx,
+                cy,
+                doffs,
+            } => Calibration {
+                focal,
+                cx: cx.unwrap_or((width as f64 - 1.0) / 2.0),
+                cy: cy.unwrap_or((height as f64 - 1.0) / 2.0),
+                baseline,
+                millimetres_per_unit: 1.0,
+                doffs,
+            },
+        };
+        calib
+            .validate()
+            .map_err(|m| anyhow::anyhow!("calibration: {m}"))?;
+        Ok(calib)
+    }
+}
+
+impl Args {
+    /// Checks the flags, the extensions and the calibration before any work.
+    pub fn check(&self) -> Result<Option<Camera>> {
+        let maps = [("--confidence", &self.confidence), ("--depth", &self.depth)];
+        for (flag, path) in maps {
+            if let Some(p) = path {
+                check_extension(flag, p, MAP_EXTENSIONS)?;
+            }
+        }
+        if let Some(p) = &self.mask {
+            check_extension("--mask", p, &["png"])?;
+        }
+        if let Some(p) = &self.ply {
+            check_extension("--ply", p, &["ply"])?;
+        }
+        if let Some(m) = self.max_depth {
+            if !(m.is_finite() && m > 0.0) {
+                bail!("--max-depth must be finite and > 0, got {m}");
+            }
+        }
+        let camera = self.camera()?;
+        if camera.is_none() && (self.depth.is_some() || self.ply.is_some()) {
+            bail!("--depth and --ply need a calibration: --calib FILE, or --focal F --baseline B");
+        }
+        if let Some(c) = &camera {
+            c.for_image(1, 1)?; // refuses a bad --focal or --baseline now
+        }
+        Ok(camera)
+    }
+
+    fn camera(&self) -> Result<Option<Camera>> {
+        if let Some(path) = &self.calib {
+            return Ok(Some(Camera::File(Calibration::read(path)?)));
+        }
+        Ok(match (self.focal, self.baseline) {
+            (Some(focal), Some(baseline)) => Some(Camera::ByHand {
+                focal,
+                baseline,
+                cx: self.cx,
+                cy: self.cy,
+                doffs: self.doffs.unwrap_or(0.0),
+            }),
+            _ => None,
+        })
+    }
+
+    /// The paths as given, for one pair.
+    pub fn paths(&self) -> Paths {
+        Paths {
+            confidence: self.confidence.clone(),
+            mask: self.mask.clone(),
+            depth: self.depth.clone(),
+            ply: self.ply.clone(),
+        }
+    }
+
+    /// For one of many pairs: beside `output`, named `<output stem>_<flag's file name>`
+    /// (`--depth depth.png` and `scene_im0.npy` give `scene_im0_depth.png`).
+    pub fn paths_beside(&self, output: &Path) -> Paths {
+        let stem = output.file_stem().unwrap_or_default().to_string_lossy();
+        let beside = |flag: &Option<PathBuf>| {
+            let name = flag.as_ref()?.file_name()?.to_string_lossy();
+            Some(output.with_file_name(format!("{stem}_{name}")))
+        };
+        Paths {
+            confidence: beside(&self.confidence),
+            mask: beside(&self.mask),
+            depth: beside(&self.depth),
+            ply: beside(&self.ply),
+        }
+    }
+}
+
+/// Applies `--lr-check` to `disparity` (invalid pixels become inf) and
+/// returns the mask, or `None` without the check.
+pub fn lr_check(
+    tolerance: Option<f32>,
+    disparity: &mut DisparityMap,
+    right_view: impl FnOnce() -> mcstereo::Result<DisparityMap>,
+) -> Result<Option<Vec<bool>>> {
+    let Some(px) = tolerance else { return Ok(None) };
+    let valid = geometry::consistency_mask(disparity, &right_view()?, px)?;
+    geometry::invalidate(disparity, &valid);
+    Ok(Some(valid))
+}
+
+/// What the model gave for one pair.
+pub struct Prediction {
+    /// With `--lr-check`, inf where the check failed.
+    pub disparity: DisparityMap,
+    pub confidence: Option<DisparityMap>,
+    /// The `--lr-check` result, true = consistent.
+    pub valid: Option<Vec<bool>>,
+}
+
+/// Writes the extra outputs of one pair.
+pub fn write(
+    args: &Args,
+    paths: &Paths,
+    camera: Option<&Camera>,
+    color: Option<Colormap>,
+    left: &StereoImage,
+    prediction: &Prediction,
+) -> Result<()> {
+    let disparity = &prediction.disparity;
+    if let (Some(path), Some(c)) = (&paths.confidence, &prediction.confidence) {
+        output::write_confidence(path, c, color)?;
+    }
+    if let (Some(path), Some(valid)) = (&paths.mask, &prediction.valid) {
+        let data = valid.iter().map(|&v| if v { 1.0 } else { 0.0 }).collect();
+        let mask = DisparityMap { data, ..*disparity };
+        io::write_png8(path, &mask, |v| if v > 0.0 { 255 } else { 0 })?;
+    }
+    let Some(camera) = camera else { return Ok(()) };
+    let calib = camera.for_image(disparity.width, disparity.height)?;
+    if let Some(path) = &paths.depth {
+        let z = depth_map(disparity, &calib);
+        let max = args.max_depth.map(|m| m as f32);
+        output::write_map(path, &z, |p, m| match color {
+            None => write_depth_png(p, m, &calib),
+            Some(colormap) => io::write_colormap_png(p, m, colormap, max),
+        })?;
+    }
+    if let Some(path) = &paths.ply {
+        let points = point_cloud(disparity, left, &calib, args.max_depth)?;
+        write_ply(path, &points)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,250 @@
+//! What `eval` prints and writes, pair by pair and in total, the same whether
+//! the pairs come from a run or from the `--json-out` files of its shards.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use mcstereo::eval::sparsification::Sparsification;
+use mcstereo::eval::{DatasetMetrics, ErrorCounts, Metrics};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use super::stdout::outln;
+
+/// One pair's result, a line of `--json-out`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PairRecord {
+    /// Position in the sorted list of all pairs (before sharding).
+    pub index: usize,
+    pub name: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counts: Option<ErrorCounts>,
+    /// Derived from `counts`, for readers of the file; not read back.
+    #[serde(skip_serializing_if = "Option::is_none", skip_deserializing)]
+    pub metrics: Option<Metrics>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sparsification: Option<Sparsification>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl PairRecord {
+    pub fn scored(
+        index: usize,
+        name: String,
+        counts: ErrorCounts,
+        sparsification: Option<Sparsification>,
+    ) -> Self {
+        PairRecord {
+            index,
+            name,
+            counts: Some(counts),
+            metrics: Some(counts.metrics()),
+            sparsification,
+            error: None,
+        }
+    }
+
+    pub fn failed(index: usize, name: String, error: String) -> Self {
+        PairRecord {
+            index,
+            name,
+            counts: None,
+            metrics: None,
+            sparsification: None,
+            error: Some(error),
+        }
+    }
+}
+
+/// The table on stdout, the totals, and the lines for `--json-out`.
+pub struct Report {
+    confidence: bool,
+    /// Pairs in the whole (unsharded) list.
+    listed: usize,
+    total: DatasetMetrics,
+    /// Sums of per-image AUC and optimal AUC, and the images they cover.
+    auc: (f64, f64, u64),
+    failed: Vec<String>,
+    lines: Vec<String>,
+}
+
+impl Report {
+    pub fn new(confidence: bool, listed: usize) -> Result<Self> {
+        let auc = if confidence { "   AUC  optAUC" } else { "" };
+        outln!(
+            "{:<28} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}{auc}",
+            "pair",
+            "EPE",
+            "bad1%",
+            "bad2%",
+            "bad3%",
+            "bad4%",
+            "D1%"
+        )?;
+        Ok(Report {
+            confidence,
+            listed,
+            total: DatasetMetrics::new(),
+            auc: (0.0, 0.0, 0),
+            failed: Vec::new(),
+            lines: Vec::new(),
+        })
+    }
+
+    /// Prints a pair's row (a failed pair goes to stderr and is left out of the totals).
+    pub fn add(&mut self, record: PairRecord) -> Result<()> {
+        self.lines.push(serde_json::to_string(&record)?);
+        let Some(counts) = &record.counts else {
+            let error = record.error.as_deref().unwrap_or("no result");
+            eprintln!("error: {}: {error}", record.name);
+            self.failed.push(record.name);
+            return Ok(());
+        };
+        self.total.accumulate(counts);
+        if let Some(s) = &record.sparsification {
+            self.auc = (
+                self.auc.0 + s.auc,
+                self.auc.1 + s.optimal_auc,
+                self.auc.2 + 1,
+            );
+        }
+        let auc = record.sparsification.map(|s| (s.auc, s.optimal_auc));
+        self.row(&record.name, &counts.metrics(), auc)
+    }
+
+    fn row(&self, name: &str, m: &Metrics, auc: Option<(f64, f64)>) -> Result<()> {
+        let auc = match (self.confidence, auc) {
+            (false, _) => String::new(),
+            (true, Some((a, o))) => format!(" {a:>7.3} {o:>7.3}"),
+            (true, None) => format!(" {:>7} {:>7}", "-", "-"),
+        };
+        outln!(
+            "{name:<28} {:>8.3} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}{auc}",
+            m.epe,
+            m.bad1,
+            m.bad2,
+            m.bad3,
+            m.bad4,
+            m.d1_all
+        )
+    }
+
+    /// Prints the means and the summary JSON line, writes `json_out`, and
+    /// exits 1 if a pair failed.
+    pub fn finish(self, json_out: Option<&Path>) -> Result<ExitCode> {
+        let summary = self.total.summary();
+        let (auc, optimal, n) = self.auc;
+        let mean_auc = (n > 0).then(|| (auc / n as f64, optimal / n as f64));
+        self.row("mean over images", &summary.per_image_mean, mean_auc)?;
+        self.row("all pixels pooled", &summary.per_pixel, None)?;
+        let mut totals = serde_json::to_value(summary)?;
+        if let (Some((auc, optimal_auc)), Value::Object(map)) = (mean_auc, &mut totals) {
+            map.insert(
+                "sparsification".into(),
+                json!({ "images": n, "auc": auc, "optimal_auc": optimal_auc }),
+            );
+        }
+        if let Value::Object(map) = &mut totals {
+            map.insert("failed".into(), json!(self.failed));
+        }
+        outln!("{totals}")?;
+        if let Some(path) = json_out {
+            let last = json!({ "totals": totals, "pairs_listed": self.listed });
+            let text: String = self
+                .lines
+                .iter()
+                .chain([&last.to_string()])
+                .map(|l| format!("{l}\n"))
+                .collect();
+            mcstereo::io::write_atomic(path, |w| {
+                std::io::Write::write_all(w, text.as_bytes())
+                    .map_err(|e| mcstereo::Error::io(path, e))
+            })?;
+        }
+        if self.failed.is_empty() {
+            return Ok(ExitCode::SUCCESS);
+        }
+        eprintln!(
+            "{} of {} pairs failed: {}",
+            self.failed.len(),
+            self.failed.len() + self.total.images() as usize,
+            self.failed.join(", ")
+        );
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+/// Refuses a `--json-out` path whose folder is missing, before any work.
+pub fn check_output(path: &Path) -> Result<()> {
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        bail!(
+            "--json-out {}: the folder {} does not exist",
+            path.display(),
+            folder.display()
+        );
+    }
+    Ok(())
+}
+
+/// The pair records of all shards' `--json-out` files in list order, and the
+/// size of the list; refuses shards that overlap or leave pairs out.
+pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
+    let mut records = Vec::new();
+    let mut listed = None;
+    for file in files {
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("--merge {}", file.display()))?;
+        for (n, line) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+        {
+            let bad = || {
+                format!(
+                    "--merge {} line {}: not an `eval --json-out` line",
+                    file.display(),
+                    n + 1
+                )
+            };
+            let value: Value = serde_json::from_str(line).with_context(bad)?;
+            match value.get("pairs_listed") {
+                Some(count) => {
+                    let count = count.as_u64().with_context(bad)? as usize;
+                    if listed.is_some_and(|l| l != count) {
+                        bail!(
+                            "--merge {}: from a run over {count} pairs, the others over {}",
+                            file.display(),
+                            listed.unwrap_or(0)
+                        );
+                    }
+                    listed = Some(count);
+                }
+                None => {
+                    records.push(serde_json::from_value::<PairRecord>(value).with_context(bad)?)
+                }
+            }
+        }
+    }
+    let listed = listed
+        .context("--merge: no totals line: were these files written by `eval --json-out`?")?;
+    records.sort_by_key(|r| r.index);
+    let indices: Vec<usize> = records.iter().map(|r| r.index).collect();
+    if indices != (0..listed).collect::<Vec<_>>() {
+        let missing: Vec<String> = (0..listed)
+            .filter(|i| !indices.contains(i))
+            .map(|i| i.to_string())
+            .collect();
+        bail!(
+            "--merge: the shards hold {} results for {listed} pairs (missing pair indices: [{}]); give every shard's file once",
+            indices.len(),
+            missing.join(", ")
+        );
+    }
+    Ok((records, listed))
+}

@@ -1,0 +1,13 @@
+//! What a disparity map gives beyond itself: the left-right consistency check
+//! ([`lr_check`]), camera calibration files ([`calib`]), depth ([`depth`]) and
+//! coloured point clouds ([`ply`]).
+
+pub mod calib;
+pub mod depth;
+pub mod lr_check;
+pub mod ply;
+
+pub use calib::Calibration;
+pub use depth::{depth_map, write_depth_png};
+pub use lr_check::{consistency_mask, invalidate, right_disparity};
+pub use ply::{point_cloud, write_ply, Point};

@@ -1,0 +1,111 @@
+//! Coloured point clouds as binary little-endian PLY, the format Open3D,
+//! MeshLab and CloudCompare open.
+
+use std::path::Path;
+
+use super::depth::depth;
+use super::Calibration;
+use crate::error::{Error, Result};
+use crate::io::{write_all, write_atomic, DisparityMap, StereoImage};
+
+/// One point: position in the left camera's frame (x right, y down, z
+/// forward, the baseline's unit) and its colour in the left image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Point {
+    pub position: [f32; 3],
+    pub color: [u8; 3],
+}
+
+/// The point of every pixel with a depth no farther than `max_depth`:
+/// `Z` from [`depth`], `X = (u - cx) Z / f`, `Y = (v - cy) Z / f`.
+pub fn point_cloud(
+    disparity: &DisparityMap,
+    image: &StereoImage,
+    calib: &Calibration,
+    max_depth: Option<f64>,
+) -> Result<Vec<Point>> {
+    if (image.width, image.height) != (disparity.width, disparity.height) {
+        return Err(Error::input(format!(
+            "image is {}x{} but the disparity is {}x{}",
+            image.width, image.height, disparity.width, disparity.height
+        )));
+    }
+    let mut points = Vec::new();
+    for v in 0..disparity.height {
+        for (u, &d) in disparity.row(v).iter().enumerate() {
+            let Some(z) = depth(d, calib).filter(|&z| max_depth.is_none_or(|m| z <= m)) else {
+                continue;
+            };
+            let (x, y) = (
+                (u as f64 - calib.cx) * z / calib.focal,
+                (v as f64 - calib.cy) * z / calib.focal,
+            );
+            points.push(Point {
+                position: [x as f32, y as f32, z as f32],
+                color: [0, 1, 2].map(|c| image.get(c, u, v).round().clamp(0.0, 255.0) as u8),
+            });
+        }
+    }
+    Ok(points)
+}
+
+/// Writes `points` as a binary little-endian PLY: one `vertex` element with
+/// `float x, y, z` and `uchar red, green, blue`.
+pub fn write_ply(path: impl AsRef<Path>, points: &[Point]) -> Result<()> {
+    let path = path.as_ref();
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by mcstereo\n\
+         element vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        points.len()
+    );
+    let mut body = Vec::with_capacity(points.len() * 15);
+    for p in points {
+        p.position
+            .iter()
+            .for_each(|c| body.extend_from_slice(&c.to_le_bytes()));
+        body.extend_from_slice(&p.color);
+    }
+    write_atomic(path, |w| {
+        write_all(w, header.as_bytes(), path)?;
+        write_all(w, &body, path)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn points_by_hand() {
+        // f = 100, cx = 1, cy = 0.5, baseline 50, doffs 2: Z = 5000 / (d + 2).
+        let calib = Calibration {
+            focal: 100.0,
+            cx: 1.0,
+            cy: 0.5,
+            baseline: 50.0,
+            millimetres_per_unit: 1.0,
+            doffs: 2.0,
+        };
+        // 2x2: (0,0) d = 3 -> Z 1000; (1,0) invalid; (0,1) d = 8 -> Z 500; (1,1) d = 48 -> Z 100.
+        let disp = DisparityMap::new(2, 2, vec![3.0, f32::INFINITY, 8.0, 48.0]).unwrap();
+        let image = StereoImage {
+            width: 2,
+            height: 2,
+            data: (0..12).map(|i| i as f32 * 10.0).collect(),
+        };
+        let points = point_cloud(&disp, &image, &calib, None).unwrap();
+        let positions: Vec<_> = points.iter().map(|p| p.position).collect();
+        // X = (u - 1) Z / 100, Y = (v - 0.5) Z / 100.
+        assert_eq!(
+            positions,
+            [[-10.0, -5.0, 1000.0], [-5.0, 2.5, 500.0], [0.0, 0.5, 100.0]]
+        );
+        // Planar RGB: pixel (0,1) is index 2 of each plane of 4.
+        assert_eq!(points[1].color, [20, 60, 100]);
+        let near = point_cloud(&disp, &image, &calib, Some(500.0)).unwrap();
+        assert_eq!(near.len(), 2);
+        let small = StereoImage { width: 1, ..image };
+        assert!(point_cloud(&disp, &small, &calib, None).is_err());
+    }
+}
