@@ -4,28 +4,11 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
+use common::bin::{assert_clean_failure, assert_ok, mcstereo, s, scratch};
 use common::{fixture_path, load};
 use mcstereo::io::{read_kitti_png, read_npy_disparity, read_pfm};
-
-fn mcstereo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mcstereo"))
-        .args(args)
-        .output()
-        .expect("run mcstereo")
-}
-
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mcstereo-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn checkpoint() -> PathBuf {
     fixture_path("case-a", "checkpoint.pth")
@@ -51,33 +34,6 @@ fn infer_case_b(weights: &Path, out: &Path, extra: &[&str]) -> Output {
     args.extend_from_slice(&["--output", s(out)]);
     args.extend_from_slice(extra);
     mcstereo(&args)
-}
-
-fn assert_ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "mcstereo failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// Exit code non-zero, exactly one stderr line that mentions `needle`, no panic.
-fn assert_clean_failure(out: &Output, needle: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "expected a failure, stderr: {stderr}"
-    );
-    assert!(
-        !stderr.contains("panicked") && !stderr.contains("backtrace"),
-        "panic: {stderr}"
-    );
-    let lines: Vec<&str> = stderr.lines().filter(|l| !l.starts_with("note:")).collect();
-    assert_eq!(lines.len(), 1, "want one error line, got: {stderr}");
-    assert!(
-        stderr.contains(needle),
-        "stderr should mention {needle:?}: {stderr}"
-    );
 }
 
 #[test]

@@ -21,7 +21,7 @@ pub struct Args {
     /// and mark left pixels whose match points back more than PX away as
     /// invalid (inf in .npy/.pfm, 0 in KITTI PNG).
     #[arg(long, value_name = "PX", num_args = 0..=1, default_missing_value = "1.0",
-          value_parser = parse_tolerance)]
+          allow_negative_numbers = true, value_parser = parse_tolerance)]
     pub lr_check: Option<f32>,
     /// Write the --lr-check result as an 8-bit PNG: 255 valid, 0 invalid.
     #[arg(long, value_name = "OUT.png", requires = "lr_check")]

@@ -20,7 +20,7 @@ pub struct PairRecord {
     pub name: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub counts: Option<ErrorCounts>,
-    /// Derived from `counts`, for readers of the file; not read back.
+    /// Derived from `counts` by [`Report::add`], for readers of the file; not read back.
     #[serde(skip_serializing_if = "Option::is_none", skip_deserializing)]
     pub metrics: Option<Metrics>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -40,7 +40,7 @@ impl PairRecord {
             index,
             name,
             counts: Some(counts),
-            metrics: Some(counts.metrics()),
+            metrics: None,
             sparsification,
             error: None,
         }
@@ -94,7 +94,8 @@ impl Report {
     }
 
     /// Prints a pair's row (a failed pair goes to stderr and is left out of the totals).
-    pub fn add(&mut self, record: PairRecord) -> Result<()> {
+    pub fn add(&mut self, mut record: PairRecord) -> Result<()> {
+        record.metrics = record.counts.map(|c| c.metrics());
         self.lines.push(serde_json::to_string(&record)?);
         let Some(counts) = &record.counts else {
             let error = record.error.as_deref().unwrap_or("no result");

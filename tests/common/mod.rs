@@ -2,6 +2,8 @@
 //! with a message: it is never skipped.
 #![allow(dead_code)]
 
+pub mod bin;
+
 use std::path::PathBuf;
 use std::sync::OnceLock;
 

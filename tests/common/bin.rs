@@ -1,0 +1,50 @@
+//! Running the `mcstereo` binary as a user does, and judging how it failed.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn mcstereo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mcstereo"))
+        .args(args)
+        .output()
+        .expect("run mcstereo")
+}
+
+/// An empty scratch folder for one test.
+pub fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mcstereo-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+pub fn assert_ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "mcstereo failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Exit code non-zero, exactly one stderr line that mentions `needle`, no panic.
+pub fn assert_clean_failure(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "expected a failure, stderr: {stderr}"
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("backtrace"),
+        "panic: {stderr}"
+    );
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.starts_with("note:")).collect();
+    assert_eq!(lines.len(), 1, "want one error line, got: {stderr}");
+    assert!(
+        stderr.contains(needle),
+        "stderr should mention {needle:?}: {stderr}"
+    );
+}
