@@ -252,3 +252,49 @@ fn window_samples(disp_topk: &Tensor, radius: usize) -> Result<Tensor> {
         .broadcast_add(&offsets)?
         .reshape((b, k * window, h, w))
 }
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+
+    use super::*;
+
+    #[test]
+    fn confidence_is_the_mass_near_the_expected_disparity() {
+        // One peak at 10 with radius 2: samples 8..=12. Pixel 0 is peaked
+        // (expected 10, mass on 9, 10, 11 = 0.2 + 0.4 + 0.2); pixel 1 splits
+        // between 8 and 12 (expected 10, nothing within one step of it).
+        let dev = Device::Cpu;
+        let prob = [
+            [0.1f32, 0.5],
+            [0.2, 0.0],
+            [0.4, 0.0],
+            [0.2, 0.0],
+            [0.1, 0.5],
+        ];
+        let prob = Tensor::new(&prob, &dev)
+            .unwrap()
+            .reshape((1, 5, 1, 2))
+            .unwrap();
+        let disp_topk = Tensor::new(&[10f32, 10.0], &dev)
+            .unwrap()
+            .reshape((1, 1, 1, 2))
+            .unwrap();
+        let samples = window_samples(&disp_topk, 2).unwrap();
+        let disparity = (&prob * &samples).unwrap().sum_keepdim(1).unwrap();
+        let refined = Refined {
+            disparity,
+            disp_topk,
+            prob,
+            samples,
+        };
+        let c = refined
+            .confidence()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert!((c[0] - 0.8).abs() < 1e-6 && c[1] == 0.0, "{c:?}");
+    }
+}
