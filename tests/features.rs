@@ -191,6 +191,28 @@ fn by_hand_calibration_and_bad_values_fail_cleanly() {
     std::fs::write(&calib, CALIB).unwrap();
     assert_ok(&infer_b(&d, &["--calib", s(&calib), "--depth", s(&z)]));
     assert_eq!(npy(&z).data, z_hand.data);
+    // With the principal point too, the point clouds are the same bytes.
+    let (from_file, from_hand) = (dir.join("file.ply"), dir.join("hand.ply"));
+    assert_ok(&infer_b(
+        &d,
+        &["--calib", s(&calib), "--ply", s(&from_file)],
+    ));
+    let point = ["--cx", "80", "--cy", "48", "--ply", s(&from_hand)];
+    assert_ok(&infer_b(&d, &[&hand[..6], &point[..]].concat()));
+    assert_eq!(
+        std::fs::read(&from_file).unwrap(),
+        std::fs::read(&from_hand).unwrap()
+    );
+    // --color turns the depth PNG into a picture.
+    let picture = dir.join("z.png");
+    assert_ok(&infer_b(
+        &d,
+        &["--calib", s(&calib), "--depth", s(&picture), "--color"],
+    ));
+    assert!(matches!(
+        image::open(&picture).unwrap().color(),
+        image::ColorType::Rgb8
+    ));
 
     let (ply, jpg) = (dir.join("p.ply"), dir.join("m.jpg"));
     let no_baseline = dir.join("nobase.txt");
