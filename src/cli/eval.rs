@@ -56,7 +56,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     if let Some(out) = &args.json_out {
-        report::check_output(out)?;
+        super::output::check_folder("--json-out", out)?;
     }
     if !args.merge.is_empty() {
         let (records, listed) = report::read_shards(&args.merge)?;

@@ -153,7 +153,8 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
     };
     for job in &jobs {
         output::check_extension("output", &job.output, MAP_EXTENSIONS)?;
-        job.outputs().try_for_each(|p| check_folder(p))?;
+        job.outputs()
+            .try_for_each(|p| output::check_folder("output", p))?;
     }
     Ok(jobs)
 }
@@ -177,21 +178,6 @@ fn inputs(args: &Args) -> Result<Vec<(PathBuf, PathBuf, Option<PathBuf>)>> {
     };
     inputs.sort();
     Ok(inputs)
-}
-
-fn check_folder(path: &Path) -> Result<()> {
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !folder.is_dir() {
-        bail!(
-            "output {}: the folder {} does not exist",
-            path.display(),
-            folder.display()
-        );
-    }
-    Ok(())
 }
 
 /// `scene/im0.png` -> `scene_im0.npy`: the parent folder keeps Middlebury-style

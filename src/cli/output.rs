@@ -29,6 +29,22 @@ pub fn check_extension(flag: &str, path: &Path, allowed: &[&str]) -> Result<()> 
     Ok(())
 }
 
+/// Refuses an output whose folder does not exist, before any work.
+pub fn check_folder(flag: &str, path: &Path) -> Result<()> {
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        bail!(
+            "{flag} {}: the folder {} does not exist",
+            path.display(),
+            folder.display()
+        );
+    }
+    Ok(())
+}
+
 fn extension(path: &Path) -> String {
     path.extension()
         .and_then(|e| e.to_str())

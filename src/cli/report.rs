@@ -177,22 +177,6 @@ impl Report {
     }
 }
 
-/// Refuses a `--json-out` path whose folder is missing, before any work.
-pub fn check_output(path: &Path) -> Result<()> {
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !folder.is_dir() {
-        bail!(
-            "--json-out {}: the folder {} does not exist",
-            path.display(),
-            folder.display()
-        );
-    }
-    Ok(())
-}
-
 /// The pair records of all shards' `--json-out` files in list order, and the
 /// size of the list; refuses shards that overlap or leave pairs out.
 pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
