@@ -83,6 +83,13 @@ fn lr_check_keeps_plain_values_bit_for_bit_and_marks_the_rest_inf() {
         valid > 0 && valid < checked.data.len(),
         "{valid} valid pixels"
     );
+    // KITTI PNG: 0 where invalid (read back as NaN), the value elsewhere.
+    let png = dir.join("d.png");
+    assert_ok(&infer_b(&png, &["--lr-check"]));
+    let kitti = mcstereo::io::read_kitti_png(&png).unwrap();
+    for (k, c) in kitti.data.iter().zip(&checked.data) {
+        assert_eq!(k.is_finite(), c.is_finite() && *c > 0.0);
+    }
     // A stricter tolerance keeps no more pixels.
     let strict = dir.join("strict.npy");
     assert_ok(&infer_b(&strict, &["--lr-check", "0.1"]));
