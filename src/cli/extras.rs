@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use mcstereo::geometry::{self, depth_map, point_cloud, write_depth_png, write_ply, Calibration};
 use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
 
@@ -114,9 +114,7 @@ impl Camera {
                 doffs,
             },
         };
-        calib
-            .validate()
-            .map_err(|m| anyhow::anyhow!("calibration: {m}"))?;
+        calib.validate().context("calibration")?;
         Ok(calib)
     }
 }

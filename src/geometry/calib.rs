@@ -35,21 +35,25 @@ impl Calibration {
         } else {
             Self::parse_middlebury(&text, path)?
         };
-        calib.validate().map_err(|m| Error::format(path, m))?;
+        calib
+            .validate()
+            .map_err(|e| Error::format(path, e.to_string()))?;
         Ok(calib)
     }
 
-    /// Checks the values that divide or scale depth. The message names the field.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    /// Checks the values that divide or scale depth; the error names the field.
+    pub fn validate(&self) -> Result<()> {
         let positive = [("focal length", self.focal), ("baseline", self.baseline)];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be finite and > 0, got {v}"));
+                return Err(Error::input(format!(
+                    "{name} must be finite and > 0, got {v}"
+                )));
             }
         }
         for (name, v) in [("cx", self.cx), ("cy", self.cy), ("doffs", self.doffs)] {
             if !v.is_finite() {
-                return Err(format!("{name} must be finite, got {v}"));
+                return Err(Error::input(format!("{name} must be finite, got {v}")));
             }
         }
         Ok(())
