@@ -141,13 +141,11 @@ impl Report {
         self.row("mean over images", &summary.per_image_mean, mean_auc)?;
         self.row("all pixels pooled", &summary.per_pixel, None)?;
         let mut totals = serde_json::to_value(summary)?;
-        if let (Some((auc, optimal_auc)), Value::Object(map)) = (mean_auc, &mut totals) {
-            map.insert(
-                "sparsification".into(),
-                json!({ "images": n, "auc": auc, "optimal_auc": optimal_auc }),
-            );
-        }
         if let Value::Object(map) = &mut totals {
+            if let Some((auc, optimal_auc)) = mean_auc {
+                let s = json!({ "images": n, "auc": auc, "optimal_auc": optimal_auc });
+                map.insert("sparsification".into(), s);
+            }
             map.insert("failed".into(), json!(self.failed));
         }
         outln!("{totals}")?;
