@@ -191,6 +191,31 @@ pub struct Refined {
     pub disparity: Tensor,
     /// The `keep` most likely samples, largest probability first, (B, keep, H, W).
     pub disp_topk: Tensor,
+    /// Softmax of the refined cost over every window sample, (B, K (2r+1), H, W).
+    pub prob: Tensor,
+    /// The disparity of each window sample, same shape as `prob`.
+    pub samples: Tensor,
+}
+
+/// Half-width, in 1/4-scale pixels (one sample step), of the band around the
+/// expected disparity whose probability mass is the confidence.
+pub const CONFIDENCE_BAND: f64 = 1.0;
+
+impl Refined {
+    /// The probability mass the refined cost puts within [`CONFIDENCE_BAND`] of
+    /// the expected disparity: `sum_j p_j [|s_j - d| <= 1]`, (B, 1, H, W) in
+    /// [0, 1]. Near 1 where the distribution is one sharp peak at the answer;
+    /// low where it is flat or split between distant peaks, i.e. where the
+    /// model's own evidence does not single out one disparity.
+    pub fn confidence(&self) -> Result<Tensor> {
+        let near = self
+            .samples
+            .broadcast_sub(&self.disparity)?
+            .abs()?
+            .le(CONFIDENCE_BAND)?
+            .to_dtype(self.prob.dtype())?;
+        (&self.prob * near)?.sum_keepdim(1)
+    }
 }
 
 /// `local_cost + delta`, softmax over all windows, then the expected disparity and
@@ -210,6 +235,8 @@ pub fn refine(
     Ok(Refined {
         disparity,
         disp_topk,
+        prob,
+        samples,
     })
 }
 
@@ -224,4 +251,50 @@ fn window_samples(disp_topk: &Tensor, radius: usize) -> Result<Tensor> {
         .reshape((b, k, 1, h, w))?
         .broadcast_add(&offsets)?
         .reshape((b, k * window, h, w))
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+
+    use super::*;
+
+    #[test]
+    fn confidence_is_the_mass_near_the_expected_disparity() {
+        // One peak at 10 with radius 2: samples 8..=12. Pixel 0 is peaked
+        // (expected 10, mass on 9, 10, 11 = 0.2 + 0.4 + 0.2); pixel 1 splits
+        // between 8 and 12 (expected 10, nothing within one step of it).
+        let dev = Device::Cpu;
+        let prob = [
+            [0.1f32, 0.5],
+            [0.2, 0.0],
+            [0.4, 0.0],
+            [0.2, 0.0],
+            [0.1, 0.5],
+        ];
+        let prob = Tensor::new(&prob, &dev)
+            .unwrap()
+            .reshape((1, 5, 1, 2))
+            .unwrap();
+        let disp_topk = Tensor::new(&[10f32, 10.0], &dev)
+            .unwrap()
+            .reshape((1, 1, 1, 2))
+            .unwrap();
+        let samples = window_samples(&disp_topk, 2).unwrap();
+        let disparity = (&prob * &samples).unwrap().sum_keepdim(1).unwrap();
+        let refined = Refined {
+            disparity,
+            disp_topk,
+            prob,
+            samples,
+        };
+        let c = refined
+            .confidence()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert!((c[0] - 0.8).abs() < 1e-6 && c[1] == 0.0, "{c:?}");
+    }
 }
