@@ -1,7 +1,7 @@
 //! 3x3 / stride 1 / padding 1 convolution: candle's conv2d against the Winograd kernel.
 //!
-//! Meant to live at `examples/conv3x3.rs`:
-//!     cargo run --release --example conv3x3 [-- THREADS[,THREADS..] [RUNS]]
+//!     MCSTEREO_ISA=avx2 cargo run --release --example conv3x3 [-- THREADS[,THREADS..] [RUNS]]
+//! The Winograd kernel runs on the tier `MCSTEREO_ISA` names (default: the widest the CPU has).
 //! Default threads "1,2", 10 timed runs (after warm-up); prints the median time and the
 //! "effective" GFLOP/s of a direct convolution (2 * Cout * Cin * 9 * H * W per conv) for both,
 //! plus the Winograd GFLOP/s of the fastest run ("best") and its relative L2 error against
@@ -10,6 +10,7 @@
 //! (candle's CPU backend reads it on every call).
 
 use candle_core::{Device, Tensor};
+use mcstereo::kernels::isa;
 use mcstereo::kernels::winograd::{conv3x3_reference, Conv3x3};
 use std::time::Instant;
 
@@ -47,8 +48,10 @@ fn main() -> candle_core::Result<()> {
         (512, 128, 64, 128),
     ];
     let dev = Device::Cpu;
+    let tier = isa::selected().map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    println!("isa = {tier}");
     for &nt in &threads {
-        // Edition 2021: set_var is safe; nothing else runs threads that read the env here.
+        // SAFETY: edition 2021 set_var is safe; no other thread reads the environment here.
         #[allow(deprecated, unused_unsafe)]
         unsafe {
             std::env::set_var("RAYON_NUM_THREADS", nt.to_string())

@@ -24,6 +24,8 @@
 //! # }
 //! ```
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 // Layers, from the bottom: `kernels` (CPU custom ops) ← `model` (the network and
 // its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
 // `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.

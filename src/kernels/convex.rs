@@ -3,7 +3,7 @@
 //! Each fine pixel is a softmax-weighted mix of the 3x3 coarse neighbourhood
 //! (zero padded) of `factor * disp`, with 9 logits per fine pixel in `mask`.
 
-use super::{f32_slice, use_cpu_kernel};
+use super::{cpu_slice, route, Route, Takes};
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -28,7 +28,7 @@ fn check_shapes(disp: &Tensor, mask: &Tensor, factor: usize) -> Result<(usize, u
 /// fine pixel `(f*y + a, f*x + b)`.
 pub fn convex_upsample(disp: &Tensor, mask: &Tensor, factor: usize) -> Result<Tensor> {
     check_shapes(disp, mask, factor)?;
-    if !use_cpu_kernel(&[disp, mask]) {
+    if route(&[disp, mask], Takes::F32) != Route::F32 {
         return convex_upsample_reference(disp, mask, factor);
     }
     disp.contiguous()?
@@ -79,8 +79,8 @@ impl CustomOp2 for ConvexUpsample {
         lm: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (disp, mask) = (
-            f32_slice(sd, ld, self.name())?,
-            f32_slice(sm, lm, self.name())?,
+            cpu_slice::<f32>(sd, ld, self.name())?,
+            cpu_slice::<f32>(sm, lm, self.name())?,
         );
         let (b, _, h, w) = ld.shape().dims4()?;
         let f = self.factor;

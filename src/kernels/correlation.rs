@@ -5,7 +5,8 @@
 //! memory traffic at 512 x 768. Here each pixel's 48 dot products read the
 //! features once, channels-last, on all rayon threads.
 
-use candle_core::{bail, DType, Result, Storage, Tensor, WithDType};
+use super::{route, with_cpu_slices, Route, Takes};
+use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// `C[b, d, y, x] = mean_c left[b, c, y, x] * right[b, c, y, x - d]` for `x >= d`,
@@ -18,11 +19,10 @@ pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize) -> Result
             right.dims()
         );
     }
-    let cpu = left.device().is_cpu() && left.dtype() == right.dtype();
-    match left.dtype() {
-        DType::F64 if cpu => volume_cpu::<f64>(left, right, depth),
-        DType::F32 if cpu => volume_cpu::<f32>(left, right, depth),
-        _ => correlation_volume_reference(left, right, depth),
+    match route(&[left, right], Takes::F32OrF64) {
+        Route::F64 => volume_cpu::<f64>(left, right, depth),
+        Route::F32 => volume_cpu::<f32>(left, right, depth),
+        Route::Reference => correlation_volume_reference(left, right, depth),
     }
 }
 
@@ -30,18 +30,18 @@ fn volume_cpu<T: WithDType>(left: &Tensor, right: &Tensor, depth: usize) -> Resu
     let (b, c, h, w) = left.dims4()?;
     let channels_last = |t: &Tensor| t.permute((0, 2, 3, 1))?.contiguous();
     let (l, r) = (channels_last(left)?, channels_last(right)?);
-    let (ls, ll) = l.storage_and_layout();
-    let (rs, rl) = r.storage_and_layout();
-    let (Storage::Cpu(ls), Storage::Cpu(rs)) = (&*ls, &*rs) else {
-        bail!("correlation_volume: CPU tensors expected")
-    };
-    let (Some((l0, l1)), Some((r0, r1))) = (ll.contiguous_offsets(), rl.contiguous_offsets())
-    else {
-        bail!("correlation_volume: contiguous tensors expected")
-    };
-    let (lf, rf) = (&ls.as_slice::<T>()?[l0..l1], &rs.as_slice::<T>()?[r0..r1]);
     // Output as (B, H, W, depth): one pixel's costs are written together.
     let mut out = vec![T::zero(); b * h * w * depth];
+    with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
+        volume_rows(lf, rf, &mut out, c, w, depth)
+    })?;
+    Tensor::from_vec(out, (b, h, w, depth), left.device())?
+        .permute((0, 3, 1, 2))?
+        .contiguous()
+}
+
+/// Costs of every image row: `lf`, `rf` (B, H, W, C), `out` (B, H, W, depth).
+fn volume_rows<T: WithDType>(lf: &[T], rf: &[T], out: &mut [T], c: usize, w: usize, depth: usize) {
     let scale = T::from_f64(1.0 / c as f64);
     out.par_chunks_mut(w * depth)
         .enumerate()
@@ -59,9 +59,6 @@ fn volume_cpu<T: WithDType>(left: &Tensor, right: &Tensor, depth: usize) -> Resu
                 }
             }
         });
-    Tensor::from_vec(out, (b, h, w, depth), left.device())?
-        .permute((0, 3, 1, 2))?
-        .contiguous()
 }
 
 /// The same with candle ops: one shifted product and channel mean per disparity.
@@ -84,8 +81,8 @@ pub fn correlation_volume_reference(left: &Tensor, right: &Tensor, depth: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff_f64;
-    use candle_core::Device;
+    use crate::kernels::test_util::max_abs_diff;
+    use candle_core::{DType, Device};
 
     #[test]
     fn matches_reference_in_both_precisions() -> Result<()> {
@@ -101,7 +98,7 @@ mod tests {
                 let ours = correlation_volume(&l, &r, depth)?;
                 let theirs = correlation_volume_reference(&l, &r, depth)?;
                 assert_eq!(ours.dims(), &[b, depth, h, w]);
-                let err = max_abs_diff_f64(&ours, &theirs)?;
+                let err = max_abs_diff(&ours, &theirs)?;
                 assert!(
                     err < tol,
                     "{dtype:?} {:?}: max diff {err}",

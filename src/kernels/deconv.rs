@@ -71,7 +71,7 @@ pub fn conv_transpose2d_s2_reference(x: &Tensor, weight: &Tensor) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff_f64;
+    use crate::kernels::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]
@@ -88,7 +88,7 @@ mod tests {
                 let ours = conv_transpose2d_s2(&x, &k)?;
                 let theirs = conv_transpose2d_s2_reference(&x, &k)?;
                 assert_eq!(ours.dims(), &[b, co, 2 * h, 2 * w]);
-                let err = max_abs_diff_f64(&ours, &theirs)?;
+                let err = max_abs_diff(&ours, &theirs)?;
                 assert!(
                     err < tol,
                     "{dtype:?} {b}x{ci}->{co} {h}x{w}: max diff {err}"

@@ -5,7 +5,7 @@
 //! registers while it runs through all k*k taps. It takes f32 and f64 tensors
 //! (all three inputs of one dtype); both run the same generic code.
 
-use super::{cpu_slice, use_cpu_float_kernel};
+use super::{cpu_slice, route, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
@@ -36,7 +36,7 @@ fn check_shapes(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<(usize, us
 /// take the custom kernel, anything else the candle-ops reference.
 pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
     check_shapes(x, weight, bias)?;
-    if !use_cpu_float_kernel(&[x, weight, bias]) {
+    if route(&[x, weight, bias], Takes::F32OrF64) == Route::Reference {
         return depthwise_conv2d_reference(x, weight, bias);
     }
     x.contiguous()?
@@ -186,7 +186,7 @@ pub fn depthwise_conv2d_reference(x: &Tensor, weight: &Tensor, bias: &Tensor) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::{max_abs_diff, max_abs_diff_f64};
+    use crate::kernels::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     fn random(
@@ -244,12 +244,12 @@ mod tests {
     fn matches_reference_on_random_inputs_f64() -> Result<()> {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random_f64(b, c, h, w, k)?;
-            assert!(use_cpu_float_kernel(&[&x, &wt, &bias]));
+            assert_ne!(route(&[&x, &wt, &bias], Takes::F32OrF64), Route::Reference);
             let got = depthwise_conv2d(&x, &wt, &bias)?;
             let want = depthwise_conv2d_reference(&x, &wt, &bias)?;
             assert_eq!(got.dims(), x.dims());
             assert_eq!(got.dtype(), DType::F64);
-            let diff = max_abs_diff_f64(&got, &want)?;
+            let diff = max_abs_diff(&got, &want)?;
             assert!(diff < 1e-12, "shape {:?}: diff {diff}", (b, c, h, w, k));
         }
         Ok(())
@@ -264,8 +264,8 @@ mod tests {
         let want = depthwise_conv2d_reference(&up(&x)?, &up(&wt)?, &up(&bias)?)?;
         let got64 = depthwise_conv2d(&up(&x)?, &up(&wt)?, &up(&bias)?)?;
         let got32 = up(&depthwise_conv2d(&x, &wt, &bias)?)?;
-        assert!(max_abs_diff_f64(&got64, &want)? < 1e-12);
-        assert!(max_abs_diff_f64(&got32, &want)? > 1e-9);
+        assert!(max_abs_diff(&got64, &want)? < 1e-12);
+        assert!(max_abs_diff(&got32, &want)? > 1e-9);
         Ok(())
     }
 
@@ -275,7 +275,7 @@ mod tests {
         let (x64, wt64, bias64) = random_f64(2, 3, 20, 11, 7)?;
         for ((x, wt, bias), tol) in [((x, wt, bias), 1e-5), ((x64, wt64, bias64), 1e-12)] {
             let t = x.transpose(2, 3)?.contiguous()?.transpose(2, 3)?;
-            let diff = max_abs_diff_f64(
+            let diff = max_abs_diff(
                 &depthwise_conv2d(&t, &wt, &bias)?,
                 &depthwise_conv2d_reference(&x, &wt, &bias)?,
             )?;
@@ -346,7 +346,10 @@ mod tests {
         // then reports the mismatch.
         let (x, wt, bias) = random(1, 3, 4, 20, 3)?;
         let x64 = x.to_dtype(DType::F64)?;
-        assert!(!use_cpu_float_kernel(&[&x64, &wt, &bias]));
+        assert_eq!(
+            route(&[&x64, &wt, &bias], Takes::F32OrF64),
+            Route::Reference
+        );
         assert!(depthwise_conv2d(&x64, &wt, &bias).is_err());
         // Handed to the op directly, the kernel refuses them too.
         assert!(x64.apply_op3_no_bwd(&wt, &bias, &DepthwiseConv).is_err());

@@ -7,7 +7,7 @@
 //! multiply-add, so results match torch (CPU with AVX2, and CUDA) bit for bit
 //! up to rare double-rounding ties.
 
-use super::{f32_slice, rows_per_image_row, use_cpu_kernel};
+use super::{cpu_slice, route, rows_per_image_row, Route, Takes};
 use candle_core::{bail, CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, D};
 use rayon::prelude::*;
 
@@ -50,7 +50,7 @@ pub fn window_gather(
     radius: usize,
 ) -> Result<Tensor> {
     check_shapes(level0, level1, disp_topk)?;
-    if !use_cpu_kernel(&[level0, level1, disp_topk]) {
+    if route(&[level0, level1, disp_topk], Takes::F32) != Route::F32 {
         return window_gather_reference(level0, level1, disp_topk, radius);
     }
     let (l0, l1, d) = (
@@ -107,9 +107,9 @@ impl CustomOp3 for WindowGather {
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
         let (lv0, lv1, disp) = (
-            f32_slice(s0, l0, name)?,
-            f32_slice(s1, l1, name)?,
-            f32_slice(sd, ld, name)?,
+            cpu_slice::<f32>(s0, l0, name)?,
+            cpu_slice::<f32>(s1, l1, name)?,
+            cpu_slice::<f32>(sd, ld, name)?,
         );
         let (b, k, h, w) = ld.shape().dims4()?;
         let (d0, d1) = (l0.dims()[3], l1.dims()[3]);

@@ -5,7 +5,8 @@
 //! Here each pass reads its inputs once, on all rayon threads, with the same
 //! per-element formulas as the references, so results are identical.
 
-use candle_core::{bail, DType, Result, Storage, Tensor};
+use super::{route, with_cpu_slices, Route, Takes};
+use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 
 /// Elements per rayon task: big enough to amortise scheduling.
@@ -30,7 +31,7 @@ pub fn gru_gates(zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Te
             h.dims()
         );
     }
-    if !all_cpu_f32(&[zr, cz, cr, h]) || b != 1 {
+    if route(&[zr, cz, cr, h], Takes::F32) != Route::F32 || b != 1 {
         return gru_gates_reference(zr, cz, cr, h);
     }
     let (zr, cz, cr, h) = (
@@ -41,7 +42,7 @@ pub fn gru_gates(zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Te
     );
     let n = h.elem_count();
     let mut out = vec![0f32; 2 * n];
-    with_slices(&[&zr, &cz, &cr, &h], |s| {
+    with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
         let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
         let (z_out, rh_out) = out.split_at_mut(n);
         z_out
@@ -77,7 +78,7 @@ pub fn gru_blend(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tens
             h.dims()
         );
     }
-    if !all_cpu_f32(&[q, cq, z, h]) {
+    if route(&[q, cq, z, h], Takes::F32) != Route::F32 {
         return gru_blend_reference(q, cq, z, h);
     }
     let (q, cq, z, h) = (
@@ -87,7 +88,7 @@ pub fn gru_blend(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tens
         h.contiguous()?,
     );
     let mut out = vec![0f32; h.elem_count()];
-    with_slices(&[&q, &cq, &z, &h], |s| {
+    with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
         let (q, cq, z, h) = (s[0], s[1], s[2], s[3]);
         out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, dst)| {
             let o = i * CHUNK;
@@ -103,26 +104,6 @@ pub fn gru_blend(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tens
 pub fn gru_blend_reference(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tensor> {
     let q = (q + cq)?.tanh()?;
     (z.affine(-1.0, 1.0)? * h)? + (z * q)?
-}
-
-fn all_cpu_f32(ts: &[&Tensor]) -> bool {
-    ts.iter()
-        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
-}
-
-/// Calls `f` with the f32 data of contiguous CPU tensors.
-fn with_slices(ts: &[&Tensor; 4], f: impl FnOnce([&[f32]; 4])) -> Result<()> {
-    let guards = ts.map(|t| t.storage_and_layout());
-    let mut slices: [&[f32]; 4] = [&[]; 4];
-    for (slot, (storage, layout)) in slices.iter_mut().zip(guards.iter()) {
-        let (Storage::Cpu(cpu), Some((start, end))) = (&**storage, layout.contiguous_offsets())
-        else {
-            bail!("gru kernels need contiguous CPU tensors");
-        };
-        *slot = &cpu.as_slice::<f32>()?[start..end];
-    }
-    f(slices);
-    Ok(())
 }
 
 #[cfg(test)]

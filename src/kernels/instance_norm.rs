@@ -1,7 +1,7 @@
 //! Instance normalisation without affine parameters (torch InstanceNorm2d default).
 //! The CPU kernel takes f32 and f64 tensors through the same generic code.
 
-use super::{cpu_slice, use_cpu_float_kernel};
+use super::{cpu_slice, route, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
@@ -22,7 +22,7 @@ fn check_shapes(x: &Tensor, eps: f64) -> Result<(usize, usize, usize, usize)> {
 /// custom kernel, anything else the candle-ops reference.
 pub fn instance_norm(x: &Tensor, eps: f64) -> Result<Tensor> {
     check_shapes(x, eps)?;
-    if !use_cpu_float_kernel(&[x]) {
+    if route(&[x], Takes::F32OrF64) == Route::Reference {
         return instance_norm_reference(x, eps);
     }
     x.contiguous()?.apply_op1_no_bwd(&InstanceNorm { eps })
@@ -94,7 +94,7 @@ pub fn instance_norm_reference(x: &Tensor, eps: f64) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::{max_abs_diff, max_abs_diff_f64};
+    use crate::kernels::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]
@@ -113,11 +113,11 @@ mod tests {
     fn matches_reference_on_random_inputs_f64() -> Result<()> {
         for &(b, c, h, w) in &[(1, 1, 1, 2), (2, 3, 5, 7), (2, 16, 9, 11), (1, 5, 1, 13)] {
             let x = (Tensor::randn(0f64, 2., (b, c, h, w), &Device::Cpu)? + 0.5)?;
-            assert!(use_cpu_float_kernel(&[&x]));
+            assert_ne!(route(&[&x], Takes::F32OrF64), Route::Reference);
             let got = instance_norm(&x, 1e-5)?;
             assert_eq!(got.dtype(), DType::F64);
             let want = instance_norm_reference(&x, 1e-5)?;
-            let diff = max_abs_diff_f64(&got, &want)?;
+            let diff = max_abs_diff(&got, &want)?;
             assert!(diff < 1e-12, "shape {:?}: diff {diff}", (b, c, h, w));
         }
         Ok(())
@@ -130,8 +130,8 @@ mod tests {
         let got = instance_norm(&x, 1e-5)?;
         let want = instance_norm_reference(&x, 1e-5)?;
         let via_f32 = got.to_dtype(DType::F32)?.to_dtype(DType::F64)?;
-        assert!(max_abs_diff_f64(&got, &want)? < 1e-12);
-        assert!(max_abs_diff_f64(&via_f32, &want)? > 1e-9);
+        assert!(max_abs_diff(&got, &want)? < 1e-12);
+        assert!(max_abs_diff(&via_f32, &want)? > 1e-9);
         Ok(())
     }
 
@@ -153,7 +153,7 @@ mod tests {
         let x = Tensor::randn(0f64, 1., (2, 3, 6, 4), &Device::Cpu)?;
         let t = x.transpose(2, 3)?.contiguous()?.transpose(2, 3)?;
         assert!(
-            max_abs_diff_f64(
+            max_abs_diff(
                 &instance_norm(&t, 1e-5)?,
                 &instance_norm_reference(&x, 1e-5)?
             )? < 1e-12
@@ -214,7 +214,7 @@ mod tests {
         assert!(instance_norm(&x.unsqueeze(0)?, -1.0).is_err());
         // Other dtypes fall back to the reference; the op itself refuses them.
         let h = x.unsqueeze(0)?.to_dtype(DType::F16)?;
-        assert!(!use_cpu_float_kernel(&[&h]));
+        assert_eq!(route(&[&h], Takes::F32OrF64), Route::Reference);
         assert!(h.apply_op1_no_bwd(&InstanceNorm { eps: 1e-5 }).is_err());
         Ok(())
     }

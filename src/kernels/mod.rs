@@ -14,6 +14,7 @@ mod dwconv;
 mod gather;
 mod gru;
 mod instance_norm;
+pub mod isa;
 mod topk;
 pub mod winograd;
 
@@ -27,27 +28,45 @@ pub use instance_norm::{instance_norm, instance_norm_reference};
 pub use topk::{topk_channels, topk_channels_reference};
 
 use candle_core::backend::BackendStorage;
-use candle_core::{bail, CpuStorage, DType, Layout, Result, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};
 
-/// True when the custom CPU kernel can take these tensors.
-fn use_cpu_kernel(ts: &[&Tensor]) -> bool {
-    ts.iter()
-        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+/// The precisions a kernel has CPU code for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Takes {
+    F32,
+    F32OrF64,
 }
 
-/// True when a kernel generic over f32 and f64 can take these tensors: all on
-/// the CPU and all f32, or all f64.
-fn use_cpu_float_kernel(ts: &[&Tensor]) -> bool {
+/// Which implementation a kernel call takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Route {
+    /// The CPU kernel in f32.
+    F32,
+    /// The CPU kernel in f64.
+    F64,
+    /// The candle-ops `*_reference` (other devices, other or mixed dtypes).
+    Reference,
+}
+
+/// The one place that decides between a kernel's CPU code and its reference:
+/// every input on the CPU in one dtype the kernel takes.
+pub(crate) fn route(ts: &[&Tensor], takes: Takes) -> Route {
     let Some(first) = ts.first() else {
-        return false;
+        return Route::Reference;
     };
     let dtype = first.dtype();
-    matches!(dtype, DType::F32 | DType::F64)
-        && ts.iter().all(|t| t.device().is_cpu() && t.dtype() == dtype)
+    if !ts.iter().all(|t| t.device().is_cpu() && t.dtype() == dtype) {
+        return Route::Reference;
+    }
+    match (dtype, takes) {
+        (DType::F32, _) => Route::F32,
+        (DType::F64, Takes::F32OrF64) => Route::F64,
+        _ => Route::Reference,
+    }
 }
 
-/// The `T` data of a contiguous CPU storage, without its offset; the generic
-/// form of [`f32_slice`] for the kernels that take f32 and f64.
+/// The `T` data of a contiguous CPU storage, without its offset. The dispatch
+/// functions make inputs contiguous, so a strided layout here is a bug.
 fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [T]> {
     if s.dtype() != T::DTYPE {
         bail!("{op}: expected {:?} storage, got {:?}", T::DTYPE, s.dtype());
@@ -59,17 +78,23 @@ fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, op: &str) -> Resul
     }
 }
 
-/// The f32 data of a contiguous CPU storage, without its offset.
-/// The dispatch functions make inputs contiguous, so a strided layout here is a bug.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        _ => bail!("{op}: expected f32 storage, got {:?}", s.dtype()),
-    };
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => bail!("{op}: input must be contiguous"),
+/// Calls `f` with the `T` data of contiguous CPU tensors, for the kernels that
+/// are not candle custom ops (those get their storages from candle and use
+/// [`cpu_slice`] directly).
+fn with_cpu_slices<T: WithDType, const N: usize, R>(
+    ts: [&Tensor; N],
+    op: &str,
+    f: impl FnOnce([&[T]; N]) -> R,
+) -> Result<R> {
+    let guards = ts.map(|t| t.storage_and_layout());
+    let mut slices: [&[T]; N] = [&[]; N];
+    for (slot, (storage, layout)) in slices.iter_mut().zip(guards.iter()) {
+        let Storage::Cpu(cpu) = &**storage else {
+            bail!("{op}: input is not on the CPU");
+        };
+        *slot = cpu_slice::<T>(cpu, layout, op)?;
     }
+    Ok(f(slices))
 }
 
 /// Splits an NCHW buffer into one group per image row `(b, y)`, holding that row
@@ -93,24 +118,32 @@ fn rows_per_image_row<T>(
 
 #[cfg(test)]
 pub(crate) mod test_util {
-    use candle_core::{Result, Tensor};
+    use candle_core::{DType, Result, Tensor};
 
-    /// Largest absolute elementwise difference of two f32 tensors of equal shape.
-    pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
-        assert_eq!(a.dims(), b.dims(), "shape mismatch");
-        (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
-    }
-
-    /// Largest absolute elementwise difference of two tensors of equal shape
-    /// and any float dtype, computed in f64.
-    pub fn max_abs_diff_f64(a: &Tensor, b: &Tensor) -> Result<f64> {
+    /// Largest absolute elementwise difference of two float tensors of equal
+    /// shape and dtype, in f64. NaN anywhere in the differences gives NaN (so
+    /// `max_abs_diff(..) < tol` fails), unlike candle's `max` and `f64::max`,
+    /// which drop NaN.
+    pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f64> {
         assert_eq!(a.dims(), b.dims(), "shape mismatch");
         assert_eq!(a.dtype(), b.dtype(), "dtype mismatch");
-        let d = candle_core::DType::F64;
-        (a.to_dtype(d)? - b.to_dtype(d)?)?
-            .abs()?
-            .flatten_all()?
-            .max(0)?
-            .to_scalar::<f64>()
+        let values = |t: &Tensor| t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>();
+        let (a, b) = (values(a)?, values(b)?);
+        Ok(a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, |m, d| if d.is_nan() || d > m { d } else { m }))
+    }
+
+    #[test]
+    fn a_nan_is_never_close() -> Result<()> {
+        let dev = candle_core::Device::Cpu;
+        let a = Tensor::new(&[1f32, f32::NAN, 2.0], &dev)?;
+        let b = Tensor::new(&[1f32, 0.0, 2.0], &dev)?;
+        assert!(max_abs_diff(&a, &b)?.is_nan());
+        assert!(max_abs_diff(&b, &a)?.is_nan());
+        assert!(max_abs_diff(&a, &a)?.is_nan());
+        assert_eq!(max_abs_diff(&b, &(&b + 0.5)?)?, 0.5);
+        Ok(())
     }
 }

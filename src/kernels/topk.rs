@@ -4,7 +4,7 @@
 //! be stable on the CPU (it uses `sort_by`) but is documented as unstable and is
 //! a bitonic sort on CUDA, so the reference does not rely on it.
 
-use super::{f32_slice, rows_per_image_row, use_cpu_kernel};
+use super::{cpu_slice, route, rows_per_image_row, Route, Takes};
 use candle_core::{bail, CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -24,7 +24,7 @@ fn check_shapes(x: &Tensor, k: usize) -> Result<(usize, usize, usize, usize)> {
 /// supported (torch would rank them first).
 pub fn topk_channels(x: &Tensor, k: usize) -> Result<Tensor> {
     check_shapes(x, k)?;
-    if !use_cpu_kernel(&[x]) {
+    if route(&[x], Takes::F32) != Route::F32 {
         return topk_channels_reference(x, k);
     }
     x.contiguous()?.apply_op1_no_bwd(&TopkChannels { k })
@@ -60,7 +60,7 @@ impl CustomOp1 for TopkChannels {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let src = f32_slice(s, l, self.name())?;
+        let src = cpu_slice::<f32>(s, l, self.name())?;
         let (b, c, h, w) = l.shape().dims4()?;
         let k = self.k;
         let mut out = vec![0u32; b * k * h * w];

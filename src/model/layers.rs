@@ -2,10 +2,11 @@
 
 use std::sync::Arc;
 
-use candle_core::{DType, Module, Result, Tensor, D};
+use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use crate::kernels::winograd::Conv3x3;
+use crate::kernels::{route, Route, Takes};
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
 /// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the network's
@@ -44,11 +45,8 @@ impl Conv2d {
         padding: usize,
     ) -> Result<Self> {
         let (_, _, k, _) = weight.dims4()?;
-        let fast = k == 3
-            && stride == 1
-            && padding == 1
-            && weight.device().is_cpu()
-            && weight.dtype() == DType::F32;
+        let fast =
+            k == 3 && stride == 1 && padding == 1 && route(&[&weight], Takes::F32) == Route::F32;
         let winograd = if fast {
             Some(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
         } else {
@@ -86,7 +84,7 @@ impl Conv2d {
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if let Some(fast) = &self.winograd {
-            if x.device().is_cpu() && x.dtype() == DType::F32 {
+            if route(&[x], Takes::F32) == Route::F32 {
                 return fast.forward(x);
             }
         }

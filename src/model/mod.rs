@@ -64,6 +64,8 @@ impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`).
     pub fn new(cfg: &Config, vb: VarBuilder) -> candle_core::Result<Self> {
+        // A bad MCSTEREO_ISA is a one-line error here rather than a silent fallback.
+        crate::kernels::isa::selected().map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype(vb.device()));
         let update_blocks = cfg
             .update_blocks

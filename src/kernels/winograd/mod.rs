@@ -1,0 +1,467 @@
+//! Winograd F(2x2, 3x3) convolution for 3x3 / stride 1 / zero-padding 1 convolutions on the CPU.
+//!
+//! The output is cut into 2x2 tiles; each tile needs a 4x4 input patch. With the transforms
+//!
+//! ```text
+//!   B^T = [1  0 -1  0]    G = [1    0    0  ]    A^T = [1  1  1  0]
+//!         [0  1  1  0]        [1/2  1/2  1/2]          [0  1 -1 -1]
+//!         [0 -1  1  0]        [1/2 -1/2  1/2]
+//!         [0  1  0 -1]        [0    0    1  ]
+//! ```
+//!
+//! a tile is `Y = A^T [ sum_ci (G g G^T) ⊙ (B^T d B) ] A`, i.e. for each of the 16 positions
+//! `xi` of the 4x4 transformed domain one matrix product `M[xi] = U[xi] (Cout x Cin) · V[xi]
+//! (Cin x tiles)`. That is 16 multiplies per 2x2 outputs instead of 36 (2.25x fewer), and all
+//! transform coefficients are 0, ±1 or ±1/2, so the rounding error stays near that of a direct
+//! convolution: 6.7e-7 relative L2 against an f64 direct convolution at Cin 512, Cout 128, 32x64
+//! (candle's conv2d: 4.0e-7). Larger tiles were measured and rejected for this model, which is
+//! sensitive to small errors: F(3x3, 3x3) gives 2.4e-6 and F(4x4, 3x3) 2.9e-6 to 4.5e-6 (the
+//! error depends on the interpolation points) on the same data.
+//!
+//! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
+//! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the 16
+//! products are done by a register-blocked micro-kernel (8 output channels x up to 48 tiles per
+//! call), and the output transform adds the bias and writes straight into the output buffer.
+//! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
+//! `portable`); the kernels that have no hand-written transforms use the plain ones of
+//! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
+//! FMA per product in the same order, so they give the same bits. The filter transform `U` is computed once
+//! in [`Conv3x3::new`] (in f64, rounded once to f32) and stored pre-packed for the kernel.
+
+// The transforms index several arrays with one subscript.
+#![allow(clippy::needless_range_loop)]
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+#[cfg(target_arch = "aarch64")]
+mod neon;
+mod portable;
+#[cfg(test)]
+mod tests;
+mod transforms;
+
+use super::isa::{self, Isa, IsaError};
+use super::with_cpu_slices;
+use candle_core::{bail, DType, Device, Result, Tensor};
+use rayon::prelude::*;
+use std::cell::RefCell;
+
+/// Output channels per micro-kernel call (rows of the register tile).
+const MR: usize = 8;
+/// Tiles per SIMD vector.
+const LANES: usize = 16;
+/// Tiles per full micro-kernel panel (3 vectors).
+const PANEL: usize = 48;
+/// Maximum number of vectors per panel.
+const MAX_NV: usize = PANEL / LANES;
+
+/// A 3x3, stride 1, padding 1 convolution with pre-transformed (Winograd F(2x2,3x3)) weights.
+pub struct Conv3x3 {
+    cin: usize,
+    cout: usize,
+    cout_panels: usize,
+    /// Transformed filters, `[16][cout_panels][cin][MR]` (rows past `cout` are zero).
+    u: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    /// Original parameters, used for inputs that are not on the CPU.
+    weight: Tensor,
+    bias_t: Option<Tensor>,
+    /// Tiles per block; 0 picks a size from the problem shape.
+    tiles_per_block: usize,
+    tier: &'static Tier,
+}
+
+impl std::fmt::Debug for Conv3x3 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Conv3x3")
+            .field("cin", &self.cin)
+            .field("cout", &self.cout)
+            .field("bias", &self.bias.is_some())
+            .field("isa", &self.tier.isa)
+            .finish()
+    }
+}
+
+/// `x.conv2d(weight, padding 1, stride 1)` plus an optional per-channel bias, through candle.
+pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    let y = x.conv2d(weight, 1, 1, 1, 1)?;
+    match bias {
+        None => Ok(y),
+        Some(b) => {
+            let cout = b.elem_count();
+            y.broadcast_add(&b.reshape((1, cout, 1, 1))?)
+        }
+    }
+}
+
+impl Conv3x3 {
+    /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on the tier of
+    /// [`isa::current`].
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> Result<Self> {
+        let dims = weight.dims();
+        if dims.len() != 4 || dims[2] != 3 || dims[3] != 3 {
+            bail!("Conv3x3: weight must be (Cout, Cin, 3, 3), got {:?}", dims);
+        }
+        if weight.dtype() != DType::F32 {
+            bail!("Conv3x3: weight must be f32, got {:?}", weight.dtype());
+        }
+        let (cout, cin) = (dims[0], dims[1]);
+        if cout == 0 || cin == 0 {
+            bail!("Conv3x3: empty weight {:?}", dims);
+        }
+        let bias_v = match bias {
+            None => None,
+            Some(b) => {
+                if b.dtype() != DType::F32 {
+                    bail!("Conv3x3: bias must be f32, got {:?}", b.dtype());
+                }
+                if b.elem_count() != cout || b.rank() > 1 {
+                    bail!("Conv3x3: bias must be ({cout}), got {:?}", b.dims());
+                }
+                Some(b.flatten_all()?.to_vec1::<f32>()?)
+            }
+        };
+        let g = weight.flatten_all()?.to_vec1::<f32>()?;
+        let cout_panels = cout.div_ceil(MR);
+        let mut u = vec![0f32; 16 * cout_panels * cin * MR];
+        const GM: [[f64; 3]; 4] = [
+            [1.0, 0.0, 0.0],
+            [0.5, 0.5, 0.5],
+            [0.5, -0.5, 0.5],
+            [0.0, 0.0, 1.0],
+        ];
+        for co in 0..cout {
+            let (cp, r) = (co / MR, co % MR);
+            for ci in 0..cin {
+                let k = &g[(co * cin + ci) * 9..(co * cin + ci) * 9 + 9];
+                // tmp = G g  (4x3)
+                let mut tmp = [[0f64; 3]; 4];
+                for (i, row) in tmp.iter_mut().enumerate() {
+                    for (j, t) in row.iter_mut().enumerate() {
+                        *t = (0..3).map(|l| GM[i][l] * k[l * 3 + j] as f64).sum();
+                    }
+                }
+                // U = tmp G^T (4x4)
+                for i in 0..4 {
+                    for j in 0..4 {
+                        let val: f64 = (0..3).map(|l| tmp[i][l] * GM[j][l]).sum();
+                        let xi = i * 4 + j;
+                        u[((xi * cout_panels + cp) * cin + ci) * MR + r] = val as f32;
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            cin,
+            cout,
+            cout_panels,
+            u,
+            bias: bias_v,
+            weight: weight.clone(),
+            bias_t: bias.cloned(),
+            tiles_per_block: 0,
+            tier: Tier::of(isa::current()),
+        })
+    }
+
+    /// Overrides the number of 2x2 tiles per work block (rounded up to a multiple of 16;
+    /// 0 = automatic). Only for tuning.
+    pub fn with_tiles_per_block(mut self, tiles: usize) -> Self {
+        self.tiles_per_block = tiles;
+        self
+    }
+
+    /// Runs on `isa` instead (tests, benchmarks); an error if the CPU lacks it.
+    pub fn with_isa(mut self, isa: Isa) -> std::result::Result<Self, IsaError> {
+        if !isa.is_supported() {
+            return Err(IsaError::Unsupported(isa));
+        }
+        self.tier = Tier::of(isa);
+        Ok(self)
+    }
+
+    /// The tier this convolution runs on.
+    pub fn isa(&self) -> Isa {
+        self.tier.isa
+    }
+
+    pub fn in_channels(&self) -> usize {
+        self.cin
+    }
+
+    pub fn out_channels(&self) -> usize {
+        self.cout
+    }
+
+    /// x: (B, Cin, H, W) f32. Returns (B, Cout, H, W) (stride 1, zero padding 1, bias added).
+    /// Inputs on other devices go through candle's conv2d.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims();
+        if dims.len() != 4 {
+            bail!("Conv3x3: input must be (B, Cin, H, W), got {:?}", dims);
+        }
+        if x.dtype() != DType::F32 {
+            bail!("Conv3x3: input must be f32, got {:?}", x.dtype());
+        }
+        let (b, cin, h, w) = (dims[0], dims[1], dims[2], dims[3]);
+        if cin != self.cin {
+            bail!(
+                "Conv3x3: input has {cin} channels, weight expects {}",
+                self.cin
+            );
+        }
+        if !x.device().is_cpu() {
+            return conv3x3_reference(x, &self.weight, self.bias_t.as_ref());
+        }
+        let cout = self.cout;
+        if b == 0 || h == 0 || w == 0 {
+            return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
+        }
+        let x = x.contiguous()?;
+        let mut out = vec![0f32; b * cout * h * w];
+        with_cpu_slices::<f32, 1, _>([&x], "Conv3x3", |[data]| {
+            self.run_blocks(data, &mut out, b, h, w)
+        })?;
+        Tensor::from_vec(out, (b, cout, h, w), &Device::Cpu)
+    }
+
+    /// All blocks of all images, in parallel. `data`: (B, Cin, H, W), `out`: (B, Cout, H, W).
+    fn run_blocks(&self, data: &[f32], out: &mut [f32], b: usize, h: usize, w: usize) {
+        let (cin, cout) = (self.cin, self.cout);
+        let geo = Geometry::new(h, w);
+        let total = geo.tiles_y * geo.tiles_x;
+        let tpb = self.block_tiles(total, b);
+        let nblk = total.div_ceil(tpb);
+        let out_ptr = SendPtr(out.as_mut_ptr());
+        let in_plane = cin * h * w;
+        let out_plane = cout * h * w;
+        (0..b * nblk).into_par_iter().for_each(|job| {
+            let (bi, blk) = (job / nblk, job % nblk);
+            let t0 = blk * tpb;
+            let tn = tpb.min(total - t0);
+            let xb = &data[bi * in_plane..(bi + 1) * in_plane];
+            let op = out_ptr;
+            SCRATCH.with(|s| {
+                let mut s = s.borrow_mut();
+                // SAFETY: blocks write disjoint output pixels of image `bi`, inside `out`.
+                unsafe { self.process_block(xb, op.0.add(bi * out_plane), &geo, t0, tn, &mut s) }
+            });
+        });
+    }
+
+    fn block_tiles(&self, total: usize, batch: usize) -> usize {
+        if self.tiles_per_block > 0 {
+            return self.tiles_per_block.div_ceil(LANES) * LANES;
+        }
+        // Keep a block's transformed input V (16 * cin * tiles floats) around 1 MiB, the L2 of
+        // one core, and make enough blocks for the threads to share (several per thread, so
+        // that the tail of the last one does not leave a thread idle).
+        let threads = rayon::current_num_threads().max(1);
+        let target = (16384 / self.cin).clamp(32, 192);
+        let mut nblk = total.div_ceil(target);
+        let want = (threads * 3).div_ceil(batch);
+        if nblk < want {
+            nblk = want.min(total.div_ceil(32)).max(1);
+        }
+        let tpb = total.div_ceil(nblk).div_ceil(LANES) * LANES;
+        // Whole 48-tile panels run the widest micro-kernel; take them when that keeps the
+        // number of blocks.
+        let tpb48 = (tpb + PANEL / 2) / PANEL * PANEL;
+        if tpb48 > 0 && total.div_ceil(tpb48) >= nblk.min(want) {
+            tpb48
+        } else {
+            tpb
+        }
+    }
+
+    /// One block of `tn` tiles starting at tile `t0` of one image.
+    ///
+    /// # Safety
+    /// `out` must point at a (Cout, H, W) buffer that no other thread writes at the pixels of
+    /// these tiles.
+    unsafe fn process_block(
+        &self,
+        x: &[f32],
+        out: *mut f32,
+        geo: &Geometry,
+        t0: usize,
+        tn: usize,
+        scratch: &mut Vec<f32>,
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        let tpad = tn.div_ceil(LANES) * LANES;
+        let v_len = 16 * xi_stride(cin, tpad);
+        let m_len = 16 * xi_stride(cout, tpad);
+        let need = v_len + m_len + 16;
+        if scratch.len() < need {
+            scratch.resize(need, 0.0);
+        }
+        // Align V (and, as v_len is a multiple of 16, M) to 64 bytes.
+        let skew = (scratch.as_ptr() as usize / 4).wrapping_neg() % 16;
+        let (v, m) = scratch[skew..skew + v_len + m_len].split_at_mut(v_len);
+        assert!(x.len() >= cin * geo.h * geo.w);
+        // SAFETY: the tier was checked against the CPU when it was chosen; `x` holds the
+        // image and `v`, `m` the sizes the transforms need (above); `out` is the caller's.
+        unsafe {
+            (self.tier.input)(x, geo, t0, tn, tpad, cin, v);
+            self.gemms(tpad, v, m);
+            (self.tier.output)(m, out, geo, t0, tn, tpad, cout, self.bias.as_deref());
+        }
+    }
+    /// M[xi][co][t] = sum_c U[xi][co][c] V[xi][c][t].
+    ///
+    /// # Safety
+    /// The CPU must run `self.tier` (checked when the tier was chosen).
+    unsafe fn gemms(&self, tpad: usize, v: &[f32], m: &mut [f32]) {
+        let (cin, cout, cps) = (self.cin, self.cout, self.cout_panels);
+        let kernels = &self.tier.kernels;
+        let npanels = tpad.div_ceil(PANEL);
+        for xi in 0..16 {
+            for p in 0..npanels {
+                let width = PANEL.min(tpad - p * PANEL);
+                let nv = width / LANES;
+                let vp = &v[xi * xi_stride(cin, tpad) + cin * PANEL * p..][..cin * width];
+                for cp in 0..cps {
+                    let rows = MR.min(cout - cp * MR);
+                    let up = &self.u[(xi * cps + cp) * cin * MR..][..cin * MR];
+                    let c_off = xi * xi_stride(cout, tpad) + cp * MR * tpad + p * PANEL;
+                    let cm = &mut m[c_off..c_off + (rows - 1) * tpad + width];
+                    // SAFETY: `up` holds cin x MR, `vp` cin x width, `cm` rows x width at stride
+                    // tpad; the caller guarantees the CPU runs this tier.
+                    unsafe {
+                        (kernels[rows - 1][nv - 1])(
+                            cin,
+                            up.as_ptr(),
+                            vp.as_ptr(),
+                            cm.as_mut_ptr(),
+                            tpad,
+                        )
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// Lanes `lane .. lane + len` of a chunk are the consecutive tiles `(ty, tx ..)` of one tile row.
+#[derive(Clone, Copy, Default)]
+struct Run {
+    lane: usize,
+    len: usize,
+    ty: usize,
+    tx: usize,
+}
+
+/// The runs of the 16 lanes of the chunk that starts at block tile `tq` (only live lanes).
+fn chunk_runs(geo: &Geometry, t0: usize, tn: usize, tq: usize) -> ([Run; LANES], usize) {
+    let mut runs = [Run::default(); LANES];
+    let mut nruns = 0;
+    for l in 0..LANES.min(tn.saturating_sub(tq)) {
+        let g = t0 + tq + l;
+        let (ty, tx) = (g / geo.tiles_x, g % geo.tiles_x);
+        if l == 0 || tx == 0 {
+            runs[nruns] = Run {
+                lane: l,
+                len: 0,
+                ty,
+                tx,
+            };
+            nruns += 1;
+        }
+        runs[nruns - 1].len += 1;
+    }
+    (runs, nruns)
+}
+
+/// Distance between the 16 matrices of V (rows = cin) or M (rows = cout) of a block: rounded
+/// up to 4 KiB plus one cache line, so that the 16 streams of a transform do not alias in the
+/// caches.
+fn xi_stride(rows: usize, tpad: usize) -> usize {
+    (rows * tpad).div_ceil(1024) * 1024 + 16
+}
+
+struct Geometry {
+    h: usize,
+    w: usize,
+    tiles_y: usize,
+    tiles_x: usize,
+}
+
+impl Geometry {
+    fn new(h: usize, w: usize) -> Self {
+        Self {
+            h,
+            w,
+            tiles_y: h.div_ceil(2),
+            tiles_x: w.div_ceil(2),
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: only used to hand disjoint regions of one buffer to the rayon workers.
+unsafe impl Send for SendPtr {}
+// SAFETY: as for Send; the workers never write the same element.
+unsafe impl Sync for SendPtr {}
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// `kernel(k, u, v, c, ldc)`: c[r][0..16*NV] = sum_k u[k*MR + r] * v[k*16*NV + ..], r < R.
+/// Safety: `u` holds k x MR values, `v` k x 16*NV, `c` R rows of 16*NV at stride `ldc`.
+type Kernel = unsafe fn(usize, *const f32, *const f32, *mut f32, usize);
+/// `[R - 1][NV - 1]`: the micro-kernel for R output channels and NV vectors of 16 tiles.
+type KernelTable = [[Kernel; MAX_NV]; MR];
+/// `(x, geo, t0, tn, tpad, cin, v)`: V for tiles `t0 .. t0 + tn` of the (cin, h, w) image
+/// `x` (see `transforms::input`). Safety: `x` holds cin * h * w values, `v` 16 *
+/// xi_stride(cin, tpad).
+type InputTransform = unsafe fn(&[f32], &Geometry, usize, usize, usize, usize, &mut [f32]);
+/// `(m, out, geo, t0, tn, tpad, cout, bias)`: Y = A^T M A plus bias into the (cout, h, w)
+/// image at `out`. Safety: as `transforms::output`.
+type OutputTransform =
+    unsafe fn(&[f32], *mut f32, &Geometry, usize, usize, usize, usize, Option<&[f32]>);
+
+/// One tier's functions. Safety: call them only when the CPU runs `isa`.
+struct Tier {
+    isa: Isa,
+    kernels: KernelTable,
+    input: InputTransform,
+    output: OutputTransform,
+}
+
+impl Tier {
+    /// The functions of `isa`; tiers this build has no code for (another architecture's)
+    /// fall back to `portable`, which [`Isa::is_supported`] never lets happen.
+    fn of(isa: Isa) -> &'static Tier {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => &avx512::TIER,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => &avx2::TIER,
+            #[cfg(target_arch = "aarch64")]
+            Isa::Neon => &neon::TIER,
+            _ => &portable::TIER,
+        }
+    }
+}
+
+/// A `KernelTable` of `$f::<R, NV>` for every R <= MR and NV <= MAX_NV.
+macro_rules! kernel_table {
+    ($f:ident) => {
+        [
+            [$f::<1, 1>, $f::<1, 2>, $f::<1, 3>],
+            [$f::<2, 1>, $f::<2, 2>, $f::<2, 3>],
+            [$f::<3, 1>, $f::<3, 2>, $f::<3, 3>],
+            [$f::<4, 1>, $f::<4, 2>, $f::<4, 3>],
+            [$f::<5, 1>, $f::<5, 2>, $f::<5, 3>],
+            [$f::<6, 1>, $f::<6, 2>, $f::<6, 3>],
+            [$f::<7, 1>, $f::<7, 2>, $f::<7, 3>],
+            [$f::<8, 1>, $f::<8, 2>, $f::<8, 3>],
+        ]
+    };
+}
+use kernel_table;

@@ -1,0 +1,127 @@
+//! The NEON tier (aarch64): 4 f32 lanes, 32 registers.
+//!
+//! The micro-kernel splits the 8-channel x 16*NV-tile product into blocks of
+//! up to 8 channels x 3 registers (24 accumulators, 3 loads, the broadcast
+//! operand), with one fused multiply-add per product in the same order as the
+//! AVX-512 kernel, so the results are the same bits. NEON is part of the
+//! aarch64 baseline, so the plain transforms of `transforms` already compile
+//! to it.
+
+use super::{transforms, Geometry, Tier, LANES, MAX_NV, MR};
+use crate::kernels::isa::Isa;
+use std::arch::aarch64::*;
+
+pub(super) static TIER: Tier = Tier {
+    isa: Isa::Neon,
+    kernels: super::kernel_table!(kernel),
+    input: input_transform,
+    output: output_transform,
+};
+
+/// f32 per register.
+const W: usize = 4;
+/// Registers of one block.
+const BC: usize = 3;
+
+/// See `super::InputTransform`.
+///
+/// # Safety
+/// None beyond the sizes the slices carry (bounds-checked); `unsafe` for the table's type.
+unsafe fn input_transform(
+    x: &[f32],
+    geo: &Geometry,
+    t0: usize,
+    tn: usize,
+    tpad: usize,
+    cin: usize,
+    v: &mut [f32],
+) {
+    transforms::input(x, geo, t0, tn, tpad, cin, v)
+}
+
+/// See `super::OutputTransform`.
+///
+/// # Safety
+/// As `transforms::output`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn output_transform(
+    m: &[f32],
+    out: *mut f32,
+    geo: &Geometry,
+    t0: usize,
+    tn: usize,
+    tpad: usize,
+    cout: usize,
+    bias: Option<&[f32]>,
+) {
+    // SAFETY: the caller's guarantees are those of `transforms::output`.
+    unsafe { transforms::output(m, out, geo, t0, tn, tpad, cout, bias) }
+}
+
+/// `c[r][0..4*C] = sum_k u[k*MR + r] * v[k*vs + ..]` for r < R.
+type Block = unsafe fn(usize, *const f32, *const f32, usize, *mut f32, usize);
+
+/// `[C - 1]`, for all R rows at once.
+fn blocks<const R: usize>() -> [Block; BC] {
+    [block::<R, 1>, block::<R, 2>, block::<R, 3>]
+}
+
+/// See `super::Kernel`.
+///
+/// # Safety
+/// Sizes as `super::Kernel`.
+unsafe fn kernel<const R: usize, const NV: usize>(
+    k: usize,
+    u: *const f32,
+    v: *const f32,
+    c: *mut f32,
+    ldc: usize,
+) {
+    const { assert!(R <= MR && NV <= MAX_NV) };
+    let regs = NV * LANES / W;
+    let table = blocks::<R>();
+    for c0 in (0..regs).step_by(BC) {
+        let nc = BC.min(regs - c0);
+        // SAFETY: registers c0 .. c0 + nc of the caller's v and c (see super::Kernel).
+        unsafe { table[nc - 1](k, u, v.add(c0 * W), NV * LANES, c.add(c0 * W), ldc) };
+    }
+}
+
+/// One register block: R rows of `u` (stride MR per k) times C registers of `v`
+/// (stride `vs` per k).
+///
+/// # Safety
+/// `u` holds k x MR values, `v` k rows of `vs` values of which the first 4*C
+/// are read, `c` R rows of 4*C at stride `ldc`.
+unsafe fn block<const R: usize, const C: usize>(
+    k: usize,
+    u: *const f32,
+    v: *const f32,
+    vs: usize,
+    c: *mut f32,
+    ldc: usize,
+) {
+    // SAFETY: every pointer stays inside the regions the caller guarantees.
+    unsafe {
+        let mut acc = [[vdupq_n_f32(0.0); C]; R];
+        for kk in 0..k {
+            let vp = v.add(kk * vs);
+            let mut b = [vdupq_n_f32(0.0); C];
+            for (j, bj) in b.iter_mut().enumerate() {
+                *bj = vld1q_f32(vp.add(j * W));
+            }
+            let up = u.add(kk * MR);
+            for (r, ar) in acc.iter_mut().enumerate() {
+                let a = *up.add(r);
+                for (j, aj) in ar.iter_mut().enumerate() {
+                    *aj = vfmaq_n_f32(*aj, b[j], a);
+                }
+            }
+        }
+        for (r, ar) in acc.iter().enumerate() {
+            for (j, aj) in ar.iter().enumerate() {
+                vst1q_f32(c.add(r * ldc + j * W), *aj);
+            }
+        }
+    }
+}

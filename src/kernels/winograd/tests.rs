@@ -1,0 +1,297 @@
+//! Every test runs once per tier the CPU has and prints the tier.
+
+use super::*;
+use crate::kernels::test_util::max_abs_diff;
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+    fn vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|_| self.next() * scale).collect()
+    }
+}
+
+fn rel_l2(a: &[f32], b: &[f64]) -> f64 {
+    let (mut num, mut den) = (0f64, 0f64);
+    for (x, y) in a.iter().zip(b) {
+        num += (*x as f64 - y).powi(2);
+        den += y * y;
+    }
+    (num / den.max(1e-300)).sqrt()
+}
+
+fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, isa: Isa) {
+    let dev = Device::Cpu;
+    let x = Tensor::from_vec(rng.vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
+    let scale = 1.0 / (9.0 * cin as f32).sqrt();
+    let wt = Tensor::from_vec(rng.vec(cout * cin * 9, scale), (cout, cin, 3, 3), &dev).unwrap();
+    let bias = Tensor::from_vec(rng.vec(cout, 0.5), cout, &dev).unwrap();
+    for with_bias in [false, true] {
+        let bias = with_bias.then_some(&bias);
+        let conv = Conv3x3::new(&wt, bias).unwrap().with_isa(isa).unwrap();
+        let y = conv.forward(&x).unwrap();
+        assert_eq!(y.dims(), &[b, cout, h, w]);
+        let r = conv3x3_reference(&x, &wt, bias).unwrap();
+        let max_abs = max_abs_diff(&y, &r).unwrap();
+        let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let r: Vec<f64> = r
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
+        let e = rel_l2(&y, &r);
+        assert!(
+            e < 1e-5 && max_abs < 1e-4,
+            "{isa}: b={b} cin={cin} cout={cout} h={h} w={w} bias={with_bias}: rel_l2={e:e} max_abs={max_abs:e}"
+        );
+    }
+}
+
+#[test]
+fn matches_candle_conv2d() {
+    for isa in Isa::available() {
+        println!("winograd matches_candle_conv2d: tier {isa}");
+        shapes_match(isa);
+    }
+}
+
+fn shapes_match(isa: Isa) {
+    let mut rng = Rng(0x9E3779B97F4A7C15);
+    for &(cin, cout) in &[
+        (1, 1),
+        (3, 5),
+        (32, 64),
+        (130, 5),
+        (3, 64),
+        (130, 64),
+        (32, 1),
+    ] {
+        for &h in &[1, 2, 3, 7, 8, 33] {
+            for &w in &[1, 2, 3, 7, 8, 33] {
+                let b = if (h + w) % 3 == 0 { 2 } else { 1 };
+                case(&mut rng, b, cin, cout, h, w, isa);
+            }
+        }
+    }
+}
+
+/// The SIMD tiers do the same operations in the same order (one FMA per product), so they
+/// must agree bit for bit; the portable tier rounds products separately.
+#[test]
+fn simd_tiers_give_the_same_bits() {
+    let mut rng = Rng(12345);
+    let dev = Device::Cpu;
+    for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
+        let x = Tensor::from_vec(rng.vec(2 * cin * h * w, 1.0), (2, cin, h, w), &dev).unwrap();
+        let wt = Tensor::from_vec(rng.vec(cout * cin * 9, 0.2), (cout, cin, 3, 3), &dev).unwrap();
+        let bias = Tensor::from_vec(rng.vec(cout, 0.5), cout, &dev).unwrap();
+        let run = |isa: Isa| {
+            let conv = Conv3x3::new(&wt, Some(&bias))
+                .unwrap()
+                .with_isa(isa)
+                .unwrap();
+            conv.forward(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let simd: Vec<Isa> = Isa::available()
+            .into_iter()
+            .filter(|&i| i != Isa::Portable)
+            .collect();
+        let Some(&first) = simd.first() else {
+            println!("winograd simd_tiers_give_the_same_bits: no SIMD tier on this CPU");
+            return;
+        };
+        let expected = run(first);
+        for &isa in &simd[1..] {
+            println!("winograd simd_tiers_give_the_same_bits: {isa} against {first}");
+            assert!(
+                run(isa) == expected,
+                "{isa} and {first} differ at {cin} {cout} {h} {w}"
+            );
+        }
+    }
+}
+
+#[test]
+fn tier_is_chosen_at_construction() {
+    let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu).unwrap();
+    for isa in Isa::available() {
+        let conv = isa::with_isa(isa, || Conv3x3::new(&wt, None).unwrap()).unwrap();
+        assert_eq!(conv.isa(), isa);
+    }
+    for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
+        assert!(Conv3x3::new(&wt, None).unwrap().with_isa(isa).is_err());
+    }
+}
+
+#[test]
+fn block_sizes_and_threads() {
+    let mut rng = Rng(777);
+    let dev = Device::Cpu;
+    let (b, cin, cout, h, w) = (2, 20, 27, 19, 45);
+    let x = Tensor::from_vec(rng.vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
+    let wt = Tensor::from_vec(rng.vec(cout * cin * 9, 0.1), (cout, cin, 3, 3), &dev).unwrap();
+    let r = conv3x3_reference(&x, &wt, None)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let r: Vec<f64> = r.iter().map(|&v| v as f64).collect();
+    for (isa, tpb) in tiers_and(&[0, 1, 16, 17, 48, 50, 96, 200, 1000]) {
+        println!("winograd block_sizes_and_threads: tier {isa}, {tpb} tiles per block");
+        let conv = Conv3x3::new(&wt, None)
+            .unwrap()
+            .with_tiles_per_block(tpb)
+            .with_isa(isa)
+            .unwrap();
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let y = pool
+                .install(|| conv.forward(&x))
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let e = rel_l2(&y, &r);
+            assert!(e < 1e-5, "{isa}: tpb={tpb} threads={threads}: {e:e}");
+        }
+    }
+}
+
+/// Every (tier, value) pair.
+fn tiers_and<T: Copy>(values: &[T]) -> Vec<(Isa, T)> {
+    Isa::available()
+        .into_iter()
+        .flat_map(|isa| values.iter().map(move |&v| (isa, v)))
+        .collect()
+}
+
+#[test]
+fn non_contiguous_input() {
+    let mut rng = Rng(4242);
+    let dev = Device::Cpu;
+    let x = Tensor::from_vec(rng.vec(9 * 4 * 11, 1.0), (1, 9, 11, 4), &dev)
+        .unwrap()
+        .transpose(2, 3)
+        .unwrap();
+    let wt = Tensor::from_vec(rng.vec(6 * 9 * 9, 0.2), (6, 9, 3, 3), &dev).unwrap();
+    let r = conv3x3_reference(&x, &wt, None).unwrap();
+    for isa in Isa::available() {
+        println!("winograd non_contiguous_input: tier {isa}");
+        let conv = Conv3x3::new(&wt, None).unwrap().with_isa(isa).unwrap();
+        let y = conv.forward(&x).unwrap();
+        let d = max_abs_diff(&y, &r).unwrap();
+        assert!(d < 1e-5, "{isa}: max diff {d:e}");
+    }
+}
+
+#[test]
+fn errors_instead_of_panics() {
+    let dev = Device::Cpu;
+    let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &dev).unwrap();
+    assert!(Conv3x3::new(&Tensor::zeros((4, 3, 3), DType::F32, &dev).unwrap(), None).is_err());
+    assert!(Conv3x3::new(
+        &Tensor::zeros((4, 3, 5, 5), DType::F32, &dev).unwrap(),
+        None
+    )
+    .is_err());
+    assert!(Conv3x3::new(&wt.to_dtype(DType::F64).unwrap(), None).is_err());
+    assert!(Conv3x3::new(&wt, Some(&Tensor::zeros(5, DType::F32, &dev).unwrap())).is_err());
+    let conv = Conv3x3::new(&wt, None).unwrap();
+    assert!(conv
+        .forward(&Tensor::zeros((1, 4, 5, 5), DType::F32, &dev).unwrap())
+        .is_err());
+    assert!(conv
+        .forward(&Tensor::zeros((3, 5, 5), DType::F32, &dev).unwrap())
+        .is_err());
+    assert!(conv
+        .forward(&Tensor::zeros((1, 3, 5, 5), DType::F64, &dev).unwrap())
+        .is_err());
+    let y = conv
+        .forward(&Tensor::zeros((0, 3, 5, 5), DType::F32, &dev).unwrap())
+        .unwrap();
+    assert_eq!(y.dims(), &[0, 4, 5, 5]);
+}
+
+/// Accuracy against an f64 direct convolution at a size the network uses.
+#[test]
+fn accuracy_vs_f64_direct() {
+    let (cin, cout, h, w) = (512, 128, 32, 64);
+    let mut rng = Rng(2024);
+    let xs = rng.vec(cin * h * w, 1.0);
+    let ws = rng.vec(cout * cin * 9, 1.0 / (9.0 * cin as f32).sqrt());
+    let bs = rng.vec(cout, 0.1);
+    let dev = Device::Cpu;
+    let x = Tensor::from_vec(xs.clone(), (1, cin, h, w), &dev).unwrap();
+    let wt = Tensor::from_vec(ws.clone(), (cout, cin, 3, 3), &dev).unwrap();
+    let bt = Tensor::from_vec(bs.clone(), cout, &dev).unwrap();
+    // f64 direct convolution, one output channel per task.
+    let exact: Vec<f64> = (0..cout)
+        .into_par_iter()
+        .flat_map_iter(|co| {
+            let mut acc = vec![bs[co] as f64; h * w];
+            for ci in 0..cin {
+                let xc = &xs[ci * h * w..(ci + 1) * h * w];
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let wv = ws[((co * cin + ci) * 3 + ky) * 3 + kx] as f64;
+                        for oy in 0..h {
+                            let iy = oy as isize + ky as isize - 1;
+                            if iy < 0 || iy >= h as isize {
+                                continue;
+                            }
+                            let xrow = &xc[iy as usize * w..(iy as usize + 1) * w];
+                            let arow = &mut acc[oy * w..(oy + 1) * w];
+                            let (lo, hi) = (1usize.saturating_sub(kx), (w + 1 - kx).min(w));
+                            for ox in lo..hi {
+                                arow[ox] += wv * xrow[ox + kx - 1] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let r = conv3x3_reference(&x, &wt, Some(&bt))
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let e_c = rel_l2(&r, &exact);
+    for isa in Isa::available() {
+        let y = Conv3x3::new(&wt, Some(&bt))
+            .unwrap()
+            .with_isa(isa)
+            .unwrap()
+            .forward(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let e_w = rel_l2(&y, &exact);
+        println!(
+            "{isa}: rel L2 vs f64 direct: winograd F(2x2,3x3) {e_w:.3e}, candle conv2d {e_c:.3e}"
+        );
+        assert!(e_w < 2e-6, "{isa}: winograd rel L2 {e_w:e}");
+    }
+}
