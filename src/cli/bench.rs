@@ -63,18 +63,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let (min, max) = (times[0], times[times.len() - 1]);
     let rss = peak_rss_bytes();
     let threads = rayon::current_num_threads();
+    let isa = mcstereo::kernels::isa::current().name();
     if args.json {
         println!(
             "{}",
             serde_json::json!({
                 "height": args.height, "width": args.width, "iters": args.iters,
-                "threads": threads, "repeats": args.repeats,
+                "threads": threads, "repeats": args.repeats, "isa": isa,
                 "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
             })
         );
     } else {
         println!(
-            "{}x{}, {} iterations, {threads} threads, {} runs",
+            "{}x{}, {} iterations, {threads} threads, {} runs, {isa} kernels",
             args.height, args.width, args.iters, args.repeats
         );
         println!("median {median:.3} s, min {min:.3} s, max {max:.3} s");

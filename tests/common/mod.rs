@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use candle_core::{DType, Device, Tensor};
+use mcstereo::kernels::isa::{self, Isa};
 use mcstereo::{Config, MCStereo};
 
 /// `MCSTEREO_PARITY_DIR`, or `../shared/parity` beside the crate.
@@ -45,13 +46,24 @@ pub fn load(case: &str, name: &str) -> Tensor {
     tensor.unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// The model built from `case-a/checkpoint.pth`, loaded once per test binary.
-pub fn model() -> &'static MCStereo {
-    static MODEL: OnceLock<MCStereo> = OnceLock::new();
-    MODEL.get_or_init(|| {
-        let path = fixture_path("case-a", "checkpoint.pth");
-        MCStereo::load(&path, &Config::default(), &Device::Cpu).unwrap_or_else(|e| panic!("{e}"))
-    })
+/// Runs `f` once per kernel tier this CPU has, with the tier forced on this
+/// thread and the model built from `case-a/checkpoint.pth` on that tier (loaded
+/// once per tier and test binary); prints the tier.
+pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
+    static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] = [const { OnceLock::new() }; 4];
+    for isa in Isa::available() {
+        println!("== kernel tier {isa}");
+        let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
+        isa::with_isa(isa, || {
+            let model = MODELS[slot].get_or_init(|| {
+                let path = fixture_path("case-a", "checkpoint.pth");
+                MCStereo::load(&path, &Config::default(), &Device::Cpu)
+                    .unwrap_or_else(|e| panic!("{e}"))
+            });
+            f(model)
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
 }
 
 /// ||a - b|| / ||b|| over all elements.
