@@ -20,8 +20,8 @@ pub(super) static TIER: Tier = Tier {
 /// f32 per register.
 const W: usize = 8;
 /// Rows and registers of one block.
-const BR: usize = 4;
-const BC: usize = 3;
+const BR: usize = 6;
+const BC: usize = 2;
 
 /// See `super::InputTransform`.
 ///
@@ -65,10 +65,12 @@ type Block = unsafe fn(usize, *const f32, *const f32, usize, *mut f32, usize);
 
 /// `[R - 1][C - 1]`.
 const BLOCKS: [[Block; BC]; BR] = [
-    [block::<1, 1>, block::<1, 2>, block::<1, 3>],
-    [block::<2, 1>, block::<2, 2>, block::<2, 3>],
-    [block::<3, 1>, block::<3, 2>, block::<3, 3>],
-    [block::<4, 1>, block::<4, 2>, block::<4, 3>],
+    [block::<1, 1>, block::<1, 2>],
+    [block::<2, 1>, block::<2, 2>],
+    [block::<3, 1>, block::<3, 2>],
+    [block::<4, 1>, block::<4, 2>],
+    [block::<5, 1>, block::<5, 2>],
+    [block::<6, 1>, block::<6, 2>],
 ];
 
 /// See `super::Kernel`. Column blocks outside, row blocks inside, so the second
