@@ -3,8 +3,11 @@
 //! candle's grouped conv2d splits into C tiny convolutions and is slow; this
 //! kernel works one (b, c) plane per task and keeps a block of output pixels in
 //! registers while it runs through all k*k taps. It takes f32 and f64 tensors
-//! (all three inputs of one dtype); both run the same generic code.
+//! (all three inputs of one dtype); both run the same generic code, compiled
+//! once per SIMD tier (`plane_fn`): only the vector width changes, not the
+//! operations, so every tier gives the same bits.
 
+use super::isa::{self, Isa};
 use super::{cpu_slice, route, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
@@ -39,17 +42,23 @@ pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Te
     if route(&[x, weight, bias], Takes::F32OrF64) == Route::Reference {
         return depthwise_conv2d_reference(x, weight, bias);
     }
+    let op = DepthwiseConv {
+        isa: isa::current(),
+    };
     x.contiguous()?
-        .apply_op3_no_bwd(&weight.contiguous()?, &bias.contiguous()?, &DepthwiseConv)
+        .apply_op3_no_bwd(&weight.contiguous()?, &bias.contiguous()?, &op)
 }
 
-struct DepthwiseConv;
+struct DepthwiseConv {
+    isa: Isa,
+}
 
 /// One input row that a given output row touches, with its k taps.
 type TapRow<'a, T> = (&'a [T], &'a [T]);
 
 /// Output pixel `x` with bounds checks, for the borders (zero padding) and the
 /// interior tail. Same summation order as [`conv_block`].
+#[inline(always)]
 fn conv_pixel<T: WithDType>(rows: &[TapRow<T>], x: usize, pad: usize, bias: T) -> T {
     let mut acc = bias;
     for &(row, taps) in rows {
@@ -68,6 +77,7 @@ fn conv_pixel<T: WithDType>(rows: &[TapRow<T>], x: usize, pad: usize, bias: T) -
 /// `x0 + LANES + pad <= width`): no bounds checks in the inner loop.
 /// Plain element-wise multiply-adds on a fixed-size array, so it vectorises for
 /// f32 and f64 alike once monomorphised.
+#[inline(always)]
 fn conv_block<T: WithDType>(
     rows: &[TapRow<T>],
     x0: usize,
@@ -90,7 +100,57 @@ fn conv_block<T: WithDType>(
     *out = acc;
 }
 
+/// `conv_plane(src, dst, w, taps, k, bias)`. Safety: the CPU runs the tier it was compiled for.
+type PlaneFn<T> = unsafe fn(&[T], &mut [T], usize, &[T], usize, T);
+
+/// [`conv_plane`] compiled for `isa`; tiers without a build here (the other
+/// architecture's) get the baseline one.
+fn plane_fn<T: WithDType>(isa: Isa) -> PlaneFn<T> {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => conv_plane_avx512::<T>,
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => conv_plane_avx2::<T>,
+        _ => conv_plane::<T>,
+    }
+}
+
+/// [`conv_plane`] for AVX2 (8 f32 / 4 f64 lanes).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn conv_plane_avx2<T: WithDType>(
+    src: &[T],
+    dst: &mut [T],
+    w: usize,
+    taps: &[T],
+    k: usize,
+    bias: T,
+) {
+    conv_plane(src, dst, w, taps, k, bias)
+}
+
+/// [`conv_plane`] for AVX-512 (16 f32 / 8 f64 lanes).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn conv_plane_avx512<T: WithDType>(
+    src: &[T],
+    dst: &mut [T],
+    w: usize,
+    taps: &[T],
+    k: usize,
+    bias: T,
+) {
+    conv_plane(src, dst, w, taps, k, bias)
+}
+
 /// Convolves one (H, W) plane with a k x k kernel.
+#[inline(always)]
 fn conv_plane<T: WithDType>(src: &[T], dst: &mut [T], w: usize, taps: &[T], k: usize, bias: T) {
     let h = src.len() / w;
     let pad = k / 2;
@@ -124,8 +184,10 @@ fn conv_storage<T: WithDType>(
     (sx, lx): (&CpuStorage, &Layout),
     (sw, lw): (&CpuStorage, &Layout),
     (sb, lb): (&CpuStorage, &Layout),
+    isa: Isa,
     name: &str,
 ) -> Result<CpuStorage> {
+    let plane = plane_fn::<T>(isa);
     let (x, weight, bias) = (
         cpu_slice::<T>(sx, lx, name)?,
         cpu_slice::<T>(sw, lw, name)?,
@@ -139,14 +201,9 @@ fn conv_storage<T: WithDType>(
         .enumerate()
         .for_each(|(t, (dst, src))| {
             let ch = t % c;
-            conv_plane(
-                src,
-                dst,
-                w,
-                &weight[ch * k * k..(ch + 1) * k * k],
-                k,
-                bias[ch],
-            );
+            let taps = &weight[ch * k * k..(ch + 1) * k * k];
+            // SAFETY: `isa` came from `isa::current`, which only returns tiers the CPU runs.
+            unsafe { plane(src, dst, w, taps, k, bias[ch]) };
         });
     Ok(T::to_cpu_storage_owned(out))
 }
@@ -168,8 +225,8 @@ impl CustomOp3 for DepthwiseConv {
         let name = self.name();
         let (x, w, b) = ((sx, lx), (sw, lw), (sb, lb));
         let out = match sx {
-            CpuStorage::F32(_) => conv_storage::<f32>(x, w, b, name)?,
-            CpuStorage::F64(_) => conv_storage::<f64>(x, w, b, name)?,
+            CpuStorage::F32(_) => conv_storage::<f32>(x, w, b, self.isa, name)?,
+            CpuStorage::F64(_) => conv_storage::<f64>(x, w, b, self.isa, name)?,
             _ => bail!("{name}: expected f32 or f64 storage, got {:?}", sx.dtype()),
         };
         Ok((out, lx.shape().clone()))
@@ -226,6 +283,33 @@ mod tests {
         (1, 3, 4, 17, 1),
         (1, 2, 3, 30, 5),
     ];
+
+    /// Every tier computes the same operations, so all must give the reference
+    /// kernel's (portable) bits, in both precisions.
+    #[test]
+    fn every_tier_gives_the_same_bits() -> Result<()> {
+        for &(b, c, h, w, k) in &SHAPES {
+            let (x, wt, bias) = random(b, c, h, w, k)?;
+            let (x64, wt64, bias64) = random_f64(b, c, h, w, k)?;
+            let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
+                isa::with_isa(isa, || -> Result<_> {
+                    Ok((
+                        depthwise_conv2d(&x, &wt, &bias)?.flatten_all()?.to_vec1()?,
+                        depthwise_conv2d(&x64, &wt64, &bias64)?
+                            .flatten_all()?
+                            .to_vec1()?,
+                    ))
+                })
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            };
+            let want = run(Isa::Portable)?;
+            for isa in Isa::available() {
+                println!("dwconv every_tier_gives_the_same_bits: tier {isa}");
+                assert!(run(isa)? == want, "{isa}: shape {:?}", (b, c, h, w, k));
+            }
+        }
+        Ok(())
+    }
 
     #[test]
     fn matches_reference_on_random_inputs() -> Result<()> {
@@ -352,7 +436,15 @@ mod tests {
         );
         assert!(depthwise_conv2d(&x64, &wt, &bias).is_err());
         // Handed to the op directly, the kernel refuses them too.
-        assert!(x64.apply_op3_no_bwd(&wt, &bias, &DepthwiseConv).is_err());
+        assert!(x64
+            .apply_op3_no_bwd(
+                &wt,
+                &bias,
+                &DepthwiseConv {
+                    isa: isa::current()
+                }
+            )
+            .is_err());
         Ok(())
     }
 }

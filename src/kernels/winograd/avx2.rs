@@ -1,9 +1,9 @@
 //! The AVX2 + FMA tier: 8 f32 lanes, 16 registers.
 //!
 //! The micro-kernel splits the 8-channel x 16*NV-tile product into blocks of
-//! up to 4 channels x 3 vectors (12 accumulators, 3 loads and a broadcast: all
-//! 16 registers), with the same FMA per product in the same order as the
-//! AVX-512 kernel. The transforms are the plain ones of `transforms`, compiled
+//! up to 6 channels x 2 vectors (12 accumulators, 2 loads and a broadcast in
+//! the 16 registers; 4 x 3 blocks spilled and ran 7 % slower), with the same
+//! FMA per product in the same order as the AVX-512 kernel. The transforms are the plain ones of `transforms`, compiled
 //! here for AVX2.
 
 use super::{transforms, Geometry, Tier, LANES, MAX_NV, MR};

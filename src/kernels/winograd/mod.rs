@@ -25,8 +25,9 @@
 //! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
-//! FMA per product in the same order, so they give the same bits. The filter transform `U` is computed once
-//! in [`Conv3x3::new`] (in f64, rounded once to f32) and stored pre-packed for the kernel.
+//! FMA per product in the same order, so they give the same bits. The filter transform `U` is
+//! computed once in [`Conv3x3::new`] (in f64, rounded once to f32) and stored pre-packed for
+//! the kernel.
 
 // The transforms index several arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
