@@ -1,20 +1,26 @@
 //! Parity with the original PyTorch model. Stage by stage through
 //! `mcstereo::verify` (teacher forcing: each stage gets the dumped inputs, so the
 //! walk and its pass rules exist once, shared with `mcstereo verify`), then free
-//! running end to end.
+//! running end to end. Every test runs once per kernel tier this CPU has
+//! (`common::for_each_tier`), and each tier must keep every top-k pick.
 
 mod common;
 
 use candle_core::Tensor;
-use common::{diff_stats, dump, load, model};
+use common::{diff_stats, dump, for_each_tier, load};
 use mcstereo::verify::{end_to_end, verify, END_TO_END_MAX_PX};
+use mcstereo::MCStereo;
 
 /// Iterations with full dumps in case-a: each block, and every change of radius or K.
 const DUMPED: [usize; 6] = [0, 5, 6, 15, 16, 31];
 
 #[test]
 fn every_stage_of_case_a_matches() {
-    let rows = verify(model(), &dump("case-a")).unwrap();
+    for_each_tier(stages_match);
+}
+
+fn stages_match(model: &MCStereo) {
+    let rows = verify(model, &dump("case-a")).unwrap();
     for r in &rows {
         println!(
             "{:<24} rel L2 {:.3e}  max abs {:.3e}{}",
@@ -61,8 +67,8 @@ fn every_stage_of_case_a_matches() {
 
 /// Free running from the images: every iteration's hypotheses equal to the
 /// dump's, the output within `END_TO_END_MAX_PX` everywhere.
-fn end_to_end_matches(case: &str, iters: usize) {
-    let e2e = end_to_end(model(), &dump(case), iters).unwrap();
+fn end_to_end_matches(model: &MCStereo, case: &str, iters: usize) {
+    let e2e = end_to_end(model, &dump(case), iters).unwrap();
     for (i, n) in e2e.hypotheses_differing.iter().enumerate() {
         println!("{case} it{i:02}: {n} hypotheses differ");
     }
@@ -92,25 +98,29 @@ fn end_to_end_matches(case: &str, iters: usize) {
 
 #[test]
 fn end_to_end_case_a() {
-    end_to_end_matches("case-a", 32);
+    for_each_tier(|model| end_to_end_matches(model, "case-a", 32));
 }
 
 #[test]
 fn end_to_end_case_b() {
-    end_to_end_matches("case-b", 10);
+    for_each_tier(|model| end_to_end_matches(model, "case-b", 10));
 }
 
 #[test]
 fn a_batch_of_two_gives_each_pair_its_own_result() {
+    for_each_tier(batch_of_two);
+}
+
+fn batch_of_two(model: &MCStereo) {
     let (l, r) = (load("case-b", "image_left"), load("case-b", "image_right"));
-    let single = model().run(&l, &r, 3, None).unwrap();
+    let single = model.run(&l, &r, 3, None).unwrap();
     // Second item: the pair mirrored in brightness, so the two items differ.
     let (l2, r2) = (
         l.affine(-1.0, 255.0).unwrap(),
         r.affine(-1.0, 255.0).unwrap(),
     );
-    let single2 = model().run(&l2, &r2, 3, None).unwrap();
-    let batch = model()
+    let single2 = model.run(&l2, &r2, 3, None).unwrap();
+    let batch = model
         .run(
             &Tensor::cat(&[&l, &l2], 0).unwrap(),
             &Tensor::cat(&[&r, &r2], 0).unwrap(),

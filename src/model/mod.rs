@@ -66,6 +66,8 @@ impl MCStereo {
     /// code can run (the schedule indexes the blocks).
     pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
+        // A bad MCSTEREO_ISA is a one-line error here rather than a silent fallback.
+        crate::kernels::isa::selected().map_err(|e| Error::input(e.to_string()))?;
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype(vb.device()));
         let update_blocks = cfg
             .update_blocks
