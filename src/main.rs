@@ -8,12 +8,6 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    // candle's element-wise pool spins while our rayon kernels run and the two
-    // fight over the cores; element-wise ops are memory-bound, so one thread
-    // for them loses nothing (see README, "Speed").
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
     let args = match cli::Cli::try_parse() {
         Ok(args) => args,
         Err(e) if !e.use_stderr() => e.exit(), // --help, --version

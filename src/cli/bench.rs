@@ -36,7 +36,6 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if args.repeats == 0 || args.iters == 0 || args.height == 0 || args.width == 0 {
         bail!("--repeats, --iters, --height and --width must be at least 1");
     }
-    super::set_threads(args.threads)?;
     let device = Device::Cpu;
     let model = match (&args.weights, args.random_weights) {
         (Some(w), false) => MCStereo::from_pretrained(w, &device)?,
@@ -46,6 +45,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         )?,
         _ => bail!("give --weights FILE or --random-weights"),
     };
+    let model = super::with_threads(model, args.threads)?;
     let image = |seed: f64| -> Result<Tensor> {
         let t = Tensor::rand(0f32, 255f32, (1, 3, args.height, args.width), &device)?;
         Ok((t + seed)?.clamp(0f32, 255f32)?)
@@ -62,7 +62,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let median = times[times.len() / 2];
     let (min, max) = (times[0], times[times.len() - 1]);
     let rss = peak_rss_bytes();
-    let threads = rayon::current_num_threads();
+    let threads = model.threads();
     if args.json {
         println!(
             "{}",

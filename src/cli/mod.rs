@@ -79,30 +79,22 @@ fn parse_iters(s: &str) -> Result<usize, String> {
 }
 
 impl ModelArgs {
-    /// Sets the thread count and loads the model, saying where to get weights if none are given.
+    /// Loads the model on `--threads` threads, saying where to get weights if none are given.
     pub fn load(&self) -> Result<MCStereo> {
-        set_threads(self.threads)?;
         let weights = self
             .weights
             .as_deref()
             .with_context(|| format!("no checkpoint given: {WHERE_TO_GET_WEIGHTS}"))?;
-        Ok(MCStereo::from_pretrained(
-            weights,
-            &candle_core::Device::Cpu,
-        )?)
+        let model = MCStereo::from_pretrained(weights, &candle_core::Device::Cpu)?;
+        with_threads(model, self.threads)
     }
 }
 
-/// Sizes the thread pool that the kernels and the GEMMs share.
-pub fn set_threads(threads: Option<usize>) -> Result<()> {
-    let Some(n) = threads else { return Ok(()) };
-    if n == 0 {
-        anyhow::bail!("--threads must be at least 1");
+/// `--threads N` as the model's own pool; without it, rayon's global pool (all cores).
+pub fn with_threads(model: MCStereo, threads: Option<usize>) -> Result<MCStereo> {
+    match threads {
+        Some(0) => anyhow::bail!("--threads must be at least 1"),
+        Some(n) => Ok(model.with_threads(n)?),
+        None => Ok(model),
     }
-    // candle's CPU ops read this; rayon's global pool is built below.
-    std::env::set_var("RAYON_NUM_THREADS", n.to_string());
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build_global()
-        .context("cannot size the thread pool")
 }

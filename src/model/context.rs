@@ -8,6 +8,7 @@ use candle_nn::VarBuilder;
 use crate::model::config::Config;
 use crate::model::features::Backbone;
 use crate::model::layers::{BatchNorm, Conv2d};
+use crate::model::ops;
 
 /// RAFT's ResidualBlock with batch norm: two 3x3 convs, and a 1x1 projection
 /// (`downsample.0`, normalised by `downsample.1`) when the shape changes.
@@ -43,13 +44,13 @@ impl ResidualBlock {
 
 impl Module for ResidualBlock {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.norm1.forward(&self.conv1.forward(x)?)?.relu()?;
-        let y = self.norm2.forward(&self.conv2.forward(&y)?)?.relu()?;
+        let y = self.norm1.forward_relu(&self.conv1.forward(x)?)?;
+        let y = self.norm2.forward_relu(&self.conv2.forward(&y)?)?;
         let shortcut = match &self.downsample {
             Some((conv, norm)) => norm.forward(&conv.forward(x)?)?,
             None => x.clone(),
         };
-        (shortcut + y)?.relu()
+        ops::add_relu(&shortcut, &y)
     }
 }
 
@@ -168,8 +169,8 @@ impl ContextZqrConvs {
         let mut net = Vec::with_capacity(3);
         let mut gates = Vec::with_capacity(3);
         for (conv, [hidden, input]) in self.convs.iter().zip(outputs.iter()) {
-            net.push(hidden.tanh()?);
-            let zqr = conv.forward(&input.relu()?)?;
+            net.push(ops::tanh(hidden)?);
+            let zqr = conv.forward(&ops::relu(input)?)?;
             let h = conv.out_channels() / 3;
             gates.push(GateContext {
                 cz: zqr.narrow(1, 0, h)?.contiguous()?,

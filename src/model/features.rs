@@ -7,6 +7,7 @@ use candle_nn::VarBuilder;
 use crate::kernels;
 use crate::model::config::Config;
 use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
+use crate::model::ops;
 
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;
@@ -41,10 +42,8 @@ impl Module for ConvNextBlock {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
         let y = y.permute((0, 2, 3, 1))?.contiguous()?;
-        let y = self.norm.forward(&y)?;
-        let y = self.fc1.forward(&y)?.gelu_erf()?;
-        let y = self.fc2.forward(&y)?.broadcast_mul(&self.gamma)?;
-        y.permute((0, 3, 1, 2))? + x
+        let y = self.fc1.forward_gelu(&self.norm.forward(&y)?)?;
+        ops::layer_scale_residual(&self.fc2.gemm(&y)?, self.fc2.bias(), &self.gamma, x)
     }
 }
 
@@ -119,7 +118,7 @@ impl Backbone {
 
 /// Conv, InstanceNorm (no affine), LeakyReLU(0.01): fnet's `deconv8_4` and `conv1`.
 fn norm_act(x: &Tensor) -> Result<Tensor> {
-    candle_nn::ops::leaky_relu(&kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
+    ops::leaky_relu(&kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
 }
 
 /// `fnet`: backbone, 1/8 features deconvolved to 1/4, fused with the 1/4 features.

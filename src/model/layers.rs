@@ -6,6 +6,7 @@ use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use crate::kernels::winograd::Conv3x3;
+use crate::model::ops;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
 /// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the network's
@@ -140,6 +141,10 @@ impl ChannelLayerNorm {
 
 impl Module for ChannelLayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (w, b) = (&self.weight, &self.bias);
+        if let Some(y) = ops::layer_norm(x, w, b, self.eps, self.unbiased, self.channels_last)? {
+            return Ok(y);
+        }
         let dim = if self.channels_last { x.rank() - 1 } else { 1 };
         let c = x.dim(dim)?;
         let divisor = if self.unbiased { c - 1 } else { c } as f64;
@@ -175,9 +180,16 @@ impl BatchNorm {
     }
 }
 
+impl BatchNorm {
+    /// `relu(norm(x))`, in one pass.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        ops::channel_affine(x, &self.scale, &self.shift, true)
+    }
+}
+
 impl Module for BatchNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.broadcast_mul(&self.scale)?.broadcast_add(&self.shift)
+        ops::channel_affine(x, &self.scale, &self.shift, false)
     }
 }
 
@@ -196,16 +208,33 @@ impl Linear {
     }
 }
 
-impl Module for Linear {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut dims = x.dims().to_vec();
+impl Linear {
+    /// The GEMM alone: `x` flattened to rows (rows, in) times the weight, (rows, out).
+    pub fn gemm(&self, x: &Tensor) -> Result<Tensor> {
         let c_in = x.dim(D::Minus1)?;
         let rows = x.elem_count() / c_in.max(1);
-        let y = x
-            .reshape((rows, c_in))?
-            .matmul(&self.weight_t)?
-            .broadcast_add(&self.bias)?;
+        x.reshape((rows, c_in))?.matmul(&self.weight_t)
+    }
+
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+
+    /// `gelu_erf(linear(x))` with the bias and the activation in one pass.
+    pub fn forward_gelu(&self, x: &Tensor) -> Result<Tensor> {
+        self.with_bias(x, true)
+    }
+
+    fn with_bias(&self, x: &Tensor, gelu: bool) -> Result<Tensor> {
+        let mut dims = x.dims().to_vec();
+        let y = ops::bias_add(&self.gemm(x)?, &self.bias, gelu)?;
         *dims.last_mut().expect("rank >= 1") = self.bias.dim(0)?;
         y.reshape(dims)
+    }
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.with_bias(x, false)
     }
 }

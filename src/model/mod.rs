@@ -10,9 +10,12 @@ pub mod features;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
+pub mod ops;
 pub mod padding;
 pub mod update;
 pub mod upsample;
+
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
@@ -48,6 +51,9 @@ pub struct MCStereo {
     pub cnet: ContextEncoder,
     pub context_zqr_convs: ContextZqrConvs,
     pub update_blocks: Vec<UpdateBlock>,
+    /// The model's own thread pool ([`MCStereo::with_threads`]); `None` runs on
+    /// the caller's rayon pool.
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 /// Everything computed once per pair, before the iterations.
@@ -77,18 +83,63 @@ impl MCStereo {
             cnet: ContextEncoder::new(cfg, vb.pp("cnet"))?,
             context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
             update_blocks,
+            pool: None,
         })
+    }
+
+    /// Runs the model on a pool of `threads` threads of its own: every kernel,
+    /// GEMM and element-wise op of [`MCStereo::run`], [`MCStereo::disparity`] and
+    /// [`MCStereo::prepare`]. Without it the model runs on the caller's rayon
+    /// pool (rayon's global pool: one thread per logical CPU, or
+    /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
+    /// candle's own element-wise pool stays out of the hot path (see `ops`).
+    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
+        if threads == 0 {
+            return Err(Error::input("threads must be at least 1"));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("mcstereo-{i}"))
+            .build()
+            .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))?;
+        self.pool = Some(Arc::new(pool));
+        Ok(self)
+    }
+
+    /// The number of threads the model runs on.
+    pub fn threads(&self) -> usize {
+        match &self.pool {
+            Some(pool) => pool.current_num_threads(),
+            None => rayon::current_num_threads(),
+        }
+    }
+
+    /// Runs `f` on the model's pool, or in place without one.
+    fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
     }
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
     /// (B, 3, H, W) with H and W multiples of 32.
+    /// The three encoders run concurrently: each has serial stretches (small
+    /// ops, the GEMM packing) that the others' work fills.
     pub fn prepare(&self, left: &Tensor, right: &Tensor) -> candle_core::Result<Prepared> {
+        self.install(|| self.prepare_here(left, right))
+    }
+
+    fn prepare_here(&self, left: &Tensor, right: &Tensor) -> candle_core::Result<Prepared> {
         let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
-        let outputs = self.cnet.forward(&left)?;
-        let (net, gates) = self.context_zqr_convs.split(&outputs)?;
-        let fmap_left = self.fnet.forward(&left.to_dtype(self.fnet.dtype())?)?;
-        let fmap_right = self.fnet.forward(&right.to_dtype(self.fnet.dtype())?)?;
+        let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
+        let (context, (fmap_left, fmap_right)) = rayon::join(
+            || self.context_zqr_convs.split(&self.cnet.forward(&left)?),
+            || rayon::join(|| features(&left), || features(&right)),
+        );
+        let (net, gates) = context?;
+        let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
         let volume = correlation_volume(&fmap_left, &fmap_right, self.config.volume_depth())?
             .to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
@@ -122,43 +173,64 @@ impl MCStereo {
             pyramid,
             mut disp_topk,
         } = self.prepare(left, right)?;
-        let factor = self.config.factor();
         let mut last = None;
         for index in 0..iters {
-            let stage = self.config.stage(index);
-            let block = &self.update_blocks[stage.update_block];
-            let lookup = multi_peak_lookup(&pyramid, &disp_topk, stage.radius)?;
             let want_mask = observer.is_some() || index + 1 == iters;
-            let out = block.forward(
-                &mut net,
-                &gates,
-                &lookup.corr,
-                &disp_topk,
-                &context,
-                want_mask,
-            )?;
-            let refined = refine(
-                &lookup.local_cost,
-                &out.delta_cost,
-                &disp_topk,
-                stage.radius,
-                stage.peaks_kept,
-            )?;
-            if let Some(mask) = out.mask {
-                let disparity_up = upsample_disparity(&refined.disparity, &mask, factor)?;
+            let (next, disparity_up) = self.install(|| {
+                self.iterate(
+                    index, &mut net, &gates, &context, &pyramid, &disp_topk, want_mask,
+                )
+            })?;
+            if let Some(disparity_up) = disparity_up {
                 if let Some(observer) = observer.as_mut() {
                     observer(&IterationTrace {
                         index,
-                        stage,
+                        stage: self.config.stage(index),
                         disp_topk: &disp_topk,
                         disparity_up: &disparity_up,
                     })?;
                 }
                 last = Some(disparity_up);
             }
-            disp_topk = refined.disp_topk;
+            disp_topk = next;
         }
         last.ok_or_else(|| candle_core::Error::Msg("iters must be at least 1".into()))
+    }
+
+    /// One iteration: lookup, update, refinement; returns the next hypotheses
+    /// and, with `want_mask`, the disparity upsampled to the input size. Runs on
+    /// the model's pool; the observer is called outside (it need not be `Send`).
+    #[allow(clippy::too_many_arguments)]
+    fn iterate(
+        &self,
+        index: usize,
+        net: &mut [Tensor; 3],
+        gates: &[GateContext],
+        context: &Tensor,
+        pyramid: &CostPyramid,
+        disp_topk: &Tensor,
+        want_mask: bool,
+    ) -> candle_core::Result<(Tensor, Option<Tensor>)> {
+        let stage = self.config.stage(index);
+        let block = &self.update_blocks[stage.update_block];
+        let lookup = multi_peak_lookup(pyramid, disp_topk, stage.radius)?;
+        let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want_mask)?;
+        let refined = refine(
+            &lookup.local_cost,
+            &out.delta_cost,
+            disp_topk,
+            stage.radius,
+            stage.peaks_kept,
+        )?;
+        let disparity_up = match out.mask {
+            Some(mask) => Some(upsample_disparity(
+                &refined.disparity,
+                &mask,
+                self.config.factor(),
+            )?),
+            None => None,
+        };
+        Ok((refined.disp_topk, disparity_up))
     }
 
     /// Disparity of the left image, in pixels, at the input size: (B, H, W).
@@ -175,10 +247,12 @@ impl MCStereo {
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
     /// feature extraction). The result has the input's dtype.
     pub fn features(&self, image: &Tensor) -> candle_core::Result<Tensor> {
-        let x = image
-            .affine(2.0 / 255.0, -1.0)?
-            .to_dtype(self.fnet.dtype())?;
-        self.fnet.forward(&x)?.to_dtype(image.dtype())
+        self.install(|| {
+            let x = image
+                .affine(2.0 / 255.0, -1.0)?
+                .to_dtype(self.fnet.dtype())?;
+            self.fnet.forward(&x)?.to_dtype(image.dtype())
+        })
     }
 }
 

@@ -8,6 +8,7 @@ use crate::kernels;
 use crate::model::config::{Config, UpdateBlockConfig};
 use crate::model::context::GateContext;
 use crate::model::layers::Conv2d;
+use crate::model::ops;
 
 /// ConvGRU with 3x3 gates and per-level context biases `cz, cr, cq`.
 #[derive(Debug, Clone)]
@@ -60,15 +61,17 @@ impl MotionEncoder {
 
     /// `cat(relu(conv(cat(c, d))), disp_topk, context)`: 256 channels.
     pub fn forward(&self, disp_topk: &Tensor, corr: &Tensor, context: &Tensor) -> Result<Tensor> {
-        let c = self
-            .convc2
-            .forward(&self.convc1.forward(corr)?.relu()?)?
-            .relu()?;
-        let d = self
-            .convd2
-            .forward(&self.convd1.forward(disp_topk)?.relu()?)?
-            .relu()?;
-        let out = self.conv.forward(&Tensor::cat(&[c, d], 1)?)?.relu()?;
+        let c = ops::relu(
+            &self
+                .convc2
+                .forward(&ops::relu(&self.convc1.forward(corr)?)?)?,
+        )?;
+        let d = ops::relu(
+            &self
+                .convd2
+                .forward(&ops::relu(&self.convd1.forward(disp_topk)?)?)?,
+        )?;
+        let out = ops::relu(&self.conv.forward(&Tensor::cat(&[c, d], 1)?)?)?;
         Tensor::cat(&[&out, disp_topk, context], 1)
     }
 }
@@ -88,7 +91,7 @@ impl Head {
 
 impl Module for Head {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.second.forward(&self.first.forward(x)?.relu()?)
+        self.second.forward(&ops::relu(&self.first.forward(x)?)?)
     }
 }
 
@@ -149,24 +152,29 @@ impl UpdateBlock {
         context: &Tensor,
         want_mask: bool,
     ) -> Result<UpdateOutput> {
-        net[2] = self
-            .gru32
-            .forward(&net[2], &gates[2], &[&pool2x(&net[1])?])?;
-        let coarse = interp(&net[2], &net[1])?;
-        net[1] = self
-            .gru16
-            .forward(&net[1], &gates[1], &[&pool2x(&net[0])?, &coarse])?;
-        let motion = self.encoder.forward(disp_topk, corr, context)?;
-        let coarse = interp(&net[1], &net[0])?;
-        net[0] = self
-            .gru08
-            .forward(&net[0], &gates[0], &[&motion, &coarse])?;
-        let delta_cost = self.local_cost_head.forward(&net[0])?;
-        let mask = if want_mask {
-            Some((self.mask.forward(&net[0])? * 0.25)?)
-        } else {
-            None
-        };
+        let [net08, net16, net32] = net;
+        // The motion encoder does not read the hidden states: it runs beside the
+        // two coarse GRUs, filling each other's serial stretches.
+        let (motion, coarse) = rayon::join(
+            || self.encoder.forward(disp_topk, corr, context),
+            || -> Result<()> {
+                *net32 = self.gru32.forward(net32, &gates[2], &[&pool2x(net16)?])?;
+                let coarse = interp(net32, net16)?;
+                *net16 = self
+                    .gru16
+                    .forward(net16, &gates[1], &[&pool2x(net08)?, &coarse])?;
+                Ok(())
+            },
+        );
+        coarse?;
+        let coarse = interp(net16, net08)?;
+        *net08 = self.gru08.forward(net08, &gates[0], &[&motion?, &coarse])?;
+        let h = &*net08;
+        let (delta_cost, mask) = rayon::join(
+            || self.local_cost_head.forward(h),
+            || want_mask.then(|| self.mask.forward(h)?.affine(0.25, 0.0)),
+        );
+        let (delta_cost, mask) = (delta_cost?, mask.transpose()?);
         Ok(UpdateOutput { delta_cost, mask })
     }
 }
@@ -202,7 +210,7 @@ pub fn refine(
     radius: usize,
     keep: usize,
 ) -> Result<Refined> {
-    let prob = candle_nn::ops::softmax(&(local_cost + delta)?, 1)?;
+    let prob = candle_nn::ops::softmax(&ops::add(local_cost, delta)?, 1)?;
     let samples = window_samples(disp_topk, radius)?;
     let disparity = (&prob * &samples)?.sum_keepdim(1)?;
     let index = kernels::topk_channels(&prob, keep)?;

@@ -1,0 +1,447 @@
+//! Element-wise ops of the network, run on rayon instead of candle's CPU
+//! element-wise pool.
+//!
+//! candle splits large element-wise ops over a pool of its own whose threads
+//! spin for a while after every op, fighting the rayon kernels for the cores,
+//! and whose size can only be set through environment variables. These versions
+//! run on the rayon pool the caller runs in (the model's pool, see
+//! [`MCStereo::with_threads`](crate::MCStereo::with_threads)), so the thread
+//! count is the model's. Each computes every element with the same arithmetic
+//! as the candle ops it replaces (the same `UnaryOpT` functions, the same
+//! summation order), so results are bit-identical. Other devices, dtypes and
+//! layouts fall back to the candle ops.
+
+use candle_core::cpu::kernels::VecOps;
+use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
+use candle_core::{bail, DType, Result, Storage, Tensor, WithDType};
+use rayon::prelude::*;
+
+/// Elements per rayon task: large enough to amortise the hand-off.
+const CHUNK: usize = 16 * 1024;
+
+/// The float types these ops take; `unary` picks candle's function for each.
+trait Float: WithDType + VecOps + Send + Sync {
+    fn apply<O: UnaryOpT>(xs: &[Self], ys: &mut [Self]);
+    fn sqrt(self) -> Self;
+}
+
+impl Float for f32 {
+    fn apply<O: UnaryOpT>(xs: &[f32], ys: &mut [f32]) {
+        O::f32_vec(xs, ys)
+    }
+    fn sqrt(self) -> f32 {
+        f32::sqrt(self)
+    }
+}
+
+impl Float for f64 {
+    fn apply<O: UnaryOpT>(xs: &[f64], ys: &mut [f64]) {
+        O::f64_vec(xs, ys)
+    }
+    fn sqrt(self) -> f64 {
+        f64::sqrt(self)
+    }
+}
+
+/// True when every tensor is on the CPU in the first one's dtype, f32 or f64.
+fn cpu_float(ts: &[&Tensor]) -> Option<DType> {
+    let dtype = ts.first()?.dtype();
+    let ok = matches!(dtype, DType::F32 | DType::F64)
+        && ts.iter().all(|t| t.device().is_cpu() && t.dtype() == dtype);
+    ok.then_some(dtype)
+}
+
+/// Calls `f` with the contiguous data of `t` (copied first if strided).
+fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> Result<R>) -> Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else {
+        bail!("ops: expected a CPU tensor")
+    };
+    let data = T::cpu_storage_as_slice(cpu)?;
+    match layout.contiguous_offsets() {
+        Some((start, end)) => f(&data[start..end]),
+        None => bail!("ops: tensor is not contiguous after contiguous()"),
+    }
+}
+
+fn with_data2<T: WithDType, R>(
+    a: &Tensor,
+    b: &Tensor,
+    f: impl FnOnce(&[T], &[T]) -> Result<R>,
+) -> Result<R> {
+    with_data(a, |a| with_data(b, |b| f(a, b)))
+}
+
+fn with_data3<T: WithDType, R>(
+    a: &Tensor,
+    b: &Tensor,
+    c: &Tensor,
+    f: impl FnOnce(&[T], &[T], &[T]) -> Result<R>,
+) -> Result<R> {
+    with_data(a, |a| with_data2(b, c, |b, c| f(a, b, c)))
+}
+
+/// A new tensor of `like`'s shape whose chunks `fill(offset, out)` writes in parallel.
+fn build<T: Float>(
+    like: &Tensor,
+    chunk: usize,
+    fill: impl Fn(usize, &mut [T]) + Sync,
+) -> Result<Tensor> {
+    let mut out = vec![T::zero(); like.elem_count()];
+    out.par_chunks_mut(chunk.max(1))
+        .enumerate()
+        .for_each(|(i, o)| fill(i * chunk, o));
+    Tensor::from_vec(out, like.shape(), like.device())
+}
+
+fn unary_typed<T: Float, O: UnaryOpT>(x: &Tensor) -> Result<Tensor> {
+    with_data(x, |xs: &[T]| {
+        build(x, CHUNK, |at, out| {
+            T::apply::<O>(&xs[at..at + out.len()], out)
+        })
+    })
+}
+
+/// `x.unary_op::<O>()`, parallel; `fallback` is the candle op.
+fn unary<O: UnaryOpT>(x: &Tensor, fallback: fn(&Tensor) -> Result<Tensor>) -> Result<Tensor> {
+    match cpu_float(&[x]) {
+        Some(DType::F32) => unary_typed::<f32, O>(x),
+        Some(DType::F64) => unary_typed::<f64, O>(x),
+        _ => fallback(x),
+    }
+}
+
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    unary::<Relu>(x, Tensor::relu)
+}
+
+pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
+    unary::<GeluErf>(x, Tensor::gelu_erf)
+}
+
+pub fn tanh(x: &Tensor) -> Result<Tensor> {
+    unary::<Tanh>(x, Tensor::tanh)
+}
+
+fn zip_typed<T: Float>(a: &Tensor, b: &Tensor, f: impl Fn(T, T) -> T + Sync) -> Result<Tensor> {
+    with_data2(a, b, |xa: &[T], xb: &[T]| {
+        build(a, CHUNK, |at, out| {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = f(xa[at + i], xb[at + i]);
+            }
+        })
+    })
+}
+
+/// `a + b` for tensors of one shape.
+pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    match cpu_float(&[a, b]) {
+        Some(_) if a.dims() != b.dims() => a + b,
+        Some(DType::F32) => zip_typed::<f32>(a, b, |x, y| x + y),
+        Some(DType::F64) => zip_typed::<f64>(a, b, |x, y| x + y),
+        _ => a + b,
+    }
+}
+
+/// `relu(a + b)` for tensors of one shape (the residual blocks' output).
+pub fn add_relu(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    match cpu_float(&[a, b]) {
+        Some(_) if a.dims() != b.dims() => (a + b)?.relu(),
+        Some(DType::F32) => zip_typed::<f32>(a, b, |x, y| Relu::f32(x + y)),
+        Some(DType::F64) => zip_typed::<f64>(a, b, |x, y| Relu::f64(x + y)),
+        _ => (a + b)?.relu(),
+    }
+}
+
+/// `leaky_relu(x, slope)` as candle-nn computes it: `max(x, 0) + min(x, 0) * slope`.
+pub fn leaky_relu(x: &Tensor, slope: f64) -> Result<Tensor> {
+    match cpu_float(&[x]) {
+        Some(DType::F32) => {
+            let s = slope as f32;
+            unary_closure::<f32>(x, move |v| v.max(0.0) + (v.min(0.0) * s + 0.0))
+        }
+        Some(DType::F64) => {
+            unary_closure::<f64>(x, move |v| v.max(0.0) + (v.min(0.0) * slope + 0.0))
+        }
+        _ => candle_nn::ops::leaky_relu(x, slope),
+    }
+}
+
+fn unary_closure<T: Float>(x: &Tensor, f: impl Fn(T) -> T + Sync) -> Result<Tensor> {
+    with_data(x, |xs: &[T]| {
+        build(x, CHUNK, |at, out| {
+            for (o, &v) in out.iter_mut().zip(&xs[at..]) {
+                *o = f(v);
+            }
+        })
+    })
+}
+
+/// Rows of `x` (..., C) plus `bias` (C), optionally through exact GELU: the
+/// bias of a `Linear` fused with its activation.
+pub fn bias_add(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
+    let c = bias.elem_count();
+    let fallback = || {
+        let y = x.broadcast_add(bias)?;
+        if gelu {
+            y.gelu_erf()
+        } else {
+            Ok(y)
+        }
+    };
+    if c == 0 || x.dims().last() != Some(&c) {
+        return fallback();
+    }
+    match cpu_float(&[x, bias]) {
+        Some(DType::F32) => bias_add_typed::<f32>(x, bias, gelu),
+        Some(DType::F64) => bias_add_typed::<f64>(x, bias, gelu),
+        _ => fallback(),
+    }
+}
+
+fn bias_add_typed<T: Float>(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
+    let c = bias.elem_count();
+    let rows_per_task = (CHUNK / c).max(1);
+    with_data2(x, bias, |xs: &[T], b: &[T]| {
+        build(x, rows_per_task * c, |at, out| {
+            for (o, (&v, &bv)) in out.iter_mut().zip(xs[at..].iter().zip(b.iter().cycle())) {
+                *o = v + bv;
+            }
+            if gelu {
+                let sum = out.to_vec();
+                T::apply::<GeluErf>(&sum, out);
+            }
+        })
+    })
+}
+
+/// `x * scale + shift` per channel of an NCHW tensor (a folded BatchNorm),
+/// `scale` and `shift` holding C values; with `relu`, followed by ReLU.
+pub fn channel_affine(x: &Tensor, scale: &Tensor, shift: &Tensor, relu: bool) -> Result<Tensor> {
+    let fallback = || {
+        let y = x
+            .broadcast_mul(&scale.reshape((1, (), 1, 1))?)?
+            .broadcast_add(&shift.reshape((1, (), 1, 1))?)?;
+        if relu {
+            y.relu()
+        } else {
+            Ok(y)
+        }
+    };
+    let Ok((_, c, h, w)) = x.dims4() else {
+        return fallback();
+    };
+    if scale.elem_count() != c || shift.elem_count() != c || h * w == 0 {
+        return fallback();
+    }
+    match cpu_float(&[x, scale, shift]) {
+        Some(DType::F32) => channel_affine_typed::<f32>(x, scale, shift, relu),
+        Some(DType::F64) => channel_affine_typed::<f64>(x, scale, shift, relu),
+        _ => fallback(),
+    }
+}
+
+fn channel_affine_typed<T: Float>(
+    x: &Tensor,
+    scale: &Tensor,
+    shift: &Tensor,
+    relu: bool,
+) -> Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    with_data3(x, scale, shift, |xs: &[T], s: &[T], t: &[T]| {
+        build(x, plane, |at, out| {
+            let ch = (at / plane) % c;
+            for (o, &v) in out.iter_mut().zip(&xs[at..]) {
+                let y = v * s[ch] + t[ch];
+                *o = if relu { y.max(T::zero()) } else { y };
+            }
+        })
+    })
+}
+
+/// timm's ConvNeXt block tail: `x + gamma * (y + bias)` with `y` the fc2 GEMM
+/// output in NHWC rows (B*H*W, C) and `x`, the result, NCHW. Replaces the bias
+/// add, the layer scale, the permute and the residual add.
+pub fn layer_scale_residual(
+    y: &Tensor,
+    bias: &Tensor,
+    gamma: &Tensor,
+    x: &Tensor,
+) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let fallback = || {
+        y.broadcast_add(bias)?
+            .broadcast_mul(gamma)?
+            .reshape((b, h, w, c))?
+            .permute((0, 3, 1, 2))?
+            + x
+    };
+    if y.dims() != [b * h * w, c] || h * w == 0 {
+        return fallback();
+    }
+    match cpu_float(&[y, bias, gamma, x]) {
+        Some(DType::F32) => layer_scale_residual_typed::<f32>(y, bias, gamma, x),
+        Some(DType::F64) => layer_scale_residual_typed::<f64>(y, bias, gamma, x),
+        _ => fallback(),
+    }
+}
+
+fn layer_scale_residual_typed<T: Float>(
+    y: &Tensor,
+    bias: &Tensor,
+    gamma: &Tensor,
+    x: &Tensor,
+) -> Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    with_data2(bias, gamma, |bs: &[T], gs: &[T]| {
+        with_data2(y, x, |ys: &[T], xs: &[T]| {
+            // One output plane (image, channel) per task.
+            build(x, plane, |at, out| {
+                let (img, ch) = (at / (c * plane), (at / plane) % c);
+                let rows = &ys[img * plane * c..];
+                for (p, o) in out.iter_mut().enumerate() {
+                    *o = (rows[p * c + ch] + bs[ch]) * gs[ch] + xs[at + p];
+                }
+            })
+        })
+    })
+}
+
+/// LayerNorm over the channels of `x`: the last dim of a contiguous (..., C)
+/// tensor (`channels_last`, the ConvNeXt blocks) or dim 1 of an NCHW tensor (the
+/// stem and the downsample). `unbiased` divides the variance by C - 1. `None`
+/// when these ops do not take the tensors (the caller uses candle ops).
+pub fn layer_norm(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    unbiased: bool,
+    channels_last: bool,
+) -> Result<Option<Tensor>> {
+    let c = weight.elem_count();
+    let dim = if channels_last {
+        x.rank().saturating_sub(1)
+    } else {
+        1
+    };
+    let shape_ok = x.rank() >= 2 && x.dims()[dim] == c && bias.elem_count() == c;
+    if c < 2 || !shape_ok || (!channels_last && x.rank() != 4) {
+        return Ok(None);
+    }
+    let norm = match (cpu_float(&[x, weight, bias]), channels_last) {
+        (Some(DType::F32), true) => norm_last::<f32>(x, weight, bias, eps, unbiased)?,
+        (Some(DType::F64), true) => norm_last::<f64>(x, weight, bias, eps, unbiased)?,
+        (Some(DType::F32), false) => norm_nchw::<f32>(x, weight, bias, eps, unbiased)?,
+        (Some(DType::F64), false) => norm_nchw::<f64>(x, weight, bias, eps, unbiased)?,
+        _ => return Ok(None),
+    };
+    Ok(Some(norm))
+}
+
+fn norm_last<T: Float>(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    unbiased: bool,
+) -> Result<Tensor> {
+    let c = weight.elem_count();
+    let rows_per_task = (CHUNK / c).max(1);
+    let stats = NormStats::<T>::new(c, eps, unbiased);
+    with_data3(x, weight, bias, |xs: &[T], ws: &[T], bs: &[T]| {
+        build(x, rows_per_task * c, |at, out| {
+            let mut squares = vec![T::zero(); c];
+            for (r, o) in out.chunks_exact_mut(c).enumerate() {
+                let row = &xs[at + r * c..at + (r + 1) * c];
+                let mean = stats.mean(sum(row));
+                for ((o, sq), &v) in o.iter_mut().zip(squares.iter_mut()).zip(row) {
+                    *o = v - mean;
+                    *sq = *o * *o;
+                }
+                let std = stats.std(sum(&squares));
+                for ((o, &wv), &bv) in o.iter_mut().zip(ws).zip(bs) {
+                    *o = *o / std * wv + bv;
+                }
+            }
+        })
+    })
+}
+
+fn norm_nchw<T: Float>(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    unbiased: bool,
+) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    let stats = NormStats::<T>::new(c, eps, unbiased);
+    with_data3(x, weight, bias, |xs: &[T], ws: &[T], bs: &[T]| {
+        // Pass 1, per pixel: mean and std, summing over the channels in order
+        // as candle's strided reduction does.
+        let pixels: Vec<(T, T)> = (0..b * plane)
+            .into_par_iter()
+            .with_min_len(CHUNK / c.max(1))
+            .map(|i| {
+                let base = (i / plane) * c * plane + i % plane;
+                let channel = |ch: usize| xs[base + ch * plane];
+                let mean = stats.mean((0..c).fold(T::zero(), |s, ch| s + channel(ch)));
+                let sq = (0..c).fold(T::zero(), |s, ch| {
+                    let d = channel(ch) - mean;
+                    s + d * d
+                });
+                (mean, stats.std(sq))
+            })
+            .collect();
+        // Pass 2, per output plane.
+        build(x, plane, |at, out| {
+            let (img, ch) = (at / (c * plane), (at / plane) % c);
+            let px = &pixels[img * plane..(img + 1) * plane];
+            for ((o, &v), &(mean, std)) in out.iter_mut().zip(&xs[at..]).zip(px) {
+                *o = (v - mean) / std * ws[ch] + bs[ch];
+            }
+        })
+    })
+}
+
+/// The constants of candle's LayerNorm arithmetic: `mean_keepdim` multiplies
+/// by 1/C, `/ divisor` by 1/divisor, `+ eps` is an affine op (x * 1 + eps).
+struct NormStats<T> {
+    inv_c: T,
+    inv_divisor: T,
+    eps: T,
+}
+
+impl<T: Float> NormStats<T> {
+    fn new(c: usize, eps: f64, unbiased: bool) -> Self {
+        let divisor = if unbiased { c - 1 } else { c } as f64;
+        NormStats {
+            inv_c: T::from_f64(1.0 / c as f64),
+            inv_divisor: T::from_f64(1.0 / divisor),
+            eps: T::from_f64(eps),
+        }
+    }
+
+    fn mean(&self, sum: T) -> T {
+        sum * self.inv_c + T::zero()
+    }
+
+    /// The standard deviation from the sum of squared deviations.
+    fn std(&self, sum_sq: T) -> T {
+        let var = sum_sq * self.inv_divisor + T::zero();
+        (var * T::one() + self.eps).sqrt()
+    }
+}
+
+/// candle's contiguous last-dim sum (SIMD for f32, so the same order as candle).
+fn sum<T: Float>(xs: &[T]) -> T {
+    let mut total = T::zero();
+    // SAFETY: `xs` is a valid slice of `xs.len()` elements and `total` a valid output.
+    unsafe { T::vec_reduce_sum(xs.as_ptr(), &mut total, xs.len()) };
+    total
+}
