@@ -36,5 +36,5 @@ pub mod model;
 pub mod verify;
 
 pub use error::{Error, Result};
-pub use model::config::{Config, Stage, UpdateBlockConfig};
+pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

@@ -258,3 +258,39 @@ fn a_batch_of_two_gives_each_pair_its_own_result() {
         );
     }
 }
+
+/// Float32 features (`Precision::F32`, the fast mode) run and stay close to the
+/// original, though not as close as the default float64 path: near-tied top-k
+/// picks can go the other way. The bounds are what was measured (see README,
+/// "Precision") less a margin for rounding differences between machines.
+#[test]
+fn f32_features_stay_close() {
+    let path = common::fixture_path("case-a", "checkpoint.pth");
+    let cfg = mcstereo::Config {
+        feature_precision: mcstereo::Precision::F32,
+        ..mcstereo::Config::default()
+    };
+    let model = mcstereo::MCStereo::load(&path, &cfg, &candle_core::Device::Cpu).unwrap();
+    assert_eq!(model.fnet.dtype(), DType::F32);
+    for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
+        let (left, right) = (load(case, "image_left"), load(case, "image_right"));
+        let disp = model.run(&left, &right, iters, None).unwrap();
+        let (max, median, within) = diff_stats(&disp, &load(case, "disparity"), 0.01);
+        println!(
+            "f32 {case}: max diff {max:.3e} px, median {median:.3e} px, {:.4}% within 0.01 px",
+            within * 100.0
+        );
+        assert!(
+            within >= bound,
+            "f32 {case}: only {:.4}% within 0.01 px (bound {:.2}%)",
+            within * 100.0,
+            bound * 100.0
+        );
+    }
+}
+
+/// Measured 99.46 %: one pick of iteration 2 flips and spreads to 0.54 % of the
+/// pixels; the bound leaves room for about one more such flip.
+const F32_WITHIN_A: f64 = 0.990;
+/// Measured 100 %; the bound leaves room for one flip the size of case-a's.
+const F32_WITHIN_B: f64 = 0.995;

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use candle_core::Device;
 
 use crate::error::{Error, Result};
-use crate::model::config::Config;
+use crate::model::config::{Config, Precision};
 use crate::model::MCStereo;
 
 pub const CONFIG_FILE: &str = "config.json";
@@ -76,11 +76,24 @@ impl MCStereo {
     /// `.safetensors` file (released configuration), or a hub repo id such as
     /// `owner/mc-stereo-sceneflow` (needs the `hub` feature).
     pub fn from_pretrained(source: &str, device: &Device) -> Result<Self> {
+        Self::from_pretrained_with(source, device, None)
+    }
+
+    /// `from_pretrained` with the feature precision set to `precision` when
+    /// given, whatever the folder's config.json says.
+    pub fn from_pretrained_with(
+        source: &str,
+        device: &Device,
+        precision: Option<Precision>,
+    ) -> Result<Self> {
         let (weights, config) = resolve(source)?;
-        let cfg = match &config {
+        let mut cfg = match &config {
             Some(path) => read_config(path)?,
             None => Config::default(),
         };
+        if let Some(precision) = precision {
+            cfg.feature_precision = precision;
+        }
         MCStereo::load(&weights, &cfg, device).map_err(|e| match (&config, e) {
             (Some(config), Error::Weights { path, message }) => Error::weights(
                 path,

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
-use mcstereo::{Config, MCStereo};
+use mcstereo::{Config, MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,6 +24,9 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Feature precision, f64 (default) or f32.
+    #[arg(long, value_name = "f32|f64")]
+    precision: Option<Precision>,
     /// Timed runs after one warm-up run.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
@@ -38,11 +41,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let device = Device::Cpu;
     let model = match (&args.weights, args.random_weights) {
-        (Some(w), false) => MCStereo::from_pretrained(w, &device)?,
-        (None, true) => MCStereo::new(
-            &Config::default(),
-            mcstereo::checkpoint::weights::random(&device),
-        )?,
+        (Some(w), false) => MCStereo::from_pretrained_with(w, &device, args.precision)?,
+        (None, true) => {
+            let cfg = Config {
+                feature_precision: args.precision.unwrap_or_default(),
+                ..Config::default()
+            };
+            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(&device))?
+        }
         _ => bail!("give --weights FILE or --random-weights"),
     };
     let model = super::with_threads(model, args.threads)?;
@@ -69,6 +75,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             serde_json::json!({
                 "height": args.height, "width": args.width, "iters": args.iters,
                 "threads": threads, "repeats": args.repeats,
+                "precision": model.config.feature_precision,
                 "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
             })
         );

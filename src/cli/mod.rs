@@ -13,7 +13,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use mcstereo::checkpoint::pretrained::WHERE_TO_GET_WEIGHTS;
-use mcstereo::MCStereo;
+use mcstereo::{MCStereo, Precision};
 
 /// MC-Stereo stereo matching (multi-peak lookup, cascade search range) on the CPU.
 #[derive(Debug, Parser)]
@@ -60,6 +60,9 @@ pub struct ModelArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Feature precision, f64 (default: matches the original) or f32 (faster).
+    #[arg(long, value_name = "f32|f64")]
+    pub precision: Option<Precision>,
 }
 
 /// The largest iteration count accepted: far beyond any useful value, small
@@ -85,7 +88,8 @@ impl ModelArgs {
             .weights
             .as_deref()
             .with_context(|| format!("no checkpoint given: {WHERE_TO_GET_WEIGHTS}"))?;
-        let model = MCStereo::from_pretrained(weights, &candle_core::Device::Cpu)?;
+        let device = candle_core::Device::Cpu;
+        let model = MCStereo::from_pretrained_with(weights, &device, self.precision)?;
         with_threads(model, self.threads)
     }
 }

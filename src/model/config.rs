@@ -23,6 +23,32 @@ pub struct UpdateBlockConfig {
     pub peaks: usize,
 }
 
+/// The precision of the feature encoder `fnet` and the correlation volume on
+/// the CPU (other devices always use f32). The rest of the network is f32.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Keeps every top-k pick of the parity cases (see README, "Float64 features").
+    #[default]
+    F64,
+    /// Faster; a few near-tied picks can go the other way (see README).
+    F32,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "f64" => Ok(Precision::F64),
+            "f32" => Ok(Precision::F32),
+            _ => Err(Error::input(format!(
+                "precision must be f32 or f64, got '{s}'"
+            ))),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -45,6 +71,9 @@ pub struct Config {
     /// The cascade: sorted by `first_iteration`, the first row starting at 0.
     /// Iterations past the last row keep the last row.
     pub schedule: Vec<Stage>,
+    /// Feature precision; config.json files without it get f64.
+    #[serde(default)]
+    pub feature_precision: Precision,
 }
 
 impl Default for Config {
@@ -85,6 +114,7 @@ impl Default for Config {
                 stage(15, 4, 1, 1),
                 stage(16, 2, 1, 2),
             ],
+            feature_precision: Precision::F64,
         }
     }
 }
@@ -200,6 +230,16 @@ mod tests {
         assert_eq!(cfg.stage(15).update_block, 1);
         assert_eq!(cfg.stage(39).update_block, 2);
         assert_eq!(cfg.volume_depth(), 48);
+    }
+
+    #[test]
+    fn config_without_precision_loads_as_f64() {
+        let mut json = serde_json::to_value(Config::default()).unwrap();
+        json.as_object_mut().unwrap().remove("feature_precision");
+        let cfg: Config = serde_json::from_value(json).unwrap();
+        assert_eq!(cfg.feature_precision, Precision::F64);
+        assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
+        assert!("f16".parse::<Precision>().is_err());
     }
 
     #[test]

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
-use self::config::{Config, Stage};
+use self::config::{Config, Precision, Stage};
 use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::features::FeatureEncoder;
@@ -70,7 +70,8 @@ impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`).
     pub fn new(cfg: &Config, vb: VarBuilder) -> candle_core::Result<Self> {
-        let feature_vb = vb.pp("fnet").set_dtype(feature_dtype(vb.device()));
+        let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
+        let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         let update_blocks = cfg
             .update_blocks
             .iter()
@@ -262,9 +263,10 @@ impl MCStereo {
 /// (0.5 % of case-a's pixels off by up to 1.8 px). Float64 features agree with the
 /// original's float32 ones better than our own float32 ones do (relative L2 6.3e-7
 /// against 8.3e-7) and keep every pick of the parity cases. Other devices keep
-/// float32, where float64 is slow or missing.
-fn feature_dtype(device: &Device) -> DType {
-    if device.is_cpu() {
+/// float32, where float64 is slow or missing; `Precision::F32` asks for float32
+/// on the CPU too (faster, a few picks differ).
+fn feature_dtype(device: &Device, precision: Precision) -> DType {
+    if device.is_cpu() && precision == Precision::F64 {
         DType::F64
     } else {
         DType::F32
