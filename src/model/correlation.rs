@@ -36,6 +36,6 @@ impl CostPyramid {
 /// The K indices of the largest `softmax_d(volume)`, largest first, ties to the
 /// lower index, as float disparities (B, K, H, W).
 pub fn initial_hypotheses(volume: &Tensor, peaks: usize) -> Result<Tensor> {
-    let prob = candle_nn::ops::softmax(volume, 1)?;
+    let prob = crate::model::ops::softmax_channels(volume)?;
     kernels::topk_channels(&prob, peaks)?.to_dtype(volume.dtype())
 }

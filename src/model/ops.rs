@@ -13,7 +13,7 @@
 
 use candle_core::cpu::kernels::VecOps;
 use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
-use candle_core::{bail, DType, Result, Storage, Tensor, WithDType};
+use candle_core::{bail, DType, Device, Result, Shape, Storage, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// Elements per rayon task: large enough to amortise the hand-off.
@@ -23,6 +23,7 @@ const CHUNK: usize = 16 * 1024;
 trait Float: WithDType + VecOps + Send + Sync {
     fn apply<O: UnaryOpT>(xs: &[Self], ys: &mut [Self]);
     fn sqrt(self) -> Self;
+    fn exp(self) -> Self;
 }
 
 impl Float for f32 {
@@ -32,6 +33,9 @@ impl Float for f32 {
     fn sqrt(self) -> f32 {
         f32::sqrt(self)
     }
+    fn exp(self) -> f32 {
+        f32::exp(self)
+    }
 }
 
 impl Float for f64 {
@@ -40,6 +44,9 @@ impl Float for f64 {
     }
     fn sqrt(self) -> f64 {
         f64::sqrt(self)
+    }
+    fn exp(self) -> f64 {
+        f64::exp(self)
     }
 }
 
@@ -82,22 +89,23 @@ fn with_data3<T: WithDType, R>(
     with_data(a, |a| with_data2(b, c, |b, c| f(a, b, c)))
 }
 
-/// A new tensor of `like`'s shape whose chunks `fill(offset, out)` writes in parallel.
+/// A new CPU tensor of `shape` whose chunks `fill(offset, out)` writes in parallel.
 fn build<T: Float>(
-    like: &Tensor,
+    shape: impl Into<Shape>,
     chunk: usize,
     fill: impl Fn(usize, &mut [T]) + Sync,
 ) -> Result<Tensor> {
-    let mut out = vec![T::zero(); like.elem_count()];
+    let shape = shape.into();
+    let mut out = vec![T::zero(); shape.elem_count()];
     out.par_chunks_mut(chunk.max(1))
         .enumerate()
         .for_each(|(i, o)| fill(i * chunk, o));
-    Tensor::from_vec(out, like.shape(), like.device())
+    Tensor::from_vec(out, shape, &Device::Cpu)
 }
 
 fn unary_typed<T: Float, O: UnaryOpT>(x: &Tensor) -> Result<Tensor> {
     with_data(x, |xs: &[T]| {
-        build(x, CHUNK, |at, out| {
+        build(x.shape().clone(), CHUNK, |at, out| {
             T::apply::<O>(&xs[at..at + out.len()], out)
         })
     })
@@ -126,7 +134,7 @@ pub fn tanh(x: &Tensor) -> Result<Tensor> {
 
 fn zip_typed<T: Float>(a: &Tensor, b: &Tensor, f: impl Fn(T, T) -> T + Sync) -> Result<Tensor> {
     with_data2(a, b, |xa: &[T], xb: &[T]| {
-        build(a, CHUNK, |at, out| {
+        build(a.shape().clone(), CHUNK, |at, out| {
             for (i, o) in out.iter_mut().enumerate() {
                 *o = f(xa[at + i], xb[at + i]);
             }
@@ -170,7 +178,7 @@ pub fn leaky_relu(x: &Tensor, slope: f64) -> Result<Tensor> {
 
 fn unary_closure<T: Float>(x: &Tensor, f: impl Fn(T) -> T + Sync) -> Result<Tensor> {
     with_data(x, |xs: &[T]| {
-        build(x, CHUNK, |at, out| {
+        build(x.shape().clone(), CHUNK, |at, out| {
             for (o, &v) in out.iter_mut().zip(&xs[at..]) {
                 *o = f(v);
             }
@@ -204,7 +212,7 @@ fn bias_add_typed<T: Float>(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Ten
     let c = bias.elem_count();
     let rows_per_task = (CHUNK / c).max(1);
     with_data2(x, bias, |xs: &[T], b: &[T]| {
-        build(x, rows_per_task * c, |at, out| {
+        build(x.shape().clone(), rows_per_task * c, |at, out| {
             for (o, (&v, &bv)) in out.iter_mut().zip(xs[at..].iter().zip(b.iter().cycle())) {
                 *o = v + bv;
             }
@@ -251,7 +259,7 @@ fn channel_affine_typed<T: Float>(
     let (_, c, h, w) = x.dims4()?;
     let plane = h * w;
     with_data3(x, scale, shift, |xs: &[T], s: &[T], t: &[T]| {
-        build(x, plane, |at, out| {
+        build(x.shape().clone(), plane, |at, out| {
             let ch = (at / plane) % c;
             for (o, &v) in out.iter_mut().zip(&xs[at..]) {
                 let y = v * s[ch] + t[ch];
@@ -299,7 +307,7 @@ fn layer_scale_residual_typed<T: Float>(
     with_data2(bias, gamma, |bs: &[T], gs: &[T]| {
         with_data2(y, x, |ys: &[T], xs: &[T]| {
             // One output plane (image, channel) per task.
-            build(x, plane, |at, out| {
+            build(x.shape().clone(), plane, |at, out| {
                 let (img, ch) = (at / (c * plane), (at / plane) % c);
                 let rows = &ys[img * plane * c..];
                 for (p, o) in out.iter_mut().enumerate() {
@@ -353,7 +361,7 @@ fn norm_last<T: Float>(
     let rows_per_task = (CHUNK / c).max(1);
     let stats = NormStats::<T>::new(c, eps, unbiased);
     with_data3(x, weight, bias, |xs: &[T], ws: &[T], bs: &[T]| {
-        build(x, rows_per_task * c, |at, out| {
+        build(x.shape().clone(), rows_per_task * c, |at, out| {
             let mut squares = vec![T::zero(); c];
             for (r, o) in out.chunks_exact_mut(c).enumerate() {
                 let row = &xs[at + r * c..at + (r + 1) * c];
@@ -399,7 +407,7 @@ fn norm_nchw<T: Float>(
             })
             .collect();
         // Pass 2, per output plane.
-        build(x, plane, |at, out| {
+        build(x.shape().clone(), plane, |at, out| {
             let (img, ch) = (at / (c * plane), (at / plane) % c);
             let px = &pixels[img * plane..(img + 1) * plane];
             for ((o, &v), &(mean, std)) in out.iter_mut().zip(&xs[at..]).zip(px) {
@@ -444,4 +452,133 @@ fn sum<T: Float>(xs: &[T]) -> T {
     // SAFETY: `xs` is a valid slice of `xs.len()` elements and `total` a valid output.
     unsafe { T::vec_reduce_sum(xs.as_ptr(), &mut total, xs.len()) };
     total
+}
+
+/// `softmax(x, 1)` of an NCHW tensor, as candle-nn computes it: per pixel the
+/// channel max, `exp(x - max)`, their sum in channel order, and the quotient.
+pub fn softmax_channels(x: &Tensor) -> Result<Tensor> {
+    let non_empty = matches!(x.dims4(), Ok((_, c, h, w)) if c * h * w > 0);
+    match cpu_float(&[x]) {
+        Some(DType::F32) if non_empty => per_pixel::<f32>(x, softmax_pixel),
+        Some(DType::F64) if non_empty => per_pixel::<f64>(x, softmax_pixel),
+        _ => candle_nn::ops::softmax(x, 1),
+    }
+}
+
+fn softmax_pixel<T: Float>(column: &mut [T]) {
+    let max = column[1..].iter().fold(column[0], |m, &v| m.max(v));
+    for v in column.iter_mut() {
+        *v = (*v - max).exp();
+    }
+    let den = column.iter().fold(T::zero(), |s, &v| s + v);
+    for v in column.iter_mut() {
+        *v /= den;
+    }
+}
+
+/// Applies `f` to each pixel's channel column of a non-empty NCHW tensor,
+/// gathering and scattering the strided values; parallel over image rows.
+fn per_pixel<T: Float>(x: &Tensor, f: fn(&mut [T])) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    with_data(x, |xs: &[T]| {
+        let rows: Vec<Vec<T>> = (0..b * h)
+            .into_par_iter()
+            .map(|r| {
+                let (img, y) = (r / h, r % h);
+                let mut out = vec![T::zero(); c * w];
+                let mut column = vec![T::zero(); c];
+                for px in 0..w {
+                    let base = img * c * plane + y * w + px;
+                    for (ch, v) in column.iter_mut().enumerate() {
+                        *v = xs[base + ch * plane];
+                    }
+                    f(&mut column);
+                    for (ch, &v) in column.iter().enumerate() {
+                        out[ch * w + px] = v;
+                    }
+                }
+                out
+            })
+            .collect();
+        // Rows back into NCHW: row (img, y) holds channel ch at [ch * w..].
+        build(x.shape().clone(), w, |at, out| {
+            let (img, ch, y) = (at / (c * plane), (at / plane) % c, (at % plane) / w);
+            out.copy_from_slice(&rows[img * h + y][ch * w..(ch + 1) * w]);
+        })
+    })
+}
+
+/// `(prob * samples).sum_keepdim(1)` for NCHW tensors of one shape: the
+/// expected value per pixel, summed in channel order as candle does.
+pub fn expectation(prob: &Tensor, samples: &Tensor) -> Result<Tensor> {
+    let fallback = || (prob * samples)?.sum_keepdim(1);
+    let Ok((b, c, h, w)) = prob.dims4() else {
+        return fallback();
+    };
+    if prob.dims() != samples.dims() || h * w == 0 {
+        return fallback();
+    }
+    match cpu_float(&[prob, samples]) {
+        Some(DType::F32) => expectation_typed::<f32>(prob, samples, (b, c, h, w)),
+        Some(DType::F64) => expectation_typed::<f64>(prob, samples, (b, c, h, w)),
+        _ => fallback(),
+    }
+}
+
+fn expectation_typed<T: Float>(
+    prob: &Tensor,
+    samples: &Tensor,
+    (b, c, h, w): (usize, usize, usize, usize),
+) -> Result<Tensor> {
+    let plane = h * w;
+    with_data2(prob, samples, |ps: &[T], ss: &[T]| {
+        // One image row per task.
+        build((b, 1, h, w), w, |at, out| {
+            let (img, offset) = (at / plane, at % plane);
+            let base = img * c * plane + offset;
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = (0..c).fold(T::zero(), |s, ch| {
+                    let k = base + ch * plane + i;
+                    s + ps[k] * ss[k]
+                });
+            }
+        })
+    })
+}
+
+/// `x.unsqueeze(2) + offsets` for `x` (B, K, H, W) and `offsets` (J): each
+/// plane of `x` shifted by every offset, (B, K, J, H, W).
+pub fn plane_offsets(x: &Tensor, offsets: &Tensor) -> Result<Tensor> {
+    let (b, k, h, w) = x.dims4()?;
+    let j = offsets.elem_count();
+    let fallback = || {
+        x.reshape((b, k, 1, h, w))?
+            .broadcast_add(&offsets.reshape((1, 1, j, 1, 1))?)
+    };
+    if h * w == 0 || j == 0 {
+        return fallback();
+    }
+    match cpu_float(&[x, offsets]) {
+        Some(DType::F32) => plane_offsets_typed::<f32>(x, offsets, (b, k, j, h, w)),
+        Some(DType::F64) => plane_offsets_typed::<f64>(x, offsets, (b, k, j, h, w)),
+        _ => fallback(),
+    }
+}
+
+fn plane_offsets_typed<T: Float>(
+    x: &Tensor,
+    offsets: &Tensor,
+    shape: (usize, usize, usize, usize, usize),
+) -> Result<Tensor> {
+    let (_, _, j, h, w) = shape;
+    let plane = h * w;
+    with_data2(x, offsets, |xs: &[T], off: &[T]| {
+        build(shape, plane, |at, out| {
+            let (src, shift) = (at / (j * plane), off[(at / plane) % j]);
+            for (o, &v) in out.iter_mut().zip(&xs[src * plane..]) {
+                *o = v + shift;
+            }
+        })
+    })
 }

@@ -210,9 +210,9 @@ pub fn refine(
     radius: usize,
     keep: usize,
 ) -> Result<Refined> {
-    let prob = candle_nn::ops::softmax(&ops::add(local_cost, delta)?, 1)?;
+    let prob = ops::softmax_channels(&ops::add(local_cost, delta)?)?;
     let samples = window_samples(disp_topk, radius)?;
-    let disparity = (&prob * &samples)?.sum_keepdim(1)?;
+    let disparity = ops::expectation(&prob, &samples)?;
     let index = kernels::topk_channels(&prob, keep)?;
     let disp_topk = samples.contiguous()?.gather(&index, 1)?;
     Ok(Refined {
@@ -226,10 +226,7 @@ fn window_samples(disp_topk: &Tensor, radius: usize) -> Result<Tensor> {
     let (b, k, h, w) = disp_topk.dims4()?;
     let window = 2 * radius + 1;
     let offsets: Vec<f32> = (0..window).map(|j| j as f32 - radius as f32).collect();
-    let offsets = Tensor::from_vec(offsets, (1, 1, window, 1, 1), disp_topk.device())?
-        .to_dtype(disp_topk.dtype())?;
-    disp_topk
-        .reshape((b, k, 1, h, w))?
-        .broadcast_add(&offsets)?
-        .reshape((b, k * window, h, w))
+    let offsets =
+        Tensor::from_vec(offsets, window, disp_topk.device())?.to_dtype(disp_topk.dtype())?;
+    ops::plane_offsets(disp_topk, &offsets)?.reshape((b, k * window, h, w))
 }
