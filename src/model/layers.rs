@@ -93,7 +93,7 @@ impl Module for Conv2d {
         }
         let y = x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?;
         match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
+            Some(b) => ops::channel_bias(&y, b),
             None => Ok(y),
         }
     }

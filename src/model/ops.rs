@@ -269,6 +269,35 @@ fn channel_affine_typed<T: Float>(
     })
 }
 
+/// `x + bias` per channel of an NCHW tensor (a convolution's bias), `bias` (C).
+pub fn channel_bias(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    let fallback = || x.broadcast_add(&bias.reshape((1, (), 1, 1))?);
+    let Ok((_, c, h, w)) = x.dims4() else {
+        return fallback();
+    };
+    if bias.elem_count() != c || h * w == 0 {
+        return fallback();
+    }
+    match cpu_float(&[x, bias]) {
+        Some(DType::F32) => channel_bias_typed::<f32>(x, bias),
+        Some(DType::F64) => channel_bias_typed::<f64>(x, bias),
+        _ => fallback(),
+    }
+}
+
+fn channel_bias_typed<T: Float>(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    with_data2(x, bias, |xs: &[T], bs: &[T]| {
+        build(x.shape().clone(), plane, |at, out| {
+            let b = bs[(at / plane) % c];
+            for (o, &v) in out.iter_mut().zip(&xs[at..]) {
+                *o = v + b;
+            }
+        })
+    })
+}
+
 /// timm's ConvNeXt block tail: `x + gamma * (y + bias)` with `y` the fc2 GEMM
 /// output in NHWC rows (B*H*W, C) and `x`, the result, NCHW. Replaces the bias
 /// add, the layer scale, the permute and the residual add.
