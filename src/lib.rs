@@ -42,5 +42,5 @@ pub mod testing;
 pub mod verify;
 
 pub use error::{Error, Result};
-pub use model::config::{Config, Stage, UpdateBlockConfig};
+pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

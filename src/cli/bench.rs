@@ -6,7 +6,7 @@ use std::time::Instant;
 use super::stdout::outln;
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
-use mcstereo::{Config, MCStereo};
+use mcstereo::{Config, MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,6 +25,9 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Feature precision, f64 (default) or f32.
+    #[arg(long, value_name = "f32|f64")]
+    precision: Option<Precision>,
     /// Timed runs after one warm-up run.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
@@ -37,16 +40,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if args.repeats == 0 || args.iters == 0 || args.height == 0 || args.width == 0 {
         bail!("--repeats, --iters, --height and --width must be at least 1");
     }
-    super::set_threads(args.threads)?;
     let device = Device::Cpu;
     let model = match (&args.weights, args.random_weights) {
-        (Some(w), false) => MCStereo::from_pretrained(w, &device)?,
-        (None, true) => MCStereo::new(
-            &Config::default(),
-            mcstereo::checkpoint::weights::random(&device),
-        )?,
+        (Some(w), false) => MCStereo::from_pretrained_with(w, &device, args.precision)?,
+        (None, true) => {
+            let cfg = Config {
+                feature_precision: args.precision.unwrap_or_default(),
+                ..Config::default()
+            };
+            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(&device))?
+        }
         _ => bail!("give --weights FILE or --random-weights"),
     };
+    let model = super::with_threads(model, args.threads)?;
     let image = |seed: f64| -> Result<Tensor> {
         let t = Tensor::rand(0f32, 255f32, (1, 3, args.height, args.width), &device)?;
         Ok((t + seed)?.clamp(0f32, 255f32)?)
@@ -63,7 +69,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let median = times[times.len() / 2];
     let (min, max) = (times[0], times[times.len() - 1]);
     let rss = peak_rss_bytes();
-    let threads = rayon::current_num_threads();
+    let threads = model.threads();
     let isa = mcstereo::kernels::isa::current().name();
     if args.json {
         outln!(
@@ -71,6 +77,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             serde_json::json!({
                 "height": args.height, "width": args.width, "iters": args.iters,
                 "threads": threads, "repeats": args.repeats, "isa": isa,
+                "precision": model.config.feature_precision,
                 "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
             })
         )?;

@@ -10,14 +10,17 @@ pub mod features;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
+pub mod ops;
 pub mod padding;
 pub mod update;
 pub mod upsample;
 
+use std::sync::Arc;
+
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
-use self::config::{Config, Stage};
+use self::config::{Config, Precision, Stage};
 use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::features::FeatureEncoder;
@@ -48,6 +51,9 @@ pub struct MCStereo {
     pub cnet: ContextEncoder,
     pub context_zqr_convs: ContextZqrConvs,
     pub update_blocks: Vec<UpdateBlock>,
+    /// The model's own thread pool ([`MCStereo::with_threads`]); `None` runs on
+    /// the caller's rayon pool.
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 /// Everything computed once per pair, before the iterations.
@@ -68,7 +74,8 @@ impl MCStereo {
         cfg.validate()?;
         // A bad MCSTEREO_ISA is a one-line error here rather than a silent fallback.
         crate::kernels::isa::selected().map_err(|e| Error::input(e.to_string()))?;
-        let feature_vb = vb.pp("fnet").set_dtype(feature_dtype(vb.device()));
+        let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
+        let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         let update_blocks = cfg
             .update_blocks
             .iter()
@@ -81,18 +88,63 @@ impl MCStereo {
             cnet: ContextEncoder::new(cfg, vb.pp("cnet"))?,
             context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
             update_blocks,
+            pool: None,
         })
+    }
+
+    /// Runs the model on a pool of `threads` threads of its own: every kernel,
+    /// GEMM and element-wise op of [`MCStereo::run`], [`MCStereo::disparity`] and
+    /// [`MCStereo::prepare`]. Without it the model runs on the caller's rayon
+    /// pool (rayon's global pool: one thread per logical CPU, or
+    /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
+    /// candle's own element-wise pool stays out of the hot path (see `ops`).
+    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
+        if threads == 0 {
+            return Err(Error::input("threads must be at least 1"));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("mcstereo-{i}"))
+            .build()
+            .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))?;
+        self.pool = Some(Arc::new(pool));
+        Ok(self)
+    }
+
+    /// The number of threads the model runs on.
+    pub fn threads(&self) -> usize {
+        match &self.pool {
+            Some(pool) => pool.current_num_threads(),
+            None => rayon::current_num_threads(),
+        }
+    }
+
+    /// Runs `f` on the model's pool, or in place without one.
+    fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
     }
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
     /// (B, 3, H, W) with H and W multiples of 32.
+    /// The three encoders run concurrently: each has serial stretches (small
+    /// ops, the GEMM packing) that the others' work fills.
     pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
+        self.install(|| self.prepare_here(left, right))
+    }
+
+    fn prepare_here(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
         let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
-        let outputs = self.cnet.forward(&left)?;
-        let (net, gates) = self.context_zqr_convs.split(&outputs)?;
-        let fmap_left = self.fnet.forward(&left.to_dtype(self.fnet.dtype())?)?;
-        let fmap_right = self.fnet.forward(&right.to_dtype(self.fnet.dtype())?)?;
+        let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
+        let (context, (fmap_left, fmap_right)) = rayon::join(
+            || self.context_zqr_convs.split(&self.cnet.forward(&left)?),
+            || rayon::join(|| features(&left), || features(&right)),
+        );
+        let (net, gates) = context?;
+        let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
         let volume = correlation_volume(&fmap_left, &fmap_right, self.config.volume_depth())?
             .to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
@@ -119,13 +171,15 @@ impl MCStereo {
         iters: usize,
         observer: Option<&mut Observer>,
     ) -> Result<Tensor> {
-        Ok(self.iterate(left, right, iters, observer, false)?.disparity)
+        Ok(self
+            .run_outputs(left, right, iters, observer, false)?
+            .disparity)
     }
 
     /// [`MCStereo::run`], and with `confidence` also the last iteration's
     /// confidence (see [`update::Refined::confidence`]) upsampled with the same
     /// convex mask as the disparity.
-    fn iterate(
+    fn run_outputs(
         &self,
         left: &Tensor,
         right: &Tensor,
@@ -140,50 +194,72 @@ impl MCStereo {
             pyramid,
             mut disp_topk,
         } = self.prepare(left, right)?;
-        let factor = self.config.factor();
         let mut last = None;
         for index in 0..iters {
-            let stage = self.config.stage(index);
-            let block = &self.update_blocks[stage.update_block];
-            let lookup = multi_peak_lookup(&pyramid, &disp_topk, stage.radius)?;
             let is_last = index + 1 == iters;
-            let out = block.forward(
-                &mut net,
-                &gates,
-                &lookup.corr,
-                &disp_topk,
-                &context,
-                observer.is_some() || is_last,
-            )?;
-            let refined = refine(
-                &lookup.local_cost,
-                &out.delta_cost,
-                &disp_topk,
-                stage.radius,
-                stage.peaks_kept,
-            )?;
-            if let Some(mask) = out.mask {
-                let disparity_up = upsample_disparity(&refined.disparity, &mask, factor)?;
+            let want = Want {
+                mask: observer.is_some() || is_last,
+                confidence: confidence && is_last,
+            };
+            let (next, output) = self.install(|| {
+                self.iterate(
+                    index, &mut net, &gates, &context, &pyramid, &disp_topk, want,
+                )
+            })?;
+            if let Some(output) = output {
                 if let Some(observer) = observer.as_mut() {
                     observer(&IterationTrace {
                         index,
-                        stage,
+                        stage: self.config.stage(index),
                         disp_topk: &disp_topk,
-                        disparity_up: &disparity_up,
+                        disparity_up: &output.disparity,
                     })?;
                 }
-                let confidence = match confidence && is_last {
-                    true => Some(upsample_confidence(&refined.confidence()?, &mask, factor)?),
-                    false => None,
-                };
-                last = Some(Output {
-                    disparity: disparity_up,
-                    confidence,
-                });
+                last = Some(output);
             }
-            disp_topk = refined.disp_topk;
+            disp_topk = next;
         }
         last.ok_or_else(|| Error::input("--iters must be at least 1"))
+    }
+
+    /// One iteration: lookup, update, refinement; returns the next hypotheses
+    /// and, when `want.mask`, the outputs upsampled to the input size. Runs on
+    /// the model's pool; the observer is called outside (it need not be `Send`).
+    #[allow(clippy::too_many_arguments)]
+    fn iterate(
+        &self,
+        index: usize,
+        net: &mut [Tensor; 3],
+        gates: &[GateContext],
+        context: &Tensor,
+        pyramid: &CostPyramid,
+        disp_topk: &Tensor,
+        want: Want,
+    ) -> Result<(Tensor, Option<Output>)> {
+        let stage = self.config.stage(index);
+        let block = &self.update_blocks[stage.update_block];
+        let lookup = multi_peak_lookup(pyramid, disp_topk, stage.radius)?;
+        let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want.mask)?;
+        let refined = refine(
+            &lookup.local_cost,
+            &out.delta_cost,
+            disp_topk,
+            stage.radius,
+            stage.peaks_kept,
+        )?;
+        let Some(mask) = out.mask else {
+            return Ok((refined.disp_topk, None));
+        };
+        let factor = self.config.factor();
+        let confidence = match want.confidence {
+            true => Some(upsample_confidence(&refined.confidence()?, &mask, factor)?),
+            false => None,
+        };
+        let output = Output {
+            disparity: upsample_disparity(&refined.disparity, &mask, factor)?,
+            confidence,
+        };
+        Ok((refined.disp_topk, Some(output)))
     }
 
     /// Disparity of the left image, in pixels, at the input size: (B, H, W).
@@ -223,7 +299,7 @@ impl MCStereo {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
         let padder = InputPadder::new(h, w);
-        let out = self.iterate(
+        let out = self.run_outputs(
             &padder.pad(left)?,
             &padder.pad(right)?,
             iters,
@@ -241,11 +317,22 @@ impl MCStereo {
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
     /// feature extraction). The result has the input's dtype.
     pub fn features(&self, image: &Tensor) -> Result<Tensor> {
-        let x = image
-            .affine(2.0 / 255.0, -1.0)?
-            .to_dtype(self.fnet.dtype())?;
-        Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
+        self.install(|| {
+            let x = image
+                .affine(2.0 / 255.0, -1.0)?
+                .to_dtype(self.fnet.dtype())?;
+            Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
+        })
     }
+}
+
+/// What an iteration computes beyond the next hypotheses.
+#[derive(Clone, Copy)]
+struct Want {
+    /// The mask head, and with it the upsampled disparity.
+    mask: bool,
+    /// The upsampled confidence (needs `mask`).
+    confidence: bool,
 }
 
 /// The last iteration's upsampled outputs.
@@ -270,9 +357,10 @@ fn upsample_confidence(conf: &Tensor, mask: &Tensor, factor: usize) -> candle_co
 /// (0.5 % of case-a's pixels off by up to 1.8 px). Float64 features agree with the
 /// original's float32 ones better than our own float32 ones do (relative L2 6.3e-7
 /// against 8.3e-7) and keep every pick of the parity cases. Other devices keep
-/// float32, where float64 is slow or missing.
-fn feature_dtype(device: &Device) -> DType {
-    if device.is_cpu() {
+/// float32, where float64 is slow or missing; `Precision::F32` asks for float32
+/// on the CPU too (faster, a few picks differ).
+fn feature_dtype(device: &Device, precision: Precision) -> DType {
+    if device.is_cpu() && precision == Precision::F64 {
         DType::F64
     } else {
         DType::F32
