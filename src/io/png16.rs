@@ -2,7 +2,7 @@
 //! 0 = no ground truth.
 //!
 //! Reading returns NaN for the 0 (invalid) pixels, so the validity of a pixel
-//! is simply "finite" everywhere in this crate (see [`crate::eval`]).
+//! is simply "finite" everywhere in this crate (as the metrics treat it).
 
 use std::io::Cursor;
 use std::path::Path;
