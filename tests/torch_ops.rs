@@ -5,9 +5,9 @@
 //! `LIBTORCH_USE_PYTORCH=1 cargo test --release --features torch-tests --test torch_ops`.
 
 use candle_core::{DType, Device, Tensor};
+use mcstereo::kernels;
 use mcstereo::kernels::isa::Isa;
 use mcstereo::kernels::winograd::Conv3x3;
-use mcstereo::kernels;
 use tch::{Kind, Tensor as TchTensor};
 
 type Result<T> = anyhow::Result<T>;
@@ -213,16 +213,31 @@ fn assert_rel_close(name: &str, got: &Tensor, want: &TchTensor, tol: f64) -> Res
 
 #[test]
 fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
-    for &(b, c_in, c_out, h, w) in &[(1usize, 64usize, 48usize, 24usize, 40usize), (2, 5, 7, 9, 13)] {
+    for &(b, c_in, c_out, h, w) in &[
+        (1usize, 64usize, 48usize, 24usize, 40usize),
+        (2, 5, 7, 9, 13),
+    ] {
         let x = randn(&[b, c_in, h, w])?;
         let weight = (randn(&[c_out, c_in, 3, 3])? * 0.1)?;
         let bias = randn(&[c_out])?;
-        let want = to_tch(&x)?.conv2d(&to_tch(&weight)?, Some(to_tch(&bias)?), [1, 1], [1, 1], [1, 1], 1);
+        let want = to_tch(&x)?.conv2d(
+            &to_tch(&weight)?,
+            Some(to_tch(&bias)?),
+            [1, 1],
+            [1, 1],
+            [1, 1],
+            1,
+        );
         for isa in Isa::available() {
             let conv = Conv3x3::new(&weight, Some(&bias))?.with_isa(isa)?;
-            // Winograd F(2x2, 3x3) rounds differently from a direct convolution;
-            // measured 6.7e-7 relative on the model's layers.
-            assert_rel_close(&format!("winograd {isa} {c_in}->{c_out}"), &conv.forward(&x)?, &want, 5e-6)?;
+            // Winograd F(2x2, 3x3) rounds differently from a direct convolution:
+            // measured 3.1e-7 relative here on every tier, 6.7e-7 on the model's layers.
+            assert_rel_close(
+                &format!("winograd {isa} {c_in}->{c_out}"),
+                &conv.forward(&x)?,
+                &want,
+                2e-6,
+            )?;
         }
     }
     Ok(())
@@ -231,16 +246,35 @@ fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
 #[test]
 fn gru_gates_and_blend_match_torch() -> Result<()> {
     let (c, h, w) = (6usize, 7usize, 11usize);
-    let (zr, cz, cr, hidden) = (randn(&[1, 2 * c, h, w])?, randn(&[1, c, h, w])?, randn(&[1, c, h, w])?, randn(&[1, c, h, w])?);
+    let (zr, cz, cr, hidden) = (
+        randn(&[1, 2 * c, h, w])?,
+        randn(&[1, c, h, w])?,
+        randn(&[1, c, h, w])?,
+        randn(&[1, c, h, w])?,
+    );
     let (tzr, tcz, tcr, th) = (to_tch(&zr)?, to_tch(&cz)?, to_tch(&cr)?, to_tch(&hidden)?);
     let z = (tzr.narrow(1, 0, c as i64) + &tcz).sigmoid();
     let r = (tzr.narrow(1, c as i64, c as i64) + &tcr).sigmoid();
     let want = TchTensor::cat(&[&z, &(&r * &th)], 1);
-    assert_close("gru_gates", &kernels::gru_gates(&zr, &cz, &cr, &hidden)?, &want, 1e-6)?;
-    let (q, cq, zc) = (randn(&[1, c, h, w])?, randn(&[1, c, h, w])?, randn(&[1, c, h, w])?.tanh()?);
+    assert_close(
+        "gru_gates",
+        &kernels::gru_gates(&zr, &cz, &cr, &hidden)?,
+        &want,
+        1e-6,
+    )?;
+    let (q, cq, zc) = (
+        randn(&[1, c, h, w])?,
+        randn(&[1, c, h, w])?,
+        randn(&[1, c, h, w])?.tanh()?,
+    );
     let tz = to_tch(&zc)?;
     let want = (1.0 - &tz) * &th + &tz * (to_tch(&q)? + to_tch(&cq)?).tanh();
-    assert_close("gru_blend", &kernels::gru_blend(&q, &cq, &zc, &hidden)?, &want, 1e-6)?;
+    assert_close(
+        "gru_blend",
+        &kernels::gru_blend(&q, &cq, &zc, &hidden)?,
+        &want,
+        1e-6,
+    )?;
     Ok(())
 }
 
@@ -250,8 +284,11 @@ fn torch_volume(left: &TchTensor, right: &TchTensor, depth: i64) -> TchTensor {
     let (b, _, h, w) = left.size4().unwrap();
     let out = TchTensor::zeros([b, depth, h, w], (left.kind(), tch::Device::Cpu));
     for d in 0..depth.min(w) {
-        let prod = (left.narrow(3, d, w - d) * right.narrow(3, 0, w - d)).mean_dim(1, false, left.kind());
-        out.narrow(1, d, 1).narrow(3, d, w - d).copy_(&prod.unsqueeze(1));
+        let prod =
+            (left.narrow(3, d, w - d) * right.narrow(3, 0, w - d)).mean_dim(1, false, left.kind());
+        out.narrow(1, d, 1)
+            .narrow(3, d, w - d)
+            .copy_(&prod.unsqueeze(1));
     }
     out
 }
@@ -259,10 +296,18 @@ fn torch_volume(left: &TchTensor, right: &TchTensor, depth: i64) -> TchTensor {
 #[test]
 fn correlation_volume_matches_torch_in_f32_and_f64() -> Result<()> {
     for dtype in [DType::F32, DType::F64] {
-        let (left, right) = (randn(&[1, 16, 5, 30])?.to_dtype(dtype)?, randn(&[1, 16, 5, 30])?.to_dtype(dtype)?);
+        let (left, right) = (
+            randn(&[1, 16, 5, 30])?.to_dtype(dtype)?,
+            randn(&[1, 16, 5, 30])?.to_dtype(dtype)?,
+        );
         let want = torch_volume(&to_tch(&left)?, &to_tch(&right)?, 12);
         let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
-        assert_close(&format!("correlation volume {dtype:?}"), &kernels::correlation_volume(&left, &right, 12)?, &want, tol)?;
+        assert_close(
+            &format!("correlation volume {dtype:?}"),
+            &kernels::correlation_volume(&left, &right, 12)?,
+            &want,
+            tol,
+        )?;
     }
     Ok(())
 }
@@ -272,9 +317,22 @@ fn transposed_conv_matches_torch_in_f32_and_f64() -> Result<()> {
     for dtype in [DType::F32, DType::F64] {
         let x = randn(&[1, 8, 6, 10])?.to_dtype(dtype)?;
         let weight = (randn(&[8, 5, 4, 4])? * 0.2)?.to_dtype(dtype)?;
-        let want = to_tch(&x)?.conv_transpose2d(&to_tch(&weight)?, None::<TchTensor>, [2, 2], [1, 1], [0, 0], 1, [1, 1]);
+        let want = to_tch(&x)?.conv_transpose2d(
+            &to_tch(&weight)?,
+            None::<TchTensor>,
+            [2, 2],
+            [1, 1],
+            [0, 0],
+            1,
+            [1, 1],
+        );
         let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
-        assert_close(&format!("conv_transpose2d {dtype:?}"), &kernels::conv_transpose2d_s2(&x, &weight)?, &want, tol)?;
+        assert_close(
+            &format!("conv_transpose2d {dtype:?}"),
+            &kernels::conv_transpose2d_s2(&x, &weight)?,
+            &want,
+            tol,
+        )?;
     }
     Ok(())
 }
