@@ -82,9 +82,18 @@ pub fn max_abs_diff_slices(a: &[f64], b: &[f64]) -> f64 {
 /// ||actual - expected|| / ||expected|| over all elements (NaN in, NaN out).
 pub fn rel_l2(actual: &Tensor, expected: &Tensor) -> Result<f64> {
     let (a, b) = both_f64(actual, expected)?;
-    let num: f64 = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum();
-    let den: f64 = b.iter().map(|y| y * y).sum();
-    Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
+    Ok(rel_l2_slices(&a, &b))
+}
+
+/// [`rel_l2`] of two slices of equal length.
+pub fn rel_l2_slices(actual: &[f64], expected: &[f64]) -> f64 {
+    let num: f64 = actual
+        .iter()
+        .zip(expected)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum();
+    let den: f64 = expected.iter().map(|y| y * y).sum();
+    (num / den.max(f64::MIN_POSITIVE)).sqrt()
 }
 
 /// SplitMix64: tiny and deterministic, for generated test inputs.
@@ -112,6 +121,11 @@ impl Rng {
     pub fn uniform(&mut self, scale: f32) -> f32 {
         let unit = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         (2.0 * unit - 1.0) * scale
+    }
+
+    /// `n` values uniform in `[-scale, scale)`.
+    pub fn uniform_vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|_| self.uniform(scale)).collect()
     }
 
     pub fn bytes(&mut self, n: usize) -> Vec<u8> {

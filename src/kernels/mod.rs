@@ -120,19 +120,18 @@ fn rows_per_image_row<T>(
 pub(crate) mod test_util {
     use candle_core::{DType, Result, Tensor};
 
-    /// Largest absolute elementwise difference of two float tensors of equal
-    /// shape and dtype, in f64. NaN anywhere in the differences gives NaN (so
+    /// [`crate::testing::max_abs_diff`] for kernel tests, which work in candle's
+    /// `Result` and also insist on equal dtypes. NaN anywhere gives NaN (so
     /// `max_abs_diff(..) < tol` fails), unlike candle's `max` and `f64::max`,
     /// which drop NaN.
     pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f64> {
         assert_eq!(a.dims(), b.dims(), "shape mismatch");
         assert_eq!(a.dtype(), b.dtype(), "dtype mismatch");
         let values = |t: &Tensor| t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>();
-        let (a, b) = (values(a)?, values(b)?);
-        Ok(a.iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, |m, d| if d.is_nan() || d > m { d } else { m }))
+        Ok(crate::testing::max_abs_diff_slices(
+            &values(a)?,
+            &values(b)?,
+        ))
     }
 
     #[test]

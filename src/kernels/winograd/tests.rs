@@ -2,35 +2,25 @@
 
 use super::*;
 use crate::kernels::test_util::max_abs_diff;
+use crate::testing::Rng;
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-    }
-    fn vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
-        (0..n).map(|_| self.next() * scale).collect()
-    }
-}
-
+/// The shared relative L2, for an f32 result against an f64 reference.
 fn rel_l2(a: &[f32], b: &[f64]) -> f64 {
-    let (mut num, mut den) = (0f64, 0f64);
-    for (x, y) in a.iter().zip(b) {
-        num += (*x as f64 - y).powi(2);
-        den += y * y;
-    }
-    (num / den.max(1e-300)).sqrt()
+    let a: Vec<f64> = a.iter().map(|&v| v as f64).collect();
+    crate::testing::rel_l2_slices(&a, b)
 }
 
 fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, isa: Isa) {
     let dev = Device::Cpu;
-    let x = Tensor::from_vec(rng.vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
+    let x = Tensor::from_vec(rng.uniform_vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
     let scale = 1.0 / (9.0 * cin as f32).sqrt();
-    let wt = Tensor::from_vec(rng.vec(cout * cin * 9, scale), (cout, cin, 3, 3), &dev).unwrap();
-    let bias = Tensor::from_vec(rng.vec(cout, 0.5), cout, &dev).unwrap();
+    let wt = Tensor::from_vec(
+        rng.uniform_vec(cout * cin * 9, scale),
+        (cout, cin, 3, 3),
+        &dev,
+    )
+    .unwrap();
+    let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
     for with_bias in [false, true] {
         let bias = with_bias.then_some(&bias);
         let conv = Conv3x3::new(&wt, bias).unwrap().with_isa(isa).unwrap();
@@ -64,7 +54,7 @@ fn matches_candle_conv2d() {
 }
 
 fn shapes_match(isa: Isa) {
-    let mut rng = Rng(0x9E3779B97F4A7C15);
+    let mut rng = Rng::new(0x9E3779B97F4A7C15);
     for &(cin, cout) in &[
         (1, 1),
         (3, 5),
@@ -87,12 +77,18 @@ fn shapes_match(isa: Isa) {
 /// must agree bit for bit; the portable tier rounds products separately.
 #[test]
 fn simd_tiers_give_the_same_bits() {
-    let mut rng = Rng(12345);
+    let mut rng = Rng::new(12345);
     let dev = Device::Cpu;
     for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
-        let x = Tensor::from_vec(rng.vec(2 * cin * h * w, 1.0), (2, cin, h, w), &dev).unwrap();
-        let wt = Tensor::from_vec(rng.vec(cout * cin * 9, 0.2), (cout, cin, 3, 3), &dev).unwrap();
-        let bias = Tensor::from_vec(rng.vec(cout, 0.5), cout, &dev).unwrap();
+        let x =
+            Tensor::from_vec(rng.uniform_vec(2 * cin * h * w, 1.0), (2, cin, h, w), &dev).unwrap();
+        let wt = Tensor::from_vec(
+            rng.uniform_vec(cout * cin * 9, 0.2),
+            (cout, cin, 3, 3),
+            &dev,
+        )
+        .unwrap();
+        let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
         let run = |isa: Isa| {
             let conv = Conv3x3::new(&wt, Some(&bias))
                 .unwrap()
@@ -138,11 +134,16 @@ fn tier_is_chosen_at_construction() {
 
 #[test]
 fn block_sizes_and_threads() {
-    let mut rng = Rng(777);
+    let mut rng = Rng::new(777);
     let dev = Device::Cpu;
     let (b, cin, cout, h, w) = (2, 20, 27, 19, 45);
-    let x = Tensor::from_vec(rng.vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
-    let wt = Tensor::from_vec(rng.vec(cout * cin * 9, 0.1), (cout, cin, 3, 3), &dev).unwrap();
+    let x = Tensor::from_vec(rng.uniform_vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
+    let wt = Tensor::from_vec(
+        rng.uniform_vec(cout * cin * 9, 0.1),
+        (cout, cin, 3, 3),
+        &dev,
+    )
+    .unwrap();
     let r = conv3x3_reference(&x, &wt, None)
         .unwrap()
         .flatten_all()
@@ -185,13 +186,13 @@ fn tiers_and<T: Copy>(values: &[T]) -> Vec<(Isa, T)> {
 
 #[test]
 fn non_contiguous_input() {
-    let mut rng = Rng(4242);
+    let mut rng = Rng::new(4242);
     let dev = Device::Cpu;
-    let x = Tensor::from_vec(rng.vec(9 * 4 * 11, 1.0), (1, 9, 11, 4), &dev)
+    let x = Tensor::from_vec(rng.uniform_vec(9 * 4 * 11, 1.0), (1, 9, 11, 4), &dev)
         .unwrap()
         .transpose(2, 3)
         .unwrap();
-    let wt = Tensor::from_vec(rng.vec(6 * 9 * 9, 0.2), (6, 9, 3, 3), &dev).unwrap();
+    let wt = Tensor::from_vec(rng.uniform_vec(6 * 9 * 9, 0.2), (6, 9, 3, 3), &dev).unwrap();
     let r = conv3x3_reference(&x, &wt, None).unwrap();
     for isa in Isa::available() {
         println!("winograd non_contiguous_input: tier {isa}");
@@ -234,10 +235,10 @@ fn errors_instead_of_panics() {
 #[test]
 fn accuracy_vs_f64_direct() {
     let (cin, cout, h, w) = (512, 128, 32, 64);
-    let mut rng = Rng(2024);
-    let xs = rng.vec(cin * h * w, 1.0);
-    let ws = rng.vec(cout * cin * 9, 1.0 / (9.0 * cin as f32).sqrt());
-    let bs = rng.vec(cout, 0.1);
+    let mut rng = Rng::new(2024);
+    let xs = rng.uniform_vec(cin * h * w, 1.0);
+    let ws = rng.uniform_vec(cout * cin * 9, 1.0 / (9.0 * cin as f32).sqrt());
+    let bs = rng.uniform_vec(cout, 0.1);
     let dev = Device::Cpu;
     let x = Tensor::from_vec(xs.clone(), (1, cin, h, w), &dev).unwrap();
     let wt = Tensor::from_vec(ws.clone(), (cout, cin, 3, 3), &dev).unwrap();
