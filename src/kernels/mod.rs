@@ -81,7 +81,7 @@ fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, op: &str) -> Resul
 /// Calls `f` with the `T` data of contiguous CPU tensors, for the kernels that
 /// are not candle custom ops (those get their storages from candle and use
 /// [`cpu_slice`] directly).
-fn with_cpu_slices<T: WithDType, const N: usize, R>(
+pub(crate) fn with_cpu_slices<T: WithDType, const N: usize, R>(
     ts: [&Tensor; N],
     op: &str,
     f: impl FnOnce([&[T]; N]) -> R,

@@ -13,8 +13,10 @@
 
 use candle_core::cpu::kernels::VecOps;
 use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
-use candle_core::{bail, DType, Device, Result, Shape, Storage, Tensor, WithDType};
+use candle_core::{Device, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
+
+use crate::kernels::{route, with_cpu_slices, Route, Takes};
 
 /// Elements per rayon task: large enough to amortise the hand-off.
 const CHUNK: usize = 16 * 1024;
@@ -50,26 +52,10 @@ impl Float for f64 {
     }
 }
 
-/// True when every tensor is on the CPU in the first one's dtype, f32 or f64.
-fn cpu_float(ts: &[&Tensor]) -> Option<DType> {
-    let dtype = ts.first()?.dtype();
-    let ok = matches!(dtype, DType::F32 | DType::F64)
-        && ts.iter().all(|t| t.device().is_cpu() && t.dtype() == dtype);
-    ok.then_some(dtype)
-}
-
 /// Calls `f` with the contiguous data of `t` (copied first if strided).
 fn with_data<T: WithDType, R>(t: &Tensor, f: impl FnOnce(&[T]) -> Result<R>) -> Result<R> {
     let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(cpu) = &*storage else {
-        bail!("ops: expected a CPU tensor")
-    };
-    let data = T::cpu_storage_as_slice(cpu)?;
-    match layout.contiguous_offsets() {
-        Some((start, end)) => f(&data[start..end]),
-        None => bail!("ops: tensor is not contiguous after contiguous()"),
-    }
+    with_cpu_slices([&t], "ops", |[data]: [&[T]; 1]| f(data))?
 }
 
 fn with_data2<T: WithDType, R>(
@@ -113,9 +99,9 @@ fn unary_typed<T: Float, O: UnaryOpT>(x: &Tensor) -> Result<Tensor> {
 
 /// `x.unary_op::<O>()`, parallel; `fallback` is the candle op.
 fn unary<O: UnaryOpT>(x: &Tensor, fallback: fn(&Tensor) -> Result<Tensor>) -> Result<Tensor> {
-    match cpu_float(&[x]) {
-        Some(DType::F32) => unary_typed::<f32, O>(x),
-        Some(DType::F64) => unary_typed::<f64, O>(x),
+    match route(&[x], Takes::F32OrF64) {
+        Route::F32 => unary_typed::<f32, O>(x),
+        Route::F64 => unary_typed::<f64, O>(x),
         _ => fallback(x),
     }
 }
@@ -144,34 +130,32 @@ fn zip_typed<T: Float>(a: &Tensor, b: &Tensor, f: impl Fn(T, T) -> T + Sync) -> 
 
 /// `a + b` for tensors of one shape.
 pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    match cpu_float(&[a, b]) {
-        Some(_) if a.dims() != b.dims() => a + b,
-        Some(DType::F32) => zip_typed::<f32>(a, b, |x, y| x + y),
-        Some(DType::F64) => zip_typed::<f64>(a, b, |x, y| x + y),
+    match route(&[a, b], Takes::F32OrF64) {
+        Route::F32 | Route::F64 if a.dims() != b.dims() => a + b,
+        Route::F32 => zip_typed::<f32>(a, b, |x, y| x + y),
+        Route::F64 => zip_typed::<f64>(a, b, |x, y| x + y),
         _ => a + b,
     }
 }
 
 /// `relu(a + b)` for tensors of one shape (the residual blocks' output).
 pub fn add_relu(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    match cpu_float(&[a, b]) {
-        Some(_) if a.dims() != b.dims() => (a + b)?.relu(),
-        Some(DType::F32) => zip_typed::<f32>(a, b, |x, y| Relu::f32(x + y)),
-        Some(DType::F64) => zip_typed::<f64>(a, b, |x, y| Relu::f64(x + y)),
+    match route(&[a, b], Takes::F32OrF64) {
+        Route::F32 | Route::F64 if a.dims() != b.dims() => (a + b)?.relu(),
+        Route::F32 => zip_typed::<f32>(a, b, |x, y| Relu::f32(x + y)),
+        Route::F64 => zip_typed::<f64>(a, b, |x, y| Relu::f64(x + y)),
         _ => (a + b)?.relu(),
     }
 }
 
 /// `leaky_relu(x, slope)` as candle-nn computes it: `max(x, 0) + min(x, 0) * slope`.
 pub fn leaky_relu(x: &Tensor, slope: f64) -> Result<Tensor> {
-    match cpu_float(&[x]) {
-        Some(DType::F32) => {
+    match route(&[x], Takes::F32OrF64) {
+        Route::F32 => {
             let s = slope as f32;
             unary_closure::<f32>(x, move |v| v.max(0.0) + (v.min(0.0) * s + 0.0))
         }
-        Some(DType::F64) => {
-            unary_closure::<f64>(x, move |v| v.max(0.0) + (v.min(0.0) * slope + 0.0))
-        }
+        Route::F64 => unary_closure::<f64>(x, move |v| v.max(0.0) + (v.min(0.0) * slope + 0.0)),
         _ => candle_nn::ops::leaky_relu(x, slope),
     }
 }
@@ -201,9 +185,9 @@ pub fn bias_add(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
     if c == 0 || x.dims().last() != Some(&c) {
         return fallback();
     }
-    match cpu_float(&[x, bias]) {
-        Some(DType::F32) => bias_add_typed::<f32>(x, bias, gelu),
-        Some(DType::F64) => bias_add_typed::<f64>(x, bias, gelu),
+    match route(&[x, bias], Takes::F32OrF64) {
+        Route::F32 => bias_add_typed::<f32>(x, bias, gelu),
+        Route::F64 => bias_add_typed::<f64>(x, bias, gelu),
         _ => fallback(),
     }
 }
@@ -243,9 +227,9 @@ pub fn channel_affine(x: &Tensor, scale: &Tensor, shift: &Tensor, relu: bool) ->
     if scale.elem_count() != c || shift.elem_count() != c || h * w == 0 {
         return fallback();
     }
-    match cpu_float(&[x, scale, shift]) {
-        Some(DType::F32) => channel_affine_typed::<f32>(x, scale, shift, relu),
-        Some(DType::F64) => channel_affine_typed::<f64>(x, scale, shift, relu),
+    match route(&[x, scale, shift], Takes::F32OrF64) {
+        Route::F32 => channel_affine_typed::<f32>(x, scale, shift, relu),
+        Route::F64 => channel_affine_typed::<f64>(x, scale, shift, relu),
         _ => fallback(),
     }
 }
@@ -278,9 +262,9 @@ pub fn channel_bias(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
     if bias.elem_count() != c || h * w == 0 {
         return fallback();
     }
-    match cpu_float(&[x, bias]) {
-        Some(DType::F32) => channel_bias_typed::<f32>(x, bias),
-        Some(DType::F64) => channel_bias_typed::<f64>(x, bias),
+    match route(&[x, bias], Takes::F32OrF64) {
+        Route::F32 => channel_bias_typed::<f32>(x, bias),
+        Route::F64 => channel_bias_typed::<f64>(x, bias),
         _ => fallback(),
     }
 }
@@ -318,9 +302,9 @@ pub fn layer_scale_residual(
     if y.dims() != [b * h * w, c] || h * w == 0 {
         return fallback();
     }
-    match cpu_float(&[y, bias, gamma, x]) {
-        Some(DType::F32) => layer_scale_residual_typed::<f32>(y, bias, gamma, x),
-        Some(DType::F64) => layer_scale_residual_typed::<f64>(y, bias, gamma, x),
+    match route(&[y, bias, gamma, x], Takes::F32OrF64) {
+        Route::F32 => layer_scale_residual_typed::<f32>(y, bias, gamma, x),
+        Route::F64 => layer_scale_residual_typed::<f64>(y, bias, gamma, x),
         _ => fallback(),
     }
 }
@@ -369,11 +353,11 @@ pub fn layer_norm(
     if c < 2 || !shape_ok || (!channels_last && x.rank() != 4) {
         return Ok(None);
     }
-    let norm = match (cpu_float(&[x, weight, bias]), channels_last) {
-        (Some(DType::F32), true) => norm_last::<f32>(x, weight, bias, eps, unbiased)?,
-        (Some(DType::F64), true) => norm_last::<f64>(x, weight, bias, eps, unbiased)?,
-        (Some(DType::F32), false) => norm_nchw::<f32>(x, weight, bias, eps, unbiased)?,
-        (Some(DType::F64), false) => norm_nchw::<f64>(x, weight, bias, eps, unbiased)?,
+    let norm = match (route(&[x, weight, bias], Takes::F32OrF64), channels_last) {
+        (Route::F32, true) => norm_last::<f32>(x, weight, bias, eps, unbiased)?,
+        (Route::F64, true) => norm_last::<f64>(x, weight, bias, eps, unbiased)?,
+        (Route::F32, false) => norm_nchw::<f32>(x, weight, bias, eps, unbiased)?,
+        (Route::F64, false) => norm_nchw::<f64>(x, weight, bias, eps, unbiased)?,
         _ => return Ok(None),
     };
     Ok(Some(norm))
@@ -487,9 +471,9 @@ fn sum<T: Float>(xs: &[T]) -> T {
 /// channel max, `exp(x - max)`, their sum in channel order, and the quotient.
 pub fn softmax_channels(x: &Tensor) -> Result<Tensor> {
     let non_empty = matches!(x.dims4(), Ok((_, c, h, w)) if c * h * w > 0);
-    match cpu_float(&[x]) {
-        Some(DType::F32) if non_empty => per_pixel::<f32>(x, softmax_pixel),
-        Some(DType::F64) if non_empty => per_pixel::<f64>(x, softmax_pixel),
+    match route(&[x], Takes::F32OrF64) {
+        Route::F32 if non_empty => per_pixel::<f32>(x, softmax_pixel),
+        Route::F64 if non_empty => per_pixel::<f64>(x, softmax_pixel),
         _ => candle_nn::ops::softmax(x, 1),
     }
 }
@@ -548,9 +532,9 @@ pub fn expectation(prob: &Tensor, samples: &Tensor) -> Result<Tensor> {
     if prob.dims() != samples.dims() || h * w == 0 {
         return fallback();
     }
-    match cpu_float(&[prob, samples]) {
-        Some(DType::F32) => expectation_typed::<f32>(prob, samples, (b, c, h, w)),
-        Some(DType::F64) => expectation_typed::<f64>(prob, samples, (b, c, h, w)),
+    match route(&[prob, samples], Takes::F32OrF64) {
+        Route::F32 => expectation_typed::<f32>(prob, samples, (b, c, h, w)),
+        Route::F64 => expectation_typed::<f64>(prob, samples, (b, c, h, w)),
         _ => fallback(),
     }
 }
@@ -588,9 +572,9 @@ pub fn plane_offsets(x: &Tensor, offsets: &Tensor) -> Result<Tensor> {
     if h * w == 0 || j == 0 {
         return fallback();
     }
-    match cpu_float(&[x, offsets]) {
-        Some(DType::F32) => plane_offsets_typed::<f32>(x, offsets, (b, k, j, h, w)),
-        Some(DType::F64) => plane_offsets_typed::<f64>(x, offsets, (b, k, j, h, w)),
+    match route(&[x, offsets], Takes::F32OrF64) {
+        Route::F32 => plane_offsets_typed::<f32>(x, offsets, (b, k, j, h, w)),
+        Route::F64 => plane_offsets_typed::<f64>(x, offsets, (b, k, j, h, w)),
         _ => fallback(),
     }
 }
