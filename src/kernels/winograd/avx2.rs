@@ -2,11 +2,12 @@
 //!
 //! The micro-kernel splits the 8-channel x 16*NV-tile product into blocks of
 //! up to 6 channels x 2 vectors (12 accumulators, 2 loads and a broadcast in
-//! the 16 registers; 4 x 3 blocks spilled and ran 7 % slower), with the same
-//! FMA per product in the same order as the AVX-512 kernel. The transforms are the plain ones of `transforms`, compiled
-//! here for AVX2.
+//! the 16 registers; 4 x 3 blocks spilled and ran 7 % slower) and one block of
+//! the last 2 channels x all vectors, with the same FMA per product in the same
+//! order as the AVX-512 kernel. The input transform is written for 8 lanes with masked
+//! loads; the output transform is the plain one of `transforms`, compiled here for AVX2.
 
-use super::{transforms, Geometry, Tier, LANES, MAX_NV, MR};
+use super::{lane_runs, transforms, Geometry, Tier, LANES, MAX_NV, MR, PANEL};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
@@ -23,10 +24,101 @@ const W: usize = 8;
 const BR: usize = 6;
 const BC: usize = 2;
 
-/// See `super::InputTransform`.
+/// The lanes `lo <= s + e < hi` of 8, as a load or blend mask.
 ///
 /// # Safety
-/// The CPU must have AVX2 and FMA.
+/// The CPU must have AVX.
+#[inline(always)]
+unsafe fn range_mask(s: isize, lo: isize, hi: isize) -> __m256i {
+    let m: [i32; W] = std::array::from_fn(|e| -i32::from((lo..hi).contains(&(s + e as isize))));
+    // SAFETY: reads the 8 values of m; AVX as the caller guarantees.
+    unsafe { _mm256_loadu_si256(m.as_ptr() as *const __m256i) }
+}
+
+/// The even and the odd elements of `a ++ b`.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[inline(always)]
+unsafe fn deinterleave(a: __m256, b: __m256) -> (__m256, __m256) {
+    // SAFETY: register operations only; AVX2 as the caller guarantees.
+    unsafe {
+        // Per 128-bit half: a0 a2 b0 b2 | a4 a6 b4 b6; then the middle 64-bit pairs swap.
+        let even = _mm256_shuffle_ps::<0b10_00_10_00>(a, b);
+        let odd = _mm256_shuffle_ps::<0b11_01_11_01>(a, b);
+        let fix = |x: __m256| {
+            _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(x)))
+        };
+        (fix(even), fix(odd))
+    }
+}
+
+/// Eight lanes of a chunk: where they go in `V` and, per run of consecutive tiles in them,
+/// the first input column of lane 0 (as if the run started at lane 0), the masks of the
+/// four loads, the lane mask and the top input row.
+struct Half {
+    dst: usize,
+    width: usize,
+    nruns: usize,
+    single: bool,
+    col0: [isize; W],
+    masks: [[__m256i; 4]; W],
+    lanes: [__m256; W],
+    row0: [isize; W],
+}
+
+impl Half {
+    /// The lanes from block tile `tq` (a multiple of 8).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[inline(always)]
+    unsafe fn new(
+        geo: &Geometry,
+        t0: usize,
+        tn: usize,
+        tpad: usize,
+        cin: usize,
+        tq: usize,
+    ) -> Self {
+        // SAFETY: register operations only; AVX2 as the caller guarantees.
+        unsafe {
+            let p = tq / PANEL;
+            let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
+            let w = geo.w as isize;
+            let mut half = Half {
+                dst: cin * PANEL * p + (tq - p * PANEL),
+                width: PANEL.min(tpad - p * PANEL),
+                nruns,
+                single: nruns == 1 && runs[0].len == W,
+                col0: [0; W],
+                masks: [[_mm256_setzero_si256(); 4]; W],
+                lanes: [_mm256_setzero_ps(); W],
+                row0: [0; W],
+            };
+            for (i, run) in runs[..nruns].iter().enumerate() {
+                let ix0 = 2 * run.tx as isize - 1;
+                let s0 = ix0 - 2 * run.lane as isize;
+                let (lo, hi) = (ix0.max(0), (ix0 + 2 * run.len as isize + 2).min(w));
+                half.col0[i] = s0;
+                for (k, off) in [0isize, 8, 2, 10].into_iter().enumerate() {
+                    half.masks[i][k] = range_mask(s0 + off, lo, hi);
+                }
+                let (l0, l1) = (run.lane as isize, (run.lane + run.len) as isize);
+                half.lanes[i] = _mm256_castsi256_ps(range_mask(0, l0, l1));
+                half.row0[i] = 2 * run.ty as isize - 1;
+            }
+            half
+        }
+    }
+}
+
+/// See `super::InputTransform` and `transforms::input` (same arithmetic): each 16-tile
+/// chunk as two halves of 8 lanes, each row's four loads masked to the image.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA; `x` holds (cin, h, w), `v` 16 * xi_stride(cin, tpad)
+/// values.
 #[target_feature(enable = "avx2,fma")]
 unsafe fn input_transform(
     x: &[f32],
@@ -37,7 +129,61 @@ unsafe fn input_transform(
     cin: usize,
     v: &mut [f32],
 ) {
-    transforms::input(x, geo, t0, tn, tpad, cin, v)
+    // SAFETY: the caller guarantees AVX2 and the sizes of x and v; every load is masked to
+    // the image row it reads, every store stays inside v (16 * xi_stride).
+    unsafe {
+        let (h, w) = (geo.h as isize, geo.w as isize);
+        let plane = geo.h * geo.w;
+        let xi_stride = super::xi_stride(cin, tpad);
+        let halves: Vec<Half> = (0..tpad / W)
+            .map(|q| Half::new(geo, t0, tn, tpad, cin, q * W))
+            .collect();
+        let (xp, vp) = (x.as_ptr(), v.as_mut_ptr());
+        for c in 0..cin {
+            let xc = xp.add(c * plane);
+            for hf in &halves {
+                let z = _mm256_setzero_ps();
+                let mut hr = [[z; 4]; 4];
+                for i in 0..hf.nruns {
+                    for (r, hrr) in hr.iter_mut().enumerate() {
+                        let iy = hf.row0[i] + r as isize;
+                        if iy < 0 || iy >= h {
+                            continue;
+                        }
+                        let pr = xc.wrapping_offset(iy * w + hf.col0[i]);
+                        let mk = &hf.masks[i];
+                        let a0 = _mm256_maskload_ps(pr, mk[0]);
+                        let a1 = _mm256_maskload_ps(pr.wrapping_add(8), mk[1]);
+                        let b0 = _mm256_maskload_ps(pr.wrapping_add(2), mk[2]);
+                        let b1 = _mm256_maskload_ps(pr.wrapping_add(10), mk[3]);
+                        let (d0, d1) = deinterleave(a0, a1);
+                        let (d2, d3) = deinterleave(b0, b1);
+                        let t = [
+                            _mm256_sub_ps(d0, d2),
+                            _mm256_add_ps(d1, d2),
+                            _mm256_sub_ps(d2, d1),
+                            _mm256_sub_ps(d1, d3),
+                        ];
+                        if hf.single {
+                            *hrr = t;
+                        } else {
+                            for j in 0..4 {
+                                hrr[j] = _mm256_blendv_ps(hrr[j], t[j], hf.lanes[i]);
+                            }
+                        }
+                    }
+                }
+                let dst = vp.add(hf.dst + c * hf.width);
+                for j in 0..4 {
+                    let st = |xi: usize, y: __m256| _mm256_storeu_ps(dst.add(xi * xi_stride), y);
+                    st(j, _mm256_sub_ps(hr[0][j], hr[2][j]));
+                    st(4 + j, _mm256_add_ps(hr[1][j], hr[2][j]));
+                    st(8 + j, _mm256_sub_ps(hr[2][j], hr[1][j]));
+                    st(12 + j, _mm256_sub_ps(hr[1][j], hr[3][j]));
+                }
+            }
+        }
+    }
 }
 
 /// See `super::OutputTransform`.
@@ -63,14 +209,39 @@ unsafe fn output_transform(
 /// `c[r][0..8*C] = sum_k u[k*MR + r] * v[k*vs + ..]` for r < R.
 type Block = unsafe fn(usize, *const f32, *const f32, usize, *mut f32, usize);
 
-/// `[R - 1][C - 1]`.
-const BLOCKS: [[Block; BC]; BR] = [
+/// `[R - 1][C - 1]`: the blocks of the first `BR` rows, `BC` registers at a time.
+const HEAD: [[Block; BC]; BR] = [
     [block::<1, 1>, block::<1, 2>],
     [block::<2, 1>, block::<2, 2>],
     [block::<3, 1>, block::<3, 2>],
     [block::<4, 1>, block::<4, 2>],
     [block::<5, 1>, block::<5, 2>],
     [block::<6, 1>, block::<6, 2>],
+];
+
+/// Registers per panel, at most.
+const REGS: usize = MAX_NV * LANES / W;
+
+/// `[R - 1][C - 1]`: the rows past `BR` (at most `MR - BR`) across all registers at once,
+/// so that this block too keeps 12 accumulators in flight when the panel is full (a 2 x 2
+/// block has 4, too few to cover the FMA latency).
+const TAIL: [[Block; REGS]; MR - BR] = [
+    [
+        block::<1, 1>,
+        block::<1, 2>,
+        block::<1, 3>,
+        block::<1, 4>,
+        block::<1, 5>,
+        block::<1, 6>,
+    ],
+    [
+        block::<2, 1>,
+        block::<2, 2>,
+        block::<2, 3>,
+        block::<2, 4>,
+        block::<2, 5>,
+        block::<2, 6>,
+    ],
 ];
 
 /// See `super::Kernel`. Column blocks outside, row blocks inside, so the second
@@ -88,23 +259,17 @@ unsafe fn kernel<const R: usize, const NV: usize>(
 ) {
     const { assert!(R <= MR && NV <= MAX_NV) };
     let regs = NV * LANES / W;
+    let vs = NV * LANES;
+    let head = R.min(BR);
     for c0 in (0..regs).step_by(BC) {
         let nc = BC.min(regs - c0);
-        for r0 in (0..R).step_by(BR) {
-            let nr = BR.min(R - r0);
-            // SAFETY: rows r0 .. r0 + nr < R and registers c0 .. c0 + nc of the caller's
-            // u, v and c (see super::Kernel); AVX2 and FMA as the caller guarantees.
-            unsafe {
-                BLOCKS[nr - 1][nc - 1](
-                    k,
-                    u.add(r0),
-                    v.add(c0 * W),
-                    NV * LANES,
-                    c.add(r0 * ldc + c0 * W),
-                    ldc,
-                )
-            };
-        }
+        // SAFETY: rows 0 .. head <= R and registers c0 .. c0 + nc of the caller's u, v
+        // and c (see super::Kernel); AVX2 and FMA as the caller guarantees.
+        unsafe { HEAD[head - 1][nc - 1](k, u, v.add(c0 * W), vs, c.add(c0 * W), ldc) };
+    }
+    if R > BR {
+        // SAFETY: rows BR .. R and all registers of the caller's u, v and c.
+        unsafe { TAIL[R - BR - 1][regs - 1](k, u.add(BR), v, vs, c.add(BR * ldc), ldc) };
     }
 }
 

@@ -357,9 +357,20 @@ struct Run {
 
 /// The runs of the 16 lanes of the chunk that starts at block tile `tq` (only live lanes).
 fn chunk_runs(geo: &Geometry, t0: usize, tn: usize, tq: usize) -> ([Run; LANES], usize) {
+    lane_runs(geo, t0, tn, tq, LANES)
+}
+
+/// The runs of the `lanes` (at most 16) lanes that start at block tile `tq` (only live lanes).
+fn lane_runs(
+    geo: &Geometry,
+    t0: usize,
+    tn: usize,
+    tq: usize,
+    lanes: usize,
+) -> ([Run; LANES], usize) {
     let mut runs = [Run::default(); LANES];
     let mut nruns = 0;
-    for l in 0..LANES.min(tn.saturating_sub(tq)) {
+    for l in 0..lanes.min(tn.saturating_sub(tq)) {
         let g = t0 + tq + l;
         let (ty, tx) = (g / geo.tiles_x, g % geo.tiles_x);
         if l == 0 || tx == 0 {
