@@ -255,26 +255,22 @@ fn gru_gates_and_blend_match_torch() -> Result<()> {
     let (tzr, tcz, tcr, th) = (to_tch(&zr)?, to_tch(&cz)?, to_tch(&cr)?, to_tch(&hidden)?);
     let z = (tzr.narrow(1, 0, c as i64) + &tcz).sigmoid();
     let r = (tzr.narrow(1, c as i64, c as i64) + &tcr).sigmoid();
-    let want = TchTensor::cat(&[&z, &(&r * &th)], 1);
-    assert_close(
-        "gru_gates",
-        &kernels::gru_gates(&zr, &cz, &cr, &hidden)?,
-        &want,
-        1e-6,
-    )?;
+    let want_gates = TchTensor::cat(&[&z, &(&r * &th)], 1);
     let (q, cq, zc) = (
         randn(&[1, c, h, w])?,
         randn(&[1, c, h, w])?,
         randn(&[1, c, h, w])?.tanh()?,
     );
     let tz = to_tch(&zc)?;
-    let want = (1.0 - &tz) * &th + &tz * (to_tch(&q)? + to_tch(&cq)?).tanh();
-    assert_close(
-        "gru_blend",
-        &kernels::gru_blend(&q, &cq, &zc, &hidden)?,
-        &want,
-        1e-6,
-    )?;
+    let want_blend = (1.0 - &tz) * &th + &tz * (to_tch(&q)? + to_tch(&cq)?).tanh();
+    for isa in Isa::available() {
+        println!("gru: tier {isa}");
+        let gru = kernels::Gru::with_isa(isa)?;
+        let gates = gru.gates(&zr, &cz, &cr, &hidden)?;
+        assert_close("gru_gates", &gates, &want_gates, 1e-6)?;
+        let blend = gru.blend(&q, &cq, &zc, &hidden)?;
+        assert_close("gru_blend", &blend, &want_blend, 1e-6)?;
+    }
     Ok(())
 }
 

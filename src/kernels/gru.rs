@@ -2,9 +2,13 @@
 //!
 //! Unfused, one GRU step is ten candle ops (adds, sigmoids, tanh, products),
 //! each a full pass over the hidden state, and candle's tanh runs on one thread.
-//! Here each pass reads its inputs once, on all rayon threads, with the same
-//! per-element formulas as the references, so results are identical.
+//! Here each pass reads its inputs once, on all rayon threads, with the
+//! branch-free `simd_math` sigmoid and tanh compiled once per tier ([`Gru`]
+//! keeps the tier it was made on). Every tier gives the same bits; against the
+//! candle references (libm's `expf` and `tanhf`) results differ by a few ulp.
 
+use super::isa::{self, Isa, IsaError};
+use super::simd_math::{sigmoid, tanh};
 use super::{route, with_cpu_slices, Route, Takes};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
@@ -12,93 +16,240 @@ use rayon::prelude::*;
 /// Elements per rayon task: big enough to amortise scheduling.
 const CHUNK: usize = 16 * 1024;
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+/// The GRU passes on one tier, chosen at construction.
+#[derive(Clone, Copy)]
+pub struct Gru {
+    tier: &'static Tier,
 }
 
-/// `(z, r * h)` stacked along channels, (B, 2C, H, W), where
-/// `z = sigmoid(zr[:, :C] + cz)` and `r = sigmoid(zr[:, C:] + cr)`.
-pub fn gru_gates(zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Tensor> {
-    let (b, c2, hh, w) = zr.dims4()?;
-    if c2 != 2 * h.dim(1)?
-        || h.dims() != cz.dims()
-        || h.dims() != cr.dims()
-        || h.dims4()? != (b, c2 / 2, hh, w)
-    {
-        bail!(
-            "gru_gates: zr {:?} must have twice the channels of h {:?}, cz, cr",
-            zr.dims(),
-            h.dims()
-        );
+impl std::fmt::Debug for Gru {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Gru").field("isa", &self.tier.isa).finish()
     }
-    if route(&[zr, cz, cr, h], Takes::F32) != Route::F32 || b != 1 {
-        return gru_gates_reference(zr, cz, cr, h);
-    }
-    let (zr, cz, cr, h) = (
-        zr.contiguous()?,
-        cz.contiguous()?,
-        cr.contiguous()?,
-        h.contiguous()?,
-    );
-    let n = h.elem_count();
-    let mut out = vec![0f32; 2 * n];
-    with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
-        let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
-        let (z_out, rh_out) = out.split_at_mut(n);
-        z_out
-            .par_chunks_mut(CHUNK)
-            .zip(rh_out.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(i, (z, rh))| {
-                let o = i * CHUNK;
-                for j in 0..z.len() {
-                    z[j] = sigmoid(zr[o + j] + cz[o + j]);
-                    rh[j] = sigmoid(zr[n + o + j] + cr[o + j]) * h[o + j];
-                }
-            });
-    })?;
-    Tensor::from_vec(out, (b, c2, hh, w), zr.device())
 }
+
+impl Default for Gru {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Gru {
+    /// On the tier of [`isa::current`].
+    pub fn new() -> Self {
+        Self {
+            tier: Tier::of(isa::current()),
+        }
+    }
+
+    /// On `isa` instead; an error if the CPU lacks it.
+    pub fn with_isa(isa: Isa) -> std::result::Result<Self, IsaError> {
+        if !isa.is_supported() {
+            return Err(IsaError::Unsupported(isa));
+        }
+        Ok(Self {
+            tier: Tier::of(isa),
+        })
+    }
+
+    /// The tier these passes run on.
+    pub fn isa(&self) -> Isa {
+        self.tier.isa
+    }
+
+    /// `(z, r * h)` stacked along channels, (B, 2C, H, W), where
+    /// `z = sigmoid(zr[:, :C] + cz)` and `r = sigmoid(zr[:, C:] + cr)`.
+    pub fn gates(&self, zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Tensor> {
+        let (b, c2, hh, w) = zr.dims4()?;
+        if c2 != 2 * h.dim(1)?
+            || h.dims() != cz.dims()
+            || h.dims() != cr.dims()
+            || h.dims4()? != (b, c2 / 2, hh, w)
+        {
+            bail!(
+                "gru_gates: zr {:?} must have twice the channels of h {:?}, cz, cr",
+                zr.dims(),
+                h.dims()
+            );
+        }
+        if route(&[zr, cz, cr, h], Takes::F32) != Route::F32 || b != 1 {
+            return gru_gates_reference(zr, cz, cr, h);
+        }
+        let (zr, cz, cr, h) = (
+            zr.contiguous()?,
+            cz.contiguous()?,
+            cr.contiguous()?,
+            h.contiguous()?,
+        );
+        let n = h.elem_count();
+        let mut out = vec![0f32; 2 * n];
+        let pass = self.tier.gates;
+        with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
+            let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
+            let (z_out, rh_out) = out.split_at_mut(n);
+            z_out
+                .par_chunks_mut(CHUNK)
+                .zip(rh_out.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(i, (z, rh))| {
+                    let (o, len) = (i * CHUNK, z.len());
+                    let inputs = [
+                        &zr[o..][..len],
+                        &zr[n + o..][..len],
+                        &cz[o..][..len],
+                        &cr[o..][..len],
+                        &h[o..][..len],
+                    ];
+                    // SAFETY: the tier was checked against the CPU when `self` was made.
+                    unsafe { pass(inputs, z, rh) };
+                });
+        })?;
+        Tensor::from_vec(out, (b, c2, hh, w), zr.device())
+    }
+
+    /// The new hidden state `(1 - z) h + z tanh(q + cq)`.
+    pub fn blend(&self, q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tensor> {
+        if q.dims() != cq.dims() || q.dims() != z.dims() || q.dims() != h.dims() {
+            bail!(
+                "gru_blend: shapes differ: q {:?}, cq {:?}, z {:?}, h {:?}",
+                q.dims(),
+                cq.dims(),
+                z.dims(),
+                h.dims()
+            );
+        }
+        if route(&[q, cq, z, h], Takes::F32) != Route::F32 {
+            return gru_blend_reference(q, cq, z, h);
+        }
+        let (q, cq, z, h) = (
+            q.contiguous()?,
+            cq.contiguous()?,
+            z.contiguous()?,
+            h.contiguous()?,
+        );
+        let mut out = vec![0f32; h.elem_count()];
+        let pass = self.tier.blend;
+        with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
+            out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, dst)| {
+                let inputs = s.map(|x| &x[i * CHUNK..][..dst.len()]);
+                // SAFETY: the tier was checked against the CPU when `self` was made.
+                unsafe { pass(inputs, dst) };
+            });
+        })?;
+        Tensor::from_vec(out, h.shape(), h.device())
+    }
+}
+
+/// `([zr_z, zr_r, cz, cr, h], z, rh)`, all of one length.
+/// Safety: the CPU must run the tier the function belongs to.
+type GatesPass = unsafe fn([&[f32]; 5], &mut [f32], &mut [f32]);
+/// `([q, cq, z, h], out)`, all of one length. Safety: as `GatesPass`.
+type BlendPass = unsafe fn([&[f32]; 4], &mut [f32]);
+
+/// One tier's passes. Safety: call them only when the CPU runs `isa`.
+struct Tier {
+    isa: Isa,
+    gates: GatesPass,
+    blend: BlendPass,
+}
+
+impl Tier {
+    /// NEON is the aarch64 baseline, so its tier is the plain compilation; tiers of
+    /// another architecture (never supported here) fall back to `portable`.
+    fn of(isa: Isa) -> &'static Tier {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => &avx512::TIER,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => &avx2::TIER,
+            #[cfg(target_arch = "aarch64")]
+            Isa::Neon => &NEON,
+            _ => &PORTABLE,
+        }
+    }
+}
+
+static PORTABLE: Tier = Tier {
+    isa: Isa::Portable,
+    gates: plain_gates,
+    blend: plain_blend,
+};
+
+#[cfg(target_arch = "aarch64")]
+static NEON: Tier = Tier {
+    isa: Isa::Neon,
+    gates: plain_gates,
+    blend: plain_blend,
+};
+
+/// # Safety
+/// None: plain code for the build target's baseline (`unsafe` for the table's type).
+unsafe fn plain_gates(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
+    gates_pass(inputs, z, rh)
+}
+
+/// # Safety
+/// None: plain code for the build target's baseline (`unsafe` for the table's type).
+unsafe fn plain_blend(inputs: [&[f32]; 4], out: &mut [f32]) {
+    blend_pass(inputs, out)
+}
+
+#[inline(always)]
+fn gates_pass([zz, zr, cz, cr, h]: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
+    let n = z.len();
+    let (zz, zr, cz, cr, h, rh) = (&zz[..n], &zr[..n], &cz[..n], &cr[..n], &h[..n], &mut rh[..n]);
+    for j in 0..n {
+        z[j] = sigmoid(zz[j] + cz[j]);
+        rh[j] = sigmoid(zr[j] + cr[j]) * h[j];
+    }
+}
+
+#[inline(always)]
+fn blend_pass([q, cq, z, h]: [&[f32]; 4], out: &mut [f32]) {
+    let n = out.len();
+    let (q, cq, z, h) = (&q[..n], &cq[..n], &z[..n], &h[..n]);
+    for j in 0..n {
+        out[j] = (1.0 - z[j]) * h[j] + z[j] * tanh(q[j] + cq[j]);
+    }
+}
+
+/// The passes compiled with `$features` enabled, as the tier `$isa`.
+macro_rules! x86_tier {
+    ($module:ident, $isa:expr, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        mod $module {
+            use super::{blend_pass, gates_pass, Tier};
+
+            pub(super) static TIER: Tier = Tier {
+                isa: $isa,
+                gates,
+                blend,
+            };
+
+            /// # Safety
+            /// The CPU must have the features this function enables.
+            #[target_feature(enable = $features)]
+            unsafe fn gates(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
+                gates_pass(inputs, z, rh)
+            }
+
+            /// # Safety
+            /// The CPU must have the features this function enables.
+            #[target_feature(enable = $features)]
+            unsafe fn blend(inputs: [&[f32]; 4], out: &mut [f32]) {
+                blend_pass(inputs, out)
+            }
+        }
+    };
+}
+x86_tier!(avx512, super::Isa::Avx512, "avx512f");
+x86_tier!(avx2, super::Isa::Avx2, "avx2,fma");
 
 pub fn gru_gates_reference(zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Tensor> {
     let c = h.dim(1)?;
     let z = candle_nn::ops::sigmoid(&(zr.narrow(1, 0, c)? + cz)?)?;
     let r = candle_nn::ops::sigmoid(&(zr.narrow(1, c, c)? + cr)?)?;
     Tensor::cat(&[z, (r * h)?], 1)
-}
-
-/// The new hidden state `(1 - z) h + z tanh(q + cq)`.
-pub fn gru_blend(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tensor> {
-    if q.dims() != cq.dims() || q.dims() != z.dims() || q.dims() != h.dims() {
-        bail!(
-            "gru_blend: shapes differ: q {:?}, cq {:?}, z {:?}, h {:?}",
-            q.dims(),
-            cq.dims(),
-            z.dims(),
-            h.dims()
-        );
-    }
-    if route(&[q, cq, z, h], Takes::F32) != Route::F32 {
-        return gru_blend_reference(q, cq, z, h);
-    }
-    let (q, cq, z, h) = (
-        q.contiguous()?,
-        cq.contiguous()?,
-        z.contiguous()?,
-        h.contiguous()?,
-    );
-    let mut out = vec![0f32; h.elem_count()];
-    with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
-        let (q, cq, z, h) = (s[0], s[1], s[2], s[3]);
-        out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, dst)| {
-            let o = i * CHUNK;
-            for (j, d) in dst.iter_mut().enumerate() {
-                let (zj, hj) = (z[o + j], h[o + j]);
-                *d = (1.0 - zj) * hj + zj * (q[o + j] + cq[o + j]).tanh();
-            }
-        });
-    })?;
-    Tensor::from_vec(out, h.shape(), h.device())
 }
 
 pub fn gru_blend_reference(q: &Tensor, cq: &Tensor, z: &Tensor, h: &Tensor) -> Result<Tensor> {
@@ -115,16 +266,34 @@ mod tests {
         Tensor::randn(0f32, 2., (1, c, h, w), &Device::Cpu).unwrap()
     }
 
-    fn assert_identical(a: &Tensor, b: &Tensor) {
-        let (a, b) = (
-            a.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-            b.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-        );
-        assert_eq!(a, b, "kernel and reference must agree bit for bit");
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    }
+
+    /// Every element within `ulps` f32 ulp of `scale` (per element) of the reference.
+    fn assert_close(a: &Tensor, b: &Tensor, scale: &[f32], ulps: f32, what: &str) {
+        for ((x, y), s) in values(a).iter().zip(values(b)).zip(scale) {
+            let tol = ulps * f32::EPSILON * s.abs().max(f32::MIN_POSITIVE);
+            assert!((x - y).abs() <= tol, "{what}: {x} against {y} (tolerance {tol:e})");
+        }
+    }
+
+    /// Every tier, each checked against the candle reference (libm's expf and tanhf)
+    /// and against the first tier bit for bit.
+    fn for_each_tier(mut f: impl FnMut(Gru) -> Tensor) {
+        let mut first: Option<(Isa, Vec<f32>)> = None;
+        for isa in Isa::available() {
+            println!("gru: tier {isa}");
+            let out = values(&f(Gru::with_isa(isa).unwrap()));
+            match &first {
+                None => first = Some((isa, out)),
+                Some((i0, v0)) => assert!(&out == v0, "{isa} and {i0} differ"),
+            }
+        }
     }
 
     #[test]
-    fn gates_match_reference() {
+    fn gates_match_reference_on_every_tier() {
         for (c, h, w) in [(1, 1, 1), (3, 5, 7), (128, 32, 65)] {
             let (zr, cz, cr, hid) = (
                 randn(2 * c, h, w),
@@ -132,22 +301,30 @@ mod tests {
                 randn(c, h, w),
                 randn(c, h, w),
             );
-            assert_identical(
-                &gru_gates(&zr, &cz, &cr, &hid).unwrap(),
-                &gru_gates_reference(&zr, &cz, &cr, &hid).unwrap(),
-            );
+            let reference = gru_gates_reference(&zr, &cz, &cr, &hid).unwrap();
+            let scale = values(&reference);
+            for_each_tier(|gru| {
+                let out = gru.gates(&zr, &cz, &cr, &hid).unwrap();
+                // Our sigmoid and libm's are each within 2 ulp; the product adds one rounding.
+                assert_close(&out, &reference, &scale, 4.0, "gates");
+                out
+            });
         }
     }
 
     #[test]
-    fn blend_matches_reference() {
+    fn blend_matches_reference_on_every_tier() {
         for (c, h, w) in [(1, 1, 1), (3, 5, 7), (128, 32, 65)] {
             let (q, cq, hid) = (randn(c, h, w), randn(c, h, w), randn(c, h, w));
             let z = candle_nn::ops::sigmoid(&randn(c, h, w)).unwrap();
-            assert_identical(
-                &gru_blend(&q, &cq, &z, &hid).unwrap(),
-                &gru_blend_reference(&q, &cq, &z, &hid).unwrap(),
-            );
+            let reference = gru_blend_reference(&q, &cq, &z, &hid).unwrap();
+            // Errors scale with the terms, |h| + 1, not with their possibly cancelling sum.
+            let scale: Vec<f32> = values(&hid).iter().map(|v| v.abs() + 1.0).collect();
+            for_each_tier(|gru| {
+                let out = gru.blend(&q, &cq, &z, &hid).unwrap();
+                assert_close(&out, &reference, &scale, 4.0, "blend");
+                out
+            });
         }
     }
 
@@ -159,34 +336,43 @@ mod tests {
                 .reshape((1, 1, 1, 1))
                 .unwrap()
         };
+        let gru = Gru::new();
         // z = 0 keeps h; z = 1 takes tanh(q + cq).
-        let kept = gru_blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5)).unwrap();
-        assert_eq!(
-            kept.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-            vec![-1.5]
-        );
-        let taken = gru_blend(&one(0.3), &one(0.2), &one(1.0), &one(-1.5)).unwrap();
-        assert_eq!(
-            taken.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-            vec![0.5f32.tanh()]
-        );
+        let kept = gru.blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5)).unwrap();
+        assert_eq!(values(&kept), vec![-1.5]);
+        let taken = values(&gru.blend(&one(0.3), &one(0.2), &one(1.0), &one(-1.5)).unwrap())[0];
+        let exact = 0.5f64.tanh();
+        assert!((taken as f64 - exact).abs() <= 2.0 * f32::EPSILON as f64 * exact);
+    }
+
+    #[test]
+    fn tier_is_kept_and_checked() {
+        for isa in Isa::available() {
+            assert_eq!(Gru::with_isa(isa).unwrap().isa(), isa);
+        }
+        for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
+            assert!(Gru::with_isa(isa).is_err());
+        }
     }
 
     #[test]
     fn mismatched_shapes_are_errors() {
-        assert!(gru_blend(
-            &randn(2, 3, 3),
-            &randn(2, 3, 3),
-            &randn(2, 3, 3),
-            &randn(3, 3, 3)
-        )
-        .is_err());
-        assert!(gru_gates(
-            &randn(3, 3, 3),
-            &randn(2, 3, 3),
-            &randn(2, 3, 3),
-            &randn(2, 3, 3)
-        )
-        .is_err());
+        let gru = Gru::new();
+        assert!(gru
+            .blend(
+                &randn(2, 3, 3),
+                &randn(2, 3, 3),
+                &randn(2, 3, 3),
+                &randn(3, 3, 3)
+            )
+            .is_err());
+        assert!(gru
+            .gates(
+                &randn(3, 3, 3),
+                &randn(2, 3, 3),
+                &randn(2, 3, 3),
+                &randn(2, 3, 3)
+            )
+            .is_err());
     }
 }

@@ -13,6 +13,7 @@ mod deconv;
 mod dwconv;
 mod gather;
 mod gru;
+mod simd_math;
 mod instance_norm;
 pub mod isa;
 mod topk;
@@ -23,7 +24,7 @@ pub use correlation::{correlation_volume, correlation_volume_reference};
 pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference};
 pub use dwconv::{depthwise_conv2d, depthwise_conv2d_reference};
 pub use gather::{window_gather, window_gather_reference};
-pub use gru::{gru_blend, gru_blend_reference, gru_gates, gru_gates_reference};
+pub use gru::{gru_blend_reference, gru_gates_reference, Gru};
 pub use instance_norm::{instance_norm, instance_norm_reference};
 pub use topk::{topk_channels, topk_channels_reference};
 

@@ -16,6 +16,8 @@ pub struct ConvGru {
     /// `convz` and `convr` stacked: both read the same `[h, x]`.
     convzr: Conv2d,
     convq: Conv2d,
+    /// The element-wise gate passes, on the tier of construction.
+    math: kernels::Gru,
 }
 
 impl ConvGru {
@@ -24,6 +26,7 @@ impl ConvGru {
         Ok(Self {
             convzr: Conv2d::stack(&[gate("convz")?, gate("convr")?])?,
             convq: gate("convq")?,
+            math: kernels::Gru::new(),
         })
     }
 
@@ -31,10 +34,10 @@ impl ConvGru {
         let hidden = h.dim(1)?;
         let x = Tensor::cat(inputs, 1)?;
         let zr = self.convzr.forward(&Tensor::cat(&[h, &x], 1)?)?;
-        let z_rh = kernels::gru_gates(&zr, &ctx.cz, &ctx.cr, h)?;
+        let z_rh = self.math.gates(&zr, &ctx.cz, &ctx.cr, h)?;
         let (z, rh) = (z_rh.narrow(1, 0, hidden)?, z_rh.narrow(1, hidden, hidden)?);
         let q = self.convq.forward(&Tensor::cat(&[&rh, &x], 1)?)?;
-        kernels::gru_blend(&q, &ctx.cq, &z, h)
+        self.math.blend(&q, &ctx.cq, &z, h)
     }
 }
 

@@ -4,10 +4,10 @@
 //! up to 6 channels x 2 vectors (12 accumulators, 2 loads and a broadcast in
 //! the 16 registers; 4 x 3 blocks spilled and ran 7 % slower) and one block of
 //! the last 2 channels x all vectors, with the same FMA per product in the same
-//! order as the AVX-512 kernel. The input transform is written for 8 lanes with masked
-//! loads; the output transform is the plain one of `transforms`, compiled here for AVX2.
+//! order as the AVX-512 kernel. The transforms are written for 8 lanes with masked loads
+//! and stores, with the arithmetic of `transforms`.
 
-use super::{lane_runs, transforms, Geometry, Tier, LANES, MAX_NV, MR, PANEL};
+use super::{lane_runs, Geometry, Tier, LANES, MAX_NV, MR, PANEL};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
@@ -186,10 +186,12 @@ unsafe fn input_transform(
     }
 }
 
-/// See `super::OutputTransform`.
+/// See `super::OutputTransform` and `transforms::output` (same arithmetic), 8 tiles at
+/// a time, each output row's two stores masked to the pixels of the tiles.
 ///
 /// # Safety
-/// The CPU must have AVX2 and FMA; otherwise as `transforms::output`.
+/// The CPU must have AVX2 and FMA; `m` holds 16 * xi_stride(cout, tpad) values, `out` is
+/// valid for writes at the pixels of these tiles of a (cout, h, w) image.
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn output_transform(
@@ -202,8 +204,61 @@ unsafe fn output_transform(
     cout: usize,
     bias: Option<&[f32]>,
 ) {
-    // SAFETY: the caller's guarantees are those of `transforms::output`.
-    unsafe { transforms::output(m, out, geo, t0, tn, tpad, cout, bias) }
+    // SAFETY: the caller guarantees AVX2, the size of m and that out covers these tiles;
+    // stores are masked to the pixels of these tiles.
+    unsafe {
+        let (h, w) = (geo.h, geo.w);
+        let plane = h * w;
+        let xi_stride = super::xi_stride(cout, tpad);
+        let mp = m.as_ptr();
+        for q in 0..tn.div_ceil(W) {
+            let tq = q * W;
+            let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
+            // Per run: output offset of lane 0's first pixel (as if the run started at lane
+            // 0), store masks for the two halves of each output row, rows that exist.
+            let mut off = [[0isize; 2]; W];
+            let mut masks = [[_mm256_setzero_si256(); 2]; W];
+            let mut rows = [[false; 2]; W];
+            for (i, run) in runs[..nruns].iter().enumerate() {
+                let c0 = 2 * run.tx as isize;
+                let s0 = c0 - 2 * run.lane as isize;
+                let hi = (c0 + 2 * run.len as isize).min(w as isize);
+                masks[i] = [range_mask(s0, c0, hi), range_mask(s0 + 8, c0, hi)];
+                for a in 0..2 {
+                    let oy = 2 * run.ty + a;
+                    rows[i][a] = oy < h;
+                    off[i][a] = (oy * w) as isize + s0;
+                }
+            }
+            for co in 0..cout {
+                let bv = _mm256_set1_ps(bias.map_or(0.0, |b| b[co]));
+                let base = mp.add(co * tpad + tq);
+                let ld = |xi: usize| _mm256_loadu_ps(base.add(xi * xi_stride));
+                let mut s = [[_mm256_setzero_ps(); 4]; 2];
+                for j in 0..4 {
+                    let (m0, m1, m2, m3) = (ld(j), ld(4 + j), ld(8 + j), ld(12 + j));
+                    s[0][j] = _mm256_add_ps(_mm256_add_ps(m0, m1), m2);
+                    s[1][j] = _mm256_sub_ps(_mm256_sub_ps(m1, m2), m3);
+                }
+                let oc = out.add(co * plane);
+                for (a, sa) in s.iter().enumerate() {
+                    let y0 = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(sa[0], sa[1]), sa[2]), bv);
+                    let y1 = _mm256_add_ps(_mm256_sub_ps(_mm256_sub_ps(sa[1], sa[2]), sa[3]), bv);
+                    // Pixel pairs (y0, y1) of tiles 0-3, then of tiles 4-7.
+                    let (ulo, uhi) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
+                    let lo = _mm256_permute2f128_ps::<0x20>(ulo, uhi);
+                    let hi = _mm256_permute2f128_ps::<0x31>(ulo, uhi);
+                    for i in 0..nruns {
+                        if rows[i][a] {
+                            let p = oc.wrapping_offset(off[i][a]);
+                            _mm256_maskstore_ps(p, masks[i][0], lo);
+                            _mm256_maskstore_ps(p.wrapping_add(8), masks[i][1], hi);
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// `c[r][0..8*C] = sum_k u[k*MR + r] * v[k*vs + ..]` for r < R.
