@@ -298,3 +298,38 @@ fn verify_passes_on_the_dump_and_flags_a_wrong_stage() {
     assert!(flagged[0].starts_with("it05_net1"), "{stdout}");
     let _ = std::fs::remove_dir_all(&nudged);
 }
+
+/// `bench --json` with `MCSTEREO_ISA` set reports that tier, and the matmul tier the gemm
+/// crate picks (which the variable does not cap); a tier the CPU lacks is a clean error.
+#[test]
+fn bench_reports_the_tier_it_ran() {
+    use mcstereo::kernels::isa::{self, Isa};
+    let run = |isa: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"))
+            .args([
+                "bench",
+                "--random-weights",
+                "--height",
+                "16",
+                "--width",
+                "32",
+            ])
+            .args(["--iters", "1", "--repeats", "1", "--json"])
+            .env(isa::ENV_VAR, isa)
+            .output()
+            .expect("run mcstereo")
+    };
+    for tier in Isa::available() {
+        let out = run(tier.name());
+        assert_ok(&out);
+        let line = String::from_utf8_lossy(&out.stdout);
+        let json: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+        println!("bench: {tier} -> {json}");
+        assert_eq!(json["isa"], tier.name());
+        assert_eq!(json["matmul_isa"], isa::matmul_isa().name());
+    }
+    for tier in Isa::ALL.into_iter().filter(|t| !t.is_supported()) {
+        assert_clean_failure(&run(tier.name()), isa::ENV_VAR);
+    }
+    assert_clean_failure(&run("sse9"), isa::ENV_VAR);
+}

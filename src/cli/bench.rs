@@ -71,19 +71,20 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let rss = peak_rss_bytes();
     let threads = model.threads();
     let isa = mcstereo::kernels::isa::current().name();
+    let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
     if args.json {
         outln!(
             "{}",
             serde_json::json!({
                 "height": args.height, "width": args.width, "iters": args.iters,
-                "threads": threads, "repeats": args.repeats, "isa": isa,
+                "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
                 "precision": model.config.feature_precision,
                 "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
             })
         )?;
     } else {
         outln!(
-            "{}x{}, {} iterations, {threads} threads, {} runs, {isa} kernels",
+            "{}x{}, {} iterations, {threads} threads, {} runs, {isa} kernels, {matmul_isa} matmuls",
             args.height,
             args.width,
             args.iters,

@@ -197,7 +197,14 @@ unsafe fn plain_blend(inputs: [&[f32]; 4], out: &mut [f32]) {
 #[inline(always)]
 fn gates_pass([zz, zr, cz, cr, h]: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
     let n = z.len();
-    let (zz, zr, cz, cr, h, rh) = (&zz[..n], &zr[..n], &cz[..n], &cr[..n], &h[..n], &mut rh[..n]);
+    let (zz, zr, cz, cr, h, rh) = (
+        &zz[..n],
+        &zr[..n],
+        &cz[..n],
+        &cr[..n],
+        &h[..n],
+        &mut rh[..n],
+    );
     for j in 0..n {
         z[j] = sigmoid(zz[j] + cz[j]);
         rh[j] = sigmoid(zr[j] + cr[j]) * h[j];
@@ -274,7 +281,10 @@ mod tests {
     fn assert_close(a: &Tensor, b: &Tensor, scale: &[f32], ulps: f32, what: &str) {
         for ((x, y), s) in values(a).iter().zip(values(b)).zip(scale) {
             let tol = ulps * f32::EPSILON * s.abs().max(f32::MIN_POSITIVE);
-            assert!((x - y).abs() <= tol, "{what}: {x} against {y} (tolerance {tol:e})");
+            assert!(
+                (x - y).abs() <= tol,
+                "{what}: {x} against {y} (tolerance {tol:e})"
+            );
         }
     }
 
@@ -338,9 +348,14 @@ mod tests {
         };
         let gru = Gru::new();
         // z = 0 keeps h; z = 1 takes tanh(q + cq).
-        let kept = gru.blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5)).unwrap();
+        let kept = gru
+            .blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5))
+            .unwrap();
         assert_eq!(values(&kept), vec![-1.5]);
-        let taken = values(&gru.blend(&one(0.3), &one(0.2), &one(1.0), &one(-1.5)).unwrap())[0];
+        let taken = values(
+            &gru.blend(&one(0.3), &one(0.2), &one(1.0), &one(-1.5))
+                .unwrap(),
+        )[0];
         let exact = 0.5f64.tanh();
         assert!((taken as f64 - exact).abs() <= 2.0 * f32::EPSILON as f64 * exact);
     }

@@ -134,6 +134,21 @@ pub fn selected() -> Result<Isa, IsaError> {
         .clone()
 }
 
+/// The tier the matmuls (candle's, through the `gemm` crate) run on. `gemm`
+/// picks it from the CPU by itself, so `MCSTEREO_ISA` does not cap it; its
+/// AVX-512 kernels are there only with the `gemm-avx512` feature (default).
+pub fn matmul_isa() -> Isa {
+    if cfg!(feature = "gemm-avx512") && has_avx512() {
+        Isa::Avx512
+    } else if has_avx2_fma() {
+        Isa::Avx2
+    } else if cfg!(target_arch = "aarch64") {
+        Isa::Neon
+    } else {
+        Isa::Portable
+    }
+}
+
 /// The tier an `MCSTEREO_ISA` value asks for (`None`: the widest available).
 pub fn from_setting(value: Option<&str>) -> Result<Isa, IsaError> {
     let Some(value) = value.filter(|v| !v.trim().is_empty()) else {

@@ -13,9 +13,9 @@ mod deconv;
 mod dwconv;
 mod gather;
 mod gru;
-mod simd_math;
 mod instance_norm;
 pub mod isa;
+mod simd_math;
 mod topk;
 pub mod winograd;
 

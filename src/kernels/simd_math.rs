@@ -31,7 +31,7 @@ pub fn exp(x: f32) -> f32 {
     let p = p * r + 8.333_452e-3;
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
+    let p = p * r + 0.5;
     let e = p * (r * r) + r + 1.0;
     let scale = f32::from_bits(((bits + 127) << 23) as u32);
     let y = e * scale;
@@ -55,10 +55,10 @@ pub fn tanh(x: f32) -> f32 {
     let a = x.abs();
     let z = x * x;
     let p = -5.704_988_7e-3;
-    let p = p * z + 2.063_908_9e-2;
+    let p = p * z + 2.063_909e-2;
     let p = p * z - 5.373_971_6e-2;
     let p = p * z + 1.333_144_2e-1;
-    let p = p * z - 3.333_328_2e-1;
+    let p = p * z - 3.333_328e-1;
     // |p z| < 1 here, so `small` has the sign of x, except that 0 + -0 is +0.
     let small = p * z * x + x;
     let large = 1.0 - 2.0 / (exp(2.0 * a.min(10.0)) + 1.0);
