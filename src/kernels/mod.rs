@@ -1,6 +1,8 @@
 //! CPU kernels for the hot spots of the model, written as candle custom ops.
 //!
-//! Every kernel comes as a pair: `foo` dispatches to a rayon-parallel
+//! Every kernel comes as a pair: `foo` (or a method of a struct that holds
+//! the kernel's tier or prepared weights, as `Gru::gates` and
+//! `Conv3x3::forward`) dispatches to a rayon-parallel
 //! `CustomOp` when all inputs are f32 tensors on the CPU, and to
 //! `foo_reference` (plain candle ops) otherwise, so other devices keep working
 //! and the tests have an independent implementation to compare against.
