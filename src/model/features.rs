@@ -38,12 +38,43 @@ impl ConvNextBlock {
     }
 }
 
+/// Pixels per pass of a block's MLP. Its hidden layer is 4x as wide as the
+/// block: over a whole 512x768 image (24576 pixels at 1/4) that was 96 MiB in
+/// f64, the largest tensor of the encoders. Every pixel's MLP is independent of
+/// the others', so the passes give the same result as one.
+const MLP_PIXELS_PER_PASS: usize = 4096;
+
+impl ConvNextBlock {
+    /// The block with its norm and MLP run over `pixels_per_pass` pixels at a
+    /// time, each pass's output written over its own input rows.
+    fn forward_in_passes(&self, x: &Tensor, pixels_per_pass: usize) -> Result<Tensor> {
+        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
+        let (b, c, h, w) = y.dims4()?;
+        let rows = y
+            .permute((0, 2, 3, 1))?
+            .contiguous()?
+            .reshape((b * h * w, c))?;
+        let mlp = |r: &Tensor| {
+            self.fc2
+                .gemm(&self.fc1.forward_gelu(&self.norm.forward(r)?)?)
+        };
+        let n = rows.dim(0)?;
+        let rows = if n <= pixels_per_pass {
+            mlp(&rows)?
+        } else {
+            for start in (0..n).step_by(pixels_per_pass.max(1)) {
+                let len = pixels_per_pass.min(n - start);
+                rows.slice_set(&mlp(&rows.narrow(0, start, len)?)?, 0, start)?;
+            }
+            rows
+        };
+        ops::layer_scale_residual(&rows, self.fc2.bias(), &self.gamma, x)
+    }
+}
+
 impl Module for ConvNextBlock {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
-        let y = y.permute((0, 2, 3, 1))?.contiguous()?;
-        let y = self.fc1.forward_gelu(&self.norm.forward(&y)?)?;
-        ops::layer_scale_residual(&self.fc2.gemm(&y)?, self.fc2.bias(), &self.gamma, x)
+        self.forward_in_passes(x, MLP_PIXELS_PER_PASS)
     }
 }
 
@@ -118,7 +149,7 @@ impl Backbone {
 
 /// Conv, InstanceNorm (no affine), LeakyReLU(0.01): fnet's `deconv8_4` and `conv1`.
 fn norm_act(x: &Tensor) -> Result<Tensor> {
-    ops::leaky_relu(&kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
+    ops::leaky_relu(kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
 }
 
 /// `fnet`: backbone, 1/8 features deconvolved to 1/4, fused with the 1/4 features.
@@ -153,5 +184,64 @@ impl Module for FeatureEncoder {
         let (x4, x8) = self.backbone.forward(image)?;
         let up = norm_act(&kernels::conv_transpose2d_s2(&x8, &self.deconv8_4)?)?;
         norm_act(&self.conv1.forward(&Tensor::cat(&[&x4, &up], 1)?)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use candle_core::{DType, Device, Tensor};
+    use candle_nn::VarBuilder;
+
+    use super::ConvNextBlock;
+
+    /// A block of random f64 weights with timm's parameter names.
+    fn random_block(dim: usize) -> ConvNextBlock {
+        let dev = Device::Cpu;
+        let shapes: [(&str, Vec<usize>); 9] = [
+            ("conv_dw.weight", vec![dim, 1, 7, 7]),
+            ("conv_dw.bias", vec![dim]),
+            ("norm.weight", vec![dim]),
+            ("norm.bias", vec![dim]),
+            ("mlp.fc1.weight", vec![4 * dim, dim]),
+            ("mlp.fc1.bias", vec![4 * dim]),
+            ("mlp.fc2.weight", vec![dim, 4 * dim]),
+            ("mlp.fc2.bias", vec![dim]),
+            ("gamma", vec![dim]),
+        ];
+        let tensors: HashMap<String, Tensor> = shapes
+            .into_iter()
+            .map(|(name, shape)| {
+                let t = Tensor::randn(0f64, 0.3, shape, &dev).unwrap();
+                (name.to_owned(), t)
+            })
+            .collect();
+        ConvNextBlock::new(VarBuilder::from_tensors(tensors, DType::F64, &dev), dim).unwrap()
+    }
+
+    /// Large images run the MLP in passes of a few thousand pixels; that must
+    /// not change a single bit of the block's output (the parity cases are too
+    /// small to take more than one pass). Small passes leave a short last pass
+    /// and cut the image mid-row and mid-image; the stage-0 width with the real
+    /// pass size checks the GEMM shapes a large image gives.
+    #[test]
+    fn mlp_in_passes_gives_the_same_bits() {
+        let cases = [
+            (16, (2, 5, 9), vec![7, 45, 89]),
+            (128, (1, 48, 96), vec![super::MLP_PIXELS_PER_PASS, 1000]),
+        ];
+        for (dim, (b, h, w), pass_sizes) in cases {
+            let block = random_block(dim);
+            let x = Tensor::randn(0f64, 1.0, (b, dim, h, w), &Device::Cpu).unwrap();
+            let bits = |pixels: usize| -> Vec<f64> {
+                let y = block.forward_in_passes(&x, pixels).unwrap();
+                y.flatten_all().unwrap().to_vec1().unwrap()
+            };
+            let whole = bits(usize::MAX);
+            for pixels in pass_sizes {
+                assert!(whole == bits(pixels), "dim {dim}: {pixels} pixels per pass");
+            }
+        }
     }
 }

@@ -10,15 +10,25 @@ use crate::kernels::{route, Route, Takes};
 use crate::model::ops;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
-/// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the network's
-/// work, run through the Winograd kernel with weights transformed once here.
 #[derive(Debug, Clone)]
 pub struct Conv2d {
-    weight: Tensor,
-    bias: Option<Tensor>,
-    stride: usize,
-    padding: usize,
-    winograd: Option<Arc<Conv3x3>>,
+    out_channels: usize,
+    kernel: ConvKernel,
+}
+
+#[derive(Debug, Clone)]
+enum ConvKernel {
+    /// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the
+    /// network's work, with weights transformed once. The raw weights are not
+    /// kept: they would add 9/16 of the transformed ones to the model's memory.
+    Winograd(Arc<Conv3x3>),
+    /// Every other convolution, through candle.
+    Candle {
+        weight: Tensor,
+        bias: Option<Tensor>,
+        stride: usize,
+        padding: usize,
+    },
 }
 
 impl Conv2d {
@@ -45,20 +55,22 @@ impl Conv2d {
         stride: usize,
         padding: usize,
     ) -> Result<Self> {
-        let (_, _, k, _) = weight.dims4()?;
+        let (out_channels, _, k, _) = weight.dims4()?;
         let fast =
             k == 3 && stride == 1 && padding == 1 && route(&[&weight], Takes::F32) == Route::F32;
-        let winograd = if fast {
-            Some(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
+        let kernel = if fast {
+            ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
         } else {
-            None
+            ConvKernel::Candle {
+                weight,
+                bias,
+                stride,
+                padding,
+            }
         };
         Ok(Self {
-            weight,
-            bias,
-            stride,
-            padding,
-            winograd,
+            out_channels,
+            kernel,
         })
     }
 
@@ -67,32 +79,47 @@ impl Conv2d {
         Self::new(vb, (c_in, c_out, 3), 1, 1, true)
     }
 
-    /// One convolution computing the outputs of several that share an input,
-    /// stacked along the output channels in the given order.
-    pub fn stack(convs: &[Conv2d]) -> Result<Self> {
-        let first = &convs[0];
-        let weights: Vec<&Tensor> = convs.iter().map(|c| &c.weight).collect();
-        let biases: Option<Vec<&Tensor>> = convs.iter().map(|c| c.bias.as_ref()).collect();
-        let bias = biases.map(|b| Tensor::cat(&b, 0)).transpose()?;
-        Self::from_parts(Tensor::cat(&weights, 0)?, bias, first.stride, first.padding)
+    /// One "same" 3x3 convolution computing the outputs of several that share
+    /// an input (one `vb` each, `c_out` channels each), stacked along the output
+    /// channels in the given order.
+    pub fn stacked_same3x3(vbs: &[VarBuilder], c_in: usize, c_out: usize) -> Result<Self> {
+        let weights = vbs
+            .iter()
+            .map(|vb| vb.get((c_out, c_in, 3, 3), "weight"))
+            .collect::<Result<Vec<_>>>()?;
+        let biases = vbs
+            .iter()
+            .map(|vb| vb.get(c_out, "bias"))
+            .collect::<Result<Vec<_>>>()?;
+        Self::from_parts(
+            Tensor::cat(&weights, 0)?,
+            Some(Tensor::cat(&biases, 0)?),
+            1,
+            1,
+        )
     }
 
     pub fn out_channels(&self) -> usize {
-        self.weight.dim(0).unwrap_or(0)
+        self.out_channels
     }
 }
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if let Some(fast) = &self.winograd {
-            if route(&[x], Takes::F32) == Route::F32 {
-                return fast.forward(x);
+        match &self.kernel {
+            ConvKernel::Winograd(conv) => conv.forward(x),
+            ConvKernel::Candle {
+                weight,
+                bias,
+                stride,
+                padding,
+            } => {
+                let y = x.conv2d(weight, *padding, *stride, 1, 1)?;
+                match bias {
+                    Some(b) => ops::channel_bias(&y, b),
+                    None => Ok(y),
+                }
             }
-        }
-        let y = x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?;
-        match &self.bias {
-            Some(b) => ops::channel_bias(&y, b),
-            None => Ok(y),
         }
     }
 }
@@ -225,7 +252,7 @@ impl Linear {
 
     fn with_bias(&self, x: &Tensor, gelu: bool) -> Result<Tensor> {
         let mut dims = x.dims().to_vec();
-        let y = ops::bias_add(&self.gemm(x)?, &self.bias, gelu)?;
+        let y = ops::bias_add(self.gemm(x)?, &self.bias, gelu)?;
         *dims.last_mut().expect("rank >= 1") = self.bias.dim(0)?;
         y.reshape(dims)
     }

@@ -13,7 +13,7 @@
 
 use candle_core::cpu::kernels::VecOps;
 use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
-use candle_core::{Device, Result, Shape, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, Device, InplaceOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use crate::kernels::{route, with_cpu_slices, Route, Takes};
@@ -148,33 +148,30 @@ pub fn add_relu(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     }
 }
 
-/// `leaky_relu(x, slope)` as candle-nn computes it: `max(x, 0) + min(x, 0) * slope`.
-pub fn leaky_relu(x: &Tensor, slope: f64) -> Result<Tensor> {
-    match route(&[x], Takes::F32OrF64) {
-        Route::F32 => {
-            let s = slope as f32;
-            unary_closure::<f32>(x, move |v| v.max(0.0) + (v.min(0.0) * s + 0.0))
-        }
-        Route::F64 => unary_closure::<f64>(x, move |v| v.max(0.0) + (v.min(0.0) * slope + 0.0)),
-        _ => candle_nn::ops::leaky_relu(x, slope),
+/// `leaky_relu(x, slope)` as candle-nn computes it: `max(x, 0) + min(x, 0) * slope`,
+/// written over `x` (see [`in_place`]).
+pub(crate) fn leaky_relu(x: Tensor, slope: f64) -> Result<Tensor> {
+    fn apply<T: Float>(xs: &mut [T], f: impl Fn(T) -> T + Sync) -> Result<()> {
+        xs.par_chunks_mut(CHUNK)
+            .for_each(|chunk| chunk.iter_mut().for_each(|v| *v = f(*v)));
+        Ok(())
     }
-}
-
-fn unary_closure<T: Float>(x: &Tensor, f: impl Fn(T) -> T + Sync) -> Result<Tensor> {
-    with_data(x, |xs: &[T]| {
-        build(x.shape().clone(), CHUNK, |at, out| {
-            for (o, &v) in out.iter_mut().zip(&xs[at..]) {
-                *o = f(v);
-            }
-        })
-    })
+    let s = slope as f32;
+    in_place(
+        x,
+        "leaky_relu",
+        |xs: &mut [f32]| apply(xs, |v| v.max(0.0) + (v.min(0.0) * s + 0.0)),
+        |xs: &mut [f64]| apply(xs, |v| v.max(0.0) + (v.min(0.0) * slope + 0.0)),
+        |x| candle_nn::ops::leaky_relu(&x, slope),
+    )
 }
 
 /// Rows of `x` (..., C) plus `bias` (C), optionally through exact GELU: the
-/// bias of a `Linear` fused with its activation.
-pub fn bias_add(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
+/// bias of a `Linear` fused with its activation, written over `x` (see
+/// [`in_place`]).
+pub(crate) fn bias_add(x: Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
     let c = bias.elem_count();
-    let fallback = || {
+    let reference = |x: Tensor| {
         let y = x.broadcast_add(bias)?;
         if gelu {
             y.gelu_erf()
@@ -182,29 +179,80 @@ pub fn bias_add(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
             Ok(y)
         }
     };
-    if c == 0 || x.dims().last() != Some(&c) {
-        return fallback();
+    if c == 0 || x.dims().last() != Some(&c) || bias.dtype() != x.dtype() {
+        return reference(x);
     }
-    match route(&[x, bias], Takes::F32OrF64) {
-        Route::F32 => bias_add_typed::<f32>(x, bias, gelu),
-        Route::F64 => bias_add_typed::<f64>(x, bias, gelu),
-        _ => fallback(),
+    in_place(
+        x,
+        "bias_add",
+        |xs: &mut [f32]| add_bias_rows(xs, bias, gelu),
+        |xs: &mut [f64]| add_bias_rows(xs, bias, gelu),
+        reference,
+    )
+}
+
+/// Runs `f32`/`f64` over the data of `x` in its own storage and returns `x`,
+/// or `fallback(x)` (candle ops) for other devices and dtypes. Only for a
+/// tensor nobody else holds, such as a kernel's fresh output: a clone would see
+/// the change. The encoders' largest tensors (the MLP's 4x-wide hidden layer,
+/// fnet's output) are built this way, without a second copy at their peak.
+fn in_place(
+    x: Tensor,
+    name: &'static str,
+    f32: impl Fn(&mut [f32]) -> Result<()>,
+    f64: impl Fn(&mut [f64]) -> Result<()>,
+    fallback: impl FnOnce(Tensor) -> Result<Tensor>,
+) -> Result<Tensor> {
+    if route(&[&x], Takes::F32OrF64) == Route::Reference {
+        return fallback(x);
+    }
+    let x = x.contiguous()?;
+    x.inplace_op1(&InPlace { name, f32, f64 })?;
+    Ok(x)
+}
+
+/// [`in_place`] as a candle in-place op, which hands over the storage.
+struct InPlace<A, B> {
+    name: &'static str,
+    f32: A,
+    f64: B,
+}
+
+impl<A, B> InplaceOp1 for InPlace<A, B>
+where
+    A: Fn(&mut [f32]) -> Result<()>,
+    B: Fn(&mut [f64]) -> Result<()>,
+{
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn cpu_fwd(&self, storage: &mut CpuStorage, layout: &Layout) -> Result<()> {
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            bail!("{}: input must be contiguous", self.name);
+        };
+        match storage {
+            CpuStorage::F32(xs) => (self.f32)(&mut xs[start..end]),
+            CpuStorage::F64(xs) => (self.f64)(&mut xs[start..end]),
+            _ => bail!("{}: takes f32 or f64 only", self.name),
+        }
     }
 }
 
-fn bias_add_typed<T: Float>(x: &Tensor, bias: &Tensor, gelu: bool) -> Result<Tensor> {
+fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: bool) -> Result<()> {
     let c = bias.elem_count();
     let rows_per_task = (CHUNK / c).max(1);
-    with_data2(x, bias, |xs: &[T], b: &[T]| {
-        build(x.shape().clone(), rows_per_task * c, |at, out| {
-            for (o, (&v, &bv)) in out.iter_mut().zip(xs[at..].iter().zip(b.iter().cycle())) {
-                *o = v + bv;
+    with_data(bias, |b: &[T]| {
+        xs.par_chunks_mut(rows_per_task * c).for_each(|rows| {
+            for (v, &bv) in rows.iter_mut().zip(b.iter().cycle()) {
+                *v += bv;
             }
             if gelu {
-                let sum = out.to_vec();
-                T::apply::<GeluErf>(&sum, out);
+                let sum = rows.to_vec();
+                T::apply::<GeluErf>(&sum, rows);
             }
-        })
+        });
+        Ok(())
     })
 }
 

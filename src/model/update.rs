@@ -22,10 +22,10 @@ pub struct ConvGru {
 
 impl ConvGru {
     pub fn new(vb: VarBuilder, hidden: usize, input: usize) -> Result<Self> {
-        let gate = |name: &str| Conv2d::same3x3(vb.pp(name), hidden + input, hidden);
+        let c_in = hidden + input;
         Ok(Self {
-            convzr: Conv2d::stack(&[gate("convz")?, gate("convr")?])?,
-            convq: gate("convq")?,
+            convzr: Conv2d::stacked_same3x3(&[vb.pp("convz"), vb.pp("convr")], c_in, hidden)?,
+            convq: Conv2d::same3x3(vb.pp("convq"), c_in, hidden)?,
             math: kernels::Gru::new(),
         })
     }

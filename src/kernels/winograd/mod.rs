@@ -66,9 +66,6 @@ pub struct Conv3x3 {
     /// Transformed filters, `[16][cout_panels][cin][MR]` (rows past `cout` are zero).
     u: Vec<f32>,
     bias: Option<Vec<f32>>,
-    /// Original parameters, used for inputs that are not on the CPU.
-    weight: Tensor,
-    bias_t: Option<Tensor>,
     /// Tiles per block; 0 picks a size from the problem shape.
     tiles_per_block: usize,
     tier: &'static Tier,
@@ -160,8 +157,6 @@ impl Conv3x3 {
             cout_panels,
             u,
             bias: bias_v,
-            weight: weight.clone(),
-            bias_t: bias.cloned(),
             tiles_per_block: 0,
             tier: Tier::of(isa::current()),
         })
@@ -197,7 +192,6 @@ impl Conv3x3 {
     }
 
     /// x: (B, Cin, H, W) f32. Returns (B, Cout, H, W) (stride 1, zero padding 1, bias added).
-    /// Inputs on other devices go through candle's conv2d.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims();
         if dims.len() != 4 {
@@ -214,7 +208,7 @@ impl Conv3x3 {
             );
         }
         if !x.device().is_cpu() {
-            return conv3x3_reference(x, &self.weight, self.bias_t.as_ref());
+            bail!("Conv3x3: input must be on the CPU");
         }
         let cout = self.cout;
         if b == 0 || h == 0 || w == 0 {
