@@ -180,10 +180,18 @@ impl FeatureEncoder {
 
 impl Module for FeatureEncoder {
     /// `image` is normalised to -1..1; the result has 256 channels at 1/4.
+    /// Each input is dropped as soon as it is used: at 512x768 in f64 the 1/4
+    /// tensors of this tail are 24-48 MiB each.
     fn forward(&self, image: &Tensor) -> Result<Tensor> {
-        let (x4, x8) = self.backbone.forward(image)?;
-        let up = norm_act(&kernels::conv_transpose2d_s2(&x8, &self.deconv8_4)?)?;
-        norm_act(&self.conv1.forward(&Tensor::cat(&[&x4, &up], 1)?)?)
+        let both = {
+            let (x4, x8) = self.backbone.forward(image)?;
+            let up = norm_act(&kernels::conv_transpose2d_s2(&x8, &self.deconv8_4)?)?;
+            drop(x8);
+            Tensor::cat(&[&x4, &up], 1)?
+        };
+        let fused = self.conv1.forward(&both)?;
+        drop(both);
+        norm_act(&fused)
     }
 }
 
