@@ -89,15 +89,24 @@ pub(crate) fn with_cpu_slices<T: WithDType, const N: usize, R>(
     op: &str,
     f: impl FnOnce([&[T]; N]) -> R,
 ) -> Result<R> {
-    let guards = ts.map(|t| t.storage_and_layout());
-    let mut slices: [&[T]; N] = [&[]; N];
-    for (slot, (storage, layout)) in slices.iter_mut().zip(guards.iter()) {
+    with_cpu_slice_list(&ts, op, |slices| f(std::array::from_fn(|i| slices[i])))
+}
+
+/// [`with_cpu_slices`] for a list of tensors whose length is known at run time.
+pub(crate) fn with_cpu_slice_list<T: WithDType, R>(
+    ts: &[&Tensor],
+    op: &str,
+    f: impl FnOnce(&[&[T]]) -> R,
+) -> Result<R> {
+    let guards: Vec<_> = ts.iter().map(|t| t.storage_and_layout()).collect();
+    let mut slices: Vec<&[T]> = Vec::with_capacity(ts.len());
+    for (storage, layout) in guards.iter() {
         let Storage::Cpu(cpu) = &**storage else {
             bail!("{op}: input is not on the CPU");
         };
-        *slot = cpu_slice::<T>(cpu, layout, op)?;
+        slices.push(cpu_slice::<T>(cpu, layout, op)?);
     }
-    Ok(f(slices))
+    Ok(f(&slices))
 }
 
 /// Splits an NCHW buffer into one group per image row `(b, y)`, holding that row

@@ -16,7 +16,7 @@ use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
 use candle_core::{bail, CpuStorage, Device, InplaceOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use crate::kernels::{route, with_cpu_slices, Route, Takes};
+use crate::kernels::{route, with_cpu_slice_list, with_cpu_slices, Route, Takes};
 
 /// Elements per rayon task: large enough to amortise the hand-off.
 const CHUNK: usize = 16 * 1024;
@@ -126,6 +126,53 @@ fn zip_typed<T: Float>(a: &Tensor, b: &Tensor, f: impl Fn(T, T) -> T + Sync) -> 
             }
         })
     })
+}
+
+/// `Tensor::cat(ts, 1)` for NCHW tensors of one batch and image size, copied in
+/// parallel: candle copies on one thread, and the GRUs concatenate their inputs
+/// at every iteration (about 3 % of a 1-thread run, all of it serial).
+pub fn cat_channels(ts: &[&Tensor]) -> Result<Tensor> {
+    let reference = || Tensor::cat(ts, 1);
+    let Some(first) = ts.first() else {
+        return reference();
+    };
+    let same_image = |t: &&Tensor| {
+        t.rank() == 4 && t.dims()[0] == first.dims()[0] && t.dims()[2..] == first.dims()[2..]
+    };
+    if !ts.iter().all(same_image) {
+        return reference();
+    }
+    match route(ts, Takes::F32OrF64) {
+        Route::F32 => cat_channels_typed::<f32>(ts),
+        Route::F64 => cat_channels_typed::<f64>(ts),
+        _ => reference(),
+    }
+}
+
+fn cat_channels_typed<T: Float>(ts: &[&Tensor]) -> Result<Tensor> {
+    let (b, _, h, w) = ts[0].dims4()?;
+    let plane = h * w;
+    let ts = ts
+        .iter()
+        .map(|t| t.contiguous())
+        .collect::<Result<Vec<_>>>()?;
+    let channels: Vec<usize> = ts.iter().map(|t| t.dims()[1]).collect();
+    let total: usize = channels.iter().sum();
+    // The (input, channel) each output channel copies.
+    let sources: Vec<(usize, usize)> = channels
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &c)| (0..c).map(move |ch| (i, ch)))
+        .collect();
+    let refs: Vec<&Tensor> = ts.iter().collect();
+    with_cpu_slice_list(&refs, "cat_channels", |srcs: &[&[T]]| {
+        build((b, total, h, w), plane.max(1), |at, out| {
+            let (img, ch) = (at / (total * plane), (at / plane) % total);
+            let (i, c) = sources[ch];
+            let start = (img * channels[i] + c) * plane;
+            out.copy_from_slice(&srcs[i][start..start + plane]);
+        })
+    })?
 }
 
 /// `a + b` for tensors of one shape.
@@ -642,4 +689,78 @@ fn plane_offsets_typed<T: Float>(
             }
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Tensor};
+
+    fn values(t: &Tensor) -> Vec<f64> {
+        t.to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    }
+
+    /// The parallel copy gives exactly candle's concatenation, for a batch of
+    /// two, three inputs, one of them strided (a channel slice of a batch),
+    /// and both float types; other shapes go to candle and give its result.
+    #[test]
+    fn cat_channels_is_candles_cat() {
+        let dev = Device::Cpu;
+        for dtype in [DType::F32, DType::F64] {
+            let a = Tensor::randn(0f32, 1.0, (2, 3, 4, 5), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let wide = Tensor::randn(0f32, 1.0, (2, 6, 4, 5), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let strided = wide.narrow(1, 2, 2).unwrap();
+            assert!(!strided.is_contiguous());
+            let c = Tensor::randn(0f32, 1.0, (2, 1, 4, 5), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let ts = [&a, &strided, &c];
+            let got = super::cat_channels(&ts).unwrap();
+            assert_eq!(got.dims(), [2, 6, 4, 5]);
+            assert_eq!(values(&got), values(&Tensor::cat(&ts, 1).unwrap()));
+        }
+        let flat = Tensor::ones((2, 3), DType::F32, &dev).unwrap();
+        let got = super::cat_channels(&[&flat, &flat]).unwrap();
+        assert_eq!(got.dims(), [2, 6]);
+        let other_size = Tensor::ones((1, 2, 4, 6), DType::F32, &dev).unwrap();
+        let image = Tensor::ones((1, 2, 4, 5), DType::F32, &dev).unwrap();
+        assert!(super::cat_channels(&[&image, &other_size]).is_err());
+    }
+
+    /// Written over their input, bias + GELU and LeakyReLU still give the
+    /// candle ops' bits.
+    #[test]
+    fn in_place_ops_match_candle() {
+        let dev = Device::Cpu;
+        for dtype in [DType::F32, DType::F64] {
+            let x = Tensor::randn(0f32, 2.0, (70, 9), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let bias = Tensor::randn(0f32, 1.0, 9, &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            for gelu in [false, true] {
+                let sum = x.broadcast_add(&bias).unwrap();
+                let want = if gelu { sum.gelu_erf().unwrap() } else { sum };
+                let got = super::bias_add(x.copy().unwrap(), &bias, gelu).unwrap();
+                assert_eq!(values(&got), values(&want), "{dtype:?} gelu {gelu}");
+            }
+            let want = candle_nn::ops::leaky_relu(&x, 0.01).unwrap();
+            let got = super::leaky_relu(x.copy().unwrap(), 0.01).unwrap();
+            assert_eq!(values(&got), values(&want), "{dtype:?} leaky_relu");
+        }
+    }
 }

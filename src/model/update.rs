@@ -32,11 +32,16 @@ impl ConvGru {
 
     pub fn forward(&self, h: &Tensor, ctx: &GateContext, inputs: &[&Tensor]) -> Result<Tensor> {
         let hidden = h.dim(1)?;
-        let x = Tensor::cat(inputs, 1)?;
-        let zr = self.convzr.forward(&Tensor::cat(&[h, &x], 1)?)?;
+        let with_inputs = |first: &Tensor| {
+            let all: Vec<&Tensor> = std::iter::once(first)
+                .chain(inputs.iter().copied())
+                .collect();
+            ops::cat_channels(&all)
+        };
+        let zr = self.convzr.forward(&with_inputs(h)?)?;
         let z_rh = self.math.gates(&zr, &ctx.cz, &ctx.cr, h)?;
         let (z, rh) = (z_rh.narrow(1, 0, hidden)?, z_rh.narrow(1, hidden, hidden)?);
-        let q = self.convq.forward(&Tensor::cat(&[&rh, &x], 1)?)?;
+        let q = self.convq.forward(&with_inputs(&rh)?)?;
         self.math.blend(&q, &ctx.cq, &z, h)
     }
 }
@@ -74,8 +79,8 @@ impl MotionEncoder {
                 .convd2
                 .forward(&ops::relu(&self.convd1.forward(disp_topk)?)?)?,
         )?;
-        let out = ops::relu(&self.conv.forward(&Tensor::cat(&[c, d], 1)?)?)?;
-        Tensor::cat(&[&out, disp_topk, context], 1)
+        let out = ops::relu(&self.conv.forward(&ops::cat_channels(&[&c, &d])?)?)?;
+        ops::cat_channels(&[&out, disp_topk, context])
     }
 }
 
