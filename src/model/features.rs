@@ -38,16 +38,18 @@ impl ConvNextBlock {
     }
 }
 
-/// Pixels per pass of a block's MLP. Its hidden layer is 4x as wide as the
-/// block: over a whole 512x768 image (24576 pixels at 1/4) that was 96 MiB in
-/// f64, the largest tensor of the encoders. Every pixel's MLP is independent of
-/// the others', so the passes give the same result as one.
+/// The most pixels per pass of a block's MLP. Its hidden layer is 4x as wide
+/// as the block: over a whole 512x768 image (24576 pixels at 1/4) that was 96
+/// MiB in f64, the largest tensor of the encoders. Every pixel's MLP is
+/// independent of the others', so the passes give the same result as one.
 const MLP_PIXELS_PER_PASS: usize = 4096;
 
 impl ConvNextBlock {
-    /// The block with its norm and MLP run over `pixels_per_pass` pixels at a
-    /// time, each pass's output written over its own input rows.
-    fn forward_in_passes(&self, x: &Tensor, pixels_per_pass: usize) -> Result<Tensor> {
+    /// The block with its norm and MLP run in passes of at most `max_pixels`
+    /// pixels, each pass's output written over its own input rows. The passes
+    /// are of equal size (to a pixel): a pass of a single row would take
+    /// gemm's matrix-vector path, whose sums differ in the last bit on aarch64.
+    fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
         let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
         let (b, c, h, w) = y.dims4()?;
         let rows = y
@@ -59,11 +61,13 @@ impl ConvNextBlock {
                 .gemm(&self.fc1.forward_gelu(&self.norm.forward(r)?)?)
         };
         let n = rows.dim(0)?;
-        let rows = if n <= pixels_per_pass {
+        let passes = n.div_ceil(max_pixels.max(1)).max(1);
+        let rows = if passes == 1 {
             mlp(&rows)?
         } else {
-            for start in (0..n).step_by(pixels_per_pass.max(1)) {
-                let len = pixels_per_pass.min(n - start);
+            let per_pass = n.div_ceil(passes);
+            for start in (0..n).step_by(per_pass) {
+                let len = per_pass.min(n - start);
                 rows.slice_set(&mlp(&rows.narrow(0, start, len)?)?, 0, start)?;
             }
             rows
@@ -230,9 +234,10 @@ mod tests {
 
     /// Large images run the MLP in passes of a few thousand pixels; that must
     /// not change a single bit of the block's output (the parity cases are too
-    /// small to take more than one pass). Small passes leave a short last pass
-    /// and cut the image mid-row and mid-image; the stage-0 width with the real
-    /// pass size checks the GEMM shapes a large image gives.
+    /// small to take more than one pass). 90 pixels in passes of at most 7, 45
+    /// and 89 cut the image mid-row and mid-image (89 gives two passes of 45,
+    /// not 89 and 1); the stage-0 width with the real pass size checks the GEMM
+    /// shapes a large image gives.
     #[test]
     fn mlp_in_passes_gives_the_same_bits() {
         let cases = [
