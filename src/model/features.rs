@@ -38,17 +38,19 @@ impl ConvNextBlock {
     }
 }
 
-/// The most pixels per pass of a block's MLP. Its hidden layer is 4x as wide
-/// as the block: over a whole 512x768 image (24576 pixels at 1/4) that was 96
-/// MiB in f64, the largest tensor of the encoders. Every pixel's MLP is
+/// Pixels per pass of a block's MLP (the last pass takes up to a quarter
+/// more). Its hidden layer is 4x as wide as the block: over a whole 512x768
+/// image (24576 pixels at 1/4) that was 96 MiB in f64, the largest tensor of
+/// the encoders. Every pixel's MLP is
 /// independent of the others', so the passes give the same result as one.
 const MLP_PIXELS_PER_PASS: usize = 4096;
 
 impl ConvNextBlock {
-    /// The block with its norm and MLP run in passes of at most `max_pixels`
-    /// pixels, each pass's output written over its own input rows. The passes
-    /// are of equal size (to a pixel): a pass of a single row would take
-    /// gemm's matrix-vector path, whose sums differ in the last bit on aarch64.
+    /// The block with its norm and MLP run in passes of `max_pixels` pixels,
+    /// each pass's output written over its own input rows. A last pass of
+    /// less than a quarter of that joins the one before: a pass of a single
+    /// row would take gemm's matrix-vector path, whose sums differ in the last
+    /// bit on aarch64.
     fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
         let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
         let (b, c, h, w) = y.dims4()?;
@@ -60,15 +62,16 @@ impl ConvNextBlock {
             self.fc2
                 .gemm(&self.fc1.forward_gelu(&self.norm.forward(r)?)?)
         };
-        let n = rows.dim(0)?;
-        let passes = n.div_ceil(max_pixels.max(1)).max(1);
-        let rows = if passes == 1 {
+        let (n, max) = (rows.dim(0)?, max_pixels.max(1));
+        let rows = if n <= max {
             mlp(&rows)?
         } else {
-            let per_pass = n.div_ceil(passes);
-            for start in (0..n).step_by(per_pass) {
-                let len = per_pass.min(n - start);
+            let mut start = 0;
+            while start < n {
+                let rest = n - start;
+                let len = if rest < max + max / 4 { rest } else { max };
                 rows.slice_set(&mlp(&rows.narrow(0, start, len)?)?, 0, start)?;
+                start += len;
             }
             rows
         };
@@ -234,15 +237,16 @@ mod tests {
 
     /// Large images run the MLP in passes of a few thousand pixels; that must
     /// not change a single bit of the block's output (the parity cases are too
-    /// small to take more than one pass). 90 pixels in passes of at most 7, 45
-    /// and 89 cut the image mid-row and mid-image (89 gives two passes of 45,
-    /// not 89 and 1); the stage-0 width with the real pass size checks the GEMM
-    /// shapes a large image gives.
+    /// small to take more than one pass). 90 pixels in passes of 7, 13 and 45
+    /// cut the image mid-row and mid-image (7 and 13 leave a shorter last
+    /// pass); 89 takes one pass of 90, not 89 and 1. The stage-0 width with the
+    /// real pass size (6144 pixels: 4096 + 2048) checks the GEMM shapes a large
+    /// image gives.
     #[test]
     fn mlp_in_passes_gives_the_same_bits() {
         let cases = [
-            (16, (2, 5, 9), vec![7, 45, 89]),
-            (128, (1, 48, 96), vec![super::MLP_PIXELS_PER_PASS, 1000]),
+            (16, (2, 5, 9), vec![7, 13, 45, 89]),
+            (128, (1, 64, 96), vec![super::MLP_PIXELS_PER_PASS, 1000]),
         ];
         for (dim, (b, h, w), pass_sizes) in cases {
             let block = random_block(dim);
