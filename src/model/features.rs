@@ -41,8 +41,8 @@ impl ConvNextBlock {
 /// Pixels per pass of a block's MLP (the last pass takes up to a quarter
 /// more). Its hidden layer is 4x as wide as the block: over a whole 512x768
 /// image (24576 pixels at 1/4) that was 96 MiB in f64, the largest tensor of
-/// the encoders. Every pixel's MLP is
-/// independent of the others', so the passes give the same result as one.
+/// the encoders. Every pixel's MLP is independent of the others', so the
+/// passes give the same result as one.
 const MLP_PIXELS_PER_PASS: usize = 4096;
 
 impl ConvNextBlock {
