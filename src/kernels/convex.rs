@@ -3,7 +3,7 @@
 //! Each fine pixel is a softmax-weighted mix of the 3x3 coarse neighbourhood
 //! (zero padded) of `factor * disp`, with 9 logits per fine pixel in `mask`.
 
-use super::{cpu_slice, route, Route, Takes};
+use super::{cpu_slice, route, zeroed, Route, Takes};
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -85,7 +85,7 @@ impl CustomOp2 for ConvexUpsample {
         let (b, _, h, w) = ld.shape().dims4()?;
         let f = self.factor;
         let plane = h * w;
-        let mut out = vec![0f32; b * f * h * f * w];
+        let mut out = zeroed::<f32>(b * f * h * f * w);
         // The f fine rows of one coarse row (b, y) are contiguous in the output.
         out.par_chunks_mut(f * f * w)
             .enumerate()

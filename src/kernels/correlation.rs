@@ -5,7 +5,7 @@
 //! memory traffic at 512 x 768. Here each pixel's 48 dot products read the
 //! features once, channels-last, on all rayon threads.
 
-use super::{route, with_cpu_slices, Route, Takes};
+use super::{route, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -31,7 +31,7 @@ fn volume_cpu<T: WithDType>(left: &Tensor, right: &Tensor, depth: usize) -> Resu
     let channels_last = |t: &Tensor| t.permute((0, 2, 3, 1))?.contiguous();
     let (l, r) = (channels_last(left)?, channels_last(right)?);
     // Output as (B, H, W, depth): one pixel's costs are written together.
-    let mut out = vec![T::zero(); b * h * w * depth];
+    let mut out = zeroed::<T>(b * h * w * depth);
     with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
         volume_rows(lf, rf, &mut out, c, w, depth)
     })?;

@@ -8,7 +8,7 @@
 //! operations, so every tier gives the same bits.
 
 use super::isa::{self, Isa};
-use super::{cpu_slice, route, Route, Takes};
+use super::{cpu_slice, route, zeroed, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
@@ -195,7 +195,7 @@ fn conv_storage<T: WithDType>(
     );
     let (_, c, h, w) = lx.shape().dims4()?;
     let k = lw.dims()[2];
-    let mut out = vec![T::from_f64(0.0); x.len()];
+    let mut out = zeroed::<T>(x.len());
     out.par_chunks_mut(h * w)
         .zip(x.par_chunks(h * w))
         .enumerate()

@@ -7,7 +7,7 @@
 //! multiply-add, so results match torch (CPU with AVX2, and CUDA) bit for bit
 //! up to rare double-rounding ties.
 
-use super::{cpu_slice, route, rows_per_image_row, Route, Takes};
+use super::{cpu_slice, route, rows_per_image_row, zeroed, Route, Takes};
 use candle_core::{bail, CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, D};
 use rayon::prelude::*;
 
@@ -116,7 +116,7 @@ impl CustomOp3 for WindowGather {
         let r = self.radius;
         let win = 2 * r + 1;
         let c_out = k * 2 * win;
-        let mut out = vec![0f32; b * c_out * h * w];
+        let mut out = zeroed::<f32>(b * c_out * h * w);
         // Each task owns one image row (b, y) across all output channels, so every
         // pixel is visited once and samples both levels for all K peaks in one go.
         let tasks = rows_per_image_row(&mut out, b, c_out, h, w);

@@ -9,7 +9,7 @@
 
 use super::isa::{self, Isa, IsaError};
 use super::simd_math::{sigmoid, tanh};
-use super::{route, with_cpu_slices, Route, Takes};
+use super::{route, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 
@@ -82,7 +82,7 @@ impl Gru {
             h.contiguous()?,
         );
         let n = h.elem_count();
-        let mut out = vec![0f32; 2 * n];
+        let mut out = zeroed::<f32>(2 * n);
         let pass = self.tier.gates;
         with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
             let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
@@ -127,7 +127,7 @@ impl Gru {
             z.contiguous()?,
             h.contiguous()?,
         );
-        let mut out = vec![0f32; h.elem_count()];
+        let mut out = zeroed::<f32>(h.elem_count());
         let pass = self.tier.blend;
         with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
             out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, dst)| {

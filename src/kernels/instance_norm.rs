@@ -1,7 +1,7 @@
 //! Instance normalisation without affine parameters (torch InstanceNorm2d default).
 //! The CPU kernel takes f32 and f64 tensors through the same generic code.
 
-use super::{cpu_slice, route, Route, Takes};
+use super::{cpu_slice, route, zeroed, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
@@ -57,7 +57,7 @@ fn normalise_storage<T: WithDType>(
 ) -> Result<CpuStorage> {
     let src = cpu_slice::<T>(s, l, name)?;
     let (_, _, h, w) = l.shape().dims4()?;
-    let mut out = vec![T::from_f64(0.0); src.len()];
+    let mut out = zeroed::<T>(src.len());
     out.par_chunks_mut(h * w)
         .zip(src.par_chunks(h * w))
         .for_each(|(dst, src)| normalise_plane(src, dst, eps));

@@ -9,6 +9,7 @@
 //! `depthwise_conv2d` and `instance_norm` also take f64 CPU tensors (the
 //! feature encoder runs in f64 on the CPU), when all their inputs share it.
 
+mod buffer;
 mod convex;
 mod correlation;
 mod deconv;
@@ -17,6 +18,7 @@ mod gather;
 mod gru;
 mod instance_norm;
 pub mod isa;
+mod resample;
 mod simd_math;
 mod topk;
 pub mod winograd;
@@ -28,7 +30,13 @@ pub use dwconv::{depthwise_conv2d, depthwise_conv2d_reference};
 pub use gather::{window_gather, window_gather_reference};
 pub use gru::{gru_blend_reference, gru_gates_reference, Gru};
 pub use instance_norm::{instance_norm, instance_norm_reference};
+pub use resample::{
+    avg_pool3x3_s2, avg_pool3x3_s2_reference, bilinear_align_corners,
+    bilinear_align_corners_reference,
+};
 pub use topk::{topk_channels, topk_channels_reference};
+
+pub(crate) use buffer::zeroed;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};

@@ -189,15 +189,13 @@ impl UpdateBlock {
 
 /// `avg_pool2d(k=3, s=2, p=1)`, zero padding counted in the average.
 pub fn pool2x(x: &Tensor) -> Result<Tensor> {
-    x.pad_with_zeros(2, 1, 1)?
-        .pad_with_zeros(3, 1, 1)?
-        .avg_pool2d_with_stride(3, 2)
+    kernels::avg_pool3x3_s2(x)
 }
 
 /// Bilinear resize of `x` to the spatial size of `like`, align_corners = True.
 pub fn interp(x: &Tensor, like: &Tensor) -> Result<Tensor> {
     let (_, _, h, w) = like.dims4()?;
-    x.upsample_bilinear2d(h, w, true)
+    kernels::bilinear_align_corners(x, h, w)
 }
 
 /// The outcome of one iteration's cost refinement.

@@ -44,7 +44,7 @@ mod tests;
 mod transforms;
 
 use super::isa::{self, Isa, IsaError};
-use super::with_cpu_slices;
+use super::{with_cpu_slices, zeroed};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
 use std::cell::RefCell;
@@ -215,7 +215,7 @@ impl Conv3x3 {
             return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
         }
         let x = x.contiguous()?;
-        let mut out = vec![0f32; b * cout * h * w];
+        let mut out = zeroed::<f32>(b * cout * h * w);
         with_cpu_slices::<f32, 1, _>([&x], "Conv3x3", |[data]| {
             self.run_blocks(data, &mut out, b, h, w)
         })?;
