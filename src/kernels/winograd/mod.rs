@@ -48,6 +48,27 @@ use super::{with_cpu_slices, zeroed};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::ops::Range;
+
+/// `0..total` cut into `parts` contiguous ranges of equal whole vectors of
+/// tiles, as near as they divide (the last range takes the ragged end).
+fn equal_shares(total: usize, parts: usize) -> Vec<Range<usize>> {
+    let vectors = total.div_ceil(LANES);
+    let edge = |i: usize| (i * vectors / parts * LANES).min(total);
+    (0..parts)
+        .map(|i| edge(i)..edge(i + 1))
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// `range` cut into consecutive blocks of `size` tiles (the last may be shorter).
+fn cut(range: Range<usize>, size: usize) -> Vec<Range<usize>> {
+    let end = range.end;
+    range
+        .step_by(size)
+        .map(|t0| t0..(t0 + size).min(end))
+        .collect()
+}
 
 /// Output channels per micro-kernel call (rows of the register tile).
 const MR: usize = 8;
@@ -226,45 +247,59 @@ impl Conv3x3 {
     fn run_blocks(&self, data: &[f32], out: &mut [f32], b: usize, h: usize, w: usize) {
         let (cin, cout) = (self.cin, self.cout);
         let geo = Geometry::new(h, w);
-        let total = geo.tiles_y * geo.tiles_x;
-        let tpb = self.block_tiles(total, b);
-        let nblk = total.div_ceil(tpb);
+        let blocks = self.blocks(geo.tiles_y * geo.tiles_x, b);
+        let nblk = blocks.len();
         let out_ptr = SendPtr(out.as_mut_ptr());
         let in_plane = cin * h * w;
         let out_plane = cout * h * w;
         (0..b * nblk).into_par_iter().for_each(|job| {
-            let (bi, blk) = (job / nblk, job % nblk);
-            let t0 = blk * tpb;
-            let tn = tpb.min(total - t0);
+            let (bi, tiles) = (job / nblk, &blocks[job % nblk]);
             let xb = &data[bi * in_plane..(bi + 1) * in_plane];
             let op = out_ptr;
             SCRATCH.with(|s| {
                 let mut s = s.borrow_mut();
+                let (t0, tn) = (tiles.start, tiles.len());
                 // SAFETY: blocks write disjoint output pixels of image `bi`, inside `out`.
                 unsafe { self.process_block(xb, op.0.add(bi * out_plane), &geo, t0, tn, &mut s) }
             });
         });
     }
 
-    fn block_tiles(&self, total: usize, batch: usize) -> usize {
+    /// The tile ranges of one image's work blocks. Each thread's share of the
+    /// image is the same number of tiles (in whole vectors), so no thread waits
+    /// at the end for another's extra block: with one rule for all threads, the
+    /// 512 tiles of a 1/4-scale GRU at 128x256 fell into 11 blocks, 6 on one
+    /// thread and 5 on the other, and the 32 tiles at 1/16 into one block.
+    fn blocks(&self, total: usize, batch: usize) -> Vec<Range<usize>> {
         if self.tiles_per_block > 0 {
-            return self.tiles_per_block.div_ceil(LANES) * LANES;
+            return cut(0..total, self.tiles_per_block.div_ceil(LANES) * LANES);
         }
-        // Keep a block's transformed input V (16 * cin * tiles floats) around 1 MiB, the L2 of
-        // one core, and make enough blocks for the threads to share (several per thread, so
-        // that the tail of the last one does not leave a thread idle).
-        let threads = rayon::current_num_threads().max(1);
+        let shares = rayon::current_num_threads().max(1).div_ceil(batch);
+        equal_shares(total, shares)
+            .into_iter()
+            .flat_map(|share| {
+                let size = self.block_size(share.len());
+                cut(share, size)
+            })
+            .collect()
+    }
+
+    /// Tiles per block within one thread's share of `share` tiles.
+    fn block_size(&self, share: usize) -> usize {
+        // Keep a block's transformed input V (16 * cin * tiles floats) around 1 MiB, the L2
+        // of one core, and give each thread a few blocks to trade if one is held up.
+        const BLOCKS_PER_SHARE: usize = 3;
         let target = (16384 / self.cin).clamp(32, 192);
-        let mut nblk = total.div_ceil(target);
-        let want = (threads * 3).div_ceil(batch);
-        if nblk < want {
-            nblk = want.min(total.div_ceil(32)).max(1);
-        }
-        let tpb = total.div_ceil(nblk).div_ceil(LANES) * LANES;
-        // Whole 48-tile panels run the widest micro-kernel; take them when that keeps the
-        // number of blocks.
+        let nblk = share
+            .div_ceil(target)
+            .max(BLOCKS_PER_SHARE)
+            .min(share.div_ceil(LANES))
+            .max(1);
+        let tpb = share.div_ceil(nblk).div_ceil(LANES) * LANES;
+        // Whole 48-tile panels run the widest micro-kernel; take them when that keeps
+        // enough blocks.
         let tpb48 = (tpb + PANEL / 2) / PANEL * PANEL;
-        if tpb48 > 0 && total.div_ceil(tpb48) >= nblk.min(want) {
+        if tpb48 > 0 && share.div_ceil(tpb48) >= nblk.min(BLOCKS_PER_SHARE) {
             tpb48
         } else {
             tpb

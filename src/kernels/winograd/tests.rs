@@ -296,3 +296,47 @@ fn accuracy_vs_f64_direct() {
         assert!(e_w < 2e-6, "{isa}: winograd rel L2 {e_w:e}");
     }
 }
+
+#[test]
+fn each_thread_gets_an_equal_share_of_tiles() {
+    // The tile counts of the model's levels at 128x256 and 384x1248, and ragged ones.
+    let wt = Tensor::zeros((8, 128, 3, 3), DType::F32, &Device::Cpu).unwrap();
+    let conv = Conv3x3::new(&wt, None).unwrap();
+    let two_threads = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    // The 1/16 level of a 128x256 input: one block used to leave a thread idle.
+    assert_eq!(two_threads.install(|| conv.blocks(32, 1)), [0..16, 16..32]);
+    for total in [1, 15, 32, 100, 128, 512, 7488] {
+        for (threads, batch) in [(1, 1), (2, 1), (3, 1), (2, 2), (4, 3)] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let blocks = pool.install(|| conv.blocks(total, batch));
+            let at = |i: usize| blocks.get(i).map_or(total, |b| b.start);
+            for (i, b) in blocks.iter().enumerate() {
+                assert!(!b.is_empty() && b.start % LANES == 0, "{total}: {blocks:?}");
+                assert_eq!(
+                    b.end,
+                    at(i + 1),
+                    "{total} tiles: gaps or overlaps in {blocks:?}"
+                );
+            }
+            assert_eq!(at(0), 0, "{total}: {blocks:?}");
+            // Some block ends within one vector of each thread's ideal boundary.
+            let shares = threads.div_ceil(batch);
+            if total >= shares * LANES {
+                for i in 1..shares {
+                    let ideal = i * total / shares;
+                    let near = blocks.iter().any(|b| b.end.abs_diff(ideal) <= LANES);
+                    assert!(
+                        near,
+                        "{total}, {threads} threads: no block ends near {ideal}: {blocks:?}"
+                    );
+                }
+            }
+        }
+    }
+}
