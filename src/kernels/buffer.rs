@@ -15,13 +15,29 @@ const CHUNK: usize = 64 * 1024;
 /// `memset`: about 2.5 % of a 2-thread run's samples (`perf record` at
 /// 128x256), each one a stretch where the other core waits.
 pub(crate) fn zeroed<T: WithDType>(n: usize) -> Vec<T> {
-    if n <= CHUNK {
-        return vec![T::zero(); n];
-    }
+    filled(n, CHUNK, |_, _| {})
+}
+
+/// A buffer of `n` elements whose chunks of `chunk` elements `fill(offset,
+/// chunk)` writes in parallel. Each chunk is zeroed just before its fill, while
+/// it is in cache, rather than in a pass of its own over the whole buffer.
+pub(crate) fn filled<T: WithDType>(
+    n: usize,
+    chunk: usize,
+    fill: impl Fn(usize, &mut [T]) + Sync,
+) -> Vec<T> {
+    let chunk = chunk.max(1);
     let mut v = Vec::with_capacity(n);
     v.spare_capacity_mut()[..n]
-        .par_chunks_mut(CHUNK)
-        .for_each(|c| c.fill(MaybeUninit::new(T::zero())));
+        .par_chunks_mut(chunk)
+        .enumerate()
+        .for_each(|(i, c)| {
+            c.fill(MaybeUninit::new(T::zero()));
+            // SAFETY: every element of `c` was written on the line above, and
+            // `MaybeUninit<T>` has the layout of `T`.
+            let c = unsafe { &mut *(c as *mut [MaybeUninit<T>] as *mut [T]) };
+            fill(i * chunk, c);
+        });
     // SAFETY: the capacity is at least `n`, and the loop above wrote each of
     // the first `n` elements.
     unsafe { v.set_len(n) };
@@ -45,5 +61,18 @@ mod tests {
             );
         }
         assert!(zeroed::<f64>(2 * CHUNK + 3).iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn filled_hands_each_chunk_its_offset() {
+        for (n, chunk) in [(0, 4), (10, 4), (12, 4), (7, 100), (5, 0)] {
+            let v = filled::<f32>(n, chunk, |at, c| {
+                for (i, x) in c.iter_mut().enumerate() {
+                    *x = (at + i) as f32;
+                }
+            });
+            let want: Vec<f32> = (0..n).map(|i| i as f32).collect();
+            assert_eq!(v, want, "n = {n}, chunk = {chunk}");
+        }
     }
 }

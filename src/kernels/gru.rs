@@ -9,7 +9,7 @@
 
 use super::isa::{self, Isa, IsaError};
 use super::simd_math::{sigmoid, tanh};
-use super::{route, with_cpu_slices, zeroed, Route, Takes};
+use super::{filled, route, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 
@@ -127,14 +127,13 @@ impl Gru {
             z.contiguous()?,
             h.contiguous()?,
         );
-        let mut out = zeroed::<f32>(h.elem_count());
         let pass = self.tier.blend;
-        with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
-            out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, dst)| {
-                let inputs = s.map(|x| &x[i * CHUNK..][..dst.len()]);
+        let out = with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
+            filled(h.elem_count(), CHUNK, |at, dst| {
+                let inputs = s.map(|x| &x[at..][..dst.len()]);
                 // SAFETY: the tier was checked against the CPU when `self` was made.
                 unsafe { pass(inputs, dst) };
-            });
+            })
         })?;
         Tensor::from_vec(out, h.shape(), h.device())
     }

@@ -36,7 +36,7 @@ pub use resample::{
 };
 pub use topk::{topk_channels, topk_channels_reference};
 
-pub(crate) use buffer::zeroed;
+pub(crate) use buffer::{filled, zeroed};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};

@@ -16,7 +16,7 @@ use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
 use candle_core::{bail, CpuStorage, Device, InplaceOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use crate::kernels::{route, with_cpu_slice_list, with_cpu_slices, zeroed, Route, Takes};
+use crate::kernels::{filled, route, with_cpu_slice_list, with_cpu_slices, Route, Takes};
 
 /// Elements per rayon task: large enough to amortise the hand-off.
 const CHUNK: usize = 16 * 1024;
@@ -82,10 +82,7 @@ fn build<T: Float>(
     fill: impl Fn(usize, &mut [T]) + Sync,
 ) -> Result<Tensor> {
     let shape = shape.into();
-    let mut out = zeroed::<T>(shape.elem_count());
-    out.par_chunks_mut(chunk.max(1))
-        .enumerate()
-        .for_each(|(i, o)| fill(i * chunk, o));
+    let out = filled(shape.elem_count(), chunk, fill);
     Tensor::from_vec(out, shape, &Device::Cpu)
 }
 

@@ -44,7 +44,7 @@ mod tests;
 mod transforms;
 
 use super::isa::{self, Isa, IsaError};
-use super::{with_cpu_slices, zeroed};
+use super::with_cpu_slices;
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
 use std::cell::RefCell;
@@ -236,20 +236,32 @@ impl Conv3x3 {
             return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
         }
         let x = x.contiguous()?;
-        let mut out = zeroed::<f32>(b * cout * h * w);
+        // Not zeroed first: the blocks write every output element (below).
+        let n = b * cout * h * w;
+        let mut out = Vec::<f32>::with_capacity(n);
+        let dst = out.spare_capacity_mut()[..n].as_mut_ptr().cast::<f32>();
         with_cpu_slices::<f32, 1, _>([&x], "Conv3x3", |[data]| {
-            self.run_blocks(data, &mut out, b, h, w)
+            // SAFETY: `dst` has room for the (B, Cout, H, W) output.
+            unsafe { self.run_blocks(data, dst, b, h, w) }
         })?;
+        // SAFETY: the capacity is `n`; the blocks cover every tile of every image,
+        // and each tile's output transform writes its pixels inside the image in
+        // every output channel, so all `n` elements are written.
+        unsafe { out.set_len(n) };
         Tensor::from_vec(out, (b, cout, h, w), &Device::Cpu)
     }
 
     /// All blocks of all images, in parallel. `data`: (B, Cin, H, W), `out`: (B, Cout, H, W).
-    fn run_blocks(&self, data: &[f32], out: &mut [f32], b: usize, h: usize, w: usize) {
+    ///
+    /// # Safety
+    /// `out` must be valid for writes of B * Cout * H * W floats that nothing else
+    /// reads or writes during the call.
+    unsafe fn run_blocks(&self, data: &[f32], out: *mut f32, b: usize, h: usize, w: usize) {
         let (cin, cout) = (self.cin, self.cout);
         let geo = Geometry::new(h, w);
         let blocks = self.blocks(geo.tiles_y * geo.tiles_x, b);
         let nblk = blocks.len();
-        let out_ptr = SendPtr(out.as_mut_ptr());
+        let out_ptr = SendPtr(out);
         let in_plane = cin * h * w;
         let out_plane = cout * h * w;
         (0..b * nblk).into_par_iter().for_each(|job| {
