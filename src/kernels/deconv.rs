@@ -1,66 +1,81 @@
 //! The 4x4, stride-2, padding-1 transposed convolution of `fnet.deconv8_4`, as
 //! one GEMM and a 2x2 phase interleave. candle's CPU conv_transpose2d loops
 //! over pixels and taps directly, ~10x slower in float64 (which fnet runs in).
+//! The interleave is one parallel pass over the output planes: built from
+//! candle's narrow, pad, add and stack it made about 40 fresh buffers of the
+//! output's size per call, and at 512x768 the kernel's zeroing of their pages
+//! alone took as long as the GEMM (`perf record`: 470 samples in
+//! `clear_page_erms` against 441 in the GEMM, most on one thread).
 
-use candle_core::{Result, Tensor};
+use candle_core::{Result, Tensor, WithDType};
+
+use super::{filled, route, with_cpu_slices, Route, Takes};
 
 /// `F.conv_transpose2d(x, weight, stride=2, padding=1)` for weight (Cin, Cout, 4, 4).
-/// Other kernel sizes go to candle's own implementation.
+/// Other kernel sizes, devices and dtypes go to candle's own implementation.
 pub fn conv_transpose2d_s2(x: &Tensor, weight: &Tensor) -> Result<Tensor> {
     let (b, c_in, h, w) = x.dims4()?;
     let (wc, c_out, kh, kw) = weight.dims4()?;
-    if (kh, kw) != (4, 4) || wc != c_in {
+    let route = route(&[x, weight], Takes::F32OrF64);
+    if (kh, kw) != (4, 4) || wc != c_in || route == Route::Reference || h * w == 0 {
         return conv_transpose2d_s2_reference(x, weight);
     }
     // cols[b, (co, ky, kx), iy * w + ix] = sum_ci W[ci, co, ky, kx] x[b, ci, iy, ix]
     let wt = weight.reshape((c_in, c_out * 16))?.t()?.contiguous()?;
     let cols = wt
         .broadcast_left(b)?
-        .matmul(&x.reshape((b, c_in, h * w))?)?;
-    let cols = cols.reshape((b, c_out, 4, 4, h, w))?;
-    let tap = |ky: usize, kx: usize| {
-        cols.narrow(2, ky, 1)?
-            .narrow(3, kx, 1)?
-            .reshape((b, c_out, h, w))
-    };
-    // Output row 2m + py collects taps ky with ky = 2 (m - iy) + py + 1: for
-    // py = 0, ky 1 (iy = m) and 3 (iy = m - 1); for py = 1, ky 2 (iy = m) and 0 (iy = m + 1).
-    let taps_for = |phase: usize| {
-        [
-            (phase + 1, 0i32),
-            ((phase + 3) % 4, if phase == 0 { 1 } else { -1 }),
-        ]
-    };
-    let mut phases = Vec::with_capacity(4);
-    for py in 0..2 {
-        for px in 0..2 {
-            let mut sum: Option<Tensor> = None;
-            for (ky, dy) in taps_for(py) {
-                for (kx, dx) in taps_for(px) {
-                    let t = shift(&shift(&tap(ky, kx)?, 2, dy)?, 3, dx)?;
-                    sum = Some(match sum {
-                        Some(s) => (s + t)?,
-                        None => t,
-                    });
-                }
-            }
-            phases.push(sum.expect("four taps per phase"));
-        }
+        .matmul(&x.reshape((b, c_in, h * w))?)?
+        .contiguous()?;
+    match route {
+        Route::F64 => interleave::<f64>(&cols, h, w),
+        _ => interleave::<f32>(&cols, h, w),
     }
-    // (b, c, h, w) x (py, px) -> (b, c, h, py, w, px) -> (b, c, 2h, 2w)
-    let stacked = Tensor::stack(&phases, 4)?.reshape((b, c_out, h, w, 2, 2))?;
-    stacked
-        .permute((0, 1, 2, 4, 3, 5))?
-        .reshape((b, c_out, 2 * h, 2 * w))
 }
 
-/// `y[i] = x[i - d]` along `dim`, zero where `i - d` falls outside.
-fn shift(x: &Tensor, dim: usize, d: i32) -> Result<Tensor> {
-    let n = x.dim(dim)?;
-    match d {
-        0 => Ok(x.clone()),
-        1 => x.narrow(dim, 0, n - 1)?.pad_with_zeros(dim, 1, 0),
-        _ => x.narrow(dim, 1, n - 1)?.pad_with_zeros(dim, 0, 1),
+/// The (B, Cout, 2h, 2w) output from the 16 tap planes of each (b, co) in
+/// `cols` (B, Cout * 16, h * w).
+fn interleave<T: WithDType>(cols: &Tensor, h: usize, w: usize) -> Result<Tensor> {
+    let (b, rows, _) = cols.dims3()?;
+    let taps = 16 * h * w;
+    let out = with_cpu_slices([cols], "conv_transpose2d_s2", |[cols]: [&[T]; 1]| {
+        filled(cols.len() / 4, 4 * h * w, |at, plane| {
+            let first = at / (4 * h * w) * taps;
+            phase_plane(&cols[first..first + taps], h, w, plane)
+        })
+    })?;
+    Tensor::from_vec(out, (b, rows / 16, 2 * h, 2 * w), cols.device())
+}
+
+/// Output row 2m + py collects taps ky with ky = 2 (m - iy) + py + 1: for
+/// py = 0, ky 1 (iy = m) and 3 (iy = m - 1); for py = 1, ky 2 (iy = m) and 0
+/// (iy = m + 1). The same holds along x. Each pair is (tap, input offset).
+const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
+
+/// One (2h, 2w) output plane. The four taps of a pixel are added in the order
+/// (ky0, kx0), (ky0, kx1), (ky1, kx0), (ky1, kx1), a tap outside the input
+/// counting as +0, as the candle-ops version that this replaced added them
+/// (so the bits are unchanged).
+fn phase_plane<T: WithDType>(taps: &[T], h: usize, w: usize, out: &mut [T]) {
+    // Row `i + d` of tap (ky, kx), or `None` outside the input.
+    let row = |ky: usize, kx: usize, i: usize, d: isize| {
+        let i = i.checked_add_signed(d).filter(|&i| i < h)?;
+        Some(&taps[((ky * 4 + kx) * h + i) * w..][..w])
+    };
+    let at = |r: Option<&[T]>, n: usize, d: isize| {
+        r.and_then(|r| r.get(n.checked_add_signed(d)?))
+            .copied()
+            .unwrap_or_else(T::zero)
+    };
+    for (oy, out_row) in out.chunks_exact_mut(2 * w).enumerate() {
+        let (m, [(ky0, dy0), (ky1, dy1)]) = (oy / 2, TAPS[oy % 2]);
+        for (px, &[(kx0, dx0), (kx1, dx1)]) in TAPS.iter().enumerate() {
+            let (a, b) = (row(ky0, kx0, m, dy0), row(ky0, kx1, m, dy0));
+            let (c, d) = (row(ky1, kx0, m, dy1), row(ky1, kx1, m, dy1));
+            for n in 0..w {
+                let sum = at(a, n, dx0) + at(b, n, dx1) + at(c, n, dx0) + at(d, n, dx1);
+                out_row[2 * n + px] = sum;
+            }
+        }
     }
 }
 
