@@ -1,11 +1,15 @@
-//! The 1-D correlation volume, computed per pixel.
+//! The 1-D correlation volume, computed per image row.
 //!
 //! As candle ops it is one product-and-sum over all channels per disparity, each
 //! writing a full (C, H, W) temporary: 48 of them, in float64, is gigabytes of
-//! memory traffic at 512 x 768. Here each pixel's 48 dot products read the
-//! features once, channels-last, on all rayon threads.
+//! memory traffic at 512 x 768. Here each image row is one rayon task that reads
+//! the features in place (NCHW) and accumulates all disparities of a pixel at
+//! once, channel by channel: the disparities are the vector lanes, and each
+//! cost is still summed over the channels in order, so every tier gives the
+//! same bits.
 
-use super::{route, with_cpu_slices, zeroed, Route, Takes};
+use super::isa::{self, Isa};
+use super::{route, rows_per_image_row, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
@@ -28,37 +32,98 @@ pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize) -> Result
 
 fn volume_cpu<T: WithDType>(left: &Tensor, right: &Tensor, depth: usize) -> Result<Tensor> {
     let (b, c, h, w) = left.dims4()?;
-    let channels_last = |t: &Tensor| t.permute((0, 2, 3, 1))?.contiguous();
-    let (l, r) = (channels_last(left)?, channels_last(right)?);
-    // Output as (B, H, W, depth): one pixel's costs are written together.
-    let mut out = zeroed::<T>(b * h * w * depth);
-    with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
-        volume_rows(lf, rf, &mut out, c, w, depth)
-    })?;
-    Tensor::from_vec(out, (b, h, w, depth), left.device())?
-        .permute((0, 3, 1, 2))?
-        .contiguous()
+    let (l, r) = (left.contiguous()?, right.contiguous()?);
+    let mut out = zeroed::<T>(b * depth * h * w);
+    if w > 0 && depth > 0 {
+        let costs_of_row = row_fn::<T>(isa::current());
+        let tasks = rows_per_image_row(&mut out, b, depth, h, w);
+        with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
+            tasks.into_par_iter().enumerate().for_each(|(t, mut rows)| {
+                let (bi, y) = (t / h, t % h);
+                let (l, r) = (row_of(lf, bi, y, c, h, w), row_of(rf, bi, y, c, h, w));
+                // SAFETY: the tier came from `isa::current`, which only returns tiers the CPU runs.
+                unsafe { costs_of_row(&l, &r, &mut rows) };
+            });
+        })?;
+    }
+    Tensor::from_vec(out, (b, depth, h, w), left.device())
 }
 
-/// Costs of every image row: `lf`, `rf` (B, H, W, C), `out` (B, H, W, depth).
-fn volume_rows<T: WithDType>(lf: &[T], rf: &[T], out: &mut [T], c: usize, w: usize, depth: usize) {
-    let scale = T::from_f64(1.0 / c as f64);
-    out.par_chunks_mut(w * depth)
-        .enumerate()
-        .for_each(|(row, costs)| {
-            let base = row * w * c;
-            for x in 0..w {
-                let fl = &lf[base + x * c..base + (x + 1) * c];
-                for d in 0..depth.min(x + 1) {
-                    let fr = &rf[base + (x - d) * c..base + (x - d + 1) * c];
-                    let dot = fl
-                        .iter()
-                        .zip(fr)
-                        .fold(T::zero(), |acc, (&a, &b)| acc + a * b);
-                    costs[x * depth + d] = dot * scale;
-                }
+/// Row `y` of image `b` in each of the `c` channels of an NCHW buffer.
+fn row_of<T>(f: &[T], b: usize, y: usize, c: usize, h: usize, w: usize) -> Vec<&[T]> {
+    (0..c)
+        .map(|ch| &f[((b * c + ch) * h + y) * w..][..w])
+        .collect()
+}
+
+/// `row_costs(left, right, out)`: one image row, `left` and `right` its row in
+/// each channel, `out` its row in each disparity. Safety: the CPU runs the
+/// tier it was compiled for.
+type RowFn<T> = unsafe fn(&[&[T]], &[&[T]], &mut [&mut [T]]);
+
+/// [`row_costs`] compiled for `isa`; tiers without a build here (the other
+/// architecture's, and NEON, the aarch64 baseline) get the plain one.
+fn row_fn<T: WithDType>(isa: Isa) -> RowFn<T> {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => row_costs_avx512::<T>,
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => row_costs_avx2::<T>,
+        _ => row_costs_plain::<T>,
+    }
+}
+
+/// [`row_costs`] for AVX-512 (16 f32 / 8 f64 lanes).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_costs_avx512<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
+    row_costs(l, r, out)
+}
+
+/// [`row_costs`] for AVX2 (8 f32 / 4 f64 lanes).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_costs_avx2<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
+    row_costs(l, r, out)
+}
+
+/// [`row_costs`] for the baseline instruction set (SSE2; NEON on aarch64).
+///
+/// # Safety
+/// None: `unsafe` only to share [`RowFn`] with the tiers.
+unsafe fn row_costs_plain<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
+    row_costs(l, r, out)
+}
+
+/// The costs of one image row for every disparity below `out.len()`; those
+/// with `d > x` are left as they are (zero).
+#[inline(always)]
+fn row_costs<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
+    let scale = T::from_f64(1.0 / l.len() as f64);
+    let w = out.first().map_or(0, |row| row.len());
+    let mut acc = vec![T::zero(); out.len()];
+    for x in 0..w {
+        // Disparities 0..n; lane d reads the right image at x - d.
+        let n = out.len().min(x + 1);
+        let acc = &mut acc[..n];
+        acc.fill(T::zero());
+        for (lc, rc) in l.iter().zip(r) {
+            let f = lc[x];
+            let right = &rc[x + 1 - n..=x];
+            for (a, &v) in acc.iter_mut().zip(right.iter().rev()) {
+                *a += f * v;
             }
-        });
+        }
+        for (row, &a) in out.iter_mut().zip(acc.iter()) {
+            row[x] = a * scale;
+        }
+    }
 }
 
 /// The same with candle ops: one shifted product and channel mean per disparity.
@@ -104,6 +169,36 @@ mod tests {
                     "{dtype:?} {:?}: max diff {err}",
                     (b, c, h, w, depth)
                 );
+            }
+        }
+        Ok(())
+    }
+
+    /// The tiers differ only in vector width: each cost is still summed over
+    /// the channels in order, so all give the portable tier's bits.
+    #[test]
+    fn every_tier_gives_the_same_bits() -> Result<()> {
+        for (b, c, h, w, depth) in [(1, 5, 3, 37, 48), (2, 256, 2, 70, 48), (1, 3, 1, 4, 9)] {
+            let l = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?;
+            let r = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?;
+            let (l64, r64) = (l.to_dtype(DType::F64)?, r.to_dtype(DType::F64)?);
+            let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
+                isa::with_isa(isa, || -> Result<_> {
+                    Ok((
+                        correlation_volume(&l, &r, depth)?
+                            .flatten_all()?
+                            .to_vec1()?,
+                        correlation_volume(&l64, &r64, depth)?
+                            .flatten_all()?
+                            .to_vec1()?,
+                    ))
+                })
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            };
+            let want = run(Isa::Portable)?;
+            for isa in Isa::available() {
+                println!("correlation every_tier_gives_the_same_bits: tier {isa}");
+                assert!(run(isa)? == want, "{isa}: shape {:?}", (b, c, h, w, depth));
             }
         }
         Ok(())
