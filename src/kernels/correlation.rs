@@ -101,27 +101,37 @@ unsafe fn row_costs_plain<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut 
     row_costs(l, r, out)
 }
 
+/// Pixels of a row whose costs are accumulated together: their right-image
+/// windows overlap, so each channel's few cache lines serve all of them.
+const PIXELS_PER_BLOCK: usize = 8;
+
 /// The costs of one image row for every disparity below `out.len()`; those
 /// with `d > x` are left as they are (zero).
 #[inline(always)]
 fn row_costs<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
     let scale = T::from_f64(1.0 / l.len() as f64);
-    let w = out.first().map_or(0, |row| row.len());
-    let mut acc = vec![T::zero(); out.len()];
-    for x in 0..w {
-        // Disparities 0..n; lane d reads the right image at x - d.
-        let n = out.len().min(x + 1);
-        let acc = &mut acc[..n];
+    let (w, depth) = (out.first().map_or(0, |row| row.len()), out.len());
+    let mut acc = vec![T::zero(); PIXELS_PER_BLOCK * depth];
+    for x0 in (0..w).step_by(PIXELS_PER_BLOCK) {
+        let xs = x0..(x0 + PIXELS_PER_BLOCK).min(w);
         acc.fill(T::zero());
         for (lc, rc) in l.iter().zip(r) {
-            let f = lc[x];
-            let right = &rc[x + 1 - n..=x];
-            for (a, &v) in acc.iter_mut().zip(right.iter().rev()) {
-                *a += f * v;
+            for (x, acc) in xs.clone().zip(acc.chunks_exact_mut(depth)) {
+                // Disparities 0..n, stored from the largest: lane k holds
+                // d = n - 1 - k and reads the right image at x - d, so both
+                // run forward (a plain axpy, which vectorises).
+                let n = depth.min(x + 1);
+                let f = lc[x];
+                for (a, &v) in acc[..n].iter_mut().zip(&rc[x + 1 - n..=x]) {
+                    *a += f * v;
+                }
             }
         }
-        for (row, &a) in out.iter_mut().zip(acc.iter()) {
-            row[x] = a * scale;
+        for (x, acc) in xs.zip(acc.chunks_exact(depth)) {
+            let n = depth.min(x + 1);
+            for (row, &a) in out.iter_mut().zip(acc[..n].iter().rev()) {
+                row[x] = a * scale;
+            }
         }
     }
 }
