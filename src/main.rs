@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    cli::malloc::single_arena();
     cli::notes::install();
     let args = match cli::Cli::try_parse() {
         Ok(args) => args,

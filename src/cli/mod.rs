@@ -5,6 +5,7 @@ mod convert;
 mod eval;
 mod extras;
 mod infer;
+pub mod malloc;
 pub mod notes;
 mod output;
 mod pairs;
