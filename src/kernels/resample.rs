@@ -8,10 +8,8 @@
 //! channel planes over rayon and repeat candle's arithmetic term for term, so
 //! they give its bits.
 
+use super::{filled, route, with_cpu_slices, Route, Takes};
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
-
-use super::{route, with_cpu_slices, zeroed, Route, Takes};
 
 /// `avg_pool2d(x, 3, stride 2, padding 1)` with the padding counted, (B, C,
 /// (H + 1) / 2, (W + 1) / 2).
@@ -22,13 +20,17 @@ pub fn avg_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
     }
     let (ho, wo) = (h.div_ceil(2), w.div_ceil(2));
     let x = x.contiguous()?;
-    let mut out = zeroed::<f32>(b * c * ho * wo);
-    with_cpu_slices([&x], "avg_pool3x3_s2", |[src]: [&[f32]; 1]| {
-        out.par_chunks_mut(ho * wo)
-            .zip(src.par_chunks(h * w))
-            .for_each(|(dst, plane)| pool_plane(plane, h, w, dst, wo));
+    let out = with_cpu_slices([&x], "avg_pool3x3_s2", |[src]: [&[f32]; 1]| {
+        filled(b * c * ho * wo, ho * wo, |at, dst| {
+            pool_plane(input_plane(src, at, ho * wo, h * w), h, w, dst, wo)
+        })
     })?;
     Tensor::from_vec(out, (b, c, ho, wo), x.device())
+}
+
+/// The input plane of the output plane that starts at element `at`.
+fn input_plane(src: &[f32], at: usize, out_plane: usize, in_plane: usize) -> &[f32] {
+    &src[at / out_plane * in_plane..][..in_plane]
 }
 
 /// One plane of the pool. The window runs over padded rows and columns
@@ -66,11 +68,10 @@ pub fn bilinear_align_corners(x: &Tensor, ho: usize, wo: usize) -> Result<Tensor
     }
     let (rows, cols) = (taps(h, ho), taps(w, wo));
     let x = x.contiguous()?;
-    let mut out = zeroed::<f32>(b * c * ho * wo);
-    with_cpu_slices([&x], "bilinear_align_corners", |[src]: [&[f32]; 1]| {
-        out.par_chunks_mut(ho * wo)
-            .zip(src.par_chunks(h * w))
-            .for_each(|(dst, plane)| resize_plane(plane, w, &rows, &cols, dst));
+    let out = with_cpu_slices([&x], "bilinear_align_corners", |[src]: [&[f32]; 1]| {
+        filled(b * c * ho * wo, ho * wo, |at, dst| {
+            resize_plane(input_plane(src, at, ho * wo, h * w), w, &rows, &cols, dst)
+        })
     })?;
     Tensor::from_vec(out, (b, c, ho, wo), x.device())
 }
