@@ -26,22 +26,47 @@ pub(crate) fn filled<T: WithDType>(
     chunk: usize,
     fill: impl Fn(usize, &mut [T]) + Sync,
 ) -> Vec<T> {
-    let chunk = chunk.max(1);
     let mut v = Vec::with_capacity(n);
-    v.spare_capacity_mut()[..n]
-        .par_chunks_mut(chunk)
-        .enumerate()
-        .for_each(|(i, c)| {
-            c.fill(MaybeUninit::new(T::zero()));
-            // SAFETY: every element of `c` was written on the line above, and
-            // `MaybeUninit<T>` has the layout of `T`.
-            let c = unsafe { &mut *(c as *mut [MaybeUninit<T>] as *mut [T]) };
-            fill(i * chunk, c);
-        });
-    // SAFETY: the capacity is at least `n`, and the loop above wrote each of
+    fill_uninit(&mut v.spare_capacity_mut()[..n], chunk, fill);
+    // SAFETY: the capacity is at least `n`, and `fill_uninit` wrote each of
     // the first `n` elements.
     unsafe { v.set_len(n) };
     v
+}
+
+/// [`filled`] for a part of a buffer: writes every element of `dst`.
+pub(crate) fn fill_uninit<T: WithDType>(
+    dst: &mut [MaybeUninit<T>],
+    chunk: usize,
+    fill: impl Fn(usize, &mut [T]) + Sync,
+) {
+    let chunk = chunk.max(1);
+    dst.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| {
+        let at = i * chunk;
+        c.fill(MaybeUninit::new(T::zero()));
+        // SAFETY: every element of `c` was written on the line above, and
+        // `MaybeUninit<T>` has the layout of `T`.
+        let c = unsafe { &mut *(c as *mut [MaybeUninit<T>] as *mut [T]) };
+        fill(at, c);
+    });
+}
+
+/// A pointer into an output buffer, handed to the rayon workers that write
+/// disjoint parts of it. Whoever writes through it upholds that: no element is
+/// written by two workers or read while they run.
+#[derive(Clone, Copy)]
+pub(crate) struct SendPtr<T>(pub *mut T);
+// SAFETY: the workers get disjoint regions of one buffer (see above).
+unsafe impl<T: Send> Send for SendPtr<T> {}
+// SAFETY: as for Send; the workers never write the same element.
+unsafe impl<T: Send> Sync for SendPtr<T> {}
+
+impl<T> SendPtr<T> {
+    /// The pointer. A closure that calls this captures the whole `SendPtr`
+    /// (closures capture the fields they name, and a bare `*mut T` is not `Sync`).
+    pub(crate) fn ptr(self) -> *mut T {
+        self.0
+    }
 }
 
 #[cfg(test)]

@@ -1,5 +1,5 @@
 //! The 4x4, stride-2, padding-1 transposed convolution of `fnet.deconv8_4`, as
-//! one GEMM and a 2x2 phase interleave. candle's CPU conv_transpose2d loops
+//! GEMMs and a 2x2 phase interleave. candle's CPU conv_transpose2d loops
 //! over pixels and taps directly, ~10x slower in float64 (which fnet runs in).
 //! The interleave is one parallel pass over the output planes: built from
 //! candle's narrow, pad, add and stack it made about 40 fresh buffers of the
@@ -9,7 +9,7 @@
 
 use candle_core::{Result, Tensor, WithDType};
 
-use super::{filled, route, with_cpu_slices, Route, Takes};
+use super::{fill_uninit, route, with_cpu_slices, Route, Takes};
 
 /// `F.conv_transpose2d(x, weight, stride=2, padding=1)` for weight (Cin, Cout, 4, 4).
 /// Other kernel sizes, devices and dtypes go to candle's own implementation.
@@ -20,30 +20,44 @@ pub fn conv_transpose2d_s2(x: &Tensor, weight: &Tensor) -> Result<Tensor> {
     if (kh, kw) != (4, 4) || wc != c_in || route == Route::Reference || h * w == 0 {
         return conv_transpose2d_s2_reference(x, weight);
     }
-    // cols[b, (co, ky, kx), iy * w + ix] = sum_ci W[ci, co, ky, kx] x[b, ci, iy, ix]
+    // cols[(co, ky, kx), iy * w + ix] = sum_ci W[ci, co, ky, kx] x[b, ci, iy, ix]
     let wt = weight.reshape((c_in, c_out * 16))?.t()?.contiguous()?;
-    let cols = wt
-        .broadcast_left(b)?
-        .matmul(&x.reshape((b, c_in, h * w))?)?
-        .contiguous()?;
+    let x = x.reshape((b, c_in, h * w))?;
     match route {
-        Route::F64 => interleave::<f64>(&cols, h, w),
-        _ => interleave::<f32>(&cols, h, w),
+        Route::F64 => interleave::<f64>(&wt, &x, h, w),
+        _ => interleave::<f32>(&wt, &x, h, w),
     }
 }
 
-/// The (B, Cout, 2h, 2w) output from the 16 tap planes of each (b, co) in
-/// `cols` (B, Cout * 16, h * w).
-fn interleave<T: WithDType>(cols: &Tensor, h: usize, w: usize) -> Result<Tensor> {
-    let (b, rows, _) = cols.dims3()?;
-    let taps = 16 * h * w;
-    let out = with_cpu_slices([cols], "conv_transpose2d_s2", |[cols]: [&[T]; 1]| {
-        filled(cols.len() / 4, 4 * h * w, |at, plane| {
-            let first = at / (4 * h * w) * taps;
-            phase_plane(&cols[first..first + taps], h, w, plane)
-        })
-    })?;
-    Tensor::from_vec(out, (b, rows / 16, 2 * h, 2 * w), cols.device())
+/// Output channels per GEMM. The tap matrix of all channels at once is four
+/// times the output's size: at 384x1248 in f64 that was 61 MiB per image, at
+/// the run's peak of memory.
+const GROUP: usize = 8;
+
+/// The (B, Cout, 2h, 2w) output, from the tap planes of `GROUP` channels at a
+/// time: `wt` (Cout * 16, Cin) times each image of `x` (B, Cin, h * w).
+fn interleave<T: WithDType>(wt: &Tensor, x: &Tensor, h: usize, w: usize) -> Result<Tensor> {
+    let (b, c_out) = (x.dim(0)?, wt.dim(0)? / 16);
+    let (plane, taps) = (4 * h * w, 16 * h * w);
+    let mut out = Vec::with_capacity(b * c_out * plane);
+    let images = out.spare_capacity_mut()[..b * c_out * plane].chunks_mut(c_out * plane);
+    for (bi, image) in images.enumerate() {
+        let xb = x.get(bi)?;
+        for (g, dst) in image.chunks_mut(GROUP * plane).enumerate() {
+            let rows = wt.narrow(0, g * GROUP * 16, dst.len() / plane * 16)?;
+            let cols = rows.matmul(&xb)?;
+            with_cpu_slices([&cols], "conv_transpose2d_s2", |[cols]: [&[T]; 1]| {
+                fill_uninit(dst, plane, |at, out| {
+                    let first = at / plane * taps;
+                    phase_plane(&cols[first..first + taps], h, w, out)
+                })
+            })?;
+        }
+    }
+    // SAFETY: the capacity is B * Cout * plane, and the loops handed every
+    // element of it to `fill_uninit`, which writes them all.
+    unsafe { out.set_len(b * c_out * plane) };
+    Tensor::from_vec(out, (b, c_out, 2 * h, 2 * w), x.device())
 }
 
 /// Output row 2m + py collects taps ky with ky = 2 (m - iy) + py + 1: for
@@ -97,6 +111,7 @@ mod tests {
                 (1, 3, 2, 4, 5),
                 (2, 16, 8, 7, 3),
                 (1, 64, 32, 8, 16),
+                (2, 8, 12, 5, 6),
             ] {
                 let x = Tensor::randn(0f32, 1., (b, ci, h, w), &Device::Cpu)?.to_dtype(dtype)?;
                 let k = Tensor::randn(0f32, 0.3, (ci, co, 4, 4), &Device::Cpu)?.to_dtype(dtype)?;

@@ -6,10 +6,12 @@
 //! `CustomOp` when all inputs are f32 tensors on the CPU, and to
 //! `foo_reference` (plain candle ops) otherwise, so other devices keep working
 //! and the tests have an independent implementation to compare against.
-//! `depthwise_conv2d` and `instance_norm` also take f64 CPU tensors (the
-//! feature encoder runs in f64 on the CPU), when all their inputs share it.
+//! `conv2d`, `conv_transpose2d_s2`, `depthwise_conv2d` and `instance_norm`
+//! also take f64 CPU tensors (the feature encoder runs in f64 on the CPU),
+//! when all their inputs share it.
 
 mod buffer;
+mod conv;
 mod convex;
 mod correlation;
 mod deconv;
@@ -23,6 +25,7 @@ mod simd_math;
 mod topk;
 pub mod winograd;
 
+pub use conv::{conv2d, conv2d_reference};
 pub use convex::{convex_upsample, convex_upsample_reference};
 pub use correlation::{correlation_volume, correlation_volume_reference};
 pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference};
@@ -36,7 +39,7 @@ pub use resample::{
 };
 pub use topk::{topk_channels, topk_channels_reference};
 
-pub(crate) use buffer::{filled, zeroed};
+pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};

@@ -6,7 +6,7 @@ use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use crate::kernels::winograd::Conv3x3;
-use crate::kernels::{route, Route, Takes};
+use crate::kernels::{self, route, Route, Takes};
 use crate::model::ops;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
@@ -22,8 +22,8 @@ enum ConvKernel {
     /// network's work, with weights transformed once. The raw weights are not
     /// kept: they would add 9/16 of the transformed ones to the model's memory.
     Winograd(Arc<Conv3x3>),
-    /// Every other convolution, through candle.
-    Candle {
+    /// Every other convolution: [`kernels::conv2d`].
+    Im2col {
         weight: Tensor,
         bias: Option<Tensor>,
         stride: usize,
@@ -61,7 +61,7 @@ impl Conv2d {
         let kernel = if fast {
             ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
         } else {
-            ConvKernel::Candle {
+            ConvKernel::Im2col {
                 weight,
                 bias,
                 stride,
@@ -108,13 +108,13 @@ impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         match &self.kernel {
             ConvKernel::Winograd(conv) => conv.forward(x),
-            ConvKernel::Candle {
+            ConvKernel::Im2col {
                 weight,
                 bias,
                 stride,
                 padding,
             } => {
-                let y = x.conv2d(weight, *padding, *stride, 1, 1)?;
+                let y = kernels::conv2d(x, weight, *stride, *padding)?;
                 match bias {
                     Some(b) => ops::channel_bias(&y, b),
                     None => Ok(y),

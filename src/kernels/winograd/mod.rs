@@ -44,7 +44,7 @@ mod tests;
 mod transforms;
 
 use super::isa::{self, Isa, IsaError};
-use super::with_cpu_slices;
+use super::{with_cpu_slices, SendPtr};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
 use std::cell::RefCell;
@@ -267,12 +267,13 @@ impl Conv3x3 {
         (0..b * nblk).into_par_iter().for_each(|job| {
             let (bi, tiles) = (job / nblk, &blocks[job % nblk]);
             let xb = &data[bi * in_plane..(bi + 1) * in_plane];
-            let op = out_ptr;
             SCRATCH.with(|s| {
                 let mut s = s.borrow_mut();
                 let (t0, tn) = (tiles.start, tiles.len());
                 // SAFETY: blocks write disjoint output pixels of image `bi`, inside `out`.
-                unsafe { self.process_block(xb, op.0.add(bi * out_plane), &geo, t0, tn, &mut s) }
+                unsafe {
+                    self.process_block(xb, out_ptr.ptr().add(bi * out_plane), &geo, t0, tn, &mut s)
+                }
             });
         });
     }
@@ -452,13 +453,6 @@ impl Geometry {
         }
     }
 }
-
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: only used to hand disjoint regions of one buffer to the rayon workers.
-unsafe impl Send for SendPtr {}
-// SAFETY: as for Send; the workers never write the same element.
-unsafe impl Sync for SendPtr {}
 
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
