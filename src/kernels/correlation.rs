@@ -8,7 +8,7 @@
 //! cost is still summed over the channels in order, so every tier gives the
 //! same bits.
 
-use super::isa::{self, Isa};
+use super::isa;
 use super::{route, rows_per_image_row, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
@@ -56,49 +56,10 @@ fn row_of<T>(f: &[T], b: usize, y: usize, c: usize, h: usize, w: usize) -> Vec<&
         .collect()
 }
 
-/// `row_costs(left, right, out)`: one image row, `left` and `right` its row in
-/// each channel, `out` its row in each disparity. Safety: the CPU runs the
-/// tier it was compiled for.
-type RowFn<T> = unsafe fn(&[&[T]], &[&[T]], &mut [&mut [T]]);
-
-/// [`row_costs`] compiled for `isa`; tiers without a build here (the other
-/// architecture's, and NEON, the aarch64 baseline) get the plain one.
-fn row_fn<T: WithDType>(isa: Isa) -> RowFn<T> {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => row_costs_avx512::<T>,
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => row_costs_avx2::<T>,
-        _ => row_costs_plain::<T>,
-    }
-}
-
-/// [`row_costs`] for AVX-512 (16 f32 / 8 f64 lanes).
-///
-/// # Safety
-/// The CPU must have AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn row_costs_avx512<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
-    row_costs(l, r, out)
-}
-
-/// [`row_costs`] for AVX2 (8 f32 / 4 f64 lanes).
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn row_costs_avx2<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
-    row_costs(l, r, out)
-}
-
-/// [`row_costs`] for the baseline instruction set (SSE2; NEON on aarch64).
-///
-/// # Safety
-/// None: `unsafe` only to share [`RowFn`] with the tiers.
-unsafe fn row_costs_plain<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) {
-    row_costs(l, r, out)
+isa::tiered! {
+    /// [`row_costs`] for `isa`: `costs(left, right, out)` for one image row,
+    /// `left` and `right` its row in each channel, `out` its row in each disparity.
+    fn row_fn<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) => row_costs
 }
 
 /// Pixels of a row whose costs are accumulated together: their right-image
@@ -156,6 +117,7 @@ pub fn correlation_volume_reference(left: &Tensor, right: &Tensor, depth: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::isa::Isa;
     use crate::kernels::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 

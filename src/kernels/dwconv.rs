@@ -100,53 +100,9 @@ fn conv_block<T: WithDType>(
     *out = acc;
 }
 
-/// `conv_plane(src, dst, w, taps, k, bias)`. Safety: the CPU runs the tier it was compiled for.
-type PlaneFn<T> = unsafe fn(&[T], &mut [T], usize, &[T], usize, T);
-
-/// [`conv_plane`] compiled for `isa`; tiers without a build here (the other
-/// architecture's) get the baseline one.
-fn plane_fn<T: WithDType>(isa: Isa) -> PlaneFn<T> {
-    match isa {
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => conv_plane_avx512::<T>,
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => conv_plane_avx2::<T>,
-        _ => conv_plane::<T>,
-    }
-}
-
-/// [`conv_plane`] for AVX2 (8 f32 / 4 f64 lanes).
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn conv_plane_avx2<T: WithDType>(
-    src: &[T],
-    dst: &mut [T],
-    w: usize,
-    taps: &[T],
-    k: usize,
-    bias: T,
-) {
-    conv_plane(src, dst, w, taps, k, bias)
-}
-
-/// [`conv_plane`] for AVX-512 (16 f32 / 8 f64 lanes).
-///
-/// # Safety
-/// The CPU must have AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn conv_plane_avx512<T: WithDType>(
-    src: &[T],
-    dst: &mut [T],
-    w: usize,
-    taps: &[T],
-    k: usize,
-    bias: T,
-) {
-    conv_plane(src, dst, w, taps, k, bias)
+isa::tiered! {
+    /// [`conv_plane`] for `isa`: `conv(src, dst, w, taps, k, bias)`.
+    fn plane_fn<T: WithDType>(src: &[T], dst: &mut [T], w: usize, taps: &[T], k: usize, bias: T) => conv_plane
 }
 
 /// Convolves one (H, W) plane with a k x k kernel.

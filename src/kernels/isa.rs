@@ -193,6 +193,50 @@ pub fn with_isa<R>(isa: Isa, f: impl FnOnce() -> R) -> Result<R, IsaError> {
     Ok(f())
 }
 
+/// `fn $pick<T>(isa) -> unsafe fn(args)`: the generic function `$body`
+/// compiled once per x86_64 tier (`#[target_feature]`) and once for the
+/// build target's baseline, which serves NEON (the aarch64 baseline), the
+/// portable tier and any tier of another architecture. Only the vector width
+/// the compiler may use changes between the builds, not the arithmetic, so a
+/// body without FMA or reductions gives every tier the same bits.
+///
+/// The returned function is `unsafe`: call it only on a CPU that runs `isa`
+/// (every tier [`current`] returns is one).
+macro_rules! tiered {
+    ($(#[$doc:meta])* $vis:vis fn $pick:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+        $(#[$doc])*
+        $vis fn $pick<$t: $bound>(isa: $crate::kernels::isa::Isa) -> unsafe fn($($ty),*) {
+            /// # Safety
+            /// The CPU must have AVX-512F.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512<$t: $bound>($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            /// # Safety
+            /// The CPU must have AVX2 and FMA.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2<$t: $bound>($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            /// # Safety
+            /// None: the baseline build, `unsafe` only to share the type of the tiers.
+            unsafe fn baseline<$t: $bound>($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                $crate::kernels::isa::Isa::Avx512 => avx512::<$t>,
+                #[cfg(target_arch = "x86_64")]
+                $crate::kernels::isa::Isa::Avx2 => avx2::<$t>,
+                _ => baseline::<$t>,
+            }
+        }
+    };
+}
+pub(crate) use tiered;
+
 #[cfg(test)]
 mod tests {
     use super::*;
