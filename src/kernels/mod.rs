@@ -16,6 +16,7 @@ mod convex;
 mod correlation;
 mod deconv;
 mod dwconv;
+mod erf;
 mod gather;
 mod gru;
 mod instance_norm;
@@ -40,6 +41,7 @@ pub use resample::{
 pub use topk::{topk_channels, topk_channels_reference};
 
 pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
+pub(crate) use erf::gelu_f64_fn;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};

@@ -16,7 +16,10 @@ use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
 use candle_core::{bail, CpuStorage, Device, InplaceOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use crate::kernels::{filled, route, with_cpu_slice_list, with_cpu_slices, Route, Takes};
+use crate::kernels::isa::{self, Isa};
+use crate::kernels::{
+    filled, gelu_f64_fn, route, with_cpu_slice_list, with_cpu_slices, Route, Takes,
+};
 
 /// Elements per rayon task: large enough to amortise the hand-off.
 const CHUNK: usize = 16 * 1024;
@@ -26,6 +29,8 @@ trait Float: WithDType + VecOps + Send + Sync {
     fn apply<O: UnaryOpT>(xs: &[Self], ys: &mut [Self]);
     fn sqrt(self) -> Self;
     fn exp(self) -> Self;
+    /// candle's `gelu_erf` in place, compiled for `isa`. Safety: the CPU runs `isa`.
+    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [Self]);
 }
 
 impl Float for f32 {
@@ -38,6 +43,18 @@ impl Float for f32 {
     fn exp(self) -> f32 {
         f32::exp(self)
     }
+    fn gelu_fn(_: Isa) -> unsafe fn(&mut [f32]) {
+        gelu_f32
+    }
+}
+
+/// candle's f32 GELU (libm's `erff`, per element) in place.
+///
+/// # Safety
+/// None: `unsafe` only to share the type of the f64 tiers.
+unsafe fn gelu_f32(xs: &mut [f32]) {
+    let x = xs.to_vec();
+    GeluErf::f32_vec(&x, xs)
 }
 
 impl Float for f64 {
@@ -49,6 +66,9 @@ impl Float for f64 {
     }
     fn exp(self) -> f64 {
         f64::exp(self)
+    }
+    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [f64]) {
+        gelu_f64_fn(isa)
     }
 }
 
@@ -286,14 +306,15 @@ where
 fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: bool) -> Result<()> {
     let c = bias.elem_count();
     let rows_per_task = (CHUNK / c).max(1);
+    let gelu_rows = T::gelu_fn(isa::current());
     with_data(bias, |b: &[T]| {
         xs.par_chunks_mut(rows_per_task * c).for_each(|rows| {
             for (v, &bv) in rows.iter_mut().zip(b.iter().cycle()) {
                 *v += bv;
             }
             if gelu {
-                let sum = rows.to_vec();
-                T::apply::<GeluErf>(&sum, rows);
+                // SAFETY: `isa::current` returns only tiers the CPU runs.
+                unsafe { gelu_rows(rows) };
             }
         });
         Ok(())
