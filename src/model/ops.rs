@@ -18,7 +18,7 @@ use rayon::prelude::*;
 
 use crate::kernels::isa::{self, Isa};
 use crate::kernels::{
-    filled, gelu_f64_fn, route, with_cpu_slice_list, with_cpu_slices, Route, Takes,
+    filled, gelu_f32_fn, gelu_f64_fn, route, with_cpu_slice_list, with_cpu_slices, Route, Takes,
 };
 
 /// Elements per rayon task: large enough to amortise the hand-off.
@@ -43,18 +43,9 @@ impl Float for f32 {
     fn exp(self) -> f32 {
         f32::exp(self)
     }
-    fn gelu_fn(_: Isa) -> unsafe fn(&mut [f32]) {
-        gelu_f32
+    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [f32]) {
+        gelu_f32_fn(isa)
     }
-}
-
-/// candle's f32 GELU (libm's `erff`, per element) in place.
-///
-/// # Safety
-/// None: `unsafe` only to share the type of the f64 tiers.
-unsafe fn gelu_f32(xs: &mut [f32]) {
-    let x = xs.to_vec();
-    GeluErf::f32_vec(&x, xs)
 }
 
 impl Float for f64 {

@@ -1,0 +1,204 @@
+//! The exact GELU of the ConvNeXt MLPs, `0.5 x (1 + erf(x / √2))`, vectorised,
+//! in f64 (the feature encoder) and f32 (the context encoder).
+//!
+//! candle computes it per element with the `libm` crate's `erf` and `erff`,
+//! scalar calls with branches. [`erf`] here follows the same algorithm
+//! (fdlibm's `s_erf.c`/`s_erff.c` and `e_exp.c`/`e_expf.c`, which `libm`
+//! ports), written once for both widths, with every branch computed and the
+//! right one selected per lane, so a loop over it vectorises. It gives
+//! `libm`'s bits: the same IEEE operations in the same order, no FMA (tested
+//! against `libm` over dense sweeps and at every branch boundary).
+//!
+//! The gain is modest, as the vector version pays for every branch and five
+//! divisions per value: in `perf record` of `bench --random-weights --height
+//! 256 --width 512 --iters 1 --threads 1 --repeats 2` (2 kHz), libm's f64 `erf`
+//! and `exp` took 2951 samples (14.4 % of the run), the f64 pass 2307 (12.1 %).
+
+use std::ops::{Add, Div, Mul, Neg, Sub};
+
+use super::isa;
+
+/// A ratio of two polynomials, coefficients from the constant term up.
+struct Ratio<T, const N: usize, const M: usize> {
+    num: [T; N],
+    den: [T; M],
+}
+
+/// Where erf's ranges end, as bounds on [`Fdlibm::magnitude`]: |x| < 2^-28,
+/// 0.84375, 1.25, 1 / 0.35 and 6.
+struct ErfBounds {
+    tiny: u32,
+    small: u32,
+    near_one: u32,
+    tail_split: u32,
+    one: u32,
+}
+
+/// exp's argument reduction: |x| >= 1.5 ln 2 (`far`), > 0.5 ln 2 (`near`),
+/// and the bound above which it is not just `1 + x` (`tiny`).
+struct ExpBounds {
+    far: u32,
+    near: u32,
+    tiny: u32,
+}
+
+/// A float width with fdlibm's constants for it.
+trait Fdlibm:
+    Copy
+    + 'static
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+{
+    const FRAC_1_SQRT_2: Self;
+    const ONE: Self;
+    const TWO: Self;
+    const HALF: Self;
+    const EIGHTH: Self;
+    const EIGHT: Self;
+    const TAIL_SHIFT: Self;
+    const ERX: Self;
+    const EFX8: Self;
+    const SMALL: Ratio<Self, 5, 6>;
+    const NEAR_ONE: Ratio<Self, 7, 7>;
+    const TAIL_A: Ratio<Self, 8, 9>;
+    const TAIL_B: Ratio<Self, 7, 8>;
+    const ERF: ErfBounds;
+    const LN2_HI: Self;
+    const LN2_LO: Self;
+    const LOG2_E: Self;
+    const EXP_P: &'static [Self];
+    const EXP: ExpBounds;
+
+    /// The bits fdlibm compares with its bounds, sign cleared: the high word
+    /// of an f64, the whole f32.
+    fn magnitude(self) -> u32;
+    /// The value with its low mantissa bits cleared (fdlibm's `z` in the tail).
+    fn truncated(self) -> Self;
+    /// 2^k for a k whose power is a normal number.
+    fn pow2(k: i32) -> Self;
+    fn to_i32(self) -> i32;
+    fn from_i32(k: i32) -> Self;
+    fn abs(self) -> Self;
+    fn is_nan(self) -> bool;
+    fn is_sign_negative(self) -> bool;
+}
+
+/// `c[0] + z * (c[1] + z * (... + z * c[n-1]))`, fdlibm's nesting.
+#[inline(always)]
+fn horner<T: Fdlibm>(z: T, c: &[T]) -> T {
+    let (last, rest) = c.split_last().expect("at least one coefficient");
+    rest.iter().rev().fold(*last, |acc, &ci| ci + z * acc)
+}
+
+impl<T: Fdlibm, const N: usize, const M: usize> Ratio<T, N, M> {
+    #[inline(always)]
+    fn at(&self, z: T) -> (T, T) {
+        (horner(z, &self.num), horner(z, &self.den))
+    }
+}
+
+/// erf(x), bit for bit as `libm::erf` (f64) or `libm::erff` (f32).
+///
+/// Each of libm's three ranges below 6 ends in one division of two
+/// polynomials; the lane's pair is selected first, so one vector division
+/// serves all three (a division is the slowest instruction here).
+#[inline(always)]
+fn erf<T: Fdlibm>(x: T) -> T {
+    let b = T::ERF;
+    let ix = x.magnitude();
+    let a = x.abs();
+    let (num, den) = if ix < b.small {
+        T::SMALL.at(x * x)
+    } else if ix < b.near_one {
+        T::NEAR_ONE.at(a - T::ONE)
+    } else {
+        let s = T::ONE / (a * a);
+        if ix < b.tail_split {
+            T::TAIL_A.at(s)
+        } else {
+            T::TAIL_B.at(s)
+        }
+    };
+    let ratio = num / den;
+    let erfc = if ix < b.near_one {
+        T::ONE - T::ERX - ratio
+    } else {
+        let z = a.truncated();
+        exp(-z * z - T::TAIL_SHIFT) * exp((z - a) * (z + a) + ratio) / a
+    };
+    let y = if ix < b.one { T::ONE - erfc } else { T::ONE };
+    let signed = if x.is_sign_negative() { -y } else { y };
+    if ix < b.tiny {
+        T::EIGHTH * (T::EIGHT * x + T::EFX8 * x)
+    } else if ix < b.small {
+        x + x * ratio
+    } else if x.is_nan() {
+        x + x
+    } else {
+        // ±1 from 6 on, infinities included.
+        signed
+    }
+}
+
+/// e^x as libm's `exp`/`expf` where the result is a normal number (erf's
+/// arguments lie in -37..1; other inputs give a wrong value, never a trap,
+/// which [`erf`] does not select).
+#[inline(always)]
+fn exp<T: Fdlibm>(x: T) -> T {
+    let b = T::EXP;
+    let ix = x.magnitude();
+    let negative = x.is_sign_negative();
+    let k = if ix >= b.far {
+        let half = if negative { -T::HALF } else { T::HALF };
+        (T::LOG2_E * x + half).to_i32()
+    } else if ix > b.near {
+        if negative {
+            -1
+        } else {
+            1
+        }
+    } else {
+        0
+    };
+    // With k = 0 these are libm's hi = x, lo = 0, unchanged x.
+    let kf = T::from_i32(k);
+    let hi = x - kf * T::LN2_HI;
+    let lo = kf * T::LN2_LO;
+    let r = hi - lo;
+    let rr = r * r;
+    let c = r - rr * horner(rr, T::EXP_P);
+    let y = T::ONE + (r * c / (T::TWO - c) - lo + hi);
+    // For a normal result this product is libm's scalbn(y, k).
+    let e = y * T::pow2(k);
+    if ix > b.tiny {
+        e
+    } else {
+        T::ONE + x
+    }
+}
+
+/// candle's `gelu_erf`, `(erf(x / √2) + 1) * 0.5 * x`, in place.
+#[inline(always)]
+fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
+    for v in xs.iter_mut() {
+        let x = *v;
+        *v = (erf(x * T::FRAC_1_SQRT_2) + T::ONE) * T::HALF * x;
+    }
+}
+
+isa::tiered! {
+    /// [`gelu_pass`] in f64 for `isa`: `gelu(xs)` replaces each value by its GELU.
+    pub(crate) fn gelu_f64_fn(xs: &mut [f64]) => gelu_pass
+}
+
+isa::tiered! {
+    /// [`gelu_pass`] in f32 for `isa`.
+    pub(crate) fn gelu_f32_fn(xs: &mut [f32]) => gelu_pass
+}
+
+mod constants;
+#[cfg(test)]
+mod tests;
