@@ -4,14 +4,37 @@
 
 use super::{ErfBounds, ExpBounds, Fdlibm, Ratio};
 
+/// The members that are spelled the same for both widths.
+macro_rules! same_for_both_widths {
+    ($t:ident) => {
+        const FRAC_1_SQRT_2: Self = std::$t::consts::FRAC_1_SQRT_2;
+        const ONE: Self = 1.0;
+        const TWO: Self = 2.0;
+        const HALF: Self = 0.5;
+        const EIGHTH: Self = 0.125;
+        const EIGHT: Self = 8.0;
+        const TAIL_SHIFT: Self = 0.5625;
+        const LOG2_E: Self = std::$t::consts::LOG2_E;
+
+        fn to_i32(self) -> i32 {
+            self as i32
+        }
+        fn from_i32(k: i32) -> Self {
+            k as Self
+        }
+        fn abs(self) -> Self {
+            $t::abs(self)
+        }
+        fn is_nan(self) -> bool {
+            $t::is_nan(self)
+        }
+        fn is_sign_negative(self) -> bool {
+            $t::is_sign_negative(self)
+        }
+    };
+}
+
 impl Fdlibm for f64 {
-    const FRAC_1_SQRT_2: Self = std::f64::consts::FRAC_1_SQRT_2;
-    const ONE: Self = 1.0;
-    const TWO: Self = 2.0;
-    const HALF: Self = 0.5;
-    const EIGHTH: Self = 0.125;
-    const EIGHT: Self = 8.0;
-    const TAIL_SHIFT: Self = 0.5625;
     const ERX: Self = 0.8450629115104675;
     const EFX8: Self = 1.0270333367641007;
     const SMALL: Ratio<Self, 5, 6> = Ratio {
@@ -104,7 +127,6 @@ impl Fdlibm for f64 {
     };
     const LN2_HI: Self = 0.6931471803691238;
     const LN2_LO: Self = 1.9082149292705877e-10;
-    const LOG2_E: Self = std::f64::consts::LOG2_E;
     const EXP_P: &'static [Self] = &[
         0.16666666666666602,
         -0.0027777777777015593,
@@ -127,31 +149,10 @@ impl Fdlibm for f64 {
     fn pow2(k: i32) -> Self {
         f64::from_bits((k.wrapping_add(1023) as u64) << 52)
     }
-    fn to_i32(self) -> i32 {
-        self as i32
-    }
-    fn from_i32(k: i32) -> Self {
-        k as Self
-    }
-    fn abs(self) -> Self {
-        f64::abs(self)
-    }
-    fn is_nan(self) -> bool {
-        f64::is_nan(self)
-    }
-    fn is_sign_negative(self) -> bool {
-        f64::is_sign_negative(self)
-    }
+    same_for_both_widths!(f64);
 }
 
 impl Fdlibm for f32 {
-    const FRAC_1_SQRT_2: Self = std::f32::consts::FRAC_1_SQRT_2;
-    const ONE: Self = 1.0;
-    const TWO: Self = 2.0;
-    const HALF: Self = 0.5;
-    const EIGHTH: Self = 0.125;
-    const EIGHT: Self = 8.0;
-    const TAIL_SHIFT: Self = 0.5625;
     const ERX: Self = 0.8450629;
     const EFX8: Self = 1.0270333;
     const SMALL: Ratio<Self, 5, 6> = Ratio {
@@ -237,7 +238,6 @@ impl Fdlibm for f32 {
     };
     const LN2_HI: Self = 0.69314575;
     const LN2_LO: Self = 1.4286068e-06;
-    const LOG2_E: Self = std::f32::consts::LOG2_E;
     const EXP_P: &'static [Self] = &[0.16666625, -0.0027667333];
     const EXP: ExpBounds = ExpBounds {
         far: 0x3f85_1593,
@@ -254,19 +254,5 @@ impl Fdlibm for f32 {
     fn pow2(k: i32) -> Self {
         f32::from_bits((k.wrapping_add(127) as u32) << 23)
     }
-    fn to_i32(self) -> i32 {
-        self as i32
-    }
-    fn from_i32(k: i32) -> Self {
-        k as Self
-    }
-    fn abs(self) -> Self {
-        f32::abs(self)
-    }
-    fn is_nan(self) -> bool {
-        f32::is_nan(self)
-    }
-    fn is_sign_negative(self) -> bool {
-        f32::is_sign_negative(self)
-    }
+    same_for_both_widths!(f32);
 }
