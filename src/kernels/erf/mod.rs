@@ -9,10 +9,11 @@
 //! `libm`'s bits: the same IEEE operations in the same order, no FMA (tested
 //! against `libm` over dense sweeps and at every branch boundary).
 //!
-//! The gain is modest, as the vector version pays for every branch and five
-//! divisions per value: in `perf record` of `bench --random-weights --height
-//! 256 --width 512 --iters 1 --threads 1 --repeats 2` (2 kHz), libm's f64 `erf`
-//! and `exp` took 2951 samples (14.4 % of the run), the f64 pass 2307 (12.1 %).
+//! In `perf record -F 2000` of `bench --random-weights --height 256 --width
+//! 512 --iters 1 --threads 1 --repeats 2`, libm's f64 `erf` and `exp` took
+//! 2951 samples and this pass 2307-2419 (every branch costs five vector
+//! divisions per value, slow in f64); libm's f32 GELU took 1504 samples and
+//! this pass 636.
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
