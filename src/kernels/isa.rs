@@ -193,7 +193,7 @@ pub fn with_isa<R>(isa: Isa, f: impl FnOnce() -> R) -> Result<R, IsaError> {
     Ok(f())
 }
 
-/// `fn $pick<T>(isa) -> unsafe fn(args)` (or without `<T>`): the function `$body`
+/// `fn $pick<T>(isa) -> unsafe fn(args)`: the generic function `$body`
 /// compiled once per x86_64 tier (`#[target_feature]`) and once for the
 /// build target's baseline, which serves NEON (the aarch64 baseline), the
 /// portable tier and any tier of another architecture. Only the vector width
@@ -231,37 +231,6 @@ macro_rules! tiered {
                 #[cfg(target_arch = "x86_64")]
                 $crate::kernels::isa::Isa::Avx2 => avx2::<$t>,
                 _ => baseline::<$t>,
-            }
-        }
-    };
-    ($(#[$doc:meta])* $vis:vis fn $pick:ident($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
-        $(#[$doc])*
-        $vis fn $pick(isa: $crate::kernels::isa::Isa) -> unsafe fn($($ty),*) {
-            /// # Safety
-            /// The CPU must have AVX-512F.
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f")]
-            unsafe fn avx512($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            /// # Safety
-            /// The CPU must have AVX2 and FMA.
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            /// # Safety
-            /// None: the baseline build, `unsafe` only to share the type of the tiers.
-            unsafe fn baseline($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            match isa {
-                #[cfg(target_arch = "x86_64")]
-                $crate::kernels::isa::Isa::Avx512 => avx512,
-                #[cfg(target_arch = "x86_64")]
-                $crate::kernels::isa::Isa::Avx2 => avx2,
-                _ => baseline,
             }
         }
     };

@@ -41,7 +41,7 @@ pub use resample::{
 pub use topk::{topk_channels, topk_channels_reference};
 
 pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
-pub(crate) use erf::{gelu_f32_fn, gelu_f64_fn};
+pub(crate) use erf::{gelu_fn, Fdlibm};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, WithDType};

@@ -12,25 +12,23 @@
 //! layouts fall back to the candle ops.
 
 use candle_core::cpu::kernels::VecOps;
-use candle_core::op::{GeluErf, Relu, Tanh, UnaryOpT};
+use candle_core::op::{Relu, Tanh, UnaryOpT};
 use candle_core::{bail, CpuStorage, Device, InplaceOp1, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use crate::kernels::isa::{self, Isa};
+use crate::kernels::isa;
 use crate::kernels::{
-    filled, gelu_f32_fn, gelu_f64_fn, route, with_cpu_slice_list, with_cpu_slices, Route, Takes,
+    filled, gelu_fn, route, with_cpu_slice_list, with_cpu_slices, Fdlibm, Route, Takes,
 };
 
 /// Elements per rayon task: large enough to amortise the hand-off.
 const CHUNK: usize = 16 * 1024;
 
 /// The float types these ops take; `unary` picks candle's function for each.
-trait Float: WithDType + VecOps + Send + Sync {
+trait Float: WithDType + VecOps + Fdlibm + Send + Sync {
     fn apply<O: UnaryOpT>(xs: &[Self], ys: &mut [Self]);
     fn sqrt(self) -> Self;
     fn exp(self) -> Self;
-    /// candle's `gelu_erf` in place, compiled for `isa`. Safety: the CPU runs `isa`.
-    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [Self]);
 }
 
 impl Float for f32 {
@@ -43,9 +41,6 @@ impl Float for f32 {
     fn exp(self) -> f32 {
         f32::exp(self)
     }
-    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [f32]) {
-        gelu_f32_fn(isa)
-    }
 }
 
 impl Float for f64 {
@@ -57,9 +52,6 @@ impl Float for f64 {
     }
     fn exp(self) -> f64 {
         f64::exp(self)
-    }
-    fn gelu_fn(isa: Isa) -> unsafe fn(&mut [f64]) {
-        gelu_f64_fn(isa)
     }
 }
 
@@ -119,7 +111,23 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
 }
 
 pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
-    unary::<GeluErf>(x, Tensor::gelu_erf)
+    match route(&[x], Takes::F32OrF64) {
+        Route::F32 => gelu_typed::<f32>(x),
+        Route::F64 => gelu_typed::<f64>(x),
+        _ => x.gelu_erf(),
+    }
+}
+
+/// [`gelu_erf`] on the CPU: each chunk copied, then the tier's GELU pass over it.
+fn gelu_typed<T: Float>(x: &Tensor) -> Result<Tensor> {
+    let gelu = gelu_fn::<T>(isa::current());
+    with_data(x, |xs: &[T]| {
+        build(x.shape().clone(), CHUNK, |at, out| {
+            out.copy_from_slice(&xs[at..at + out.len()]);
+            // SAFETY: `isa::current` returns only tiers the CPU runs.
+            unsafe { gelu(out) }
+        })
+    })
 }
 
 pub fn tanh(x: &Tensor) -> Result<Tensor> {
@@ -297,7 +305,7 @@ where
 fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: bool) -> Result<()> {
     let c = bias.elem_count();
     let rows_per_task = (CHUNK / c).max(1);
-    let gelu_rows = T::gelu_fn(isa::current());
+    let gelu_rows = gelu_fn::<T>(isa::current());
     with_data(bias, |b: &[T]| {
         xs.par_chunks_mut(rows_per_task * c).for_each(|rows| {
             for (v, &bv) in rows.iter_mut().zip(b.iter().cycle()) {
@@ -770,6 +778,12 @@ mod tests {
             let want = candle_nn::ops::leaky_relu(&x, 0.01).unwrap();
             let got = super::leaky_relu(x.copy().unwrap(), 0.01).unwrap();
             assert_eq!(values(&got), values(&want), "{dtype:?} leaky_relu");
+            let got = super::gelu_erf(&x).unwrap();
+            assert_eq!(
+                values(&got),
+                values(&x.gelu_erf().unwrap()),
+                "{dtype:?} gelu_erf"
+            );
         }
     }
 }

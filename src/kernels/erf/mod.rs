@@ -20,14 +20,14 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 use super::isa;
 
 /// A ratio of two polynomials, coefficients from the constant term up.
-struct Ratio<T, const N: usize, const M: usize> {
+pub(crate) struct Ratio<T, const N: usize, const M: usize> {
     num: [T; N],
     den: [T; M],
 }
 
 /// Where erf's ranges end, as bounds on [`Fdlibm::magnitude`]: |x| < 2^-28,
 /// 0.84375, 1.25, 1 / 0.35 and 6.
-struct ErfBounds {
+pub(crate) struct ErfBounds {
     tiny: u32,
     small: u32,
     near_one: u32,
@@ -37,14 +37,14 @@ struct ErfBounds {
 
 /// exp's argument reduction: |x| >= 1.5 ln 2 (`far`), > 0.5 ln 2 (`near`),
 /// and the bound above which it is not just `1 + x` (`tiny`).
-struct ExpBounds {
+pub(crate) struct ExpBounds {
     far: u32,
     near: u32,
     tiny: u32,
 }
 
-/// A float width with fdlibm's constants for it.
-trait Fdlibm:
+/// A float width with fdlibm's constants for it (f64 and f32).
+pub(crate) trait Fdlibm:
     Copy
     + 'static
     + Add<Output = Self>
@@ -191,13 +191,8 @@ fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
 }
 
 isa::tiered! {
-    /// [`gelu_pass`] in f64 for `isa`: `gelu(xs)` replaces each value by its GELU.
-    pub(crate) fn gelu_f64_fn(xs: &mut [f64]) => gelu_pass
-}
-
-isa::tiered! {
-    /// [`gelu_pass`] in f32 for `isa`.
-    pub(crate) fn gelu_f32_fn(xs: &mut [f32]) => gelu_pass
+    /// [`gelu_pass`] for `isa`: `gelu(xs)` replaces each value by its GELU.
+    pub(crate) fn gelu_fn<T: Fdlibm>(xs: &mut [T]) => gelu_pass
 }
 
 mod constants;

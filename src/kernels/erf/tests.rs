@@ -112,8 +112,8 @@ fn every_tier_gives_candles_gelu_bits() {
         let (mut got, mut got32) = (xs.clone(), xs32.clone());
         // SAFETY: `available` lists only tiers this CPU runs.
         unsafe {
-            gelu_f64_fn(tier)(&mut got);
-            gelu_f32_fn(tier)(&mut got32);
+            gelu_fn::<f64>(tier)(&mut got);
+            gelu_fn::<f32>(tier)(&mut got32);
         }
         assert!(
             got.iter()
