@@ -16,7 +16,7 @@ use std::mem::MaybeUninit;
 use candle_core::{Result, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::{route, with_cpu_slices, zeroed, Route, SendPtr, Takes};
+use super::{route, with_cpu_slices, Route, SendPtr, Takes};
 
 /// Output pixels per GEMM: candle's tile size. The GEMM's blocking, and so
 /// the order of its sums, depends on its shape; the same tiles give the same bits.
@@ -105,7 +105,9 @@ fn convolve<T: WithDType>(x: &Tensor, rows: &Tensor, geo: &Geometry, b: usize) -
     let c_out = rows.dim(0)?;
     let pixels = geo.out_h * geo.out_w;
     let tiles = pixels.div_ceil(TILE);
-    let mut out = zeroed::<T>(b * c_out * pixels);
+    // Not zeroed: the tiles write every element.
+    let n = b * c_out * pixels;
+    let mut out = Vec::<T>::with_capacity(n);
     let dst = SendPtr(out.as_mut_ptr());
     with_cpu_slices([x], "conv2d", |[src]: [&[T]; 1]| {
         let image = geo.c_in * geo.h * geo.w;
@@ -118,7 +120,7 @@ fn convolve<T: WithDType>(x: &Tensor, rows: &Tensor, geo: &Geometry, b: usize) -
             with_cpu_slices([&product], "conv2d", |[p]: [&[T]; 1]| {
                 for (o, row) in p.chunks_exact(len).enumerate() {
                     let at = (bi * c_out + o) * pixels + start;
-                    // SAFETY: `at..at + len` lies inside `out` (o < Cout,
+                    // SAFETY: `at..at + len` lies inside `out`'s capacity (o < Cout,
                     // start + len <= pixels), and each (image, tile) job
                     // writes only its own pixels of each channel.
                     unsafe { std::ptr::copy_nonoverlapping(row.as_ptr(), dst.ptr().add(at), len) };
@@ -126,6 +128,9 @@ fn convolve<T: WithDType>(x: &Tensor, rows: &Tensor, geo: &Geometry, b: usize) -
             })
         })
     })??;
+    // SAFETY: the capacity is n, and the jobs, which all succeeded, wrote the
+    // `len` pixels of every channel of every (image, tile): all n elements.
+    unsafe { out.set_len(n) };
     Tensor::from_vec(out, (b, c_out, pixels), x.device())
 }
 
