@@ -3,6 +3,11 @@
 one warm-up forward pass, then REPEATS timed ones, test mode, padded input size.
 Prints one JSON line (median_s, min_s, max_s, peak_rss_bytes).
 
+--threads 1,2 times each count in turn within every round (order reversed every
+other round, torch.set_num_threads before each run; start the process with
+OMP_NUM_THREADS at the largest count) and prints one line per count, the later
+ones with the speed-up over the first as the median of the per-round ratios.
+
 Imports the model from a checkout of github.com/MiaoJieF/MC-Stereo (--repo);
 see convert/dump_reference.py for the requirements."""
 import argparse
@@ -25,26 +30,42 @@ def main():
     p.add_argument("--height", type=int, default=128)
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--iters", type=int, default=32)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", default="2", help="a count, or a comma list such as 1,2")
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
-    torch.set_num_threads(a.threads)
+    counts = [int(t) for t in a.threads.split(",")]
     torch.manual_seed(0)
     model = dump_reference.build_model(a.repo, a.weights) if a.weights else dump_reference.random_model(a.repo)
     left = torch.rand(1, 3, a.height, a.width) * 255
     right = (torch.rand(1, 3, a.height, a.width) * 255 + 3).clamp(0, 255)
-    times = []
-    with torch.no_grad():
+
+    def run(threads):
+        torch.set_num_threads(threads)
+        start = time.perf_counter()
         model(left, right, iters=a.iters, test_mode=True)
-        for _ in range(a.repeats):
-            start = time.perf_counter()
-            model(left, right, iters=a.iters, test_mode=True)
-            times.append(time.perf_counter() - start)
-    times.sort()
+        return time.perf_counter() - start
+
+    times = {t: [] for t in counts}
+    with torch.no_grad():
+        for t in counts:
+            run(t)
+        for r in range(a.repeats):
+            for t in (counts if r % 2 == 0 else counts[::-1]):
+                times[t].append(run(t))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    print(json.dumps({"height": a.height, "width": a.width, "iters": a.iters, "threads": a.threads,
-                      "median_s": times[len(times) // 2], "min_s": times[0], "max_s": times[-1],
-                      "peak_rss_bytes": rss}))
+    for t in counts:
+        line = {"height": a.height, "width": a.width, "iters": a.iters, "threads": t,
+                **summary(times[t], "_s"), "peak_rss_bytes": rss}
+        if t != counts[0]:
+            ratios = [b / o for b, o in zip(times[counts[0]], times[t])]
+            line.update(speedup_over_threads=counts[0], **summary(ratios, "", "speedup_"))
+        print(json.dumps(line))
+
+
+def summary(values, suffix, prefix=""):
+    values = sorted(values)
+    return {f"{prefix}median{suffix}": values[len(values) // 2], f"{prefix}min{suffix}": values[0],
+            f"{prefix}max{suffix}": values[-1]}
 
 
 if __name__ == "__main__":

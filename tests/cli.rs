@@ -333,3 +333,59 @@ fn bench_reports_the_tier_it_ran() {
     }
     assert_clean_failure(&run("sse9"), isa::ENV_VAR);
 }
+
+/// `bench --threads 1,2 --json` prints one line per count, the second with its
+/// speed-up over the first: per-round ratios of the two counts' times, so they lie
+/// between the ratios of the extreme times.
+#[test]
+fn bench_pairs_thread_counts() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"))
+        .args([
+            "bench",
+            "--random-weights",
+            "--height",
+            "16",
+            "--width",
+            "32",
+        ])
+        .args([
+            "--iters",
+            "1",
+            "--repeats",
+            "3",
+            "--threads",
+            "1,2",
+            "--json",
+        ])
+        .output()
+        .expect("run mcstereo");
+    assert_ok(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    println!("bench --threads 1,2: {lines:?}");
+    assert_eq!(lines.len(), 2, "{stdout}");
+    let (one, two) = (&lines[0], &lines[1]);
+    assert_eq!(
+        (one["threads"].as_u64(), two["threads"].as_u64()),
+        (Some(1), Some(2))
+    );
+    assert!(one.get("speedup_median").is_none(), "{one}");
+    assert_eq!(two["speedup_over_threads"], 1);
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    let (lo, hi) = (
+        f(one, "min_s") / f(two, "max_s"),
+        f(one, "max_s") / f(two, "min_s"),
+    );
+    let (smin, smed, smax) = (
+        f(two, "speedup_min"),
+        f(two, "speedup_median"),
+        f(two, "speedup_max"),
+    );
+    assert!(
+        lo <= smin && smin <= smed && smed <= smax && smax <= hi,
+        "{two}"
+    );
+}

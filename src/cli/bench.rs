@@ -22,13 +22,16 @@ pub struct Args {
     width: usize,
     #[arg(long, default_value_t = 32)]
     iters: usize,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
-    threads: Option<usize>,
+    /// Worker threads (default: all cores). A list such as `1,2` times each count
+    /// in turn within every round (order reversed every other round) and reports
+    /// each later count's speed-up over the first as the median of the per-round
+    /// ratios, so that a load change on a shared machine hits both sides of a ratio.
+    #[arg(long, value_delimiter = ',')]
+    threads: Vec<usize>,
     /// Feature precision, f64 (default) or f32.
     #[arg(long, value_name = "f32|f64")]
     precision: Option<Precision>,
-    /// Timed runs after one warm-up run.
+    /// Timed runs (rounds, with a list of thread counts) after one warm-up run.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
     /// Print one JSON line instead of text.
@@ -41,61 +44,147 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bail!("--repeats, --iters, --height and --width must be at least 1");
     }
     let device = Device::Cpu;
-    let model = match (&args.weights, args.random_weights) {
-        (Some(w), false) => MCStereo::from_pretrained_with(w, &device, args.precision)?,
-        (None, true) => {
-            let cfg = Config {
-                feature_precision: args.precision.unwrap_or_default(),
-                ..Config::default()
-            };
-            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(&device))?
-        }
-        _ => bail!("give --weights FILE or --random-weights"),
+    let model = load(&args, &device)?;
+    let models = match args.threads.as_slice() {
+        [] => vec![model],
+        counts => counts
+            .iter()
+            .map(|&n| super::with_threads(model.clone(), Some(n)))
+            .collect::<Result<_>>()?,
     };
-    let model = super::with_threads(model, args.threads)?;
     let image = |seed: f64| -> Result<Tensor> {
         let t = Tensor::rand(0f32, 255f32, (1, 3, args.height, args.width), &device)?;
         Ok((t + seed)?.clamp(0f32, 255f32)?)
     };
     let (left, right) = (image(0.0)?, image(3.0)?);
-    model.disparity(&left, &right, args.iters)?;
-    let mut times = Vec::with_capacity(args.repeats);
-    for _ in 0..args.repeats {
-        let start = Instant::now();
-        model.disparity(&left, &right, args.iters)?;
-        times.push(start.elapsed().as_secs_f64());
-    }
-    times.sort_by(f64::total_cmp);
-    let median = times[times.len() / 2];
-    let (min, max) = (times[0], times[times.len() - 1]);
+    let times = time_rounds(&models, args.repeats, |model| {
+        model.disparity(&left, &right, args.iters).map(drop)
+    })?;
     let rss = peak_rss_bytes();
+    for (i, model) in models.iter().enumerate() {
+        let speedup = (i > 0).then(|| Summary::of(paired_ratios(&times[0], &times[i])));
+        report(&args, model, &Summary::of(times[i].clone()), speedup, rss)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn load(args: &Args, device: &Device) -> Result<MCStereo> {
+    Ok(match (&args.weights, args.random_weights) {
+        (Some(w), false) => MCStereo::from_pretrained_with(w, device, args.precision)?,
+        (None, true) => {
+            let cfg = Config {
+                feature_precision: args.precision.unwrap_or_default(),
+                ..Config::default()
+            };
+            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(device))?
+        }
+        _ => bail!("give --weights FILE or --random-weights"),
+    })
+}
+
+/// Seconds of each model's runs: one warm-up each, then `rounds` rounds that run
+/// every model once, in reverse order every other round. `times[m][r]` is model
+/// `m` in round `r`.
+fn time_rounds(
+    models: &[MCStereo],
+    rounds: usize,
+    run: impl Fn(&MCStereo) -> mcstereo::Result<()>,
+) -> Result<Vec<Vec<f64>>> {
+    for model in models {
+        run(model)?;
+    }
+    let mut times = vec![Vec::with_capacity(rounds); models.len()];
+    for r in 0..rounds {
+        let mut order: Vec<usize> = (0..models.len()).collect();
+        if r % 2 == 1 {
+            order.reverse();
+        }
+        for m in order {
+            let start = Instant::now();
+            run(&models[m])?;
+            times[m].push(start.elapsed().as_secs_f64());
+        }
+    }
+    Ok(times)
+}
+
+/// `base[r] / other[r]` for every round `r`: how many times faster `other` ran.
+fn paired_ratios(base: &[f64], other: &[f64]) -> Vec<f64> {
+    base.iter().zip(other).map(|(b, o)| b / o).collect()
+}
+
+/// Median, min and max of a set of measurements.
+struct Summary {
+    median: f64,
+    min: f64,
+    max: f64,
+}
+
+impl Summary {
+    fn of(mut values: Vec<f64>) -> Self {
+        values.sort_by(f64::total_cmp);
+        Self {
+            median: values[values.len() / 2],
+            min: values[0],
+            max: values[values.len() - 1],
+        }
+    }
+}
+
+fn report(
+    args: &Args,
+    model: &MCStereo,
+    time: &Summary,
+    speedup: Option<Summary>,
+    rss: Option<u64>,
+) -> Result<()> {
     let threads = model.threads();
+    let base_threads = args.threads.first().copied().unwrap_or(threads);
     let isa = mcstereo::kernels::isa::current().name();
     let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
     if args.json {
-        outln!(
-            "{}",
-            serde_json::json!({
-                "height": args.height, "width": args.width, "iters": args.iters,
-                "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
-                "precision": model.config.feature_precision,
-                "median_s": median, "min_s": min, "max_s": max, "peak_rss_bytes": rss,
-            })
-        )?;
-    } else {
-        outln!(
-            "{}x{}, {} iterations, {threads} threads, {} runs, {isa} kernels, {matmul_isa} matmuls",
-            args.height,
-            args.width,
-            args.iters,
-            args.repeats
-        )?;
-        outln!("median {median:.3} s, min {min:.3} s, max {max:.3} s")?;
-        if let Some(rss) = rss {
-            outln!("peak RSS {:.1} MiB", rss as f64 / (1 << 20) as f64)?;
+        let mut json = serde_json::json!({
+            "height": args.height, "width": args.width, "iters": args.iters,
+            "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
+            "precision": model.config.feature_precision,
+            "median_s": time.median, "min_s": time.min, "max_s": time.max, "peak_rss_bytes": rss,
+        });
+        if let Some(s) = &speedup {
+            json["speedup_over_threads"] = base_threads.into();
+            json["speedup_median"] = s.median.into();
+            json["speedup_min"] = s.min.into();
+            json["speedup_max"] = s.max.into();
         }
+        return Ok(outln!("{json}")?);
     }
-    Ok(ExitCode::SUCCESS)
+    outln!(
+        "{}x{}, {} iterations, {threads} threads, {} runs, {isa} kernels, {matmul_isa} matmuls",
+        args.height,
+        args.width,
+        args.iters,
+        args.repeats
+    )?;
+    outln!(
+        "median {:.3} s, min {:.3} s, max {:.3} s",
+        time.median,
+        time.min,
+        time.max
+    )?;
+    if let Some(s) = &speedup {
+        outln!(
+            "speed-up over {base_threads} threads, paired per round: median {:.2}x, min {:.2}x, max {:.2}x",
+            s.median,
+            s.min,
+            s.max
+        )?;
+    }
+    if let Some(rss) = rss {
+        outln!(
+            "peak RSS {:.1} MiB (of the whole process)",
+            rss as f64 / (1 << 20) as f64
+        )?;
+    }
+    Ok(())
 }
 
 /// VmHWM from /proc/self/status (Linux).
