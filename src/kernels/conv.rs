@@ -22,32 +22,71 @@ use super::{route, with_cpu_slices, Route, SendPtr, Takes};
 /// the order of its sums, depends on its shape; the same tiles give the same bits.
 const TILE: usize = 512;
 
-/// `F.conv2d(x, weight, stride=stride, padding=padding)` for a square
-/// kernel larger than 1x1 (1x1 kernels, other devices and dtypes go to
-/// candle).
+/// `F.conv2d(x, weight, stride=stride, padding=padding)` for a square kernel
+/// larger than 1x1 (1x1 kernels, other devices and dtypes go to candle), with
+/// the weight laid out once, when the model loads, as the GEMM's rows of
+/// (ky, kx, c) taps, candle's im2col order. Rearranged at every call, it was a
+/// strided copy on one thread: 4.7 MiB in f64 for fnet's `conv1`, per image.
+#[derive(Debug, Clone)]
+pub struct Im2colConv {
+    weight: Tensor,
+    /// (Cout, taps); `None` for the kernels that candle runs.
+    rows: Option<Tensor>,
+    stride: usize,
+    padding: usize,
+}
+
+impl Im2colConv {
+    pub fn new(weight: Tensor, stride: usize, padding: usize) -> Result<Self> {
+        let (c_out, c_in, kh, kw) = weight.dims4()?;
+        let rows = if kh == kw && kh >= 2 && stride > 0 {
+            Some(
+                weight
+                    .permute((0, 2, 3, 1))?
+                    .contiguous()?
+                    .reshape((c_out, kh * kw * c_in))?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            weight,
+            rows,
+            stride,
+            padding,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, h, w) = x.dims4()?;
+        let (c_out, wc, k, _) = self.weight.dims4()?;
+        let (stride, padding) = (self.stride, self.padding);
+        let reference = || conv2d_reference(x, &self.weight, stride, padding);
+        let route = route(&[x, &self.weight], Takes::F32OrF64);
+        let fits = h + 2 * padding >= k && w + 2 * padding >= k;
+        let Some(rows) = self
+            .rows
+            .as_ref()
+            .filter(|_| route != Route::Reference && wc == c_in && fits)
+        else {
+            return reference();
+        };
+        let geo = Geometry::new(c_in, h, w, k, stride, padding);
+        if b * c_out * geo.out_h * geo.out_w == 0 {
+            return reference();
+        }
+        let x = x.contiguous()?;
+        let out = match route {
+            Route::F64 => convolve::<f64>(&x, rows, &geo, b)?,
+            _ => convolve::<f32>(&x, rows, &geo, b)?,
+        };
+        out.reshape((b, c_out, geo.out_h, geo.out_w))
+    }
+}
+
+/// [`Im2colConv`] for a weight used once.
 pub fn conv2d(x: &Tensor, weight: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
-    let (b, c_in, h, w) = x.dims4()?;
-    let (c_out, wc, kh, kw) = weight.dims4()?;
-    let route = route(&[x, weight], Takes::F32OrF64);
-    let fits = h + 2 * padding >= kh && w + 2 * padding >= kw && stride > 0;
-    if route == Route::Reference || kh != kw || kh < 2 || wc != c_in || !fits {
-        return conv2d_reference(x, weight, stride, padding);
-    }
-    let geo = Geometry::new(c_in, h, w, kh, stride, padding);
-    if b * c_out * geo.out_h * geo.out_w == 0 {
-        return conv2d_reference(x, weight, stride, padding);
-    }
-    // Rows of (ky, kx, c) taps, candle's im2col order.
-    let rows = weight
-        .permute((0, 2, 3, 1))?
-        .contiguous()?
-        .reshape((c_out, geo.taps()))?;
-    let x = x.contiguous()?;
-    let out = match route {
-        Route::F64 => convolve::<f64>(&x, &rows, &geo, b)?,
-        _ => convolve::<f32>(&x, &rows, &geo, b)?,
-    };
-    out.reshape((b, c_out, geo.out_h, geo.out_w))
+    Im2colConv::new(weight.clone(), stride, padding)?.forward(x)
 }
 
 /// Candle-ops version of [`conv2d`].
@@ -116,7 +155,7 @@ fn convolve<T: WithDType>(x: &Tensor, rows: &Tensor, geo: &Geometry, b: usize) -
             let len = TILE.min(pixels - start);
             let cols = im2col_tile(&src[bi * image..][..image], geo, start, len);
             let cols = Tensor::from_vec(cols, (geo.taps(), len), x.device())?;
-            let product = rows.matmul(&cols)?;
+            let product = super::matmul(rows, &cols)?;
             with_cpu_slices([&product], "conv2d", |[p]: [&[T]; 1]| {
                 for (o, row) in p.chunks_exact(len).enumerate() {
                     let at = (bi * c_out + o) * pixels + start;

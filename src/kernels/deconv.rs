@@ -11,22 +11,53 @@ use candle_core::{Result, Tensor, WithDType};
 
 use super::{fill_uninit, route, with_cpu_slices, Route, Takes};
 
-/// `F.conv_transpose2d(x, weight, stride=2, padding=1)` for weight (Cin, Cout, 4, 4).
-/// Other kernel sizes, devices and dtypes go to candle's own implementation.
+/// `F.conv_transpose2d(x, weight, stride=2, padding=1)` for weight (Cin, Cout, 4, 4),
+/// with the weight laid out for the GEMMs once, when the model loads: rearranged
+/// at every call, it was a 4 MiB strided copy in f64 on one thread, per image.
+#[derive(Debug, Clone)]
+pub struct ConvTranspose4x4S2 {
+    weight: Tensor,
+    /// `rows[(co, ky, kx), ci] = weight[ci, co, ky, kx]`; `None` for other kernel
+    /// sizes, which candle's own implementation runs.
+    rows: Option<Tensor>,
+}
+
+impl ConvTranspose4x4S2 {
+    pub fn new(weight: Tensor) -> Result<Self> {
+        let (c_in, c_out, kh, kw) = weight.dims4()?;
+        let rows = if (kh, kw) == (4, 4) {
+            Some(weight.reshape((c_in, c_out * 16))?.t()?.contiguous()?)
+        } else {
+            None
+        };
+        Ok(Self { weight, rows })
+    }
+
+    /// The (Cin, Cout, 4, 4) weight.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// Other devices and dtypes go to candle's own implementation.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, h, w) = x.dims4()?;
+        let route = route(&[x, &self.weight], Takes::F32OrF64);
+        let rows = match &self.rows {
+            Some(rows) if rows.dim(1)? == c_in && route != Route::Reference && h * w > 0 => rows,
+            _ => return conv_transpose2d_s2_reference(x, &self.weight),
+        };
+        // cols[(co, ky, kx), iy * w + ix] = sum_ci W[ci, co, ky, kx] x[b, ci, iy, ix]
+        let x = x.reshape((b, c_in, h * w))?;
+        match route {
+            Route::F64 => interleave::<f64>(rows, &x, h, w),
+            _ => interleave::<f32>(rows, &x, h, w),
+        }
+    }
+}
+
+/// [`ConvTranspose4x4S2`] for a weight used once.
 pub fn conv_transpose2d_s2(x: &Tensor, weight: &Tensor) -> Result<Tensor> {
-    let (b, c_in, h, w) = x.dims4()?;
-    let (wc, c_out, kh, kw) = weight.dims4()?;
-    let route = route(&[x, weight], Takes::F32OrF64);
-    if (kh, kw) != (4, 4) || wc != c_in || route == Route::Reference || h * w == 0 {
-        return conv_transpose2d_s2_reference(x, weight);
-    }
-    // cols[(co, ky, kx), iy * w + ix] = sum_ci W[ci, co, ky, kx] x[b, ci, iy, ix]
-    let wt = weight.reshape((c_in, c_out * 16))?.t()?.contiguous()?;
-    let x = x.reshape((b, c_in, h * w))?;
-    match route {
-        Route::F64 => interleave::<f64>(&wt, &x, h, w),
-        _ => interleave::<f32>(&wt, &x, h, w),
-    }
+    ConvTranspose4x4S2::new(weight.clone())?.forward(x)
 }
 
 /// Output channels per GEMM. The tap matrix of all channels at once is four
@@ -45,7 +76,7 @@ fn interleave<T: WithDType>(wt: &Tensor, x: &Tensor, h: usize, w: usize) -> Resu
         let xb = x.get(bi)?;
         for (g, dst) in image.chunks_mut(GROUP * plane).enumerate() {
             let rows = wt.narrow(0, g * GROUP * 16, dst.len() / plane * 16)?;
-            let cols = rows.matmul(&xb)?;
+            let cols = super::matmul(&rows, &xb)?;
             with_cpu_slices([&cols], "conv_transpose2d_s2", |[cols]: [&[T]; 1]| {
                 fill_uninit(dst, plane, |at, out| {
                     let first = at / plane * taps;

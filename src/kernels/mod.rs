@@ -21,19 +21,21 @@ mod gather;
 mod gru;
 mod instance_norm;
 pub mod isa;
+mod matmul;
 mod resample;
 mod simd_math;
 mod topk;
 pub mod winograd;
 
-pub use conv::{conv2d, conv2d_reference};
+pub use conv::{conv2d, conv2d_reference, Im2colConv};
 pub use convex::{convex_upsample, convex_upsample_reference};
 pub use correlation::{correlation_volume, correlation_volume_reference};
-pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference};
+pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference, ConvTranspose4x4S2};
 pub use dwconv::{depthwise_conv2d, depthwise_conv2d_reference};
 pub use gather::{window_gather, window_gather_reference};
 pub use gru::{gru_blend_reference, gru_gates_reference, Gru};
 pub use instance_norm::{instance_norm, instance_norm_reference};
+pub use matmul::{matmul, matmul_reference};
 pub use resample::{
     avg_pool3x3_s2, avg_pool3x3_s2_reference, bilinear_align_corners,
     bilinear_align_corners_reference,

@@ -17,7 +17,7 @@ pub struct CostPyramid {
 impl CostPyramid {
     /// Level l + 1 averages neighbouring pairs of level l (avg_pool over [1, 2]).
     pub fn new(volume: &Tensor, num_levels: usize) -> Result<Self> {
-        let mut level = volume.permute((0, 2, 3, 1))?.contiguous()?;
+        let mut level = crate::model::ops::channels_last(volume)?;
         let mut levels = Vec::with_capacity(num_levels);
         for _ in 1..num_levels {
             let (b, h, w, d) = level.dims4()?;

@@ -54,10 +54,7 @@ impl ConvNextBlock {
     fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
         let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
         let (b, c, h, w) = y.dims4()?;
-        let rows = y
-            .permute((0, 2, 3, 1))?
-            .contiguous()?
-            .reshape((b * h * w, c))?;
+        let rows = ops::channels_last(&y)?.reshape((b * h * w, c))?;
         let mlp = |r: &Tensor| {
             self.fc2
                 .gemm(&self.fc1.forward_gelu(&self.norm.forward(r)?)?)
@@ -163,7 +160,7 @@ fn norm_act(x: &Tensor) -> Result<Tensor> {
 #[derive(Debug, Clone)]
 pub struct FeatureEncoder {
     backbone: Backbone,
-    deconv8_4: Tensor,
+    deconv8_4: kernels::ConvTranspose4x4S2,
     conv1: Conv2d,
 }
 
@@ -172,7 +169,9 @@ impl FeatureEncoder {
         let [d0, d1] = cfg.backbone_dims;
         Ok(Self {
             backbone: Backbone::new(cfg, vb.pp("backbone"))?,
-            deconv8_4: vb.pp("deconv8_4.0").get((d1, d0, 4, 4), "weight")?,
+            deconv8_4: kernels::ConvTranspose4x4S2::new(
+                vb.pp("deconv8_4.0").get((d1, d0, 4, 4), "weight")?,
+            )?,
             conv1: Conv2d::new(vb.pp("conv1.0"), (2 * d0, d1, 3), 1, 1, false)?,
         })
     }
@@ -181,7 +180,7 @@ impl FeatureEncoder {
 impl FeatureEncoder {
     /// The dtype the encoder computes in (its weights' dtype).
     pub fn dtype(&self) -> candle_core::DType {
-        self.deconv8_4.dtype()
+        self.deconv8_4.weight().dtype()
     }
 }
 
@@ -192,9 +191,9 @@ impl Module for FeatureEncoder {
     fn forward(&self, image: &Tensor) -> Result<Tensor> {
         let both = {
             let (x4, x8) = self.backbone.forward(image)?;
-            let up = norm_act(&kernels::conv_transpose2d_s2(&x8, &self.deconv8_4)?)?;
+            let up = norm_act(&self.deconv8_4.forward(&x8)?)?;
             drop(x8);
-            Tensor::cat(&[&x4, &up], 1)?
+            ops::cat_channels(&[&x4, &up])?
         };
         let fused = self.conv1.forward(&both)?;
         drop(both);

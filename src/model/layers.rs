@@ -22,12 +22,10 @@ enum ConvKernel {
     /// network's work, with weights transformed once. The raw weights are not
     /// kept: they would add 9/16 of the transformed ones to the model's memory.
     Winograd(Arc<Conv3x3>),
-    /// Every other convolution: [`kernels::conv2d`].
+    /// Every other convolution.
     Im2col {
-        weight: Tensor,
+        conv: kernels::Im2colConv,
         bias: Option<Tensor>,
-        stride: usize,
-        padding: usize,
     },
 }
 
@@ -62,10 +60,8 @@ impl Conv2d {
             ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
         } else {
             ConvKernel::Im2col {
-                weight,
+                conv: kernels::Im2colConv::new(weight, stride, padding)?,
                 bias,
-                stride,
-                padding,
             }
         };
         Ok(Self {
@@ -108,13 +104,8 @@ impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         match &self.kernel {
             ConvKernel::Winograd(conv) => conv.forward(x),
-            ConvKernel::Im2col {
-                weight,
-                bias,
-                stride,
-                padding,
-            } => {
-                let y = kernels::conv2d(x, weight, *stride, *padding)?;
+            ConvKernel::Im2col { conv, bias } => {
+                let y = conv.forward(x)?;
                 match bias {
                     Some(b) => ops::channel_bias(&y, b),
                     None => Ok(y),
@@ -238,7 +229,7 @@ impl Linear {
     pub fn gemm(&self, x: &Tensor) -> Result<Tensor> {
         let c_in = x.dim(D::Minus1)?;
         let rows = x.elem_count() / c_in.max(1);
-        x.reshape((rows, c_in))?.matmul(&self.weight_t)
+        kernels::matmul(&x.reshape((rows, c_in))?, &self.weight_t)
     }
 
     pub fn bias(&self) -> &Tensor {

@@ -191,6 +191,46 @@ fn cat_channels_typed<T: Float>(ts: &[&Tensor]) -> Result<Tensor> {
     })?
 }
 
+/// `x.permute((0, 2, 3, 1)).contiguous()`: NCHW to (B, H, W, C) rows, copied
+/// in parallel. candle's strided copy runs on one thread, and the ConvNeXt
+/// blocks turn every output of their depthwise convolution into rows for the
+/// MLP: 2-3 % of the encoders' samples, each a stretch the other core waits out.
+pub fn channels_last(x: &Tensor) -> Result<Tensor> {
+    let reference = || x.permute((0, 2, 3, 1))?.contiguous();
+    if x.rank() != 4 || x.elem_count() == 0 {
+        return reference();
+    }
+    match route(&[x], Takes::F32OrF64) {
+        Route::F32 => channels_last_typed::<f32>(x),
+        Route::F64 => channels_last_typed::<f64>(x),
+        _ => reference(),
+    }
+}
+
+fn channels_last_typed<T: Float>(x: &Tensor) -> Result<Tensor> {
+    // Pixels per task, and channels per sweep over a task's pixels: 32 planes
+    // read side by side stay within the hardware prefetchers' reach.
+    const PIXELS: usize = 256;
+    const CHANNELS: usize = 32;
+    let (b, c, h, w) = x.dims4()?;
+    let plane = h * w;
+    with_data(x, |xs: &[T]| {
+        build((b, h, w, c), PIXELS * c, |at, out| {
+            let first = at / c;
+            for c0 in (0..c).step_by(CHANNELS) {
+                let c1 = (c0 + CHANNELS).min(c);
+                for (q, row) in (first..).zip(out.chunks_exact_mut(c)) {
+                    let (img, p) = (q / plane, q % plane);
+                    let src = &xs[img * c * plane + p..];
+                    for (ch, o) in (c0..c1).zip(&mut row[c0..c1]) {
+                        *o = src[ch * plane];
+                    }
+                }
+            }
+        })
+    })
+}
+
 /// `a + b` for tensors of one shape.
 pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     match route(&[a, b], Takes::F32OrF64) {
@@ -757,6 +797,38 @@ mod tests {
 
     /// Written over their input, bias + GELU and LeakyReLU still give the
     /// candle ops' bits.
+    /// Shapes with a pixel count that ends a task mid-image, one channel, and
+    /// more channels than one sweep takes; a strided input is made contiguous.
+    #[test]
+    fn channels_last_is_candles_permute() {
+        let dev = Device::Cpu;
+        for dtype in [DType::F32, DType::F64] {
+            for (b, c, h, w) in [
+                (1, 128, 16, 32),
+                (2, 33, 7, 41),
+                (3, 1, 5, 3),
+                (2, 70, 1, 300),
+            ] {
+                let x = Tensor::randn(0f32, 1.0, (b, c, h, w), &dev)
+                    .unwrap()
+                    .to_dtype(dtype)
+                    .unwrap();
+                let want = x.permute((0, 2, 3, 1)).unwrap().contiguous().unwrap();
+                let got = super::channels_last(&x).unwrap();
+                assert_eq!(got.dims(), want.dims());
+                assert_eq!(values(&got), values(&want), "{dtype:?} {:?}", x.dims());
+            }
+            let x = Tensor::randn(0f32, 1.0, (2, 5, 9, 4), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap()
+                .transpose(2, 3)
+                .unwrap();
+            let want = x.permute((0, 2, 3, 1)).unwrap().contiguous().unwrap();
+            assert_eq!(values(&super::channels_last(&x).unwrap()), values(&want));
+        }
+    }
+
     #[test]
     fn in_place_ops_match_candle() {
         let dev = Device::Cpu;

@@ -1,0 +1,140 @@
+//! `lhs.matmul(rhs)` for the 2-D products of the encoders, through the `gemm`
+//! crate with the arguments candle's CPU matmul passes it, so the bits are
+//! candle's. Two things differ:
+//! - The output is not zeroed first. candle allocates it with `vec![0; m * n]`,
+//!   a serial `memset` of up to 8 MiB per ConvNeXt MLP layer in f64: 2.5 % of
+//!   the encoders' samples at 128x256 (`perf record`), with the other core idle.
+//!   gemm does not read the destination when told not to (`read_dst = false`
+//!   sets its `alpha` to zero, and the kernels then only write).
+//! - The GEMM splits over the threads of the pool it runs on, where candle asks
+//!   for one share per logical CPU whatever the pool.
+
+use candle_core::{Device, Result, Tensor, WithDType};
+use gemm::Parallelism;
+
+use super::{route, with_cpu_slices, Route, Takes};
+
+/// `lhs.matmul(rhs)`; other shapes, layouts, devices and dtypes go to candle.
+pub fn matmul(lhs: &Tensor, rhs: &Tensor) -> Result<Tensor> {
+    let reference = || lhs.matmul(rhs);
+    let (Ok((m, k)), Ok((rhs_k, n))) = (lhs.dims2(), rhs.dims2()) else {
+        return reference();
+    };
+    if k != rhs_k || m * n * k == 0 || !lhs.is_contiguous() || !rhs.is_contiguous() {
+        return reference();
+    }
+    match route(&[lhs, rhs], Takes::F32OrF64) {
+        Route::F32 => gemm_typed::<f32>(lhs, rhs, (m, k, n)),
+        Route::F64 => gemm_typed::<f64>(lhs, rhs, (m, k, n)),
+        Route::Reference => reference(),
+    }
+}
+
+pub fn matmul_reference(lhs: &Tensor, rhs: &Tensor) -> Result<Tensor> {
+    lhs.matmul(rhs)
+}
+
+fn gemm_typed<T: WithDType>(
+    lhs: &Tensor,
+    rhs: &Tensor,
+    (m, k, n): (usize, usize, usize),
+) -> Result<Tensor> {
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 {
+        Parallelism::Rayon(threads)
+    } else {
+        Parallelism::None
+    };
+    let mut dst = Vec::<T>::with_capacity(m * n);
+    with_cpu_slices::<T, 2, _>([lhs, rhs], "matmul", |[a, b]| {
+        // SAFETY: `a` holds m * k and `b` k * n elements, row-major (checked
+        // contiguous with these dims), and `dst` has room for m * n. With
+        // `read_dst` false gemm writes every element of `dst` and reads none.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                T::zero(),
+                T::one(),
+                false,
+                false,
+                false,
+                parallelism,
+            )
+        }
+    })?;
+    // SAFETY: gemm wrote all m * n elements (see above).
+    unsafe { dst.set_len(m * n) };
+    Tensor::from_vec(dst, (m, n), &Device::Cpu)
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Result, Tensor};
+
+    use super::{matmul, matmul_reference};
+
+    /// The shapes of the ConvNeXt MLPs (128 -> 512 -> 128, 256 -> 1024 -> 256),
+    /// odd sizes that leave partial micro-kernel tiles, a single row (gemm's
+    /// matrix-vector path) and a strided lhs, on one and two threads.
+    #[test]
+    fn gives_candles_bits() -> Result<()> {
+        let shapes = [
+            (2048, 128, 512),
+            (512, 1024, 256),
+            (37, 19, 53),
+            (1, 64, 40),
+            (300, 7, 1),
+        ];
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for dtype in [DType::F32, DType::F64] {
+                for (m, k, n) in shapes {
+                    let a = Tensor::randn(0f32, 1.0, (m, k), &Device::Cpu)?.to_dtype(dtype)?;
+                    let b = Tensor::randn(0f32, 1.0, (k, n), &Device::Cpu)?.to_dtype(dtype)?;
+                    let ours = pool.install(|| matmul(&a, &b))?;
+                    let want = matmul_reference(&a, &b)?;
+                    let bits = |t: &Tensor| -> Result<Vec<f64>> {
+                        t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()
+                    };
+                    assert_eq!(ours.dims(), [m, n]);
+                    assert!(
+                        bits(&ours)? == bits(&want)?,
+                        "{dtype:?} {m}x{k}x{n}, {threads} threads"
+                    );
+                }
+                let a = Tensor::randn(0f32, 1.0, (9, 30), &Device::Cpu)?
+                    .to_dtype(dtype)?
+                    .t()?;
+                let b = Tensor::randn(0f32, 1.0, (9, 4), &Device::Cpu)?.to_dtype(dtype)?;
+                let got = pool.install(|| matmul(&a, &b))?;
+                assert_eq!(
+                    got.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?,
+                    matmul_reference(&a, &b)?
+                        .to_dtype(DType::F64)?
+                        .flatten_all()?
+                        .to_vec1::<f64>()?
+                );
+            }
+        }
+        println!(
+            "matmul: {} matmuls",
+            crate::kernels::isa::matmul_isa().name()
+        );
+        Ok(())
+    }
+}
