@@ -299,22 +299,29 @@ fn verify_passes_on_the_dump_and_flags_a_wrong_stage() {
     let _ = std::fs::remove_dir_all(&nudged);
 }
 
+/// `mcstereo bench --json` of random weights on a 16x32 image, one iteration.
+fn tiny_bench() -> std::process::Command {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"));
+    cmd.args([
+        "bench",
+        "--random-weights",
+        "--height",
+        "16",
+        "--width",
+        "32",
+    ])
+    .args(["--iters", "1", "--json"]);
+    cmd
+}
+
 /// `bench --json` with `MCSTEREO_ISA` set reports that tier, and the matmul tier the gemm
 /// crate picks (which the variable does not cap); a tier the CPU lacks is a clean error.
 #[test]
 fn bench_reports_the_tier_it_ran() {
     use mcstereo::kernels::isa::{self, Isa};
     let run = |isa: &str| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"))
-            .args([
-                "bench",
-                "--random-weights",
-                "--height",
-                "16",
-                "--width",
-                "32",
-            ])
-            .args(["--iters", "1", "--repeats", "1", "--json"])
+        tiny_bench()
+            .args(["--repeats", "1"])
             .env(isa::ENV_VAR, isa)
             .output()
             .expect("run mcstereo")
@@ -339,24 +346,8 @@ fn bench_reports_the_tier_it_ran() {
 /// between the ratios of the extreme times.
 #[test]
 fn bench_pairs_thread_counts() {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"))
-        .args([
-            "bench",
-            "--random-weights",
-            "--height",
-            "16",
-            "--width",
-            "32",
-        ])
-        .args([
-            "--iters",
-            "1",
-            "--repeats",
-            "3",
-            "--threads",
-            "1,2",
-            "--json",
-        ])
+    let out = tiny_bench()
+        .args(["--repeats", "3", "--threads", "1,2"])
         .output()
         .expect("run mcstereo");
     assert_ok(&out);
