@@ -16,7 +16,7 @@ use super::{route, with_cpu_slices, Route, Takes};
 
 /// `lhs.matmul(rhs)`; other shapes, layouts, devices and dtypes go to candle.
 pub fn matmul(lhs: &Tensor, rhs: &Tensor) -> Result<Tensor> {
-    let reference = || lhs.matmul(rhs);
+    let reference = || matmul_reference(lhs, rhs);
     let (Ok((m, k)), Ok((rhs_k, n))) = (lhs.dims2(), rhs.dims2()) else {
         return reference();
     };
@@ -85,6 +85,10 @@ mod tests {
 
     use super::{matmul, matmul_reference};
 
+    fn bits(t: &Tensor) -> Result<Vec<f64>> {
+        t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()
+    }
+
     /// The shapes of the ConvNeXt MLPs (128 -> 512 -> 128, 256 -> 1024 -> 256),
     /// odd sizes that leave partial micro-kernel tiles, a single row (gemm's
     /// matrix-vector path) and a strided lhs, on one and two threads.
@@ -103,32 +107,23 @@ mod tests {
                 .build()
                 .unwrap();
             for dtype in [DType::F32, DType::F64] {
-                for (m, k, n) in shapes {
-                    let a = Tensor::randn(0f32, 1.0, (m, k), &Device::Cpu)?.to_dtype(dtype)?;
-                    let b = Tensor::randn(0f32, 1.0, (k, n), &Device::Cpu)?.to_dtype(dtype)?;
-                    let ours = pool.install(|| matmul(&a, &b))?;
-                    let want = matmul_reference(&a, &b)?;
-                    let bits = |t: &Tensor| -> Result<Vec<f64>> {
-                        t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()
-                    };
-                    assert_eq!(ours.dims(), [m, n]);
+                let randn = |dims| Tensor::randn(0f32, 1.0, dims, &Device::Cpu)?.to_dtype(dtype);
+                let mut cases = shapes
+                    .iter()
+                    .map(|&(m, k, n)| Ok((randn((m, k))?, randn((k, n))?)))
+                    .collect::<Result<Vec<_>>>()?;
+                cases.push((randn((9, 30))?.t()?, randn((9, 4))?));
+                for (a, b) in &cases {
+                    let ours = pool.install(|| matmul(a, b))?;
+                    let want = matmul_reference(a, b)?;
+                    assert_eq!(ours.dims(), want.dims());
                     assert!(
                         bits(&ours)? == bits(&want)?,
-                        "{dtype:?} {m}x{k}x{n}, {threads} threads"
+                        "{dtype:?} {:?} x {:?}, {threads} threads",
+                        a.dims(),
+                        b.dims()
                     );
                 }
-                let a = Tensor::randn(0f32, 1.0, (9, 30), &Device::Cpu)?
-                    .to_dtype(dtype)?
-                    .t()?;
-                let b = Tensor::randn(0f32, 1.0, (9, 4), &Device::Cpu)?.to_dtype(dtype)?;
-                let got = pool.install(|| matmul(&a, &b))?;
-                assert_eq!(
-                    got.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?,
-                    matmul_reference(&a, &b)?
-                        .to_dtype(DType::F64)?
-                        .flatten_all()?
-                        .to_vec1::<f64>()?
-                );
             }
         }
         println!(

@@ -795,8 +795,6 @@ mod tests {
         assert!(super::cat_channels(&[&image, &other_size]).is_err());
     }
 
-    /// Written over their input, bias + GELU and LeakyReLU still give the
-    /// candle ops' bits.
     /// Shapes with a pixel count that ends a task mid-image, one channel, and
     /// more channels than one sweep takes; a strided input is made contiguous.
     #[test]
@@ -829,6 +827,8 @@ mod tests {
         }
     }
 
+    /// Written over their input, bias + GELU and LeakyReLU still give the
+    /// candle ops' bits, and so does the GELU that makes a new tensor.
     #[test]
     fn in_place_ops_match_candle() {
         let dev = Device::Cpu;
