@@ -140,8 +140,8 @@ impl Fdlibm for f64 {
         tiny: 0x3e30_0000,
     };
 
-    fn magnitude(self) -> u32 {
-        ((self.to_bits() >> 32) as u32) & 0x7fff_ffff
+    fn below(self, word: u32) -> bool {
+        self.abs() < f64::from_bits(u64::from(word) << 32)
     }
     fn truncated(self) -> Self {
         f64::from_bits(self.to_bits() & 0xffff_ffff_0000_0000)
@@ -245,8 +245,8 @@ impl Fdlibm for f32 {
         tiny: 0x3900_0000,
     };
 
-    fn magnitude(self) -> u32 {
-        self.to_bits() & 0x7fff_ffff
+    fn below(self, word: u32) -> bool {
+        self.abs() < f32::from_bits(word)
     }
     fn truncated(self) -> Self {
         f32::from_bits(self.to_bits() & 0xffff_e000)

@@ -2,7 +2,7 @@
 //! in f64 (the feature encoder) and f32 (the context encoder).
 //!
 //! candle computes it per element with the `libm` crate's `erf` and `erff`,
-//! scalar calls with branches. [`erf`] here follows the same algorithm
+//! scalar calls with branches. [`erf_ranges`] here follows the same algorithm
 //! (fdlibm's `s_erf.c`/`s_erff.c` and `e_exp.c`/`e_expf.c`, which `libm`
 //! ports), written once for both widths, with every branch computed and the
 //! right one selected per lane, so a loop over it vectorises. It gives
@@ -10,10 +10,17 @@
 //! against `libm` over dense sweeps and at every branch boundary).
 //!
 //! In `perf record -F 2000` of `bench --random-weights --height 256 --width
-//! 512 --iters 1 --threads 1 --repeats 2`, libm's f64 `erf` and `exp` took
-//! 2951 samples and this pass 2307-2419 (every branch costs five vector
-//! divisions per value, slow in f64); libm's f32 GELU took 1504 samples and
-//! this pass 636.
+//! 512 --iters 1 --threads 1 --repeats 2` on AVX-512, libm's f64 `erf` and
+//! `exp` took 2951 samples and this pass 2307-2419 (every branch costs five
+//! vector divisions per value, slow in f64); libm's f32 GELU took 1504
+//! samples and this pass 636.
+//!
+//! On AVX2 the f64 pass stayed scalar until its range tests became float
+//! comparisons ([`Fdlibm::below`]), and [`gelu_pass`] now sends only the
+//! values that need erf's tail through the five divisions. The same `perf`
+//! command on an AVX2 EPYC put the f64 GELU at 13.4 % of the samples before
+//! and 10.7 % after; with the weights of `../shared/parity/case-a` (hardly
+//! any value needs the tail) both GELUs went from 8.7 % to 5.3 %.
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -25,7 +32,7 @@ pub(crate) struct Ratio<T, const N: usize, const M: usize> {
     den: [T; M],
 }
 
-/// Where erf's ranges end, as bounds on [`Fdlibm::magnitude`]: |x| < 2^-28,
+/// Where erf's ranges end, as bounds for [`Fdlibm::below`]: |x| < 2^-28,
 /// 0.84375, 1.25, 1 / 0.35 and 6.
 pub(crate) struct ErfBounds {
     tiny: u32,
@@ -73,9 +80,12 @@ pub(crate) trait Fdlibm:
     const EXP_P: &'static [Self];
     const EXP: ExpBounds;
 
-    /// The bits fdlibm compares with its bounds, sign cleared: the high word
-    /// of an f64, the whole f32.
-    fn magnitude(self) -> u32;
+    /// Whether the bits fdlibm compares with its bounds (sign cleared: the
+    /// high word of an f64, the whole f32) are below `word`; false for NaN,
+    /// whose bits are above every bound. It compares |self| with the least
+    /// value of that word, as floats: taking the high word out of f64 lanes
+    /// kept the f64 passes from vectorising on AVX2.
+    fn below(self, word: u32) -> bool;
     /// The value with its low mantissa bits cleared (fdlibm's `z` in the tail).
     fn truncated(self) -> Self;
     /// 2^k for a k whose power is a normal number.
@@ -101,40 +111,46 @@ impl<T: Fdlibm, const N: usize, const M: usize> Ratio<T, N, M> {
     }
 }
 
-/// erf(x), bit for bit as `libm::erf` (f64) or `libm::erff` (f32).
+/// erf(x), bit for bit as `libm::erf` (f64) or `libm::erff` (f32), when
+/// `TAIL` is set; without it, only where `x` needs no tail (`|x| < 1.25`,
+/// [`needs_tail`] false), for a division instead of five: the lanes that need
+/// the tail come out wrong, for the caller to overwrite.
 ///
 /// Each of libm's three ranges below 6 ends in one division of two
 /// polynomials; the lane's pair is selected first, so one vector division
 /// serves all three (a division is the slowest instruction here).
 #[inline(always)]
-fn erf<T: Fdlibm>(x: T) -> T {
+fn erf_ranges<T: Fdlibm, const TAIL: bool>(x: T) -> T {
     let b = T::ERF;
-    let ix = x.magnitude();
     let a = x.abs();
-    let (num, den) = if ix < b.small {
+    let (num, den) = if x.below(b.small) {
         T::SMALL.at(x * x)
-    } else if ix < b.near_one {
+    } else if !TAIL || x.below(b.near_one) {
         T::NEAR_ONE.at(a - T::ONE)
     } else {
         let s = T::ONE / (a * a);
-        if ix < b.tail_split {
+        if x.below(b.tail_split) {
             T::TAIL_A.at(s)
         } else {
             T::TAIL_B.at(s)
         }
     };
     let ratio = num / den;
-    let erfc = if ix < b.near_one {
+    let erfc = if !TAIL || x.below(b.near_one) {
         T::ONE - T::ERX - ratio
     } else {
         let z = a.truncated();
         exp(-z * z - T::TAIL_SHIFT) * exp((z - a) * (z + a) + ratio) / a
     };
-    let y = if ix < b.one { T::ONE - erfc } else { T::ONE };
+    let y = if x.below(b.one) {
+        T::ONE - erfc
+    } else {
+        T::ONE
+    };
     let signed = if x.is_sign_negative() { -y } else { y };
-    if ix < b.tiny {
+    if x.below(b.tiny) {
         T::EIGHTH * (T::EIGHT * x + T::EFX8 * x)
-    } else if ix < b.small {
+    } else if x.below(b.small) {
         x + x * ratio
     } else if x.is_nan() {
         x + x
@@ -144,18 +160,23 @@ fn erf<T: Fdlibm>(x: T) -> T {
     }
 }
 
+/// Whether erf(x) takes libm's tail (|x| >= 1.25, NaN and infinities included).
+#[inline(always)]
+fn needs_tail<T: Fdlibm>(x: T) -> bool {
+    !x.below(T::ERF.near_one)
+}
+
 /// e^x as libm's `exp`/`expf` where the result is a normal number (erf's
 /// arguments lie in -37..1; other inputs give a wrong value, never a trap,
-/// which [`erf`] does not select).
+/// which [`erf_ranges`] does not select).
 #[inline(always)]
 fn exp<T: Fdlibm>(x: T) -> T {
     let b = T::EXP;
-    let ix = x.magnitude();
     let negative = x.is_sign_negative();
-    let k = if ix >= b.far {
+    let k = if !x.below(b.far) {
         let half = if negative { -T::HALF } else { T::HALF };
         (T::LOG2_E * x + half).to_i32()
-    } else if ix > b.near {
+    } else if !x.below(b.near + 1) {
         if negative {
             -1
         } else {
@@ -174,19 +195,56 @@ fn exp<T: Fdlibm>(x: T) -> T {
     let y = T::ONE + (r * c / (T::TWO - c) - lo + hi);
     // For a normal result this product is libm's scalbn(y, k).
     let e = y * T::pow2(k);
-    if ix > b.tiny {
+    if !x.below(b.tiny + 1) {
         e
     } else {
         T::ONE + x
     }
 }
 
+/// Values per block of [`gelu_pass`], whose tail values it gathers on the stack.
+const BLOCK: usize = 256;
+
 /// candle's `gelu_erf`, `(erf(x / √2) + 1) * 0.5 * x`, in place.
+///
+/// Per block, the values whose erf needs libm's tail are copied aside and
+/// done in a second pass, so that the others skip the tail's four divisions
+/// (most GELU inputs lie within ±1.25√2). Each value gets the formula of its
+/// own range either way, so the bits are those of a single pass.
 #[inline(always)]
 fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
+    let mut tail = [T::ONE; BLOCK];
+    let mut at = [0u16; BLOCK];
+    for block in xs.chunks_mut(BLOCK) {
+        let tails = block
+            .iter()
+            .filter(|&&x| needs_tail(x * T::FRAC_1_SQRT_2))
+            .count();
+        if tails == 0 {
+            gelu_values::<T, false>(block);
+            continue;
+        }
+        let mut n = 0;
+        for (i, &x) in block.iter().enumerate() {
+            // Written every time and kept by advancing n: no branch to mispredict.
+            tail[n] = x;
+            at[n] = i as u16;
+            n += usize::from(needs_tail(x * T::FRAC_1_SQRT_2));
+        }
+        gelu_values::<T, false>(block);
+        gelu_values::<T, true>(&mut tail[..n]);
+        for (&i, &y) in at[..n].iter().zip(&tail[..n]) {
+            block[usize::from(i)] = y;
+        }
+    }
+}
+
+/// GELU of each value with [`erf_ranges`]`::<T, TAIL>`.
+#[inline(always)]
+fn gelu_values<T: Fdlibm, const TAIL: bool>(xs: &mut [T]) {
     for v in xs.iter_mut() {
         let x = *v;
-        *v = (erf(x * T::FRAC_1_SQRT_2) + T::ONE) * T::HALF * x;
+        *v = (erf_ranges::<T, TAIL>(x * T::FRAC_1_SQRT_2) + T::ONE) * T::HALF * x;
     }
 }
 

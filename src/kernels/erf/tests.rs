@@ -4,6 +4,11 @@ use candle_core::{Device, Tensor};
 use super::*;
 use crate::kernels::isa::Isa;
 
+/// erf with libm's tail, the whole function.
+fn erf<T: Fdlibm>(x: T) -> T {
+    erf_ranges::<T, true>(x)
+}
+
 fn check64(x: f64) {
     let (got, want) = (erf(x), erf_f64(x));
     let same = got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan());
@@ -95,10 +100,16 @@ fn f32_gives_libms_bits_over_every_97th_float() {
     }
 }
 
-/// Each tier's passes give candle's `gelu_erf` bits.
+/// Each tier's passes give candle's `gelu_erf` bits, on values in a scattered
+/// order (so that blocks mix values with and without erf's tail) and the
+/// specials.
 #[test]
 fn every_tier_gives_candles_gelu_bits() {
-    let xs: Vec<f64> = (-4000..4000).map(|i| f64::from(i) * 2.7e-3).collect();
+    let n = 8000;
+    let mut xs: Vec<f64> = (0..n)
+        .map(|i| ((i * 2957) % n) as f64 * 2.7e-3 - 10.8)
+        .collect();
+    xs.extend([f64::INFINITY, f64::NEG_INFINITY, f64::NAN, 0.0, -0.0]);
     let xs32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
     let gelu = |t: Tensor| t.gelu_erf().unwrap();
     let want = gelu(Tensor::new(xs.as_slice(), &Device::Cpu).unwrap());
@@ -115,18 +126,18 @@ fn every_tier_gives_candles_gelu_bits() {
             gelu_fn::<f64>(tier)(&mut got);
             gelu_fn::<f32>(tier)(&mut got32);
         }
-        assert!(
-            got.iter()
-                .zip(&want)
-                .all(|(a, b)| a.to_bits() == b.to_bits()),
-            "f64 {tier}"
-        );
-        assert!(
-            got32
-                .iter()
-                .zip(&want32)
-                .all(|(a, b)| a.to_bits() == b.to_bits()),
-            "f32 {tier}"
-        );
+        assert!(same_bits(&got, &want, f64::to_bits), "f64 {tier}");
+        assert!(same_bits(&got32, &want32, f32::to_bits), "f32 {tier}");
     }
+}
+
+/// Whether `got` and `want` hold the same values bit for bit, any NaN matching any NaN.
+fn same_bits<T: Copy + PartialEq, B: PartialEq>(got: &[T], want: &[T], bits: fn(T) -> B) -> bool {
+    #[allow(clippy::eq_op)]
+    let is_nan = |x: T| x != x;
+    got.len() == want.len()
+        && got
+            .iter()
+            .zip(want)
+            .all(|(&a, &b)| bits(a) == bits(b) || (is_nan(a) && is_nan(b)))
 }
