@@ -6,7 +6,7 @@ The folder it writes is laid out like ../shared/parity/case-a, so that
 original on any checkpoint (for instance the released trained weights).
 
 Requirements (Python 3.8+): torch (tested with 2.13, CPU), timm==0.5.4,
-opt_einsum, numpy, pillow, and a checkout of github.com/MiaoJieF/MC-Stereo
+opt_einsum, scipy, numpy, pillow, and a checkout of github.com/MiaoJieF/MC-Stereo
 (pass its path with --repo). Nothing of that repository is copied here: it is
 imported from the checkout at run time.
 
