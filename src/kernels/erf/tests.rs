@@ -132,12 +132,10 @@ fn every_tier_gives_candles_gelu_bits() {
 }
 
 /// Whether `got` and `want` hold the same values bit for bit, any NaN matching any NaN.
-fn same_bits<T: Copy + PartialEq, B: PartialEq>(got: &[T], want: &[T], bits: fn(T) -> B) -> bool {
-    #[allow(clippy::eq_op)]
-    let is_nan = |x: T| x != x;
+fn same_bits<T: Fdlibm, B: PartialEq>(got: &[T], want: &[T], bits: fn(T) -> B) -> bool {
     got.len() == want.len()
         && got
             .iter()
             .zip(want)
-            .all(|(&a, &b)| bits(a) == bits(b) || (is_nan(a) && is_nan(b)))
+            .all(|(&a, &b)| bits(a) == bits(b) || (a.is_nan() && b.is_nan()))
 }
