@@ -186,8 +186,51 @@ unsafe fn input_transform(
     }
 }
 
+/// One 8-lane store of an output row: plain where all 8 pixels belong to the
+/// tiles, masked only where the tiles end inside it, because on AMD's Zen 3 a
+/// masked store took 4 ns against 0.35 ns for a plain one (the same loop of
+/// either over an L1-resident buffer).
+#[derive(Clone, Copy)]
+enum Store {
+    Skip,
+    Full,
+    Masked(__m256i),
+}
+
+impl Store {
+    /// The store of the lanes `mask` sets.
+    ///
+    /// # Safety
+    /// The CPU must have AVX.
+    #[inline(always)]
+    unsafe fn new(mask: __m256i) -> Self {
+        // SAFETY: register operations only; AVX as the caller guarantees.
+        match unsafe { _mm256_movemask_ps(_mm256_castsi256_ps(mask)) } {
+            0 => Store::Skip,
+            0xff => Store::Full,
+            _ => Store::Masked(mask),
+        }
+    }
+
+    /// Writes the lanes of `y` this store covers to `p ..`.
+    ///
+    /// # Safety
+    /// The CPU must have AVX; `p` must be valid for writes at the lanes this store covers.
+    #[inline(always)]
+    unsafe fn write(self, p: *mut f32, y: __m256) {
+        // SAFETY: only the covered lanes are written, as the caller guarantees they may be.
+        unsafe {
+            match self {
+                Store::Skip => {}
+                Store::Full => _mm256_storeu_ps(p, y),
+                Store::Masked(mask) => _mm256_maskstore_ps(p, mask, y),
+            }
+        }
+    }
+}
+
 /// See `super::OutputTransform` and `transforms::output` (same arithmetic), 8 tiles at
-/// a time, each output row's two stores masked to the pixels of the tiles.
+/// a time, each output row's two stores limited to the pixels of the tiles.
 ///
 /// # Safety
 /// The CPU must have AVX2 and FMA; `m` holds 16 * xi_stride(cout, tpad) values, `out` is
@@ -205,7 +248,7 @@ unsafe fn output_transform(
     bias: Option<&[f32]>,
 ) {
     // SAFETY: the caller guarantees AVX2, the size of m and that out covers these tiles;
-    // stores are masked to the pixels of these tiles.
+    // each store writes only pixels of these tiles (see Store).
     unsafe {
         let (h, w) = (geo.h, geo.w);
         let plane = h * w;
@@ -215,18 +258,22 @@ unsafe fn output_transform(
             let tq = q * W;
             let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
             // Per run: output offset of lane 0's first pixel (as if the run started at lane
-            // 0), store masks for the two halves of each output row, rows that exist.
+            // 0), and the two stores of each output row.
             let mut off = [[0isize; 2]; W];
-            let mut masks = [[_mm256_setzero_si256(); 2]; W];
-            let mut rows = [[false; 2]; W];
+            let mut stores = [[[Store::Skip; 2]; 2]; W];
             for (i, run) in runs[..nruns].iter().enumerate() {
                 let c0 = 2 * run.tx as isize;
                 let s0 = c0 - 2 * run.lane as isize;
                 let hi = (c0 + 2 * run.len as isize).min(w as isize);
-                masks[i] = [range_mask(s0, c0, hi), range_mask(s0 + 8, c0, hi)];
+                let halves = [
+                    Store::new(range_mask(s0, c0, hi)),
+                    Store::new(range_mask(s0 + 8, c0, hi)),
+                ];
                 for a in 0..2 {
                     let oy = 2 * run.ty + a;
-                    rows[i][a] = oy < h;
+                    if oy < h {
+                        stores[i][a] = halves;
+                    }
                     off[i][a] = (oy * w) as isize + s0;
                 }
             }
@@ -249,11 +296,10 @@ unsafe fn output_transform(
                     let lo = _mm256_permute2f128_ps::<0x20>(ulo, uhi);
                     let hi = _mm256_permute2f128_ps::<0x31>(ulo, uhi);
                     for i in 0..nruns {
-                        if rows[i][a] {
-                            let p = oc.wrapping_offset(off[i][a]);
-                            _mm256_maskstore_ps(p, masks[i][0], lo);
-                            _mm256_maskstore_ps(p.wrapping_add(8), masks[i][1], hi);
-                        }
+                        let p = oc.wrapping_offset(off[i][a]);
+                        let [st_lo, st_hi] = stores[i][a];
+                        st_lo.write(p, lo);
+                        st_hi.write(p.wrapping_add(8), hi);
                     }
                 }
             }
