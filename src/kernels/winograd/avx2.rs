@@ -6,20 +6,30 @@
 //! the last 2 channels x all vectors, with the same FMA per product in the same
 //! order as the AVX-512 kernel. The transforms are written for 8 lanes with masked loads
 //! and stores, with the arithmetic of `transforms`.
+//!
+//! A panel is 32 tiles (4 registers), not the 48 of AVX-512: on the 2-core Zen 3
+//! EPYC, `cargo run --release --example conv3x3 -- 1 10` with 48-tile panels and
+//! with 32, alternated six times, gave medians of 86, 122, 114, 118 and 80
+//! effective GFLOP/s against 109, 157, 135, 110 and 103 for its five shapes (the
+//! machine moved by up to 1.5x between runs). Forcing 32-tile blocks on the
+//! 48-tile build had shown the same: 15-35 % faster than 48 or 64.
 
-use super::{lane_runs, Geometry, Tier, LANES, MAX_NV, MR, PANEL};
+use super::{lane_runs, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
 pub(super) static TIER: Tier = Tier {
     isa: Isa::Avx2,
-    kernels: super::kernel_table!(kernel),
+    panel: PANEL,
+    kernels: super::kernel_table!(kernel; 1, 2),
     input: input_transform,
     output: output_transform,
 };
 
 /// f32 per register.
 const W: usize = 8;
+/// Tiles per full panel: 4 registers (see the module comment).
+const PANEL: usize = 32;
 /// Rows and registers of one block.
 const BR: usize = 6;
 const BC: usize = 2;
@@ -321,28 +331,14 @@ const HEAD: [[Block; BC]; BR] = [
 ];
 
 /// Registers per panel, at most.
-const REGS: usize = MAX_NV * LANES / W;
+const REGS: usize = PANEL / W;
 
 /// `[R - 1][C - 1]`: the rows past `BR` (at most `MR - BR`) across all registers at once,
 /// so that this block too keeps 12 accumulators in flight when the panel is full (a 2 x 2
 /// block has 4, too few to cover the FMA latency).
 const TAIL: [[Block; REGS]; MR - BR] = [
-    [
-        block::<1, 1>,
-        block::<1, 2>,
-        block::<1, 3>,
-        block::<1, 4>,
-        block::<1, 5>,
-        block::<1, 6>,
-    ],
-    [
-        block::<2, 1>,
-        block::<2, 2>,
-        block::<2, 3>,
-        block::<2, 4>,
-        block::<2, 5>,
-        block::<2, 6>,
-    ],
+    [block::<1, 1>, block::<1, 2>, block::<1, 3>, block::<1, 4>],
+    [block::<2, 1>, block::<2, 2>, block::<2, 3>, block::<2, 4>],
 ];
 
 /// See `super::Kernel`. Column blocks outside, row blocks inside, so the second
@@ -358,7 +354,7 @@ unsafe fn kernel<const R: usize, const NV: usize>(
     c: *mut f32,
     ldc: usize,
 ) {
-    const { assert!(R <= MR && NV <= MAX_NV) };
+    const { assert!(R <= MR && NV * LANES <= PANEL) };
     let regs = NV * LANES / W;
     let vs = NV * LANES;
     let head = R.min(BR);

@@ -3,13 +3,17 @@
 // The transforms index several arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, kernel_table, Geometry, Tier, LANES, MR, PANEL};
+use super::{chunk_runs, kernel_table, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
+/// Tiles per full panel: 3 registers.
+const PANEL: usize = 48;
+
 pub(super) static TIER: Tier = Tier {
     isa: Isa::Avx512,
-    kernels: kernel_table!(kernel),
+    panel: PANEL,
+    kernels: kernel_table!(kernel; 1, 2, 3),
     input: input_transform,
     output: output_transform,
 };

@@ -20,8 +20,8 @@
 //!
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
 //! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the 16
-//! products are done by a register-blocked micro-kernel (8 output channels x up to 48 tiles per
-//! call), and the output transform adds the bias and writes straight into the output buffer.
+//! products are done by a register-blocked micro-kernel (8 output channels x one panel of up to
+//! 48 tiles per call, the tier's width), and the output transform adds the bias and writes straight into the output buffer.
 //! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
@@ -74,10 +74,6 @@ fn cut(range: Range<usize>, size: usize) -> Vec<Range<usize>> {
 const MR: usize = 8;
 /// Tiles per SIMD vector.
 const LANES: usize = 16;
-/// Tiles per full micro-kernel panel (3 vectors).
-const PANEL: usize = 48;
-/// Maximum number of vectors per panel.
-const MAX_NV: usize = PANEL / LANES;
 
 /// A 3x3, stride 1, padding 1 convolution with pre-transformed (Winograd F(2x2,3x3)) weights.
 pub struct Conv3x3 {
@@ -309,11 +305,12 @@ impl Conv3x3 {
             .min(share.div_ceil(LANES))
             .max(1);
         let tpb = share.div_ceil(nblk).div_ceil(LANES) * LANES;
-        // Whole 48-tile panels run the widest micro-kernel; take them when that keeps
-        // enough blocks.
-        let tpb48 = (tpb + PANEL / 2) / PANEL * PANEL;
-        if tpb48 > 0 && share.div_ceil(tpb48) >= nblk.min(BLOCKS_PER_SHARE) {
-            tpb48
+        // Whole panels run the widest micro-kernel; take them when that keeps enough
+        // blocks.
+        let panel = self.tier.panel;
+        let whole = (tpb + panel / 2) / panel * panel;
+        if whole > 0 && share.div_ceil(whole) >= nblk.min(BLOCKS_PER_SHARE) {
+            whole
         } else {
             tpb
         }
@@ -359,17 +356,17 @@ impl Conv3x3 {
     /// The CPU must run `self.tier` (checked when the tier was chosen).
     unsafe fn gemms(&self, tpad: usize, v: &[f32], m: &mut [f32]) {
         let (cin, cout, cps) = (self.cin, self.cout, self.cout_panels);
-        let kernels = &self.tier.kernels;
-        let npanels = tpad.div_ceil(PANEL);
+        let (kernels, panel) = (&self.tier.kernels, self.tier.panel);
+        let npanels = tpad.div_ceil(panel);
         for xi in 0..16 {
             for p in 0..npanels {
-                let width = PANEL.min(tpad - p * PANEL);
+                let width = panel.min(tpad - p * panel);
                 let nv = width / LANES;
-                let vp = &v[xi * xi_stride(cin, tpad) + cin * PANEL * p..][..cin * width];
+                let vp = &v[xi * xi_stride(cin, tpad) + cin * panel * p..][..cin * width];
                 for cp in 0..cps {
                     let rows = MR.min(cout - cp * MR);
                     let up = &self.u[(xi * cps + cp) * cin * MR..][..cin * MR];
-                    let c_off = xi * xi_stride(cout, tpad) + cp * MR * tpad + p * PANEL;
+                    let c_off = xi * xi_stride(cout, tpad) + cp * MR * tpad + p * panel;
                     let cm = &mut m[c_off..c_off + (rows - 1) * tpad + width];
                     // SAFETY: `up` holds cin x MR, `vp` cin x width, `cm` rows x width at stride
                     // tpad; the caller guarantees the CPU runs this tier.
@@ -461,8 +458,9 @@ thread_local! {
 /// `kernel(k, u, v, c, ldc)`: c[r][0..16*NV] = sum_k u[k*MR + r] * v[k*16*NV + ..], r < R.
 /// Safety: `u` holds k x MR values, `v` k x 16*NV, `c` R rows of 16*NV at stride `ldc`.
 type Kernel = unsafe fn(usize, *const f32, *const f32, *mut f32, usize);
-/// `[R - 1][NV - 1]`: the micro-kernel for R output channels and NV vectors of 16 tiles.
-type KernelTable = [[Kernel; MAX_NV]; MR];
+/// `[R - 1][NV - 1]`: the micro-kernel for R output channels and NV vectors of 16 tiles,
+/// for every NV up to the tier's panel.
+type KernelTable = [&'static [Kernel]; MR];
 /// `(x, geo, t0, tn, tpad, cin, v)`: V for tiles `t0 .. t0 + tn` of the (cin, h, w) image
 /// `x` (see `transforms::input`). Safety: `x` holds cin * h * w values, `v` 16 *
 /// xi_stride(cin, tpad).
@@ -475,6 +473,9 @@ type OutputTransform =
 /// One tier's functions. Safety: call them only when the CPU runs `isa`.
 struct Tier {
     isa: Isa,
+    /// Tiles per full micro-kernel panel, a multiple of `LANES`: `V` is laid out in
+    /// panels of this width, and `kernels` has one kernel per `NV <= panel / LANES`.
+    panel: usize,
     kernels: KernelTable,
     input: InputTransform,
     output: OutputTransform,
@@ -496,18 +497,18 @@ impl Tier {
     }
 }
 
-/// A `KernelTable` of `$f::<R, NV>` for every R <= MR and NV <= MAX_NV.
+/// A `KernelTable` of `$f::<R, NV>` for every R <= MR and the listed NV.
 macro_rules! kernel_table {
-    ($f:ident) => {
+    ($f:ident; $($nv:literal),+) => {
         [
-            [$f::<1, 1>, $f::<1, 2>, $f::<1, 3>],
-            [$f::<2, 1>, $f::<2, 2>, $f::<2, 3>],
-            [$f::<3, 1>, $f::<3, 2>, $f::<3, 3>],
-            [$f::<4, 1>, $f::<4, 2>, $f::<4, 3>],
-            [$f::<5, 1>, $f::<5, 2>, $f::<5, 3>],
-            [$f::<6, 1>, $f::<6, 2>, $f::<6, 3>],
-            [$f::<7, 1>, $f::<7, 2>, $f::<7, 3>],
-            [$f::<8, 1>, $f::<8, 2>, $f::<8, 3>],
+            &[$($f::<1, $nv>),+],
+            &[$($f::<2, $nv>),+],
+            &[$($f::<3, $nv>),+],
+            &[$($f::<4, $nv>),+],
+            &[$($f::<5, $nv>),+],
+            &[$($f::<6, $nv>),+],
+            &[$($f::<7, $nv>),+],
+            &[$($f::<8, $nv>),+],
         ]
     };
 }

@@ -7,19 +7,22 @@
 //! aarch64 baseline, so the plain transforms of `transforms` already compile
 //! to it.
 
-use super::{transforms, Geometry, Tier, LANES, MAX_NV, MR};
+use super::{transforms, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::aarch64::*;
 
 pub(super) static TIER: Tier = Tier {
     isa: Isa::Neon,
-    kernels: super::kernel_table!(kernel),
+    panel: PANEL,
+    kernels: super::kernel_table!(kernel; 1, 2, 3),
     input: input_transform,
     output: output_transform,
 };
 
 /// f32 per register.
 const W: usize = 4;
+/// Tiles per full panel: 12 registers, in blocks of `BC`.
+const PANEL: usize = 48;
 /// Registers of one block.
 const BC: usize = 3;
 
@@ -36,7 +39,7 @@ unsafe fn input_transform(
     cin: usize,
     v: &mut [f32],
 ) {
-    transforms::input(x, geo, t0, tn, tpad, cin, v)
+    transforms::input(x, geo, t0, tn, tpad, cin, v, PANEL)
 }
 
 /// See `super::OutputTransform`.
@@ -77,7 +80,7 @@ unsafe fn kernel<const R: usize, const NV: usize>(
     c: *mut f32,
     ldc: usize,
 ) {
-    const { assert!(R <= MR && NV <= MAX_NV) };
+    const { assert!(R <= MR && NV * LANES <= PANEL) };
     let regs = NV * LANES / W;
     let table = blocks::<R>();
     for c0 in (0..regs).step_by(BC) {

@@ -5,9 +5,13 @@
 use super::{kernel_table, transforms, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 
+/// Tiles per full panel.
+const PANEL: usize = 48;
+
 pub(super) static TIER: Tier = Tier {
     isa: Isa::Portable,
-    kernels: kernel_table!(kernel),
+    panel: PANEL,
+    kernels: kernel_table!(kernel; 1, 2, 3),
     input: input_transform,
     output: output_transform,
 };
@@ -25,7 +29,7 @@ unsafe fn input_transform(
     cin: usize,
     v: &mut [f32],
 ) {
-    transforms::input(x, geo, t0, tn, tpad, cin, v)
+    transforms::input(x, geo, t0, tn, tpad, cin, v, PANEL)
 }
 
 /// See `super::OutputTransform`.

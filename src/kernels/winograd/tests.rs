@@ -133,6 +133,18 @@ fn tier_is_chosen_at_construction() {
 }
 
 #[test]
+fn each_tier_has_a_kernel_per_panel_width() {
+    for isa in Isa::ALL {
+        let tier = Tier::of(isa);
+        println!("winograd panels: tier {isa}, {} tiles", tier.panel);
+        assert!(tier.panel > 0 && tier.panel.is_multiple_of(LANES), "{isa}");
+        for (r, row) in tier.kernels.iter().enumerate() {
+            assert_eq!(row.len() * LANES, tier.panel, "{isa}, {} rows", r + 1);
+        }
+    }
+}
+
+#[test]
 fn block_sizes_and_threads() {
     let mut rng = Rng::new(777);
     let dev = Device::Cpu;
@@ -151,7 +163,7 @@ fn block_sizes_and_threads() {
         .to_vec1::<f32>()
         .unwrap();
     let r: Vec<f64> = r.iter().map(|&v| v as f64).collect();
-    for (isa, tpb) in tiers_and(&[0, 1, 16, 17, 48, 50, 96, 200, 1000]) {
+    for (isa, tpb) in tiers_and(&[0, 1, 16, 17, 32, 48, 50, 64, 96, 200, 1000]) {
         println!("winograd block_sizes_and_threads: tier {isa}, {tpb} tiles per block");
         let conv = Conv3x3::new(&wt, None)
             .unwrap()

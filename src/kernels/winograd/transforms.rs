@@ -7,9 +7,11 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, xi_stride, Geometry, LANES, PANEL};
+use super::{chunk_runs, xi_stride, Geometry, LANES};
 
-/// See [`super::InputTransform`]; lanes past `tn` are written as zeros.
+/// See [`super::InputTransform`], for a tier of `panel` tiles per panel; lanes past `tn`
+/// are written as zeros.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn input(
     x: &[f32],
@@ -19,16 +21,17 @@ pub(super) fn input(
     tpad: usize,
     cin: usize,
     v: &mut [f32],
+    panel: usize,
 ) {
     let (h, w) = (geo.h, geo.w);
     let plane = h * w;
     let xi_stride = xi_stride(cin, tpad);
     for q in 0..tpad / LANES {
         let tq = q * LANES;
-        let p = tq / PANEL;
-        let width = PANEL.min(tpad - p * PANEL);
-        let slab = cin * PANEL * p;
-        let jcol = tq - p * PANEL;
+        let p = tq / panel;
+        let width = panel.min(tpad - p * panel);
+        let slab = cin * panel * p;
+        let jcol = tq - p * panel;
         let (runs, nruns) = chunk_runs(geo, t0, tn, tq);
         // Lanes past `tn` are never written and stay zero.
         let mut hbuf = [[[0f32; LANES]; 4]; 4];
