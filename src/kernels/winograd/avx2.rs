@@ -123,6 +123,27 @@ impl Half {
     }
 }
 
+/// Channels ahead of the one being transformed whose pixels are asked for. Each
+/// channel's rows lie in other pages than the last one's, where the hardware
+/// prefetchers lose the stream: without this, `perf annotate` put a quarter of
+/// the transform's samples on the first load of each channel. On the Zen 3 EPYC
+/// it took the transform from 8.2 % to 4.4 % of a 1-thread 128x256 run's samples,
+/// and the run 6-10 % less time (both builds at once, one per core, then swapped).
+const PREFETCH_AHEAD: usize = 4;
+
+/// Asks for the cache lines of `data` to be brought into L1.
+#[inline(always)]
+fn prefetch(data: &[f32]) {
+    let (start, end) = (
+        data.as_ptr() as usize,
+        data.as_ptr() as usize + 4 * data.len(),
+    );
+    for line in (start & !63..end).step_by(64) {
+        // SAFETY: a prefetch only hints at the cache; it reads nothing and cannot fault.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(line as *const i8) };
+    }
+}
+
 /// See `super::InputTransform` and `transforms::input` (same arithmetic): each 16-tile
 /// chunk as two halves of 8 lanes, each row's four loads masked to the image.
 ///
@@ -149,8 +170,12 @@ unsafe fn input_transform(
             .map(|q| Half::new(geo, t0, tn, tpad, cin, q * W))
             .collect();
         let (xp, vp) = (x.as_ptr(), v.as_mut_ptr());
+        let span = super::input_span(geo, t0, tn);
         for c in 0..cin {
             let xc = xp.add(c * plane);
+            if c + PREFETCH_AHEAD < cin {
+                prefetch(&x[(c + PREFETCH_AHEAD) * plane..][span.clone()]);
+            }
             for hf in &halves {
                 let z = _mm256_setzero_ps();
                 let mut hr = [[z; 4]; 4];

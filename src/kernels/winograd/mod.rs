@@ -426,6 +426,19 @@ fn lane_runs(
     (runs, nruns)
 }
 
+/// The offsets within one channel plane of the pixels that the input transform of
+/// tiles `t0 .. t0 + tn` reads (with their halo), as one span: the rows between the
+/// first tile and the last are read whole anyway.
+#[cfg(target_arch = "x86_64")]
+fn input_span(geo: &Geometry, t0: usize, tn: usize) -> Range<usize> {
+    let pixel = |tile: usize, dy: isize, dx: isize| {
+        let (ty, tx) = (tile / geo.tiles_x, tile % geo.tiles_x);
+        let (y, x) = (2 * ty as isize + dy, 2 * tx as isize + dx);
+        (y * geo.w as isize + x).clamp(0, (geo.h * geo.w) as isize) as usize
+    };
+    pixel(t0, -1, -1)..pixel(t0 + tn - 1, 2, 3)
+}
+
 /// Distance between the 16 matrices of V (rows = cin) or M (rows = cout) of a block: rounded
 /// up to 4 KiB plus one cache line, so that the 16 streams of a transform do not alias in the
 /// caches.
