@@ -21,7 +21,8 @@
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
 //! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the 16
 //! products are done by a register-blocked micro-kernel (8 output channels x one panel of up to
-//! 48 tiles per call, the tier's width), and the output transform adds the bias and writes straight into the output buffer.
+//! 48 tiles per call, the tier's width), and the output transform adds the bias and writes
+//! straight into the output buffer.
 //! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
