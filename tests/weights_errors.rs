@@ -978,7 +978,7 @@ fn crafted_pickles_give_errors() {
                 rebuild_len: 3,
                 ..Crafted::default()
             }),
-            &["corrupt checkpoint: the pickle reader failed"],
+            &["corrupt pickle", "_rebuild_tensor_v2", "3 arguments"],
         ),
         // A persistent id tuple with too few fields.
         (
@@ -987,16 +987,25 @@ fn crafted_pickles_give_errors() {
                 persistent_len: 3,
                 ..Crafted::default()
             }),
-            &["corrupt checkpoint: the pickle reader failed"],
+            &["corrupt pickle", "persistent id"],
         ),
-        // An unsupported storage type.
+        // A storage type candle has no dtype for (int8).
         (
-            "int-storage",
+            "char-storage",
             crafted_pickle(&Crafted {
-                storage_class: "IntStorage",
+                storage_class: "CharStorage",
                 ..Crafted::default()
             }),
-            &["holds no tensors"],
+            &["module.w", "CharStorage"],
+        ),
+        // A storage class torch does not have.
+        (
+            "made-up-storage",
+            crafted_pickle(&Crafted {
+                storage_class: "EvilStorage",
+                ..Crafted::default()
+            }),
+            &["torch.EvilStorage", "weights_only"],
         ),
         // A LONG1 of 40 bytes (candle shifts past 64 bits) as the root.
         (
@@ -1363,7 +1372,7 @@ fn mutated_checkpoint_pickles_never_panic() {
 
 /// Seed 187 of the fuzz above: deleting 7 bytes of the real data.pkl leaves a
 /// persistent id tuple of 4 fields, on which candle's reader panicked
-/// (`removal index (is 4) should be < len (is 4)`).
+/// (`removal index (is 4) should be < len (is 4)`); ours names the tuple.
 #[test]
 fn pickle_with_short_persistent_id_regression() {
     let dir = scratch("regression-187");
@@ -1380,14 +1389,7 @@ fn pickle_with_short_persistent_id_regression() {
     );
     let result = catch_unwind(AssertUnwindSafe(|| read_state_dict(&path, &Device::Cpu)))
         .unwrap_or_else(|p| panic!("read_state_dict panicked: {}", panic_message(&p)));
-    let e = err_naming(
-        result,
-        &path,
-        &[
-            "corrupt checkpoint: the pickle reader failed",
-            "removal index",
-        ],
-    );
+    let e = err_naming(result, &path, &["corrupt pickle", "persistent id is not"]);
     assert_eq!(weights_path(&e), path);
 }
 

@@ -1,171 +1,358 @@
-//! PyTorch `torch.save` checkpoints: a zip holding `archive/data.pkl` (the pickled
-//! dict) and one entry per storage. Candle's pickle reader does the decoding; this
-//! module recognises the other things people call a `.pth` and says what they are.
+//! PyTorch `torch.save` checkpoints: a zip holding `<name>/data.pkl` (the
+//! pickled dict) and one entry `<name>/data/<key>` per storage.
+//!
+//! The pickle is read by [`pickle`](super::pickle), which refuses anything but
+//! a state dict. Every tensor it describes is then checked against the archive
+//! before a byte of it is allocated: its shape, stride and offset must fit its
+//! storage, and the bytes materialised in all stay within
+//! [`MAX_EXPANSION`] times the file's size. This module also recognises the
+//! other things people call a `.pth` and says what they are.
 
-use std::collections::HashMap;
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufReader, Read};
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
-use candle_core::pickle::{Object, PthTensors, Stack, TensorInfo};
 use candle_core::{Device, Tensor};
 
+use super::pickle::{self, PickleErrorKind, TensorRef, Value};
 use crate::error::{Error, Result};
 
 /// Keys under which training scripts commonly nest the state dict.
 const NESTING_KEYS: [&str; 2] = ["state_dict", "model"];
 
+/// The bytes read from storages plus those of the tensors built from them may
+/// reach this many times the file's size. A state dict reads each storage once
+/// and builds a tensor of the same size (2x); aliases such as `norm3` and
+/// `downsample.1` add a little. A stride-0 view of a tiny storage that claims
+/// gigabytes is refused.
+pub const MAX_EXPANSION: u64 = 4;
+
+type Zip = zip::ZipArchive<BufReader<File>>;
+
 /// Reads every tensor of a zip-format checkpoint. A state dict nested under
 /// `state_dict` or `model` is accepted, with a `log` warning naming the key.
 pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
-    let (key, entries) = inspect_zip(path)?;
-    if let Some(key) = key {
-        log::warn!(
-            "{}: using the state dict nested under '{key}'",
-            path.display()
-        );
-    }
-    let pth = guarded(path, || PthTensors::new(path, key))?
-        .map_err(|e| Error::weights(path, format!("cannot read the checkpoint: {e}")))?;
-    let mut names: Vec<String> = pth.tensor_infos().keys().cloned().collect();
-    if names.is_empty() {
-        return Err(Error::weights(
-            path,
-            "holds no tensors (is it a state dict?)",
-        ));
-    }
-    names.sort();
-    names
-        .into_iter()
-        .map(|name| {
-            if let Some(info) = pth.tensor_infos().get(&name) {
-                check_layout(&name, info, &entries).map_err(|m| Error::weights(path, m))?;
-            }
-            let tensor = guarded(path, || pth.get(&name))?
-                .map_err(|e| Error::weights(path, format!("tensor {name}: {e}")))?
-                .ok_or_else(|| Error::weights(path, format!("tensor {name} vanished")))?;
-            Ok((name, tensor.to_device(device)?))
-        })
-        .collect()
-}
-
-/// Runs candle's pickle code, which indexes argument tuples unchecked: a panic on
-/// a malformed pickle becomes an error naming the file.
-fn guarded<T>(path: &Path, f: impl FnOnce() -> T) -> Result<T> {
-    catch_unwind(AssertUnwindSafe(f)).map_err(|panic| {
-        let detail = panic
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| panic.downcast_ref::<String>().cloned())
-            .unwrap_or_default();
-        Error::weights(
-            path,
-            format!("corrupt checkpoint: the pickle reader failed on it ({detail})"),
-        )
-    })
-}
-
-/// Refuses a tensor whose shape does not fit its storage entry before candle
-/// allocates it: a corrupt shape would otherwise abort the process.
-fn check_layout(
-    name: &str,
-    info: &TensorInfo,
-    entries: &HashMap<String, u64>,
-) -> std::result::Result<(), String> {
-    let Some(&size) = entries.get(&info.path) else {
-        return Err(format!(
-            "tensor {name}: its storage {} is not in the archive",
-            info.path
-        ));
-    };
-    let (dims, stride) = (info.layout.dims(), info.layout.stride());
-    if dims.len() != stride.len() {
-        return Err(format!(
-            "tensor {name}: shape {dims:?} and stride {stride:?} have different ranks"
-        ));
-    }
-    let needed = dims
-        .iter()
-        .try_fold(info.dtype.size_in_bytes() as u64, |n, &d| {
-            n.checked_mul(d as u64)
-        })
-        .and_then(|n| n.checked_add(info.layout.start_offset() as u64));
-    match needed {
-        Some(needed) if needed <= size => Ok(()),
-        _ => Err(format!(
-            "tensor {name} of shape {dims:?} needs {} bytes but its storage {} holds {size} (truncated or corrupt)",
-            needed.map_or_else(|| "more than 2^64".to_owned(), |n| n.to_string()),
-            info.path
-        )),
-    }
-}
-
-/// Opens the zip, refuses what is not a plain pickled dict, checks every entry's
-/// CRC (candle reads storages without reaching the end, where the zip reader
-/// checks it), and finds out whether the tensors sit at the top level or under
-/// one of `NESTING_KEYS`. Also returns the size of every entry.
-fn inspect_zip(path: &Path) -> Result<(Option<&'static str>, HashMap<String, u64>)> {
+    let fail = |m: String| Error::weights(path, m);
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_size = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut zip = match zip::ZipArchive::new(BufReader::new(file)) {
         Ok(zip) => zip,
         Err(_) => return Err(not_a_zip(path)?),
     };
+    let prefix = archive_prefix(&zip).map_err(fail)?;
+    check_byte_order(&mut zip, &prefix).map_err(fail)?;
+    let pkl = format!("{prefix}data.pkl");
+    let bytes = read_entry(&mut zip, &pkl, pickle::MAX_PICKLE_BYTES).map_err(fail)?;
+    let root = pickle::parse(&bytes).map_err(|e| match e.kind {
+        PickleErrorKind::Corrupt => fail(format!("corrupt pickle in {pkl}: {e}")),
+        _ => fail(format!("{pkl}: {e}")),
+    })?;
+    let tensors = state_dict(path, &root)?;
+    let mut budget = Budget {
+        left: file_size.saturating_mul(MAX_EXPANSION),
+        file_size,
+    };
+    tensors
+        .into_iter()
+        .map(|(name, t)| {
+            let tensor = load_tensor(&mut zip, &prefix, &name, &t, &mut budget, device)
+                .map_err(|m| fail(format!("tensor {name}: {m}")))?;
+            Ok((name, tensor))
+        })
+        .collect()
+}
+
+/// The folder every entry sits in (`archive/` for most files; torch names it
+/// after the file). Refuses TorchScript archives and zips without a pickle.
+fn archive_prefix(zip: &Zip) -> std::result::Result<String, String> {
     let names: Vec<String> = zip
         .file_names()
         .map(|n| n.map(|n| n.into_owned()))
         .collect::<std::result::Result<_, _>>()
-        .map_err(|e| Error::weights(path, format!("corrupt zip directory: {e}")))?;
+        .map_err(|e| format!("corrupt zip directory: {e}"))?;
     if names
         .iter()
         .any(|n| n.ends_with("/constants.pkl") || n.contains("/code/"))
     {
-        return Err(Error::weights(
-            path,
-            "is a TorchScript archive; save the model's state_dict() with torch.save instead",
-        ));
+        return Err(
+            "is a TorchScript archive; save the model's state_dict() with torch.save instead"
+                .into(),
+        );
     }
-    let pkl = names
-        .iter()
-        .find(|n| n.ends_with("data.pkl"))
-        .ok_or_else(|| {
-            Error::weights(
-                path,
-                "is a zip but has no data.pkl: not a PyTorch checkpoint",
-            )
-        })?
-        .clone();
-    let mut bytes = Vec::new();
-    zip.by_name(&pkl)
-        .and_then(|mut f| f.read_to_end(&mut bytes).map_err(Into::into))
-        .map_err(|e| Error::weights(path, format!("cannot read {pkl}: {e}")))?;
-    let mut stack = Stack::empty();
-    let root = guarded(path, || {
-        stack
-            .read_loop(&mut bytes.as_slice())
-            .and_then(|_| stack.finalize())
-    })?
-    .map_err(|e| Error::weights(path, format!("corrupt pickle in {pkl}: {e}")))?;
-    let mut sizes = HashMap::new();
-    for (i, name) in names.iter().enumerate() {
-        let size = zip
-            .by_index(i)
-            .and_then(|mut f| Ok(std::io::copy(&mut f, &mut std::io::sink())?))
-            .map_err(|e| Error::weights(path, format!("cannot read {name}: {e} (corrupt?)")))?;
-        sizes.insert(name.clone(), size);
+    let mut pickles = names.iter().filter_map(|n| n.strip_suffix("data.pkl"));
+    match (pickles.next(), pickles.next()) {
+        (Some(prefix), None) => Ok(prefix.to_owned()),
+        (None, _) => Err("is a zip but has no data.pkl: not a PyTorch checkpoint".into()),
+        (Some(_), Some(_)) => Err("holds more than one data.pkl: not a PyTorch checkpoint".into()),
     }
-    Ok((top_level_key(&root), sizes))
 }
 
-fn top_level_key(root: &Object) -> Option<&'static str> {
-    let Object::Dict(entries) = root else {
-        return None;
+/// torch writes `byteorder` since 1.13; older files are little-endian.
+fn check_byte_order(zip: &mut Zip, prefix: &str) -> std::result::Result<(), String> {
+    let name = format!("{prefix}byteorder");
+    if zip.index_for_name(&name).is_none() {
+        return Ok(());
+    }
+    match read_entry(zip, &name, 16)?.as_slice() {
+        b"little" => Ok(()),
+        other => Err(format!(
+            "{name} says '{}': only little-endian checkpoints are supported",
+            String::from_utf8_lossy(other)
+        )),
+    }
+}
+
+/// Reads a whole entry of at most `limit` bytes. Reading to the end, past
+/// the last byte, is what makes the zip reader check the entry's CRC.
+fn read_entry(zip: &mut Zip, name: &str, limit: u64) -> std::result::Result<Vec<u8>, String> {
+    let entry = zip
+        .by_name(name)
+        .map_err(|e| format!("cannot read {name}: {e}"))?;
+    let size = entry.size();
+    if size > limit {
+        return Err(format!(
+            "{name} is {size} bytes, more than the {limit} allowed"
+        ));
+    }
+    let mut bytes = Vec::with_capacity(size as usize);
+    entry
+        .take(size + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read {name}: {e} (corrupt?)"))?;
+    if bytes.len() as u64 != size {
+        return Err(format!(
+            "{name} holds {} bytes but its header says {size} (corrupt?)",
+            bytes.len()
+        ));
+    }
+    Ok(bytes)
+}
+
+/// The tensors of the state dict, sorted by name: the root dict's, or those of
+/// a dict under one of [`NESTING_KEYS`].
+fn state_dict(path: &Path, root: &Value) -> Result<Vec<(String, TensorRef)>> {
+    let fail = |m: String| Error::weights(path, m);
+    let Value::Dict(root) = root else {
+        return Err(fail(format!(
+            "holds a pickled {}, not a state dict",
+            root.type_name()
+        )));
     };
-    NESTING_KEYS.into_iter().find(|key| {
-        entries
+    let entries = root.items();
+    let nested = entries.iter().find_map(|(k, v)| {
+        let key = NESTING_KEYS.into_iter().find(|n| k.as_str() == Some(n))?;
+        Some((key, v))
+    });
+    let dict = match nested {
+        Some((key, Value::Dict(inner))) => {
+            log::warn!(
+                "{}: using the state dict nested under '{key}'",
+                path.display()
+            );
+            inner.clone()
+        }
+        Some((key, other)) => {
+            return Err(fail(format!(
+                "its '{key}' entry is a {}, not a state dict",
+                other.type_name()
+            )))
+        }
+        None => root.clone(),
+    };
+    drop(entries);
+    let mut tensors = Vec::new();
+    for (key, value) in dict.items().iter() {
+        let Value::Tensor(t) = value else { continue };
+        let Some(name) = key.as_str() else {
+            return Err(fail(format!(
+                "a tensor is stored under a {} key, not a name",
+                key.type_name()
+            )));
+        };
+        tensors.push((name.to_owned(), TensorRef::clone(t)));
+    }
+    if tensors.is_empty() {
+        return Err(fail("holds no tensors (is it a state dict?)".into()));
+    }
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    if let Some(pair) = tensors.windows(2).find(|p| p[0].0 == p[1].0) {
+        return Err(fail(format!("tensor {} is stored twice", pair[0].0)));
+    }
+    Ok(tensors)
+}
+
+/// What is left of the bytes a checkpoint may materialise.
+struct Budget {
+    left: u64,
+    file_size: u64,
+}
+
+impl Budget {
+    fn spend(&mut self, bytes: u64, what: &str) -> std::result::Result<(), String> {
+        self.left = self.left.checked_sub(bytes).ok_or_else(|| {
+            format!(
+                "{what} of {bytes} bytes would take the checkpoint past {MAX_EXPANSION}x its own {} bytes",
+                self.file_size
+            )
+        })?;
+        Ok(())
+    }
+}
+
+/// The checked layout of one tensor, in elements of its storage.
+struct Layout {
+    dims: Vec<usize>,
+    strides: Vec<usize>,
+    offset: usize,
+    numel: usize,
+}
+
+impl Layout {
+    /// Checks `t` against its storage: no negative or overflowing value, and
+    /// the last element it reaches inside the storage.
+    fn of(t: &TensorRef) -> std::result::Result<Layout, String> {
+        let to_usize =
+            |v: i64, what: &str| usize::try_from(v).map_err(|_| format!("{what} {v} is negative"));
+        if t.size.len() != t.stride.len() {
+            return Err(format!(
+                "shape {:?} and stride {:?} have different ranks",
+                t.size, t.stride
+            ));
+        }
+        let dims = t
+            .size
             .iter()
-            .any(|(k, _)| *k == Object::Unicode((*key).to_owned()))
-    })
+            .map(|&d| to_usize(d, "dimension"))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let strides = t
+            .stride
+            .iter()
+            .map(|&s| to_usize(s, "stride"))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let offset = to_usize(t.offset, "storage offset")?;
+        let numel = dims
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .ok_or_else(|| format!("shape {dims:?} has more than 2^64 elements"))?;
+        let layout = Layout {
+            dims,
+            strides,
+            offset,
+            numel,
+        };
+        let storage = &t.storage;
+        let capacity = u64::try_from(storage.numel).ok();
+        let fits = matches!((layout.end(), capacity), (Some(end), Some(cap)) if end as u64 <= cap);
+        if !fits {
+            let elem = storage.kind.element_size() as i128;
+            return Err(format!(
+                "shape {:?}, stride {:?} and offset {} do not fit its storage {} of {} elements ({} bytes)",
+                t.size,
+                t.stride,
+                t.offset,
+                storage.key,
+                storage.numel,
+                storage.numel as i128 * elem
+            ));
+        }
+        Ok(layout)
+    }
+
+    /// One past the last storage element read, or `None` on overflow.
+    fn end(&self) -> Option<usize> {
+        if self.numel == 0 {
+            return Some(self.offset);
+        }
+        // Every dimension is at least 1 here, as the element count is not 0.
+        self.dims
+            .iter()
+            .zip(&self.strides)
+            .try_fold(self.offset.checked_add(1)?, |end, (&d, &s)| {
+                end.checked_add((d - 1).checked_mul(s)?)
+            })
+    }
+
+    fn is_contiguous(&self) -> bool {
+        let mut expected = 1;
+        for (&d, &s) in self.dims.iter().zip(&self.strides).rev() {
+            if d != 1 && s != expected {
+                return false;
+            }
+            expected *= d;
+        }
+        true
+    }
+
+    /// The tensor's elements in row-major order, gathered from `storage`
+    /// (whose bounds [`Layout::of`] checked), `elem` bytes each.
+    fn gather<'s>(&self, storage: &'s [u8], elem: usize) -> Cow<'s, [u8]> {
+        if self.is_contiguous() {
+            let start = self.offset * elem;
+            return Cow::Borrowed(&storage[start..start + self.numel * elem]);
+        }
+        let mut out = Vec::with_capacity(self.numel * elem);
+        let mut index = vec![0usize; self.dims.len()];
+        for _ in 0..self.numel {
+            let at = self.offset
+                + index
+                    .iter()
+                    .zip(&self.strides)
+                    .map(|(i, s)| i * s)
+                    .sum::<usize>();
+            out.extend_from_slice(&storage[at * elem..(at + 1) * elem]);
+            for (i, &d) in index.iter_mut().zip(&self.dims).rev() {
+                *i += 1;
+                if *i < d {
+                    break;
+                }
+                *i = 0;
+            }
+        }
+        Cow::Owned(out)
+    }
+}
+
+/// Checks `t` against the archive, then reads its storage and builds it.
+fn load_tensor(
+    zip: &mut Zip,
+    prefix: &str,
+    name: &str,
+    t: &TensorRef,
+    budget: &mut Budget,
+    device: &Device,
+) -> std::result::Result<Tensor, String> {
+    let kind = t.storage.kind;
+    let dtype = kind.dtype().ok_or_else(|| {
+        format!(
+            "its storage type torch.{} has no candle dtype",
+            kind.class_name()
+        )
+    })?;
+    let layout = Layout::of(t)?;
+    let elem = kind.element_size();
+    let entry = format!("{prefix}data/{}", t.storage.key);
+    let Some(index) = zip.index_for_name(&entry) else {
+        return Err(format!("its storage {entry} is not in the archive"));
+    };
+    let stored = zip
+        .by_index(index)
+        .map_err(|e| format!("cannot read {entry}: {e}"))?
+        .size();
+    // The layout fits `numel` elements; the entry must hold them.
+    let needed = u64::try_from(t.storage.numel)
+        .unwrap_or(u64::MAX)
+        .saturating_mul(elem as u64);
+    if stored < needed {
+        return Err(format!(
+            "its storage {entry} should hold {needed} bytes but holds {stored} (truncated or corrupt)"
+        ));
+    }
+    budget.spend(stored, &format!("its storage {entry}"))?;
+    budget.spend((layout.numel * elem) as u64, &format!("tensor {name}"))?;
+    let bytes = read_entry(zip, &entry, stored)?;
+    let data = layout.gather(&bytes, elem);
+    Tensor::from_raw_buffer(&data, dtype, &layout.dims, device).map_err(|e| e.to_string())
 }
 
 /// Explains a file that is not a zip: a legacy (pre-1.6) pickle, or not a checkpoint.
@@ -180,4 +367,74 @@ fn not_a_zip(path: &Path) -> Result<Error> {
         "is not a zip-format PyTorch checkpoint (truncated or corrupt?)"
     };
     Ok(Error::weights(path, message))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::pickle::PthTensors;
+
+    /// Candle's own reader, kept as an oracle: on the checkpoint the original
+    /// code wrote (both parity cases use it), both readers give the same
+    /// tensors, bit for bit.
+    #[test]
+    fn same_tensors_as_candles_reader() {
+        let path =
+            crate::testing::fixture(crate::testing::parity_dir(), "case-a/checkpoint.pth").unwrap();
+        let ours = read_pth(&path, &Device::Cpu).unwrap();
+        let theirs = PthTensors::new(&path, None).unwrap();
+        assert_eq!(ours.len(), theirs.tensor_infos().len());
+        for (name, tensor) in &ours {
+            let oracle = theirs.get(name).unwrap().unwrap();
+            assert_eq!(tensor.dtype(), oracle.dtype(), "{name}");
+            assert_eq!(tensor.dims(), oracle.dims(), "{name}");
+            assert_eq!(bits(tensor), bits(&oracle), "{name}");
+        }
+    }
+
+    fn bits(t: &Tensor) -> Vec<u64> {
+        let flat = t.flatten_all().unwrap();
+        match t.dtype() {
+            candle_core::DType::F32 => flat
+                .to_vec1::<f32>()
+                .unwrap()
+                .into_iter()
+                .map(|v| v.to_bits().into())
+                .collect(),
+            candle_core::DType::I64 => flat
+                .to_vec1::<i64>()
+                .unwrap()
+                .into_iter()
+                .map(|v| v as u64)
+                .collect(),
+            other => panic!("the fixtures hold no {other:?} tensors"),
+        }
+    }
+
+    #[test]
+    fn strided_views_are_gathered_in_row_major_order() {
+        // A transposed 2x3 view of a 6-element storage, starting at offset 0.
+        let layout = Layout {
+            dims: vec![3, 2],
+            strides: vec![1, 3],
+            offset: 0,
+            numel: 6,
+        };
+        assert!(!layout.is_contiguous());
+        let storage: Vec<u8> = (0u8..6).collect();
+        assert_eq!(*layout.gather(&storage, 1), [0, 3, 1, 4, 2, 5]);
+        assert_eq!(layout.end(), Some(6));
+        // Size-1 dimensions do not break contiguity, whatever their stride.
+        let layout = Layout {
+            dims: vec![1, 4],
+            strides: vec![99, 1],
+            offset: 2,
+            numel: 4,
+        };
+        assert!(layout.is_contiguous());
+        assert_eq!(
+            *layout.gather(&(0u8..8).collect::<Vec<_>>(), 1),
+            [2, 3, 4, 5]
+        );
+    }
 }

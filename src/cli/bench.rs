@@ -44,7 +44,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bail!("--repeats, --iters, --height and --width must be at least 1");
     }
     let device = Device::Cpu;
+    let start = Instant::now();
     let model = load(&args, &device)?;
+    let load_s = start.elapsed().as_secs_f64();
     let models = match args.threads.as_slice() {
         [] => vec![model],
         counts => counts
@@ -63,7 +65,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let rss = peak_rss_bytes();
     for (i, model) in models.iter().enumerate() {
         let speedup = (i > 0).then(|| Summary::of(paired_ratios(&times[0], &times[i])));
-        report(&args, model, &Summary::of(times[i].clone()), speedup, rss)?;
+        let time = Summary::of(times[i].clone());
+        report(&args, model, &time, speedup, Measured { load_s, rss })?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -131,13 +134,22 @@ impl Summary {
     }
 }
 
+/// What a run measures besides the forward passes.
+struct Measured {
+    /// Seconds to load the model (`from_pretrained`, or building random weights).
+    load_s: f64,
+    /// Peak RSS of the process, where the OS tells it.
+    rss: Option<u64>,
+}
+
 fn report(
     args: &Args,
     model: &MCStereo,
     time: &Summary,
     speedup: Option<Summary>,
-    rss: Option<u64>,
+    measured: Measured,
 ) -> Result<()> {
+    let Measured { load_s, rss } = measured;
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
     let isa = mcstereo::kernels::isa::current().name();
@@ -148,6 +160,7 @@ fn report(
             "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
             "precision": model.config.feature_precision,
             "median_s": time.median, "min_s": time.min, "max_s": time.max, "peak_rss_bytes": rss,
+            "load_s": load_s,
         });
         if let Some(s) = &speedup {
             json["speedup_over_threads"] = base_threads.into();
@@ -165,7 +178,7 @@ fn report(
         args.repeats
     )?;
     outln!(
-        "median {:.3} s, min {:.3} s, max {:.3} s",
+        "median {:.3} s, min {:.3} s, max {:.3} s (model loaded in {load_s:.3} s)",
         time.median,
         time.min,
         time.max
