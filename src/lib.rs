@@ -31,6 +31,7 @@
 // Layers, from the bottom: `kernels` (CPU custom ops) ← `model` (the network and
 // its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
 // `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.
+pub mod bounded_read;
 pub mod checkpoint;
 pub mod error;
 pub mod eval;

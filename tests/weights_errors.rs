@@ -737,6 +737,15 @@ fn default_json() -> serde_json::Value {
     serde_json::to_value(Config::default()).unwrap()
 }
 
+/// The released config.json with `changes` made.
+fn with(changes: &[(&str, serde_json::Value)]) -> serde_json::Value {
+    let mut json = default_json();
+    for (key, value) in changes {
+        json[*key] = value.clone();
+    }
+    json
+}
+
 #[test]
 fn bad_config_json_is_refused_naming_it() {
     let text = |v: serde_json::Value| serde_json::to_string_pretty(&v).unwrap();
@@ -768,6 +777,26 @@ fn bad_config_json_is_refused_naming_it() {
             vec!["n_downsample = 64 (only 2 is supported"],
         ),
         ("peaks", text(peaks), vec!["invalid config", "2 peaks"]),
+        // Sizes from the issue: a panic (capacity overflow), a 1.9 PB
+        // allocation and an unbounded build, before the ranges.
+        (
+            "max-disp-u64",
+            text(with(&[("max_disp", u64::MAX.into())])),
+            vec!["max_disp = 18446744073709551615 is outside 4..=1024"],
+        ),
+        (
+            "max-disp-huge",
+            text(with(&[("max_disp", 1_000_000_000_000u64.into())])),
+            vec!["max_disp = 1000000000000 is outside 4..=1024"],
+        ),
+        (
+            "depths",
+            text(with(&[(
+                "backbone_depths",
+                serde_json::json!([1_000_000_000, 3]),
+            )])),
+            vec!["backbone_depths[0] = 1000000000 is outside 1..=64"],
+        ),
     ];
     for (tag, json, says) in cases {
         let dir = folder_with_config(&format!("config-{tag}"), &json);
@@ -829,7 +858,7 @@ fn config_that_disagrees_with_the_weights_is_named() {
         backbone_dims: [128, 0],
         ..Config::default()
     };
-    let says = "must all be at least 1";
+    let says = "backbone_dims[1] = 0 is outside 1..=1024";
     assert!(zero.validate().unwrap_err().to_string().contains(says));
     let dir = folder_with_config("disagree-zero", &serde_json::to_string(&zero).unwrap());
     let (config, weights) = (dir.join(CONFIG_FILE), dir.join(WEIGHTS_FILE));
@@ -1452,4 +1481,66 @@ fn mutate_numbers(bytes: &mut Vec<u8>, rng: &mut Rng) -> String {
     }
     *bytes = serde_json::to_vec_pretty(&doc).unwrap();
     done.join(", ")
+}
+
+#[cfg(unix)]
+#[test]
+fn config_json_that_is_not_a_regular_file_is_an_error_not_a_default() {
+    let released = serde_json::to_string(&Config::default()).unwrap();
+    let dir = folder_with_config("config-kinds", &released);
+    let config = dir.join(CONFIG_FILE);
+    let from_folder = || MCStereo::from_pretrained(dir.to_str().unwrap(), &Device::Cpu);
+    std::fs::remove_file(&config).unwrap();
+    // Missing: README and `convert` say a model folder holds both files.
+    err_naming(from_folder(), &config, &["missing", "mcstereo convert"]);
+    // A folder named config.json.
+    std::fs::create_dir(&config).unwrap();
+    err_naming(from_folder(), &config, &["is a folder, not a regular file"]);
+    std::fs::remove_dir(&config).unwrap();
+    // A link to /dev/zero (endless, size 0).
+    std::os::unix::fs::symlink("/dev/zero", &config).unwrap();
+    err_naming(from_folder(), &config, &["is a device, not a regular file"]);
+    std::fs::remove_file(&config).unwrap();
+    // A FIFO: opening it would wait for a writer for ever.
+    let made = std::process::Command::new("mkfifo")
+        .arg(&config)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    err_naming(from_folder(), &config, &["is a FIFO"]);
+    std::fs::remove_file(&config).unwrap();
+    // Over the text cap: refused from its size, without reading it.
+    let file = std::fs::File::create(&config).unwrap();
+    file.set_len(mcstereo::io::MAX_TEXT_BYTES + 1).unwrap();
+    err_naming(from_folder(), &config, &["over the limit", "64 MiB"]);
+    std::fs::write(&config, &released).unwrap();
+    from_folder().unwrap_or_else(|e| panic!("the released config must load: {e}"));
+}
+
+/// A sparse 2 GiB .safetensors whose header is garbage is refused from its
+/// first bytes: the file is memory-mapped and the header checked before any
+/// tensor is read (reading it whole took seconds and 2.1 GB of memory).
+#[test]
+fn huge_safetensors_with_a_bad_header_is_refused_without_reading_it() {
+    let dir = scratch("sparse-safetensors");
+    let cases: [(&str, &[u8]); 2] = [
+        ("garbage", b"\x10\0\0\0\0\0\0\0not json at all!"),
+        // A header that claims far more than the file holds.
+        ("claims-more", b"\xff\xff\xff\xff\0\0\0\0{"),
+    ];
+    for (tag, head) in cases {
+        let path = dir.join(format!("{tag}.safetensors"));
+        let mut file = std::fs::File::create(&path).unwrap();
+        std::io::Write::write_all(&mut file, head).unwrap();
+        file.set_len(2 << 30).unwrap();
+        drop(file);
+        let started = std::time::Instant::now();
+        err_naming(
+            read_state_dict(&path, &Device::Cpu),
+            &path,
+            &["not a valid safetensors file"],
+        );
+        let took = started.elapsed();
+        assert!(took.as_secs_f64() < 1.0, "{tag}: took {took:?}");
+    }
 }

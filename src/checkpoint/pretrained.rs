@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 
+use crate::bounded_read::{read_text, MAX_TEXT_BYTES};
 use crate::error::{Error, Result};
 use crate::model::config::{Config, Precision};
 use crate::model::MCStereo;
@@ -16,9 +17,10 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 pub const WHERE_TO_GET_WEIGHTS: &str = "download a released MC-Stereo checkpoint (sceneflow.pth, kitti.pth or eth3d.pth) \
      from the links in github.com/MiaoJieF/MC-Stereo's README (see weights/README.md), then pass --weights FILE.pth";
 
-/// Reads and validates a config.json.
+/// Reads and validates a config.json: a regular file of at most
+/// [`MAX_TEXT_BYTES`] (a folder, a FIFO or a link to a device is refused).
 pub fn read_config(path: &Path) -> Result<Config> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text(path, MAX_TEXT_BYTES)?;
     let cfg: Config = serde_json::from_str(&text)
         .map_err(|e| Error::config(path, format!("invalid JSON: {e}")))?;
     cfg.validate()
@@ -37,8 +39,15 @@ fn resolve(source: &str) -> Result<(PathBuf, Option<PathBuf>)> {
                 format!("missing: a model folder holds {WEIGHTS_FILE} and {CONFIG_FILE} (make one with `mcstereo convert`)"),
             ));
         }
+        // Never a silent default: a folder's model is what its config says.
         let config = path.join(CONFIG_FILE);
-        return Ok((weights, config.is_file().then_some(config)));
+        if !config.exists() {
+            return Err(Error::config(
+                &config,
+                format!("missing: a model folder holds {WEIGHTS_FILE} and {CONFIG_FILE} (make one with `mcstereo convert`)"),
+            ));
+        }
+        return Ok((weights, Some(config)));
     }
     if path.exists() {
         return Ok((path.to_path_buf(), None));

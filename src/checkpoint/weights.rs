@@ -55,8 +55,16 @@ fn extension(path: &Path) -> String {
         .to_ascii_lowercase()
 }
 
+/// Memory-maps the file, as candle does, so that the header is parsed and
+/// checked (length, JSON, every tensor's offsets against the file size)
+/// before any tensor's bytes are touched: a huge file with a bad header is
+/// refused after reading a page, not read whole.
 fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (file, _) = crate::bounded_read::open_regular_file(path)?;
+    // SAFETY: the map is only read, and dropped before this returns (the
+    // tensors are copied out). The one hazard is another process truncating
+    // the file while it is mapped (SIGBUS), as with candle's own loader.
+    let bytes = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, device)
         .map_err(|e| Error::weights(path, format!("not a valid safetensors file: {e}")))?;
     Ok(tensors.into_iter().collect())

@@ -43,6 +43,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
     if args.repeats == 0 || args.iters == 0 || args.height == 0 || args.width == 0 {
         bail!("--repeats, --iters, --height and --width must be at least 1");
     }
+    for &n in &args.threads {
+        super::check_threads(Some(n))?;
+    }
     let device = Device::Cpu;
     let model = load(&args, &device)?;
     let models = match args.threads.as_slice() {

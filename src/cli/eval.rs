@@ -55,6 +55,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
+    args.model.check()?;
     if let Some(out) = &args.json_out {
         super::output::check_folder("--json-out", out)?;
     }

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use mcstereo::geometry::right_disparity;
-use mcstereo::io::{load_image, Colormap, DisparityMap, StereoImage};
+use mcstereo::io::{load_image, read_image_header, Colormap, DisparityMap, StereoImage};
 use mcstereo::MCStereo;
 
 use super::extras::{self, Camera, Prediction};
@@ -84,6 +84,7 @@ struct Run<'a> {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
+    args.model.check()?;
     let camera = args.extras.check()?;
     let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args)?
         .into_iter()
@@ -122,6 +123,9 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
             let [(left, right, _)]: [_; 1] = inputs.try_into().map_err(|all: Vec<_>| {
                 anyhow::anyhow!("--left/--right match {} pairs: use --output-dir", all.len())
             })?;
+            // Before the model loads: a FIFO or a device is no image.
+            mcstereo::io::check_regular_file(&left)?;
+            mcstereo::io::check_regular_file(&right)?;
             vec![Job {
                 left,
                 right,
@@ -224,13 +228,14 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     )
 }
 
-/// Loads a pair and checks that it has one size and fits in memory.
+/// Loads a pair after checking, from the two headers alone, that it has one
+/// size and fits in memory: no pixel is decoded before that.
 pub fn load_pair(
     left: &Path,
     right: &Path,
     max_pixels: Option<usize>,
 ) -> Result<(StereoImage, StereoImage)> {
-    let (l, r) = (load_image(left)?, load_image(right)?);
+    let (l, r) = (read_image_header(left)?, read_image_header(right)?);
     if (l.width, l.height) != (r.width, r.height) {
         bail!(
             "{} is {}x{} but {} is {}x{}: a stereo pair must have one size",
@@ -242,9 +247,9 @@ pub fn load_pair(
             r.height
         );
     }
-    mcstereo::model::memory::check(l.height, l.width, max_pixels)
+    mcstereo::model::memory::check(l.height as usize, l.width as usize, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
-    Ok((l, r))
+    Ok((load_image(left)?, load_image(right)?))
 }
 
 /// The disparity of the left image and, if asked, its confidence (one forward pass).

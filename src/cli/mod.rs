@@ -90,6 +90,11 @@ fn parse_iters(s: &str) -> Result<usize, String> {
 }
 
 impl ModelArgs {
+    /// Refuses a bad `--threads` before anything is read or started.
+    pub fn check(&self) -> Result<()> {
+        check_threads(self.threads)
+    }
+
     /// Loads the model on `--threads` threads, saying where to get weights if none are given.
     pub fn load(&self) -> Result<MCStereo> {
         let weights = self
@@ -102,11 +107,18 @@ impl ModelArgs {
     }
 }
 
+/// Refuses `--threads` 0 or over the cap ([`mcstereo::model::max_threads`]).
+pub fn check_threads(threads: Option<usize>) -> Result<()> {
+    match threads {
+        Some(n) => mcstereo::model::check_threads(n).context("--threads"),
+        None => Ok(()),
+    }
+}
+
 /// `--threads N` as the model's own pool; without it, rayon's global pool (all cores).
 pub fn with_threads(model: MCStereo, threads: Option<usize>) -> Result<MCStereo> {
     match threads {
-        Some(0) => anyhow::bail!("--threads must be at least 1"),
-        Some(n) => Ok(model.with_threads(n)?),
+        Some(n) => Ok(model.with_threads(n).context("--threads")?),
         None => Ok(model),
     }
 }

@@ -65,8 +65,7 @@ pub fn pair(left: &str, right: &str) -> Result<Vec<(PathBuf, PathBuf)>> {
 /// pair, the last `optional` of them may be left out; blank lines and `#`
 /// comments are skipped. Paths are relative to the list's folder.
 pub fn read_list(list: &Path, columns: &[&str], optional: usize) -> Result<Vec<Vec<PathBuf>>> {
-    let text =
-        std::fs::read_to_string(list).with_context(|| format!("--pairs {}", list.display()))?;
+    let text = mcstereo::io::read_text(list, mcstereo::io::MAX_TEXT_BYTES).context("--pairs")?;
     let base = list.parent().unwrap_or(Path::new("."));
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate() {

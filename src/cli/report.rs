@@ -182,7 +182,7 @@ pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
     let mut listed = None;
     for file in files {
         let text =
-            std::fs::read_to_string(file).with_context(|| format!("--merge {}", file.display()))?;
+            mcstereo::io::read_text(file, mcstereo::io::MAX_TEXT_BYTES).context("--merge")?;
         for (n, line) in text
             .lines()
             .enumerate()

@@ -21,6 +21,7 @@ pub struct Args {
 /// Prints one row per stage and the free-running comparison; exits 1 when any
 /// of them fails the rules of `mcstereo::verify`.
 pub fn run(args: Args) -> Result<ExitCode> {
+    args.model.check()?;
     let dump = Dump::open(&args.dumps)?;
     let model = args.model.load()?;
     let rows = verify(&model, &dump)?;

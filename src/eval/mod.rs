@@ -327,7 +327,7 @@ pub fn read_nocc_mask(path: impl AsRef<Path>, width: usize, height: usize) -> Re
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    crate::io::read_bytes(path, crate::io::MAX_DATA_FILE_BYTES)
 }
 
 /// One stereo pair to evaluate: images, ground truth of the left view, and

@@ -29,7 +29,7 @@ impl Calibration {
     /// or else a Middlebury 2014 `calib.txt`.
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read_text(path, crate::io::MAX_TEXT_BYTES)?;
         let calib = if text.contains("P_rect_02") {
             Self::parse_kitti(&text, path)?
         } else {

@@ -16,19 +16,47 @@
 //! - Float images (32-bit float TIFF and the like): refused with an error,
 //!   since there is no agreed way to map them to 0..255.
 
+//!
+//! Every image is sized before any pixel is decoded: [`read_image_header`]
+//! gives the dimensions and colour type from the header alone, and
+//! [`load_image`] refuses, from the header, images whose working set (the
+//! decoded buffer plus the 3-plane f32 copy) exceeds [`MAX_WORKING_BYTES`].
+//! The decoders run under `image::Limits`: sides up to [`MAX_IMAGE_SIDE`],
+//! and [`MAX_METADATA_BYTES`] for what the header carries (ICC profiles, text
+//! chunks), then the image's own decoded size on top while decoding. JPEG is
+//! decoded by zune-jpeg in strict mode (the image crate runs it lenient, and
+//! a truncated JPEG then decodes to grey garbage), so a truncated or corrupt
+//! JPEG is an error, as it is for PNG and TIFF.
+
 use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
-use ::image::{ColorType, DynamicImage, ImageDecoder, ImageReader, Limits};
+use ::image::{ColorType, DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits};
 use candle_core::{Device, Tensor};
+use zune_core::bytestream::ZCursor;
+use zune_core::colorspace::ColorSpace;
+use zune_core::options::DecoderOptions;
 
+use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
 
 /// Largest decoded image accepted, in bytes. The image crate's `max_alloc`
 /// limit does not cover the output buffer of every decoder, and a forged
 /// header can claim gigabytes, so the size is checked before decoding.
 pub(crate) const MAX_DECODED_BYTES: u64 = 1 << 30;
+
+/// Largest working set of one input image: its decoded buffer plus the
+/// planar 3-channel f32 copy (12 bytes a pixel). 2 GiB is about 12000 x
+/// 12000 RGB; a 1 MB gray PNG claiming 32768 x 32767 would need 13 GB.
+pub const MAX_WORKING_BYTES: u64 = 2 << 30;
+
+/// Largest width or height a decoder is allowed to start on.
+pub const MAX_IMAGE_SIDE: u32 = 1 << 15;
+
+/// What a decoder may allocate besides the image itself: ICC profiles, text
+/// chunks, row buffers. Real ICC profiles are kilobytes, rarely 1 MB.
+pub const MAX_METADATA_BYTES: u64 = 16 << 20;
 
 /// Refuses images whose decoded size exceeds [`MAX_DECODED_BYTES`].
 pub(crate) fn check_decoded_size(decoder: &impl ImageDecoder) -> std::result::Result<(), String> {
@@ -41,6 +69,60 @@ pub(crate) fn check_decoded_size(decoder: &impl ImageDecoder) -> std::result::Re
         ));
     }
     Ok(())
+}
+
+/// The limits a decoder reads the header under: sides up to
+/// [`MAX_IMAGE_SIDE`], allocations up to [`MAX_METADATA_BYTES`].
+pub(crate) fn header_limits() -> Limits {
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(MAX_METADATA_BYTES);
+    limits
+}
+
+/// The limits a decoder decodes under, once the header has been checked:
+/// the image's own `decoded_bytes` on top of the header's allowance.
+pub(crate) fn decode_limits(decoded_bytes: u64) -> Limits {
+    let mut limits = header_limits();
+    limits.max_alloc = Some(MAX_METADATA_BYTES + decoded_bytes);
+    limits
+}
+
+/// An image's size and sample type, read from its header without decoding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageHeader {
+    pub width: u32,
+    pub height: u32,
+    pub color: ColorType,
+    pub format: ImageFormat,
+}
+
+impl ImageHeader {
+    /// Bytes of the decoded buffer plus the planar RGB f32 copy.
+    pub fn working_bytes(&self) -> u64 {
+        let pixels = u64::from(self.width) * u64::from(self.height);
+        pixels * (u64::from(self.color.bytes_per_pixel()) + 3 * 4)
+    }
+
+    /// Refuses, before decoding, an empty image, a sample type we do not
+    /// convert and a working set over [`MAX_WORKING_BYTES`].
+    fn check(&self) -> std::result::Result<(), String> {
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 {
+            return Err(format!("image has zero size {w}x{h}"));
+        }
+        check_color_type(self.color)?;
+        let bytes = self.working_bytes();
+        if bytes > MAX_WORKING_BYTES {
+            return Err(format!(
+                "{w}x{h} {:?} image would need {bytes} bytes decoded and converted to 3 float planes, \
+                 more than the {MAX_WORKING_BYTES} allowed",
+                self.color
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// An input image: `data` is planar RGB (all R, then all G, then all B, rows
@@ -68,36 +150,138 @@ impl StereoImage {
     }
 }
 
-/// Reads an image file (format found from its contents, not its name).
+/// Reads and checks an image's header (format found from its contents)
+/// without decoding any pixel: callers size their work from it first.
+pub fn read_image_header(path: impl AsRef<Path>) -> Result<ImageHeader> {
+    let path = path.as_ref();
+    let reader = open_reader(path)?;
+    if format_of(&reader, path)? == ImageFormat::Jpeg {
+        let bytes = bounded_read::read_bytes(path, MAX_IMAGE_FILE_BYTES)?;
+        return Ok(jpeg_decoder(&bytes, path)?.0);
+    }
+    Ok(open_decoder(reader, path)?.0)
+}
+
+/// Reads an image file (format found from its contents, not its name),
+/// checking its header before decoding (see the module notes).
 pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
     let path = path.as_ref();
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let reader = open_reader(path)?;
+    if format_of(&reader, path)? == ImageFormat::Jpeg {
+        return load_jpeg(path);
+    }
+    let (header, mut decoder) = open_decoder(reader, path)?;
+    let decoded = decoder.total_bytes();
+    decoder
+        .set_limits(decode_limits(decoded))
+        .map_err(|e| Error::image(path, format!("cannot decode: {e}")))?;
+    let image = DynamicImage::from_decoder(decoder).map_err(|e| {
+        Error::image(
+            path,
+            format!("cannot decode the {:?} data: {e}", header.format),
+        )
+    })?;
+    let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
+    Ok(StereoImage {
+        width: header.width as usize,
+        height: header.height as usize,
+        data,
+    })
+}
+
+/// Opens `path` (a regular file: a FIFO would block) for format guessing.
+fn open_reader(path: &Path) -> Result<ImageReader<BufReader<File>>> {
+    let (file, _) = bounded_read::open_regular_file(path)?;
     let mut reader = ImageReader::new(BufReader::new(file))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
-    reader.limits(Limits::default());
-    let Some(format) = reader.format() else {
-        return Err(Error::image(
+    reader.limits(header_limits());
+    Ok(reader)
+}
+
+fn format_of(reader: &ImageReader<BufReader<File>>, path: &Path) -> Result<ImageFormat> {
+    reader.format().ok_or_else(|| {
+        Error::image(
             path,
             "not an image in a supported format (PNG, JPEG, BMP, TIFF, PNM)",
-        ));
-    };
+        )
+    })
+}
+
+/// The header of a non-JPEG image, checked, and its decoder, ready to decode.
+fn open_decoder(
+    reader: ImageReader<BufReader<File>>,
+    path: &Path,
+) -> Result<(ImageHeader, impl ImageDecoder)> {
+    let format = format_of(&reader, path)?;
     let decoder = reader
         .into_decoder()
         .map_err(|e| Error::image(path, format!("cannot read the {format:?} header: {e}")))?;
-    let (w, h) = decoder.dimensions();
-    if w == 0 || h == 0 {
-        return Err(Error::image(path, format!("image has zero size {w}x{h}")));
+    let (width, height) = decoder.dimensions();
+    let header = ImageHeader {
+        width,
+        height,
+        color: decoder.color_type(),
+        format,
+    };
+    header.check().map_err(|m| Error::image(path, m))?;
+    Ok((header, decoder))
+}
+
+type ZuneJpeg<'a> = zune_jpeg::JpegDecoder<ZCursor<&'a [u8]>>;
+
+/// A strict zune-jpeg decoder over `bytes` with its header read and checked,
+/// set to give 8-bit gray for gray JPEGs and 8-bit RGB for the others.
+fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJpeg<'a>)> {
+    let bad = |e: zune_jpeg::errors::DecodeErrors| {
+        Error::image(path, format!("cannot read the JPEG header: {e}"))
+    };
+    let side = MAX_IMAGE_SIDE as usize;
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(side)
+        .set_max_height(side);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    decoder.decode_headers().map_err(bad)?;
+    let (width, height) = decoder.dimensions().unwrap_or((0, 0));
+    let gray = decoder.input_colorspace() == Some(ColorSpace::Luma);
+    let (out, color) = match gray {
+        true => (ColorSpace::Luma, ColorType::L8),
+        false => (ColorSpace::RGB, ColorType::Rgb8),
+    };
+    decoder.set_options(decoder.options().jpeg_set_out_colorspace(out));
+    let header = ImageHeader {
+        // JPEG sides are 16-bit.
+        width: width as u32,
+        height: height as u32,
+        color,
+        format: ImageFormat::Jpeg,
+    };
+    header.check().map_err(|m| Error::image(path, m))?;
+    Ok((header, decoder))
+}
+
+fn load_jpeg(path: &Path) -> Result<StereoImage> {
+    let bytes = bounded_read::read_bytes(path, MAX_IMAGE_FILE_BYTES)?;
+    let (header, mut decoder) = jpeg_decoder(&bytes, path)?;
+    let raw = decoder
+        .decode()
+        .map_err(|e| Error::image(path, format!("cannot decode the JPEG data: {e}")))?;
+    if !last_scan_is_ended(&bytes) {
+        return Err(Error::image(
+            path,
+            "the JPEG data is truncated: its last scan has no end-of-image marker",
+        ));
     }
-    check_color_type(decoder.color_type()).map_err(|m| Error::image(path, m))?;
-    check_decoded_size(&decoder).map_err(|m| Error::image(path, m))?;
-    let image = DynamicImage::from_decoder(decoder)
-        .map_err(|e| Error::image(path, format!("cannot decode the {format:?} data: {e}")))?;
-    let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
+    let (width, height) = (header.width as usize, header.height as usize);
+    let channels = usize::from(header.color.channel_count());
+    if raw.len() != width * height * channels {
+        return Err(Error::image(path, "the JPEG decoder gave a short image"));
+    }
     Ok(StereoImage {
-        width: w as usize,
-        height: h as usize,
-        data,
+        width,
+        height,
+        data: to_planar(&raw, channels, width * height, |v: u8| v as f32),
     })
 }
 
@@ -144,6 +328,20 @@ fn to_planar<T: Copy>(raw: &[T], channels: usize, n: usize, conv: impl Fn(T) -> 
         }
     }
     out
+}
+
+/// Whether an end-of-image marker (FF D9) follows the last start-of-scan
+/// (FF DA). zune-jpeg, strict or not, fills the rows of a cut file with grey
+/// when the cut falls inside an MCU row; a cut file lacks the marker. Inside
+/// the entropy-coded data an FF byte is always followed by 00 or a restart
+/// marker, so neither pair can occur there by chance; an EXIF thumbnail's
+/// own scan comes before the main image's.
+fn last_scan_is_ended(bytes: &[u8]) -> bool {
+    let marker = |m: u8| move |w: &[u8]| w == [0xFF, m];
+    match bytes.windows(2).rposition(marker(0xDA)) {
+        Some(sos) => bytes[sos..].windows(2).any(marker(0xD9)),
+        None => false,
+    }
 }
 
 #[cfg(test)]
@@ -322,5 +520,200 @@ mod tests {
         let s = load_image(&path).unwrap();
         assert_eq!((s.width, s.height), (741, 500));
         assert!(s.data.iter().all(|&v| (0.0..=255.0).contains(&v)));
+    }
+
+    /// zlib-compressed `bytes` (what IDAT and iCCP hold).
+    fn zlib(bytes: &[u8]) -> Vec<u8> {
+        use std::io::Write;
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::best());
+        z.write_all(bytes).unwrap();
+        z.finish().unwrap()
+    }
+
+    /// A PNG made by hand: IHDR for `width` x `height` of `color_type` (0 gray,
+    /// 2 RGB) at 8 bits, the `extra` chunks, one IDAT holding `idat`, IEND.
+    fn crafted_png(
+        width: u32,
+        height: u32,
+        color_type: u8,
+        extra: &[(&[u8; 4], Vec<u8>)],
+        idat: &[u8],
+    ) -> Vec<u8> {
+        fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+            out.extend((data.len() as u32).to_be_bytes());
+            let start = out.len();
+            out.extend(kind);
+            out.extend(data);
+            let crc = crc32fast::hash(&out[start..]);
+            out.extend(crc.to_be_bytes());
+        }
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend(width.to_be_bytes());
+        ihdr.extend(height.to_be_bytes());
+        ihdr.extend([8, color_type, 0, 0, 0]);
+        chunk(&mut png, b"IHDR", &ihdr);
+        for (kind, data) in extra {
+            chunk(&mut png, kind, data);
+        }
+        chunk(&mut png, b"IDAT", idat);
+        chunk(&mut png, b"IEND", &[]);
+        png
+    }
+
+    #[test]
+    fn decompression_bomb_is_refused_from_its_header() {
+        // 32768 x 32767 gray: 1 GiB decoded (under MAX_DECODED_BYTES) but
+        // 12.9 GB as 3 float planes. The IDAT holds only the first rows, so
+        // a refusal that came from decoding would say so instead.
+        let dir = TempDir::new("img-bomb");
+        let path = dir.join("bomb.png");
+        let rows = zlib(&vec![0u8; 4 * (32768 + 1)]);
+        std::fs::write(&path, crafted_png(32768, 32767, 0, &[], &rows)).unwrap();
+        let started = std::time::Instant::now();
+        for result in [
+            read_image_header(&path).map(|_| ()),
+            load_image(&path).map(|_| ()),
+        ] {
+            let e = result.unwrap_err().to_string();
+            assert!(
+                e.contains("bomb.png") && e.contains("32768x32767") && e.contains("3 float planes"),
+                "{e}"
+            );
+        }
+        assert!(
+            started.elapsed().as_secs_f64() < 1.0,
+            "{:?}",
+            started.elapsed()
+        );
+        // Sides past MAX_IMAGE_SIDE are refused by the decoder's limits.
+        std::fs::write(&path, crafted_png(MAX_IMAGE_SIDE + 1, 1, 0, &[], &rows)).unwrap();
+        let e = load_image(&path).unwrap_err().to_string();
+        assert!(e.contains("bomb.png") && e.contains("limit"), "{e}");
+    }
+
+    #[test]
+    fn header_gives_size_without_decoding() {
+        // 8192 x 8192 RGB with one row of data: the header reads, decoding fails.
+        let dir = TempDir::new("img-header");
+        let path = dir.join("big.png");
+        let row = zlib(&vec![0u8; 3 * 8192 + 1]);
+        std::fs::write(&path, crafted_png(8192, 8192, 2, &[], &row)).unwrap();
+        let header = read_image_header(&path).unwrap();
+        assert_eq!(
+            (header.width, header.height, header.color),
+            (8192, 8192, ColorType::Rgb8)
+        );
+        assert_eq!(header.working_bytes(), 8192 * 8192 * 15);
+        let e = load_image(&path).unwrap_err().to_string();
+        assert!(e.contains("big.png") && e.contains("cannot decode"), "{e}");
+    }
+
+    /// zlib data that inflates to `len` zeros, made a megabyte at a time.
+    fn zlib_zeros(len: usize) -> Vec<u8> {
+        use std::io::Write;
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
+        let block = vec![0u8; 1 << 20];
+        for _ in 0..len / block.len() {
+            z.write_all(&block).unwrap();
+        }
+        z.finish().unwrap()
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn icc_profile_inflating_to_1_gib_is_never_allocated() {
+        // The child half: load the crafted file within a 1 GiB address space,
+        // where inflating the profile would abort the process.
+        const CHILD: &str = "MCSTEREO_TEST_ICC_BOMB";
+        if let Ok(path) = std::env::var(CHILD) {
+            let img = load_image(&path).unwrap();
+            assert_eq!(img.get(0, 1, 1), 4.0);
+            return;
+        }
+        let dir = TempDir::new("img-icc");
+        let path = dir.join("icc.png");
+        let mut iccp = b"bomb\0\0".to_vec();
+        iccp.extend(zlib_zeros(1 << 30));
+        let pixels = zlib(&[0, 1, 2, 0, 3, 4]);
+        std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
+        let name = "io::image::tests::icc_profile_inflating_to_1_gib_is_never_allocated";
+        let out = std::process::Command::new("sh")
+            .args(["-c", "ulimit -v 1048576 && exec \"$0\" \"$@\""])
+            .arg(std::env::current_exe().unwrap())
+            .args(["--exact", name, "--test-threads=1"])
+            .env(CHILD, &path)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("1 passed"),
+            "{:?}\n{stdout}\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // A small profile is kept: the limits leave real ones alone.
+        let mut iccp = b"ok\0\0".to_vec();
+        iccp.extend(zlib(&[7u8; 3000]));
+        std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
+        assert_eq!(load_image(&path).unwrap().get(0, 1, 1), 4.0);
+    }
+
+    /// An image of noise, so that every cut lands in entropy-coded data.
+    fn noise(width: u32, height: u32) -> DynamicImage {
+        let mut rng = super::super::testutil::Rng::new(7);
+        let bytes = rng.mutate(&vec![0u8; (3 * width * height) as usize]);
+        let mut img = ImageBuffer::from_fn(width, height, |x, y| {
+            Rgb([(x * 7 + y * 3) as u8, (x * y) as u8, (x ^ y) as u8])
+        });
+        for (px, b) in img.pixels_mut().zip(bytes.chunks(3)) {
+            px.0[0] = px.0[0].wrapping_add(b[0]);
+        }
+        DynamicImage::ImageRgb8(img)
+    }
+
+    #[test]
+    fn truncated_jpeg_png_and_tiff_are_errors_naming_the_file() {
+        let dir = TempDir::new("img-cut");
+        let img = noise(96, 64);
+        for (name, format) in [
+            ("a.jpg", ::image::ImageFormat::Jpeg),
+            ("a.png", ::image::ImageFormat::Png),
+            ("a.tiff", ::image::ImageFormat::Tiff),
+        ] {
+            let path = dir.join(name);
+            img.save_with_format(&path, format).unwrap();
+            let whole = load_image(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!((whole.width, whole.height), (96, 64));
+            let bytes = std::fs::read(&path).unwrap();
+            for keep in [bytes.len() / 3, bytes.len() * 2 / 3] {
+                let cut = dir.join(&format!("cut-{keep}-{name}"));
+                std::fs::write(&cut, &bytes[..keep]).unwrap();
+                let e = load_image(&cut)
+                    .map(|_| ())
+                    .expect_err(&format!("{name} cut to {keep} bytes loaded"));
+                assert!(
+                    matches!(e, Error::Image { .. })
+                        && e.to_string().contains(&format!("cut-{keep}-{name}")),
+                    "{e}"
+                );
+            }
+        }
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn fifos_and_devices_are_refused_without_blocking() {
+        let dir = TempDir::new("img-fifo");
+        let fifo = dir.join("left.png");
+        let made = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap();
+        assert!(made.success());
+        let e = load_image(&fifo).unwrap_err().to_string();
+        assert!(e.contains("left.png: is a FIFO"), "{e}");
+        let e = read_image_header("/dev/zero").unwrap_err().to_string();
+        assert!(e.contains("/dev/zero: is a device"), "{e}");
     }
 }

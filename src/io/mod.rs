@@ -12,7 +12,11 @@ pub mod npy;
 pub mod pfm;
 pub mod png16;
 
-pub use self::image::{load_image, StereoImage};
+pub use self::image::{load_image, read_image_header, ImageHeader, StereoImage};
+pub use crate::bounded_read::{
+    check_regular_file, read_bytes, read_text, MAX_DATA_FILE_BYTES, MAX_IMAGE_FILE_BYTES,
+    MAX_TEXT_BYTES,
+};
 pub use colormap::{colorize, write_colormap_png, Colormap};
 pub use disparity::DisparityMap;
 pub use npy::{read_npy_disparity, read_npy_f32, read_npy_i64, write_disparity_npy, write_npy_f32};

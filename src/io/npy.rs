@@ -48,7 +48,7 @@ pub fn write_disparity_npy(path: impl AsRef<Path>, map: &DisparityMap) -> Result
 /// its shape and its values in C order.
 pub fn read_npy_f32(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<f32>)> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     let (npy, shape, order) = open_checked(&bytes, path)?;
     let ty = plain_type(&npy, path)?;
     let bad = |e: std::io::Error| Error::format(path, format!("cannot read npy data: {e}"));
@@ -75,7 +75,7 @@ fn widen<T: npyz::Deserialize + Into<i64>>(npy: npyz::NpyFile<&[u8]>) -> std::io
 /// 64 bits if the values fit) as i64: its shape and its values in C order.
 pub fn read_npy_i64(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<i64>)> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     let (npy, shape, order) = open_checked(&bytes, path)?;
     let ty = plain_type(&npy, path)?;
     let bad = |e: std::io::Error| Error::format(path, format!("cannot read npy data: {e}"));

@@ -19,7 +19,7 @@ const MAX_HEADER_LEN: usize = 256;
 /// Reads a PFM file; colour (`PF`) files give their first channel.
 pub fn read_pfm(path: impl AsRef<Path>) -> Result<DisparityMap> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     decode_pfm(&bytes, path)
 }
 

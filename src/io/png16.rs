@@ -8,7 +8,7 @@ use std::io::Cursor;
 use std::path::Path;
 
 use ::image::codecs::png::PngEncoder;
-use ::image::{DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageReader, Limits};
+use ::image::{DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageReader};
 
 use super::{write_atomic, DisparityMap};
 use crate::error::{Error, Result};
@@ -71,7 +71,7 @@ fn write_gray_png(
 /// Reads a KITTI disparity PNG; invalid (0) pixels become NaN.
 pub fn read_kitti_png(path: impl AsRef<Path>) -> Result<DisparityMap> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     decode_kitti_png(&bytes, path)
 }
 
@@ -81,15 +81,15 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
     let mut reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
-    // The default limits cap the decoder's own buffers; the output size is
-    // checked separately below (check_decoded_size).
-    reader.limits(Limits::default());
+    // The header is read under the image module's limits (sides, ICC
+    // profiles); the output size is checked below (check_decoded_size).
+    reader.limits(super::image::header_limits());
     if reader.format().is_none() {
         return Err(bad(
             "not an image (expected a 16-bit grayscale KITTI disparity PNG)".into(),
         ));
     }
-    let decoder = reader
+    let mut decoder = reader
         .into_decoder()
         .map_err(|e| bad(format!("cannot read image header: {e}")))?;
     let (w, h) = decoder.dimensions();
@@ -104,6 +104,10 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
         )));
     }
     super::image::check_decoded_size(&decoder).map_err(bad)?;
+    let limits = super::image::decode_limits(decoder.total_bytes());
+    decoder
+        .set_limits(limits)
+        .map_err(|e| bad(format!("cannot decode image: {e}")))?;
     let image = DynamicImage::from_decoder(decoder)
         .map_err(|e| bad(format!("cannot decode image: {e}")))?;
     let DynamicImage::ImageLuma16(buf) = image else {

@@ -1,5 +1,7 @@
 //! Model configuration. `Config::default()` is the released MC-Stereo model.
 
+use std::ops::RangeInclusive;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -49,27 +51,58 @@ impl std::str::FromStr for Precision {
     }
 }
 
+/// The range `max_disp` must lie in: at least 4 (one disparity value at
+/// 1/4 resolution), at most 1024 (5x the released 192; the volume grows with it).
+pub const MAX_DISP_RANGE: RangeInclusive<usize> = 4..=1024;
+/// The range of `peaks`, of each update block's `peaks` and of each
+/// schedule row's `peaks_kept` (the released model uses 1 and 3).
+pub const PEAKS_RANGE: RangeInclusive<usize> = 1..=16;
+/// The range of every channel width (`hidden_dims`, `backbone_dims`; the
+/// released model uses 128 and 256).
+pub const WIDTH_RANGE: RangeInclusive<usize> = 1..=1024;
+/// The range of `backbone_depths` (ConvNeXt blocks per stage; released: 3).
+pub const DEPTH_RANGE: RangeInclusive<usize> = 1..=64;
+/// The range of the lookup `radius` of update blocks and schedule rows
+/// (released: 12, 4, 2; a window holds `2 * radius + 1` values).
+pub const RADIUS_RANGE: RangeInclusive<usize> = 1..=64;
+/// How many update blocks a config may have (released: 3).
+pub const UPDATE_BLOCKS_RANGE: RangeInclusive<usize> = 1..=16;
+/// How many schedule rows a config may have (released: 4).
+pub const SCHEDULE_ROWS_RANGE: RangeInclusive<usize> = 1..=64;
+/// The range of a schedule row's `first_iteration` (0-based; the released
+/// model is run for 32 iterations, the command line accepts up to 1000).
+pub const FIRST_ITERATION_RANGE: RangeInclusive<usize> = 0..=100_000;
+
+/// Every field is checked against the range named on it by
+/// [`Config::validate`] before anything is allocated.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// Largest disparity at full resolution; the volume holds `max_disp / 4` values.
+    /// Largest disparity at full resolution; the volume holds `max_disp / 4`
+    /// values. In [`MAX_DISP_RANGE`].
     pub max_disp: usize,
-    /// Number of hypotheses taken from the initial volume (K).
+    /// Number of hypotheses taken from the initial volume (K). In
+    /// [`PEAKS_RANGE`] and at most `max_disp / 4`.
     pub peaks: usize,
-    /// Hidden state channels of the GRUs at 1/4, 1/8 and 1/16 resolution.
+    /// Hidden state channels of the GRUs at 1/4, 1/8 and 1/16 resolution,
+    /// each in [`WIDTH_RANGE`].
     pub hidden_dims: [usize; 3],
-    /// Number of GRU levels (the released model uses all 3).
+    /// Number of GRU levels (only the released 3 is supported).
     pub n_gru_layers: usize,
-    /// log2 of the feature stride: 2 means 1/4 resolution.
+    /// log2 of the feature stride: 2 means 1/4 resolution (only 2 is supported).
     pub n_downsample: usize,
-    /// Levels of the disparity-axis pyramid read by the lookup.
+    /// Levels of the disparity-axis pyramid read by the lookup (only 2 is supported).
     pub corr_levels: usize,
-    /// ConvNeXt stage widths and depths of the two backbone stages kept.
+    /// ConvNeXt stage widths ([`WIDTH_RANGE`]) and depths ([`DEPTH_RANGE`])
+    /// of the two backbone stages kept.
     pub backbone_dims: [usize; 2],
     pub backbone_depths: [usize; 2],
+    /// [`UPDATE_BLOCKS_RANGE`] blocks, each with a radius in
+    /// [`RADIUS_RANGE`] and peaks in [`PEAKS_RANGE`].
     pub update_blocks: Vec<UpdateBlockConfig>,
     /// The cascade: sorted by `first_iteration`, the first row starting at 0.
-    /// Iterations past the last row keep the last row.
+    /// Iterations past the last row keep the last row. [`SCHEDULE_ROWS_RANGE`]
+    /// rows, `first_iteration` in [`FIRST_ITERATION_RANGE`].
     pub schedule: Vec<Stage>,
     /// Feature precision; config.json files without it get f64.
     #[serde(default)]
@@ -139,8 +172,10 @@ impl Config {
             .unwrap_or(&self.schedule[0])
     }
 
-    /// Checks that the schedule is consistent: each stage runs an existing block
-    /// with the radius and number of peaks that block was built for.
+    /// Checks every field against its range (the constants above), before
+    /// anything is sized from them, then that the schedule is consistent:
+    /// each stage runs an existing block with the radius and number of peaks
+    /// that block was built for.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::input(format!("invalid config: {m}")));
         if self.n_gru_layers != 3 {
@@ -155,7 +190,14 @@ impl Config {
                 self.n_downsample
             ));
         }
-        if self.peaks == 0 || self.volume_depth() < self.peaks {
+        if self.corr_levels != 2 {
+            return bad(format!(
+                "corr_levels = {} (only 2 is supported)",
+                self.corr_levels
+            ));
+        }
+        self.check_ranges()?;
+        if self.volume_depth() < self.peaks {
             return bad(format!(
                 "peaks = {} needs 1..={} (max_disp / {})",
                 self.peaks,
@@ -163,24 +205,43 @@ impl Config {
                 self.factor()
             ));
         }
-        if self.corr_levels != 2 {
-            return bad(format!(
-                "corr_levels = {} (only 2 is supported)",
-                self.corr_levels
-            ));
-        }
-        self.check_widths()?;
         self.check_schedule()
     }
 
-    /// Every layer needs at least one channel, every stage at least one block.
-    fn check_widths(&self) -> Result<()> {
-        let widths = self.hidden_dims.iter().chain(&self.backbone_dims);
-        if widths.chain(&self.backbone_depths).any(|&n| n == 0) {
-            return Err(Error::input(format!(
-                "invalid config: hidden_dims {:?}, backbone_dims {:?} and backbone_depths {:?} must all be at least 1",
-                self.hidden_dims, self.backbone_dims, self.backbone_depths
-            )));
+    /// Every number against the range documented on its field.
+    fn check_ranges(&self) -> Result<()> {
+        in_range("max_disp", self.max_disp, MAX_DISP_RANGE)?;
+        in_range("peaks", self.peaks, PEAKS_RANGE)?;
+        for (i, &n) in self.hidden_dims.iter().enumerate() {
+            in_range(&format!("hidden_dims[{i}]"), n, WIDTH_RANGE)?;
+        }
+        for (i, &n) in self.backbone_dims.iter().enumerate() {
+            in_range(&format!("backbone_dims[{i}]"), n, WIDTH_RANGE)?;
+        }
+        for (i, &n) in self.backbone_depths.iter().enumerate() {
+            in_range(&format!("backbone_depths[{i}]"), n, DEPTH_RANGE)?;
+        }
+        let blocks = self.update_blocks.len();
+        in_range("number of update_blocks", blocks, UPDATE_BLOCKS_RANGE)?;
+        for (i, b) in self.update_blocks.iter().enumerate() {
+            in_range(
+                &format!("update_blocks[{i}].radius"),
+                b.radius,
+                RADIUS_RANGE,
+            )?;
+            in_range(&format!("update_blocks[{i}].peaks"), b.peaks, PEAKS_RANGE)?;
+        }
+        let rows = self.schedule.len();
+        in_range("number of schedule rows", rows, SCHEDULE_ROWS_RANGE)?;
+        for (i, s) in self.schedule.iter().enumerate() {
+            let key = |field: &str| format!("schedule[{i}].{field}");
+            in_range(
+                &key("first_iteration"),
+                s.first_iteration,
+                FIRST_ITERATION_RANGE,
+            )?;
+            in_range(&key("radius"), s.radius, RADIUS_RANGE)?;
+            in_range(&key("peaks_kept"), s.peaks_kept, PEAKS_RANGE)?;
         }
         Ok(())
     }
@@ -211,7 +272,7 @@ impl Config {
                     s.update_block, block.radius, block.peaks, s.radius, peaks_in
                 ));
             }
-            if s.peaks_kept == 0 || s.peaks_kept > (2 * s.radius + 1) * peaks_in {
+            if s.peaks_kept > (2 * s.radius + 1) * peaks_in {
                 return bad(format!(
                     "schedule row {i}: peaks_kept = {} is out of range",
                     s.peaks_kept
@@ -230,6 +291,18 @@ impl Config {
         }
         Ok(())
     }
+}
+
+/// Refuses `value` outside `range`, naming the config key and the range.
+fn in_range(key: &str, value: usize, range: RangeInclusive<usize>) -> Result<()> {
+    if range.contains(&value) {
+        return Ok(());
+    }
+    Err(Error::input(format!(
+        "invalid config: {key} = {value} is outside {}..={}",
+        range.start(),
+        range.end()
+    )))
 }
 
 #[cfg(test)]
@@ -284,5 +357,103 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("does not exist"));
+    }
+
+    /// A JSON config with `key` set to `value`, parsed and validated.
+    fn validate_with(key: &str, value: serde_json::Value) -> Result<()> {
+        let mut json = serde_json::to_value(Config::default()).unwrap();
+        json[key] = value;
+        serde_json::from_value::<Config>(json).unwrap().validate()
+    }
+
+    #[test]
+    fn every_field_out_of_range_is_refused_naming_key_and_range() {
+        use serde_json::json;
+        let cases = [
+            (
+                "max_disp",
+                json!(u64::MAX),
+                "max_disp = 18446744073709551615 is outside 4..=1024",
+            ),
+            (
+                "max_disp",
+                json!(1_000_000_000_000u64),
+                "max_disp = 1000000000000 is outside 4..=1024",
+            ),
+            ("max_disp", json!(0), "max_disp = 0 is outside 4..=1024"),
+            ("peaks", json!(17), "peaks = 17 is outside 1..=16"),
+            ("peaks", json!(0), "peaks = 0 is outside 1..=16"),
+            (
+                "hidden_dims",
+                json!([128, 4096, 128]),
+                "hidden_dims[1] = 4096 is outside 1..=1024",
+            ),
+            (
+                "backbone_dims",
+                json!([128, 0]),
+                "backbone_dims[1] = 0 is outside 1..=1024",
+            ),
+            (
+                "backbone_depths",
+                json!([1_000_000_000, 3]),
+                "backbone_depths[0] = 1000000000 is outside 1..=64",
+            ),
+            (
+                "update_blocks",
+                json!([]),
+                "number of update_blocks = 0 is outside 1..=16",
+            ),
+            (
+                "update_blocks",
+                json!([{"radius": 100000, "peaks": 3}]),
+                "update_blocks[0].radius = 100000 is outside 1..=64",
+            ),
+            (
+                "update_blocks",
+                json!([{"radius": 12, "peaks": 99}]),
+                "update_blocks[0].peaks = 99 is outside 1..=16",
+            ),
+            (
+                "schedule",
+                json!([]),
+                "number of schedule rows = 0 is outside 1..=64",
+            ),
+            (
+                "schedule",
+                json!([{"first_iteration": 0, "radius": 12, "peaks_kept": 3, "update_block": 0},
+                       {"first_iteration": u64::MAX, "radius": 4, "peaks_kept": 3, "update_block": 1}]),
+                "schedule[1].first_iteration = 18446744073709551615 is outside 0..=100000",
+            ),
+            (
+                "schedule",
+                json!([{"first_iteration": 0, "radius": 1u64 << 40, "peaks_kept": 3, "update_block": 0}]),
+                "schedule[0].radius = 1099511627776 is outside 1..=64",
+            ),
+            (
+                "schedule",
+                json!([{"first_iteration": 0, "radius": 12, "peaks_kept": 1000, "update_block": 0}]),
+                "schedule[0].peaks_kept = 1000 is outside 1..=16",
+            ),
+        ];
+        for (key, value, says) in cases {
+            let e = validate_with(key, value.clone()).unwrap_err().to_string();
+            assert!(e.contains(says), "{key} = {value}: {e}");
+        }
+        let rows: Vec<_> = (0..65)
+            .map(
+                |i| json!({"first_iteration": i, "radius": 12, "peaks_kept": 3, "update_block": 0}),
+            )
+            .collect();
+        let e = validate_with("schedule", json!(rows))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("number of schedule rows = 65 is outside 1..=64"),
+            "{e}"
+        );
+        // The edges of the ranges are accepted where the rest agrees.
+        validate_with("max_disp", json!(1024)).unwrap();
+        validate_with("backbone_depths", json!([64, 1])).unwrap();
+        validate_with("hidden_dims", json!([1, 1024, 7])).unwrap();
     }
 }

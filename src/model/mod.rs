@@ -66,6 +66,34 @@ pub struct Prepared {
     pub disp_topk: Tensor,
 }
 
+/// Most threads [`MCStereo::with_threads`] starts per logical CPU: more only
+/// cost memory and start-up (100000 threads take a minute to create, then
+/// fail with "Resource temporarily unavailable").
+pub const MAX_THREADS_PER_CPU: usize = 16;
+
+/// The cap on a thread count: [`MAX_THREADS_PER_CPU`] times the logical CPUs.
+pub fn max_threads() -> usize {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    MAX_THREADS_PER_CPU * cpus
+}
+
+/// Refuses a thread count of 0 or over [`max_threads`], giving the cap.
+pub fn check_threads(threads: usize) -> Result<()> {
+    let cap = max_threads();
+    if threads == 0 {
+        return Err(Error::input(format!(
+            "threads must be between 1 and {cap}, got 0"
+        )));
+    }
+    if threads > cap {
+        return Err(Error::input(format!(
+            "{threads} threads is over the cap of {cap} ({MAX_THREADS_PER_CPU} per logical CPU, {} CPUs)",
+            cap / MAX_THREADS_PER_CPU
+        )));
+    }
+    Ok(())
+}
+
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`), after checking that `cfg` describes a model this
@@ -98,10 +126,9 @@ impl MCStereo {
     /// pool (rayon's global pool: one thread per logical CPU, or
     /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
     /// candle's own element-wise pool stays out of the hot path (see `ops`).
+    /// Refuses 0 and more than [`max_threads`] before starting any.
     pub fn with_threads(mut self, threads: usize) -> Result<Self> {
-        if threads == 0 {
-            return Err(Error::input("threads must be at least 1"));
-        }
+        check_threads(threads)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("mcstereo-{i}"))
