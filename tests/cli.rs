@@ -380,3 +380,161 @@ fn bench_pairs_thread_counts() {
         "{two}"
     );
 }
+
+/// `assert_clean_failure`, with exit code 1 and no output file.
+fn assert_refused(out: &Output, needles: &[&str], output: &Path) {
+    assert_clean_failure(out, needles[0]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for needle in needles {
+        assert!(
+            stderr.contains(needle),
+            "stderr should say {needle:?}: {stderr}"
+        );
+    }
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(!output.exists(), "{} was written", output.display());
+}
+
+/// A real PNG whose IHDR is made to claim `width` x `height` (CRC fixed):
+/// the header reads, and its pixel data covers only the real image.
+fn png_claiming(path: &Path, width: u32, height: u32) {
+    let small = path.with_extension("small.png");
+    image::GrayImage::from_pixel(8, 8, image::Luma([9]))
+        .save(&small)
+        .unwrap();
+    let mut png = std::fs::read(&small).unwrap();
+    png[16..20].copy_from_slice(&width.to_be_bytes());
+    png[20..24].copy_from_slice(&height.to_be_bytes());
+    let crc = crc32fast::hash(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(path, png).unwrap();
+}
+
+#[test]
+fn images_are_sized_from_their_headers_before_decoding() {
+    let dir = scratch("sized");
+    let out_file = dir.join("d.npy");
+    let ckpt = checkpoint();
+    let infer = |left: &Path, right: &Path, extra: &[&str]| {
+        let mut args = vec!["infer", "--weights", s(&ckpt), "--left", s(left)];
+        args.extend([
+            "--right",
+            s(right),
+            "--output",
+            s(&out_file),
+            "--iters",
+            "1",
+        ]);
+        args.extend(extra);
+        mcstereo(&args)
+    };
+    // Two 8192 x 8192 headers with --max-pixels 1000: refused by size. Had
+    // they been decoded first, the error would be about their missing data.
+    let (l, r) = (dir.join("l.png"), dir.join("r.png"));
+    png_claiming(&l, 8192, 8192);
+    png_claiming(&r, 8192, 8192);
+    let out = infer(&l, &r, &["--max-pixels", "1000"]);
+    assert_refused(&out, &["over --max-pixels 1000", "l.png"], &out_file);
+    // 32768 x 32767 gray: 1 GiB decoded, 12.9 GB as 3 float planes.
+    png_claiming(&l, 32768, 32767);
+    let out = infer(&l, &r, &[]);
+    assert_refused(&out, &["l.png", "32768x32767", "3 float planes"], &out_file);
+    // A JPEG cut to a third of its bytes (it used to give exit 0 and garbage).
+    let (jl, jr) = (dir.join("l.jpg"), dir.join("r.jpg"));
+    let pair = image::open(fixture_path("case-b", "left.png")).unwrap();
+    pair.save(&jl).unwrap();
+    pair.save(&jr).unwrap();
+    let bytes = std::fs::read(&jl).unwrap();
+    std::fs::write(&jl, &bytes[..bytes.len() / 3]).unwrap();
+    let out = infer(&jl, &jr, &[]);
+    assert_refused(&out, &["l.jpg", "JPEG"], &out_file);
+}
+
+#[cfg(unix)]
+#[test]
+fn fifos_devices_and_endless_files_are_refused_at_once() {
+    let dir = scratch("fifo");
+    let out_file = dir.join("d.npy");
+    let fifo = dir.join("left.png");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let right = fixture_path("case-b", "right.png");
+    let ckpt = checkpoint();
+    // A FIFO as --left used to hang; refused before the model loads.
+    let out = mcstereo(&[
+        "infer",
+        "--weights",
+        "/no/such.pth",
+        "--left",
+        s(&fifo),
+        "--right",
+        s(&right),
+        "--output",
+        s(&out_file),
+    ]);
+    assert_refused(&out, &["left.png: is a FIFO"], &out_file);
+    // --pairs and eval --merge on /dev/zero used to read until memory ran out.
+    let out = mcstereo(&[
+        "infer",
+        "--weights",
+        s(&ckpt),
+        "--pairs",
+        "/dev/zero",
+        "--output-dir",
+        s(&dir),
+    ]);
+    assert_refused(&out, &["--pairs: /dev/zero: is a device"], &out_file);
+    let out = mcstereo(&["eval", "--merge", "/dev/zero"]);
+    assert_refused(&out, &["--merge: /dev/zero: is a device"], &out_file);
+    // Over the 64 MiB text cap: refused from the size.
+    let big = dir.join("pairs.txt");
+    std::fs::File::create(&big)
+        .unwrap()
+        .set_len(mcstereo::io::MAX_TEXT_BYTES + 1)
+        .unwrap();
+    let out = mcstereo(&["eval", "--merge", s(&big)]);
+    assert_refused(&out, &["pairs.txt", "over the limit", "64 MiB"], &out_file);
+}
+
+#[test]
+fn thread_counts_are_refused_before_the_model_loads() {
+    let dir = scratch("threads");
+    let out_file = dir.join("d.npy");
+    let (l, r) = (
+        fixture_path("case-b", "left.png"),
+        fixture_path("case-b", "right.png"),
+    );
+    let cap = mcstereo::model::max_threads().to_string();
+    // The weights do not exist: the thread count is checked first.
+    for threads in ["0", "100000"] {
+        let out = mcstereo(&[
+            "infer",
+            "--weights",
+            "/no/such.pth",
+            "--left",
+            s(&l),
+            "--right",
+            s(&r),
+            "--output",
+            s(&out_file),
+            "--threads",
+            threads,
+        ]);
+        assert_refused(&out, &["--threads", &cap], &out_file);
+    }
+    let out = mcstereo(&[
+        "bench",
+        "--weights",
+        "/no/such.pth",
+        "--threads",
+        "1,100000",
+    ]);
+    assert_refused(
+        &out,
+        &["--threads: 100000 threads is over the cap", &cap],
+        &out_file,
+    );
+}
