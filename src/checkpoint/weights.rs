@@ -55,12 +55,14 @@ fn extension(path: &Path) -> String {
         .to_ascii_lowercase()
 }
 
-/// Memory-maps the file, as candle does, so that the header is parsed and
-/// checked (length, JSON, every tensor's offsets against the file size)
-/// before any tensor's bytes are touched: a huge file with a bad header is
-/// refused after reading a page, not read whole.
+/// Checks the header (its length, its JSON, that the tensors it lists fill
+/// the file exactly) from the first bytes alone, then memory-maps the file,
+/// as candle does, and reads the tensors: a huge file with a bad header is
+/// refused without reading or mapping it.
 fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
-    let (file, _) = crate::bounded_read::open_regular_file(path)?;
+    let (mut file, len) = crate::bounded_read::open_regular_file(path)?;
+    check_safetensors_header(&mut file, len)
+        .map_err(|m| Error::weights(path, format!("not a valid safetensors file: {m}")))?;
     // SAFETY: the map is only read, and dropped before this returns (the
     // tensors are copied out). The one hazard is another process truncating
     // the file while it is mapped (SIGBUS), as with candle's own loader.
@@ -68,6 +70,38 @@ fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)
     let tensors = candle_core::safetensors::load_buffer(&bytes, device)
         .map_err(|e| Error::weights(path, format!("not a valid safetensors file: {e}")))?;
     Ok(tensors.into_iter().collect())
+}
+
+/// The safetensors crate's own cap on the header length.
+const MAX_SAFETENSORS_HEADER: u64 = 100_000_000;
+
+/// Reads the 8-byte length and the JSON header of a `.safetensors` file of
+/// `len` bytes and checks them against the file's size.
+fn check_safetensors_header(file: &mut std::fs::File, len: u64) -> std::result::Result<(), String> {
+    use std::io::Read;
+    let mut n = [0u8; 8];
+    file.read_exact(&mut n)
+        .map_err(|_| format!("{len} bytes is too short for a header"))?;
+    let n = u64::from_le_bytes(n);
+    if n > MAX_SAFETENSORS_HEADER || n > len.saturating_sub(8) {
+        return Err(format!(
+            "the header claims {n} bytes, more than the file's {len} or the {MAX_SAFETENSORS_HEADER} allowed"
+        ));
+    }
+    let mut header = Vec::with_capacity(n as usize);
+    file.take(n)
+        .read_to_end(&mut header)
+        .map_err(|e| format!("cannot read the header: {e}"))?;
+    let metadata: safetensors::tensor::Metadata =
+        serde_json::from_slice(&header).map_err(|e| format!("bad header: {e}"))?;
+    let data = len.saturating_sub(8 + n);
+    if metadata.data_len() as u64 != data {
+        return Err(format!(
+            "the header lists {} bytes of tensor data, the file holds {data}",
+            metadata.data_len()
+        ));
+    }
+    Ok(())
 }
 
 /// Checks `tensors` against what the model needs and drops the known extras.

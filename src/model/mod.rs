@@ -414,3 +414,20 @@ fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thread_counts_outside_1_to_the_cap_are_refused_with_the_cap() {
+        let cap = max_threads();
+        assert!(cap >= MAX_THREADS_PER_CPU);
+        for bad in [0, cap + 1, 100_000] {
+            let e = check_threads(bad).unwrap_err().to_string();
+            assert!(e.contains(&cap.to_string()), "{bad}: {e}");
+        }
+        check_threads(1).unwrap();
+        check_threads(cap).unwrap();
+    }
+}
