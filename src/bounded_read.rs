@@ -189,4 +189,36 @@ mod tests {
         let e = read_text(&path, 10).unwrap_err().to_string();
         assert!(e.contains("bin.txt: is not UTF-8 text (byte 2)"), "{e}");
     }
+
+    #[cfg(unix)]
+    #[test]
+    fn every_whole_file_reader_refuses_dev_zero() {
+        // A link named like a ground-truth file, to /dev/zero (size 0, endless).
+        let dir = TempDir::new("bounded-readers");
+        let zero = &dir.join("zero.pfm");
+        std::os::unix::fs::symlink("/dev/zero", zero).unwrap();
+        let errors: Vec<(&str, Error)> = vec![
+            ("pfm", crate::io::read_pfm(zero).unwrap_err()),
+            ("npy f32", crate::io::read_npy_f32(zero).unwrap_err()),
+            ("npy i64", crate::io::read_npy_i64(zero).unwrap_err()),
+            ("kitti png", crate::io::read_kitti_png(zero).unwrap_err()),
+            (
+                "ground truth",
+                crate::eval::read_ground_truth(zero).unwrap_err(),
+            ),
+            (
+                "calibration",
+                crate::geometry::Calibration::read(zero).unwrap_err(),
+            ),
+            (
+                "config",
+                crate::checkpoint::pretrained::read_config(zero).unwrap_err(),
+            ),
+            ("image", crate::io::load_image(zero).unwrap_err()),
+        ];
+        for (what, e) in errors {
+            let e = e.to_string();
+            assert!(e.contains("zero.pfm: is a device"), "{what}: {e}");
+        }
+    }
 }
