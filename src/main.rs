@@ -10,16 +10,13 @@ use clap::Parser;
 fn main() -> ExitCode {
     cli::malloc::single_arena();
     cli::notes::install();
-    let args = match cli::Cli::try_parse() {
-        Ok(args) => args,
-        Err(e) if !e.use_stderr() => e.exit(), // --help, --version
-        Err(e) => {
-            // clap's first line says what is wrong; its usage hint follows on others.
-            let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("invalid arguments"));
-            return ExitCode::from(2);
-        }
-    };
+    if let Err(e) = cli::exit_cleanly_on_signals() {
+        eprintln!("error: {e:#}");
+        return ExitCode::FAILURE;
+    }
+    // A usage error prints clap's whole message (what is wrong, the usage,
+    // its tips) and exits with 2; only our own errors are cut to one line.
+    let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(code) => code,
         // The reader of stdout has seen enough (`mcstereo eval ... | head -1`).

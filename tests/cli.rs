@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::bin::{assert_clean_failure, assert_ok, mcstereo, s, scratch};
+use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo, s, scratch};
 use common::{fixture_path, load};
 use mcstereo::io::{read_kitti_png, read_npy_disparity, read_pfm};
 
@@ -191,7 +191,7 @@ fn bad_inputs_fail_cleanly() {
         ),
         "does not exist",
     );
-    assert_clean_failure(&run(&good, &good, &out, &["--iters", "0"]), "--iters");
+    assert_usage_error(&run(&good, &good, &out, &["--iters", "0"]), "--iters");
     assert_clean_failure(
         &run(&good, &good, &out, &["--max-pixels", "100"]),
         "--max-pixels",

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
 
-use common::bin::{assert_clean_failure, assert_ok, mcstereo, s, scratch};
+use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo, s, scratch};
 use common::fixture_path;
 use mcstereo::io::{read_npy_disparity, DisparityMap};
 
@@ -224,10 +224,15 @@ fn by_hand_calibration_and_bad_values_fail_cleanly() {
     let (ply, jpg) = (dir.join("p.ply"), dir.join("m.jpg"));
     let no_baseline = dir.join("nobase.txt");
     std::fs::write(&no_baseline, CALIB.replace("baseline=50\n", "")).unwrap();
-    let cases: [(&[&str], &str); 7] = [
+    let usage: [(&[&str], &str); 3] = [
         (&["--shard", "2/2"], "--shard"),
         (&["--shard", "0/0"], "--shard"),
         (&["--lr-check", "-1"], "--lr-check"),
+    ];
+    for (flags, needle) in usage {
+        assert_usage_error(&infer_b(&d, flags), needle);
+    }
+    let cases: [(&[&str], &str); 4] = [
         (&["--calib", s(&no_baseline), "--depth", s(&z)], "baseline"),
         (&["--ply", s(&ply)], "calibration"),
         (

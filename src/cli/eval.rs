@@ -8,6 +8,7 @@ use mcstereo::eval::sparsification::{sparsification, STEPS};
 use mcstereo::eval::{self, EvalPair};
 use mcstereo::MCStereo;
 
+use super::plan::Plan;
 use super::report::{self, PairRecord, Report};
 use super::shard::{self, Shard};
 use super::{pairs, ModelArgs};
@@ -55,10 +56,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
-    if let Some(out) = &args.json_out {
-        super::output::check_folder("--json-out", out)?;
-    }
     if !args.merge.is_empty() {
+        let mut plan = Plan::default();
+        for file in &args.merge {
+            plan.input("a --merge file", file);
+        }
+        check_json_out(plan, &args)?;
         let (records, listed) = report::read_shards(&args.merge)?;
         let confidence = records.iter().any(|r| r.sparsification.is_some());
         let mut report = Report::new(confidence, listed)?;
@@ -73,6 +76,17 @@ pub fn run(args: Args) -> Result<ExitCode> {
         _ => bail!("give --dataset NAME --root DIR, --pairs FILE, or --merge FILE..."),
     };
     pairs.sort_by(|a, b| a.left.cmp(&b.left));
+    let mut plan = Plan::default();
+    plan.weights(args.model.weights.as_deref());
+    if let Some(list) = &args.pairs {
+        plan.input("the --pairs file", list);
+    }
+    for pair in &pairs {
+        plan.input(format!("the left image of {}", pair.name), &pair.left);
+        plan.input(format!("the right image of {}", pair.name), &pair.right);
+        plan.input(format!("the ground truth of {}", pair.name), &pair.gt);
+    }
+    check_json_out(plan, &args)?;
     let listed = pairs.len();
     let model = args.model.load()?;
     let mut report = Report::new(args.confidence, listed)?;
@@ -88,6 +102,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     report.finish(args.json_out.as_deref())
 }
 
+/// Checks `--json-out` against the run's inputs and its folder, before any work.
+fn check_json_out(mut plan: Plan, args: &Args) -> Result<()> {
+    if let Some(out) = &args.json_out {
+        plan.output("--json-out", out, "the run");
+    }
+    plan.check()
+}
+
 /// One pair's error counts and, with --confidence, its sparsification.
 fn score(
     model: &MCStereo,
@@ -99,6 +121,16 @@ fn score(
 )> {
     let (left, right) = super::infer::load_pair(&pair.left, &pair.right, args.max_pixels)?;
     let gt = eval::read_ground_truth(&pair.gt)?;
+    if (gt.width, gt.height) != (left.width, left.height) {
+        bail!(
+            "the ground truth {} is {}x{} but the images are {}x{}",
+            pair.gt.display(),
+            gt.width,
+            gt.height,
+            left.width,
+            left.height
+        );
+    }
     let (pred, confidence) =
         super::infer::predict(model, &left, &right, args.model.iters, args.confidence)?;
     let counts = eval::error_counts(&pred, &gt, None)?;

@@ -19,7 +19,8 @@ pub struct Args {
     pub confidence: Option<PathBuf>,
     /// Left-right consistency check: also compute the right view's disparity
     /// and mark left pixels whose match points back more than PX away as
-    /// invalid (inf in .npy/.pfm, 0 in KITTI PNG).
+    /// invalid (inf in .npy/.pfm, 0 in KITTI PNG). PX >= 0 [default for a
+    /// bare --lr-check: 1.0].
     #[arg(long, value_name = "PX", num_args = 0..=1, default_missing_value = "1.0",
           allow_negative_numbers = true, value_parser = parse_tolerance)]
     pub lr_check: Option<f32>,
@@ -30,19 +31,19 @@ pub struct Args {
     #[arg(long, value_name = "FILE", conflicts_with_all = ["focal", "baseline"])]
     pub calib: Option<PathBuf>,
     /// Focal length in pixels (calibration by hand, with --baseline).
-    #[arg(long, requires = "baseline")]
+    #[arg(long, requires = "baseline", allow_negative_numbers = true)]
     pub focal: Option<f64>,
     /// Baseline in millimetres (calibration by hand, with --focal).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub baseline: Option<f64>,
     /// Principal point x in pixels (by hand; default: the image centre).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub cx: Option<f64>,
     /// Principal point y in pixels (by hand; default: the image centre).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub cy: Option<f64>,
     /// Disparity offset cx_right - cx_left in pixels (by hand; default 0).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub doffs: Option<f64>,
     /// Write depth Z = f * baseline / (d + doffs) in the baseline's unit
     /// (.npy, .pfm; .png: 16-bit millimetres, 0 invalid). Needs a calibration.
@@ -51,8 +52,8 @@ pub struct Args {
     /// Write the valid pixels as a coloured point cloud (binary PLY). Needs a calibration.
     #[arg(long, value_name = "OUT.ply")]
     pub ply: Option<PathBuf>,
-    /// Leave points farther than this (baseline's unit) out of --ply; top of
-    /// the --depth colour scale with --color.
+    /// Leave points farther than this (baseline's unit, > 0) out of --ply; top
+    /// of the --depth colour scale with --color (default: no limit).
     #[arg(long, value_name = "Z")]
     pub max_depth: Option<f64>,
 }
@@ -78,6 +79,29 @@ impl Paths {
         [&self.confidence, &self.mask, &self.depth, &self.ply]
             .into_iter()
             .flatten()
+    }
+
+    /// Each path with the flag that asked for it.
+    pub fn flagged(&self) -> impl Iterator<Item = (&'static str, &Path)> {
+        [
+            ("--confidence", &self.confidence),
+            ("--mask", &self.mask),
+            ("--depth", &self.depth),
+            ("--ply", &self.ply),
+        ]
+        .into_iter()
+        .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
+    }
+
+    /// The same outputs at the paths `f` gives.
+    pub fn map(&self, mut f: impl FnMut(&Path) -> PathBuf) -> Paths {
+        let mut each = |p: &Option<PathBuf>| p.as_deref().map(&mut f);
+        Paths {
+            confidence: each(&self.confidence),
+            mask: each(&self.mask),
+            depth: each(&self.depth),
+            ply: each(&self.ply),
+        }
     }
 }
 
@@ -120,8 +144,9 @@ impl Camera {
 }
 
 impl Args {
-    /// Checks the flags, the extensions and the calibration before any work.
-    pub fn check(&self) -> Result<Option<Camera>> {
+    /// Checks the flags, the extensions and the calibration before any work;
+    /// `color` is whether --color is given.
+    pub fn check(&self, color: bool) -> Result<Option<Camera>> {
         let maps = [("--confidence", &self.confidence), ("--depth", &self.depth)];
         for (flag, path) in maps {
             if let Some(p) = path {
@@ -146,7 +171,25 @@ impl Args {
         if let Some(c) = &camera {
             c.for_image(1, 1)?; // refuses a bad --focal or --baseline now
         }
+        self.check_used(camera.is_some(), color)?;
         Ok(camera)
+    }
+
+    /// Refuses a calibration or --max-depth that no output would use.
+    fn check_used(&self, camera: bool, color: bool) -> Result<()> {
+        let geometry = self.depth.is_some() || self.ply.is_some();
+        if camera && !geometry {
+            let flag = if self.calib.is_some() {
+                "--calib"
+            } else {
+                "--focal/--baseline"
+            };
+            bail!("{flag} is used only by --depth and --ply: add one of them, or drop {flag}");
+        }
+        if self.max_depth.is_some() && !(self.ply.is_some() || (self.depth.is_some() && color)) {
+            bail!("--max-depth limits --ply, and the --color scale of --depth: add --ply (or --depth with --color), or drop --max-depth");
+        }
+        Ok(())
     }
 
     fn camera(&self) -> Result<Option<Camera>> {
@@ -178,10 +221,12 @@ impl Args {
     /// For one of many pairs: beside `output`, named `<output stem>_<flag's file name>`
     /// (`--depth depth.png` and `scene_im0.npy` give `scene_im0_depth.png`).
     pub fn paths_beside(&self, output: &Path) -> Paths {
-        let stem = output.file_stem().unwrap_or_default().to_string_lossy();
+        let stem = output.file_stem().unwrap_or_default();
         let beside = |flag: &Option<PathBuf>| {
-            let name = flag.as_ref()?.file_name()?.to_string_lossy();
-            Some(output.with_file_name(format!("{stem}_{name}")))
+            let mut name = stem.to_os_string();
+            name.push("_");
+            name.push(flag.as_ref()?.file_name()?);
+            Some(output.with_file_name(name))
         };
         Paths {
             confidence: beside(&self.confidence),
@@ -244,6 +289,13 @@ pub fn write(
     }
     if let Some(path) = &paths.ply {
         let points = point_cloud(disparity, left, &calib, args.max_depth)?;
+        if points.is_empty() {
+            // A PLY without vertices is one that Open3D refuses to read.
+            match args.max_depth {
+                Some(m) => bail!("--ply: no valid pixel is within --max-depth {m}: raise it"),
+                None => bail!("--ply: no pixel has a valid depth"),
+            }
+        }
         write_ply(path, &points)?;
     }
     Ok(())

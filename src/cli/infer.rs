@@ -1,6 +1,7 @@
 //! `mcstereo infer`: one pair to one file, or many pairs into a folder.
 
-use std::path::{Path, PathBuf};
+use std::ffi::{OsStr, OsString};
+use std::path::{Component, Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -13,7 +14,9 @@ use mcstereo::MCStereo;
 
 use super::extras::{self, Camera, Prediction};
 use super::output::{self, PngStyle, MAP_EXTENSIONS};
+use super::plan::Plan;
 use super::shard::{self, Shard};
+use super::stage::Stage;
 use super::{pairs, ModelArgs};
 
 #[derive(Debug, clap::Args)]
@@ -38,14 +41,22 @@ pub struct Args {
     /// named after the left image.
     #[arg(long)]
     output_dir: Option<PathBuf>,
-    /// Format of the files written into --output-dir.
-    #[arg(long, default_value = "npy", value_parser = ["npy", "pfm", "png"])]
-    format: String,
-    /// Write .png outputs as 8-bit colour pictures instead of 16-bit maps.
-    #[arg(long, num_args = 0..=1, default_missing_value = "turbo", value_name = "COLORMAP")]
+    /// Format of the files written into --output-dir [default: npy].
+    #[arg(long, value_parser = ["npy", "pfm", "png"])]
+    format: Option<String>,
+    /// Name each file in --output-dir after the left image's path below the
+    /// folder common to all left images, `/` as `_`, its extension kept
+    /// (`c1/scene/im0.png` -> `c1_scene_im0.png.npy`): for inputs whose
+    /// names collide.
+    #[arg(long, requires = "output_dir")]
+    name_from_path: bool,
+    /// Write .png outputs as 8-bit colour pictures instead of 16-bit maps
+    /// [default colormap, for a bare --color: turbo].
+    #[arg(long, num_args = 0..=1, default_missing_value = "turbo", value_name = "COLORMAP",
+          value_parser = colormap_parser())]
     color: Option<Colormap>,
-    /// Disparity shown as the top of the colour scale (default: the map's own range).
-    #[arg(long)]
+    /// Disparity shown as the top of the --color scale, > 0 (default: the map's own range).
+    #[arg(long, value_parser = parse_positive)]
     max_disp: Option<f32>,
     /// Refuse images whose padded size exceeds this many pixels (default: what
     /// fits in the memory available now).
@@ -74,6 +85,13 @@ impl Job {
     fn outputs(&self) -> impl Iterator<Item = &PathBuf> {
         std::iter::once(&self.output).chain(self.extras.all())
     }
+
+    /// Each output with the flag that asked for it.
+    fn flagged_outputs(&self) -> Vec<(&'static str, &Path)> {
+        let mut all = vec![("--output", self.output.as_path())];
+        all.extend(self.extras.flagged());
+        all
+    }
 }
 
 /// What a pair needs besides its paths.
@@ -83,8 +101,21 @@ struct Run<'a> {
     style: PngStyle,
 }
 
+fn colormap_parser() -> impl clap::builder::TypedValueParser<Value = Colormap> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(["turbo", "gray"])
+        .try_map(|name| name.parse::<Colormap>().map_err(|e| e.to_string()))
+}
+
+fn parse_positive(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("'{s}' is not a finite number > 0")),
+    }
+}
+
 pub fn run(args: Args) -> Result<ExitCode> {
-    let camera = args.extras.check()?;
+    let camera = args.extras.check(args.color.is_some())?;
     let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args)?
         .into_iter()
         .partition(|job| !(args.skip_existing && job.outputs().all(|p| p.is_file())));
@@ -110,8 +141,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
     run_batch(&jobs, skipped.len(), &cx)
 }
 
-/// Resolves inputs and outputs, refusing bad output paths (and creating
-/// --output-dir) before the model loads.
+/// Resolves every pair's inputs and outputs and checks them as one plan (see
+/// [`Plan`]), then creates --output-dir: all before the model loads. The
+/// plan covers every pair, not only this shard's, so that shards cannot
+/// overwrite each other's outputs.
 fn plan(args: &Args) -> Result<Vec<Job>> {
     let inputs = inputs(args)?;
     let jobs = match (&args.output, &args.output_dir) {
@@ -129,34 +162,97 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
                 extras: args.extras.paths(),
             }]
         }
-        (None, dir) => {
-            if let Some(dir) = dir {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("--output-dir {}: cannot create it", dir.display()))?;
-            }
-            shard::select(args.shard, inputs)
-                .into_iter()
-                .map(|(_, (left, right, output))| {
-                    let output = match (output, dir) {
-                        (Some(output), _) => output,
-                        (None, Some(dir)) => dir.join(output_name(&left, &args.format)),
-                        (None, None) => bail!(
-                            "{}: no output: give --output FILE (one pair), --output-dir DIR, or an OUTPUT column in --pairs",
-                            left.display()
-                        ),
-                    };
-                    let extras = args.extras.paths_beside(&output);
-                    Ok(Job { left, right, output, extras })
-                })
-                .collect::<Result<_>>()?
-        }
+        (None, dir) => batch_jobs(args, inputs, dir.as_deref())?,
     };
+    check_options(args, &jobs)?;
+    let mut plan = Plan::default();
+    plan.weights(args.model.weights.as_deref());
+    if let Some(list) = &args.pairs {
+        plan.input("the --pairs file", list);
+    }
+    if let Some(calib) = &args.extras.calib {
+        plan.input("the --calib file", calib);
+    }
+    if let Some(dir) = &args.output_dir {
+        plan.creates(dir);
+    }
     for job in &jobs {
-        output::check_extension("output", &job.output, MAP_EXTENSIONS)?;
-        job.outputs()
-            .try_for_each(|p| output::check_folder("output", p))?;
+        output::check_extension("--output", &job.output, MAP_EXTENSIONS)?;
+        let pair = job.left.display().to_string();
+        plan.input(format!("the left image of {pair}"), &job.left);
+        plan.input(format!("the right image of {pair}"), &job.right);
+        for (flag, path) in job.flagged_outputs() {
+            plan.output(flag, path, &pair);
+        }
+    }
+    plan.check()?;
+    if let Some(dir) = &args.output_dir {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--output-dir {}: cannot create it", dir.display()))?;
+    }
+    Ok(shard::select(args.shard, jobs)
+        .into_iter()
+        .map(|(_, job)| job)
+        .collect())
+}
+
+/// The jobs of a batch: each output from the --pairs OUTPUT column or named
+/// in --output-dir.
+fn batch_jobs(
+    args: &Args,
+    inputs: Vec<(PathBuf, PathBuf, Option<PathBuf>)>,
+    dir: Option<&Path>,
+) -> Result<Vec<Job>> {
+    let lefts: Vec<&Path> = inputs.iter().map(|(l, _, _)| l.as_path()).collect();
+    let base = common_folder(&lefts);
+    let format = args.format.as_deref().unwrap_or("npy");
+    let mut named_by_format = false;
+    let jobs = inputs
+        .into_iter()
+        .map(|(left, right, output)| {
+            let output = match (output, dir) {
+                (Some(output), _) => output,
+                (None, Some(dir)) => {
+                    named_by_format = true;
+                    let name = match args.name_from_path {
+                        true => name_from_path(&left, &base, format),
+                        false => output_name(&left, format),
+                    };
+                    dir.join(name)
+                }
+                (None, None) => bail!(
+                    "{}: no output: give --output FILE (one pair), --output-dir DIR, or an OUTPUT column in --pairs",
+                    left.display()
+                ),
+            };
+            let extras = args.extras.paths_beside(&output);
+            Ok(Job { left, right, output, extras })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    if args.format.is_some() && !named_by_format {
+        bail!("--format names the files written into --output-dir, and every output of this run is named in --pairs: drop --format");
     }
     Ok(jobs)
+}
+
+/// Refuses the output options that would do nothing in this run.
+fn check_options(args: &Args, jobs: &[Job]) -> Result<()> {
+    if args.format.is_some() && args.output.is_some() {
+        bail!("--format names the files written into --output-dir; with --output the extension picks the format: drop --format");
+    }
+    let png = |p: &Option<PathBuf>| p.as_deref().is_some_and(output::is_png);
+    let png_disparity = jobs.iter().any(|j| output::is_png(&j.output));
+    let any_png = png_disparity
+        || jobs
+            .iter()
+            .any(|j| png(&j.extras.confidence) || png(&j.extras.depth));
+    if args.color.is_some() && !any_png {
+        bail!("--color changes only .png outputs (disparity, --confidence, --depth), and this run writes none: drop --color or write a .png");
+    }
+    if args.max_disp.is_some() && !(args.color.is_some() && png_disparity) {
+        bail!("--max-disp sets the top of the --color scale of a .png disparity: add --color and a .png output, or drop --max-disp");
+    }
+    Ok(())
 }
 
 /// (left, right, output if listed), sorted so that shards are the same in every job.
@@ -181,22 +277,58 @@ fn inputs(args: &Args) -> Result<Vec<(PathBuf, PathBuf, Option<PathBuf>)>> {
 }
 
 /// `scene/im0.png` -> `scene_im0.npy`: the parent folder keeps Middlebury-style
-/// layouts (every left image is im0.png) from colliding.
-fn output_name(left: &Path, format: &str) -> String {
-    let stem = left
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("disparity");
-    match left
-        .parent()
-        .and_then(|p| p.file_name())
-        .and_then(|p| p.to_str())
-    {
-        Some(parent) if matches!(stem, "im0" | "left" | "view1") => {
-            format!("{parent}_{stem}.{format}")
+/// layouts (every left image is im0.png) from colliding. Names that are not
+/// UTF-8 are kept as they are.
+fn output_name(left: &Path, format: &str) -> OsString {
+    let stem = left.file_stem().unwrap_or(OsStr::new("disparity"));
+    let mut name = OsString::new();
+    if matches!(stem.to_str(), Some("im0" | "left" | "view1")) {
+        if let Some(parent) = left.parent().and_then(|p| p.file_name()) {
+            name.push(parent);
+            name.push("_");
         }
-        _ => format!("{stem}.{format}"),
     }
+    name.push(stem);
+    name.push(".");
+    name.push(format);
+    name
+}
+
+/// `--name-from-path`: the left image's path below `base`, `/` as `_`.
+fn name_from_path(left: &Path, base: &Path, format: &str) -> OsString {
+    let relative = left.strip_prefix(base).unwrap_or(left);
+    let mut name = OsString::new();
+    for (i, part) in relative.components().enumerate() {
+        if i > 0 {
+            name.push("_");
+        }
+        name.push(part.as_os_str());
+    }
+    name.push(".");
+    name.push(format);
+    name
+}
+
+/// The deepest folder holding every one of `files`.
+fn common_folder(files: &[&Path]) -> PathBuf {
+    fn folder(f: &Path) -> Vec<Component<'_>> {
+        f.parent()
+            .map(|p| p.components().collect())
+            .unwrap_or_default()
+    }
+    let Some(first) = files.first() else {
+        return PathBuf::new();
+    };
+    let mut common = folder(first);
+    for f in &files[1..] {
+        let shared = common
+            .iter()
+            .zip(folder(f))
+            .take_while(|(a, b)| **a == *b)
+            .count();
+        common.truncate(shared);
+    }
+    common.iter().collect()
 }
 
 fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
@@ -213,15 +345,19 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
         confidence,
         valid,
     };
-    output::write_disparity(&job.output, &prediction.disparity, cx.style)?;
+    let mut stage = Stage::begin();
+    let output = stage.temp(&job.output);
+    let extras = job.extras.map(|p| stage.temp(p));
+    output::write_disparity(&output, &prediction.disparity, cx.style)?;
     extras::write(
         &args.extras,
-        &job.extras,
+        &extras,
         cx.camera.as_ref(),
         args.color,
         &left,
         &prediction,
-    )
+    )?;
+    stage.commit()
 }
 
 /// Loads a pair and checks that it has one size and fits in memory.

@@ -9,11 +9,14 @@ pub mod malloc;
 pub mod notes;
 mod output;
 mod pairs;
+mod plan;
 mod report;
 mod shard;
+mod stage;
 mod stdout;
 mod verify;
 
+pub use stage::exit_cleanly_on_signals;
 pub use stdout::Closed as StdoutClosed;
 
 use std::process::ExitCode;
@@ -65,10 +68,11 @@ pub struct ModelArgs {
     /// Refinement iterations (the released models were evaluated with 32).
     #[arg(long, default_value_t = 32, value_parser = parse_iters)]
     pub iters: usize,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
+    /// Worker threads, >= 1 (default: all cores).
+    #[arg(long, value_parser = parse_threads)]
     pub threads: Option<usize>,
-    /// Feature precision, f64 (default: matches the original) or f32 (faster).
+    /// Feature precision: f64 (matches the original) or f32 (faster)
+    /// [default: the checkpoint config's, f64 for a .pth].
     #[arg(long, value_name = "f32|f64")]
     pub precision: Option<Precision>,
 }
@@ -87,6 +91,13 @@ fn parse_iters(s: &str) -> Result<usize, String> {
         ));
     }
     Ok(n)
+}
+
+fn parse_threads(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("'{s}' is not a thread count >= 1")),
+    }
 }
 
 impl ModelArgs {

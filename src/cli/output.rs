@@ -20,6 +20,13 @@ pub fn check_extension(flag: &str, path: &Path, allowed: &[&str]) -> Result<()> 
     let ext = extension(path);
     if !allowed.contains(&ext.as_str()) {
         let names: Vec<String> = allowed.iter().map(|e| format!(".{e}")).collect();
+        if ext.is_empty() {
+            bail!(
+                "{flag} {}: no extension to pick the format: name it {}",
+                path.display(),
+                names.join(", ")
+            );
+        }
         bail!(
             "{flag} {}: unknown extension '.{ext}': write {}",
             path.display(),
@@ -29,20 +36,9 @@ pub fn check_extension(flag: &str, path: &Path, allowed: &[&str]) -> Result<()> 
     Ok(())
 }
 
-/// Refuses an output whose folder does not exist, before any work.
-pub fn check_folder(flag: &str, path: &Path) -> Result<()> {
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !folder.is_dir() {
-        bail!(
-            "{flag} {}: the folder {} does not exist",
-            path.display(),
-            folder.display()
-        );
-    }
-    Ok(())
+/// Whether `path` is written as a PNG.
+pub fn is_png(path: &Path) -> bool {
+    extension(path) == "png"
 }
 
 fn extension(path: &Path) -> String {

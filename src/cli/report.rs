@@ -10,6 +10,7 @@ use mcstereo::eval::{DatasetMetrics, ErrorCounts, Metrics};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+use super::stage::Stage;
 use super::stdout::outln;
 
 /// One pair's result, a line of `--json-out`.
@@ -157,10 +158,13 @@ impl Report {
                 .chain([&last.to_string()])
                 .map(|l| format!("{l}\n"))
                 .collect();
-            mcstereo::io::write_atomic(path, |w| {
+            let mut stage = Stage::begin();
+            let tmp = stage.temp(path);
+            mcstereo::io::write_atomic(&tmp, |w| {
                 std::io::Write::write_all(w, text.as_bytes())
                     .map_err(|e| mcstereo::Error::io(path, e))
             })?;
+            stage.commit()?;
         }
         if self.failed.is_empty() {
             return Ok(ExitCode::SUCCESS);

@@ -48,3 +48,15 @@ pub fn assert_clean_failure(out: &Output, needle: &str) {
         "stderr should mention {needle:?}: {stderr}"
     );
 }
+
+/// A usage error: exit code 2 and clap's whole message (what is wrong,
+/// mentioning `needle`, then the usage), no panic.
+pub fn assert_usage_error(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "want a usage error: {stderr}");
+    assert!(!stderr.contains("panicked"), "panic: {stderr}");
+    assert!(
+        stderr.contains(needle) && stderr.contains("--help"),
+        "want {needle:?} and clap's hint in: {stderr}"
+    );
+}

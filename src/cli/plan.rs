@@ -1,0 +1,198 @@
+//! Every file a run reads and writes, checked as a whole before any work: no
+//! output is one of the run's inputs, no two outputs are one file, and every
+//! output folder can be written. A typo in a path then costs a refusal, not
+//! a user's photo or minutes of computing.
+
+use std::collections::HashMap;
+use std::path::{Component, Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+/// The inputs and outputs of one run.
+#[derive(Default)]
+pub struct Plan {
+    /// (what it is, as the user would name it; path).
+    inputs: Vec<(String, PathBuf)>,
+    outputs: Vec<Output>,
+    /// A folder the run creates (`--output-dir`), probed through its nearest
+    /// existing ancestor.
+    creates: Option<PathBuf>,
+}
+
+struct Output {
+    flag: String,
+    path: PathBuf,
+    /// The pair that writes it, for the collision message.
+    pair: String,
+}
+
+impl Plan {
+    pub fn input(&mut self, what: impl Into<String>, path: &Path) {
+        self.inputs.push((what.into(), path.to_path_buf()));
+    }
+
+    /// `--weights`: a file, or the files of a folder from `mcstereo convert`
+    /// (a hub id names no local file).
+    pub fn weights(&mut self, weights: Option<&str>) {
+        let Some(w) = weights.map(Path::new) else {
+            return;
+        };
+        let files = match std::fs::read_dir(w) {
+            Ok(entries) => entries.filter_map(|e| Some(e.ok()?.path())).collect(),
+            Err(_) => vec![w.to_path_buf()],
+        };
+        for f in files {
+            self.input("the --weights", &f);
+        }
+    }
+
+    pub fn output(&mut self, flag: &str, path: &Path, pair: impl Into<String>) {
+        self.outputs.push(Output {
+            flag: flag.to_string(),
+            path: path.to_path_buf(),
+            pair: pair.into(),
+        });
+    }
+
+    /// The run creates `folder` once the plan is checked.
+    pub fn creates(&mut self, folder: &Path) {
+        self.creates = Some(resolve(folder));
+    }
+
+    /// Refuses an output that is an input, two outputs on one file, and an
+    /// output folder that cannot be written.
+    pub fn check(&self) -> Result<()> {
+        let inputs: HashMap<PathBuf, &str> = self
+            .inputs
+            .iter()
+            .map(|(what, p)| (resolve(p), what.as_str()))
+            .collect();
+        let mut by_path: HashMap<PathBuf, Vec<&Output>> = HashMap::new();
+        for out in &self.outputs {
+            let resolved = resolve(&out.path);
+            if let Some(what) = inputs.get(&resolved) {
+                bail!(
+                    "{} {}: this is {what}, an input of this run: refusing to overwrite it",
+                    out.flag,
+                    out.path.display()
+                );
+            }
+            by_path.entry(resolved).or_default().push(out);
+        }
+        let mut collisions: Vec<_> = by_path.iter().filter(|(_, outs)| outs.len() > 1).collect();
+        collisions.sort_by(|a, b| a.0.cmp(b.0));
+        if let Some((path, outs)) = collisions.first() {
+            bail!("{}", collision_message(path, outs, collisions.len() - 1));
+        }
+        let mut folders: Vec<(PathBuf, &Output)> = by_path
+            .iter()
+            .map(|(p, outs)| (folder_of(p), outs[0]))
+            .collect();
+        folders.sort_by(|a, b| a.0.cmp(&b.0));
+        folders.dedup_by(|a, b| a.0 == b.0);
+        for (folder, out) in folders {
+            self.probe(&folder)
+                .with_context(|| format!("{} {}", out.flag, out.path.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Creates and removes a file in `folder` (or, for the folder the run
+    /// creates, in its nearest existing ancestor).
+    fn probe(&self, folder: &Path) -> Result<()> {
+        let mut existing = folder;
+        if !folder.is_dir() {
+            let created = self
+                .creates
+                .as_deref()
+                .is_some_and(|c| folder.starts_with(c));
+            if !created {
+                bail!("the folder {} does not exist", folder.display());
+            }
+            while !existing.is_dir() {
+                existing = existing.parent().unwrap_or(Path::new("/"));
+            }
+        }
+        let probe = existing.join(format!(".mcstereo-probe-{}", std::process::id()));
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&probe)
+            .with_context(|| format!("cannot write in the folder {}", existing.display()))?;
+        std::fs::remove_file(&probe)
+            .with_context(|| format!("cannot remove the probe file {}", probe.display()))
+    }
+}
+
+/// Names the writers of one file and how to tell them apart.
+fn collision_message(path: &Path, outs: &[&Output], more: usize) -> String {
+    let writers: Vec<String> = outs
+        .iter()
+        .map(|o| format!("{} of {}", o.flag, o.pair))
+        .collect();
+    let across_pairs = outs.iter().any(|o| o.pair != outs[0].pair);
+    let hint = if across_pairs {
+        "; with --output-dir, --name-from-path keeps each left image's path in its output's name"
+    } else {
+        ""
+    };
+    let more = match more {
+        0 => String::new(),
+        n => format!(" ({n} more files collide)"),
+    };
+    format!(
+        "{} outputs are the same file {} ({}){more}: give each its own name{hint}",
+        outs.len(),
+        path.display(),
+        writers.join(", ")
+    )
+}
+
+fn folder_of(path: &Path) -> PathBuf {
+    path.parent().unwrap_or(Path::new("/")).to_path_buf()
+}
+
+/// `path` made absolute with `..` and symlinks resolved as far as it exists:
+/// each existing prefix is canonicalized, the rest (an output not yet
+/// written, a folder not yet created) appended as written.
+pub fn resolve(path: &Path) -> PathBuf {
+    let mut resolved = std::env::current_dir().unwrap_or_default();
+    for part in path.components() {
+        match part {
+            Component::Prefix(_) | Component::RootDir => {
+                resolved = PathBuf::from(part.as_os_str());
+            }
+            Component::CurDir => {}
+            Component::ParentDir => {
+                resolved.pop();
+            }
+            Component::Normal(name) => {
+                resolved.push(name);
+                if let Ok(real) = resolved.canonicalize() {
+                    resolved = real;
+                }
+            }
+        }
+    }
+    resolved
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resolve_follows_dotdot_and_symlinks_and_keeps_missing_tails() {
+        let dir = std::env::temp_dir().join(format!("mcstereo-plan-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("real")).unwrap();
+        std::fs::write(dir.join("real/a.png"), b"x").unwrap();
+        std::os::unix::fs::symlink(dir.join("real"), dir.join("link")).unwrap();
+        let real = dir.join("real/a.png").canonicalize().unwrap();
+        assert_eq!(resolve(&dir.join("link/a.png")), real);
+        assert_eq!(resolve(&dir.join("real/../link/./a.png")), real);
+        let missing = resolve(&dir.join("link/new/../b.npy"));
+        assert_eq!(missing, real.with_file_name("b.npy"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,629 @@
+//! Issue 21 as a user meets it: the binary never destroys a file that is not
+//! its output, refuses what it cannot do before the model loads, writes a
+//! pair's outputs all or not at all, and says exactly what is wrong.
+//!
+//! A refusal is shown to come before the load twice over: it takes under
+//! 0.3 s with the 98 MB case-a checkpoint (whose load alone takes longer),
+//! and it is the same refusal with a weights file that cannot be loaded.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use common::bin::{assert_ok, mcstereo, s, scratch};
+use common::fixture_path;
+use sha2::{Digest, Sha256};
+
+fn checkpoint() -> PathBuf {
+    fixture_path("case-a", "checkpoint.pth")
+}
+
+/// Every file under `dir` with the SHA-256 of its bytes.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut files = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() && !path.is_symlink() {
+                stack.push(path);
+            } else {
+                let bytes = std::fs::read(&path).unwrap_or_default();
+                files.insert(path, Sha256::digest(bytes).to_vec());
+            }
+        }
+    }
+    files
+}
+
+/// A folder with the case-b pair as left.png / right.png.
+fn workspace(tag: &str) -> PathBuf {
+    let dir = scratch(tag);
+    for side in ["left", "right"] {
+        let src = fixture_path("case-b", &format!("{side}.png"));
+        std::fs::copy(src, dir.join(format!("{side}.png"))).unwrap();
+    }
+    dir
+}
+
+/// `args` with `{W}` replaced by `weights`.
+fn with_weights<'a>(args: &[&'a str], weights: &'a str) -> Vec<&'a str> {
+    args.iter()
+        .map(|a| if *a == "{W}" { weights } else { a })
+        .collect()
+}
+
+/// Runs `args` (`{W}` standing for the weights) and asserts a refusal that
+/// names `needle`, comes before the model loads and changes no file in `dir`.
+fn assert_refused_before_load(dir: &Path, args: &[&str], needle: &str) -> String {
+    let before = snapshot(dir);
+    let ck = checkpoint();
+    let start = Instant::now();
+    let out = mcstereo(&with_weights(args, s(&ck)));
+    let elapsed = start.elapsed();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !out.status.success(),
+        "expected a refusal: {args:?}\n{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains(needle), "want {needle:?} in: {stderr}");
+    assert!(
+        elapsed < Duration::from_millis(300),
+        "refused after {elapsed:?}: after the load? {stderr}"
+    );
+    // The same refusal with weights that cannot be loaded: it does not
+    // depend on the load.
+    let junk = dir
+        .join("..")
+        .join(format!("junk-{}.pth", std::process::id()));
+    std::fs::write(&junk, b"not a checkpoint").unwrap();
+    let again = mcstereo(&with_weights(args, s(&junk)));
+    std::fs::remove_file(&junk).unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&again.stderr),
+        stderr,
+        "the refusal must come before the weights are read"
+    );
+    assert_eq!(
+        snapshot(dir),
+        before,
+        "a refused run changed files: {args:?}"
+    );
+    stderr
+}
+
+fn pair_args<'a>(left: &'a str, right: &'a str) -> Vec<&'a str> {
+    vec![
+        "infer",
+        "--weights",
+        "{W}",
+        "--left",
+        left,
+        "--right",
+        right,
+    ]
+}
+
+#[test]
+fn outputs_onto_inputs_are_refused_before_the_load() {
+    let dir = workspace("plan-inputs");
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let base = pair_args(s(&l), s(&r));
+    let run = |extra: &[&str], needle: &str| {
+        let mut args = base.clone();
+        args.extend_from_slice(extra);
+        assert_refused_before_load(&dir, &args, needle)
+    };
+    let m = run(&["--output", s(&l)], "is the left image");
+    assert!(m.contains("refusing to overwrite"), "{m}");
+    std::fs::create_dir_all(dir.join("sub")).unwrap();
+    let dotdot = dir.join("sub/../right.png");
+    run(&["--output", s(&dotdot)], "is the right image");
+    std::os::unix::fs::symlink(&l, dir.join("link.png")).unwrap();
+    run(&["--output", s(&dir.join("link.png"))], "is the left image");
+    let o = dir.join("o.npy");
+    run(
+        &["--output", s(&o), "--lr-check", "--mask", s(&l)],
+        "--mask",
+    );
+    // A folder of inputs as the output folder.
+    let folder = pair_args(s(&dir), s(&dir));
+    let mut args = folder.clone();
+    args.extend_from_slice(&["--output-dir", s(&dir), "--format", "png"]);
+    assert_refused_before_load(&dir, &args, "an input of this run");
+    // The weights, the calibration and the --pairs file are inputs too.
+    let weights = dir.join("w.npy");
+    std::fs::write(&weights, b"weights").unwrap();
+    let mut args = pair_args(s(&l), s(&r));
+    args[2] = s(&weights);
+    args.extend_from_slice(&["--output", s(&weights)]);
+    let before = snapshot(&dir);
+    let out = mcstereo(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("this is the --weights"), "{stderr}");
+    assert_eq!(snapshot(&dir), before);
+    let calib = dir.join("calib.png");
+    std::fs::write(&calib, "cam0=[1 0 1; 0 1 1; 0 0 1]\ndoffs=0\nbaseline=1\n").unwrap();
+    run(
+        &[
+            "--output",
+            s(&calib),
+            "--calib",
+            s(&calib),
+            "--depth",
+            s(&dir.join("z.npy")),
+        ],
+        "the --calib file",
+    );
+    let list = dir.join("pairs.png");
+    std::fs::write(&list, "left.png right.png left.png\n").unwrap();
+    let args = ["infer", "--weights", "{W}", "--pairs", s(&list)];
+    assert_refused_before_load(&dir, &args, "is the left image");
+    std::fs::write(&list, "left.png right.png pairs.png\n").unwrap();
+    assert_refused_before_load(&dir, &args, "the --pairs file");
+    // eval: the pair list, the images and the ground truth.
+    let eval_list = dir.join("list.txt");
+    std::fs::write(&eval_list, "left.png right.png gt.pfm\n").unwrap();
+    let eval = |out: &Path, needle: &str| {
+        let args = [
+            "eval",
+            "--weights",
+            "{W}",
+            "--pairs",
+            s(&eval_list),
+            "--json-out",
+            s(out),
+        ];
+        assert_refused_before_load(&dir, &args, needle);
+    };
+    eval(&eval_list, "the --pairs file");
+    eval(&l, "the left image");
+    eval(&dir.join("gt.pfm"), "the ground truth");
+}
+
+#[test]
+fn colliding_outputs_are_refused_with_the_pairs_named() {
+    let dir = workspace("plan-collide");
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let mut args = pair_args(s(&l), s(&r));
+    let x = dir.join("x.npy");
+    args.extend_from_slice(&["--output", s(&x), "--confidence", s(&x)]);
+    let m = assert_refused_before_load(&dir, &args, "same file");
+    assert!(
+        m.contains("--output of") && m.contains("--confidence of"),
+        "{m}"
+    );
+    let mut args = pair_args(s(&l), s(&r));
+    args.extend_from_slice(&[
+        "--output",
+        s(&x),
+        "--depth",
+        s(&x),
+        "--focal",
+        "10",
+        "--baseline",
+        "1",
+    ]);
+    assert_refused_before_load(&dir, &args, "--depth of");
+
+    // a.png and a.jpg in one folder, and a glob over two collections.
+    for side in ["l", "r"] {
+        std::fs::create_dir_all(dir.join(side)).unwrap();
+        for name in ["a.png", "a.jpg"] {
+            std::fs::copy(&l, dir.join(side).join(name)).unwrap();
+        }
+    }
+    let out = dir.join("out");
+    let (ld, rd) = (dir.join("l"), dir.join("r"));
+    let mut args = pair_args(s(&ld), s(&rd));
+    args.extend_from_slice(&["--output-dir", s(&out)]);
+    let m = assert_refused_before_load(&dir, &args, "a.npy");
+    assert!(m.contains("a.png") && m.contains("a.jpg"), "{m}");
+    assert!(m.contains("--name-from-path"), "{m}");
+    assert!(!out.exists(), "a refused run must not create --output-dir");
+    for c in ["c1", "c2"] {
+        let scene = dir.join("coll").join(c).join("scene_a");
+        std::fs::create_dir_all(&scene).unwrap();
+        std::fs::copy(&l, scene.join("im0.png")).unwrap();
+        std::fs::copy(&r, scene.join("im1.png")).unwrap();
+    }
+    let (gl, gr) = (
+        format!("{}/coll/*/scene_a/im0.png", s(&dir)),
+        format!("{}/coll/*/scene_a/im1.png", s(&dir)),
+    );
+    let mut args = pair_args(&gl, &gr);
+    args.extend_from_slice(&["--output-dir", s(&out)]);
+    let m = assert_refused_before_load(&dir, &args, "scene_a_im0.npy");
+    assert!(m.contains("c1/scene_a") && m.contains("c2/scene_a"), "{m}");
+    // A duplicated --pairs line, and shards that would overwrite each other.
+    let list = dir.join("pairs.txt");
+    std::fs::write(&list, "left.png right.png\nleft.png right.png\n").unwrap();
+    for shard in [None, Some("0/2")] {
+        let mut args = vec![
+            "infer",
+            "--weights",
+            "{W}",
+            "--pairs",
+            s(&list),
+            "--output-dir",
+            s(&out),
+        ];
+        if let Some(sh) = shard {
+            args.extend_from_slice(&["--shard", sh]);
+        }
+        assert_refused_before_load(&dir, &args, "left.npy");
+    }
+
+    // --name-from-path keeps the path below the common folder.
+    let ck = checkpoint();
+    let mut args = with_weights(&pair_args(&gl, &gr), s(&ck));
+    args.extend_from_slice(&["--output-dir", s(&out), "--name-from-path", "--iters", "1"]);
+    assert_ok(&mcstereo(&args));
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["c1_scene_a_im0.png.npy", "c2_scene_a_im0.png.npy"]);
+}
+
+#[test]
+fn non_utf8_names_keep_their_own_output_names() {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = workspace("plan-bytes");
+    let l = dir.join("left.png");
+    for side in ["l", "r"] {
+        std::fs::create_dir_all(dir.join(side)).unwrap();
+        for name in [&b"\xff1.png"[..], &b"\xfe2.png"[..]] {
+            std::fs::copy(&l, dir.join(side).join(std::ffi::OsStr::from_bytes(name))).unwrap();
+        }
+    }
+    let (out, ld, rd) = (dir.join("out"), dir.join("l"), dir.join("r"));
+    let ck = checkpoint();
+    let args = [
+        "infer",
+        "--weights",
+        s(&ck),
+        "--left",
+        s(&ld),
+        "--right",
+        s(&rd),
+        "--output-dir",
+        s(&out),
+        "--iters",
+        "1",
+    ];
+    assert_ok(&mcstereo(&args));
+    let mut names: Vec<Vec<u8>> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().as_bytes().to_vec())
+        .collect();
+    names.sort();
+    assert_eq!(names, [b"\xfe2.npy".to_vec(), b"\xff1.npy".to_vec()]);
+}
+
+#[test]
+fn unwritable_folders_bad_values_and_options_that_do_nothing_are_refused() {
+    let dir = workspace("plan-flags");
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let o = dir.join("o.npy");
+    let run = |extra: &[&str], needle: &str| {
+        let mut args = pair_args(s(&l), s(&r));
+        args.extend_from_slice(extra);
+        assert_refused_before_load(&dir, &args, needle)
+    };
+    // /proc takes no new files, even from root (a chmod'ed folder would).
+    let m = run(
+        &[
+            "--output",
+            s(&o),
+            "--ply",
+            "/proc/p.ply",
+            "--focal",
+            "9",
+            "--baseline",
+            "1",
+        ],
+        "cannot write in the folder /proc",
+    );
+    assert!(m.contains("--ply /proc/p.ply"), "{m}");
+    run(&["--output", "/proc/o.npy"], "--output /proc/o.npy");
+    run(
+        &["--output", s(&dir.join("missing/o.npy"))],
+        "does not exist",
+    );
+    run(&["--output", s(&o), "--threads", "0"], "--threads");
+    run(
+        &[
+            "--output",
+            s(&dir.join("o.png")),
+            "--color",
+            "--max-disp",
+            "nan",
+        ],
+        "--max-disp",
+    );
+    run(
+        &["--output", s(&o), "--color"],
+        "--color changes only .png outputs",
+    );
+    run(
+        &["--output", s(&o), "--max-disp", "9"],
+        "--max-disp sets the top",
+    );
+    run(&["--output", s(&o), "--format", "png"], "drop --format");
+    run(
+        &["--output", s(&o), "--focal", "9", "--baseline", "1"],
+        "--focal/--baseline is used only",
+    );
+    let calib = dir.join("calib.txt");
+    std::fs::write(&calib, "cam0=[9 0 1; 0 9 1; 0 0 1]\ndoffs=0\nbaseline=1\n").unwrap();
+    run(
+        &["--output", s(&o), "--calib", s(&calib)],
+        "--calib is used only",
+    );
+    let z = dir.join("z.npy");
+    run(
+        &["--output", s(&o), "--max-depth", "5"],
+        "--max-depth limits",
+    );
+    run(
+        &[
+            "--output",
+            s(&o),
+            "--max-depth",
+            "5",
+            "--depth",
+            s(&z),
+            "--calib",
+            s(&calib),
+        ],
+        "--max-depth limits",
+    );
+    run(&["--output", s(&dir.join("noext"))], "no extension");
+    // eval refuses an unwritable --json-out before scoring.
+    let list = dir.join("list.txt");
+    std::fs::write(&list, "left.png right.png gt.pfm\n").unwrap();
+    let args = [
+        "eval",
+        "--weights",
+        "{W}",
+        "--pairs",
+        s(&list),
+        "--json-out",
+        "/proc/x.jsonl",
+    ];
+    assert_refused_before_load(&dir, &args, "--json-out /proc/x.jsonl");
+    // A bad --pairs file creates no --output-dir.
+    let out = dir.join("new-out");
+    std::fs::write(&list, "left.png\n").unwrap();
+    let args = [
+        "infer",
+        "--weights",
+        "{W}",
+        "--pairs",
+        s(&list),
+        "--output-dir",
+        s(&out),
+    ];
+    assert_refused_before_load(&dir, &args, "line 1");
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_pair_that_fails_while_writing_leaves_no_output() {
+    let dir = workspace("plan-all-or-nothing");
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let (o, p) = (dir.join("o.npy"), dir.join("p.ply"));
+    std::fs::write(&o, b"an older result").unwrap();
+    let before = snapshot(&dir);
+    let ck = checkpoint();
+    let out = mcstereo(&[
+        "infer",
+        "--weights",
+        s(&ck),
+        "--left",
+        s(&l),
+        "--right",
+        s(&r),
+        "--output",
+        s(&o),
+        "--ply",
+        s(&p),
+        "--focal",
+        "100",
+        "--baseline",
+        "3",
+        "--max-depth",
+        "0.001",
+        "--iters",
+        "1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--max-depth 0.001"),
+        "0 vertices is an error: {stderr}"
+    );
+    assert_eq!(
+        snapshot(&dir),
+        before,
+        "no output, no temporary, the old o.npy kept"
+    );
+}
+
+#[test]
+fn long_output_names_fit_their_temporaries() {
+    let dir = workspace("plan-long");
+    let name = format!("{}.npy", "d".repeat(251)); // 255 bytes, NAME_MAX
+    let o = dir.join(&name);
+    let ck = checkpoint();
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    assert_ok(&mcstereo(&[
+        "infer",
+        "--weights",
+        s(&ck),
+        "--left",
+        s(&l),
+        "--right",
+        s(&r),
+        "--output",
+        s(&o),
+        "--iters",
+        "1",
+    ]));
+    mcstereo::io::read_npy_disparity(&o).unwrap();
+}
+
+/// Starts a batch of `n` pairs, sends `signal` once the first output is
+/// written, and returns how it ended with the output folder.
+fn interrupted_batch(tag: &str, signal: &str) -> (Output, PathBuf) {
+    let dir = workspace(tag);
+    let l = dir.join("left.png");
+    for side in ["l", "r"] {
+        std::fs::create_dir_all(dir.join(side)).unwrap();
+        for i in 0..40 {
+            std::fs::copy(&l, dir.join(side).join(format!("{i:02}.png"))).unwrap();
+        }
+    }
+    let out = dir.join("out");
+    let ck = checkpoint();
+    let child = Command::new(env!("CARGO_BIN_EXE_mcstereo"))
+        .args([
+            "infer",
+            "--weights",
+            s(&ck),
+            "--left",
+            s(&dir.join("l")),
+            "--right",
+            s(&dir.join("r")),
+            "--output-dir",
+            s(&out),
+            "--iters",
+            "1",
+            "--confidence",
+            "c.png",
+            "--lr-check",
+            "--mask",
+            "m.png",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = out.join("00_m.png");
+    let start = Instant::now();
+    while !first.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no output after 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let status = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    (child.wait_with_output().unwrap(), out)
+}
+
+fn assert_only_complete_outputs(out: &Path) {
+    let names: Vec<String> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.starts_with('.')),
+        "temporaries left: {names:?}"
+    );
+    let pairs: Vec<&String> = names.iter().filter(|n| n.ends_with(".npy")).collect();
+    assert!(
+        !pairs.is_empty() && pairs.len() < 40,
+        "interrupted mid-run: {names:?}"
+    );
+    for npy in pairs {
+        let stem = npy.trim_end_matches(".npy");
+        mcstereo::io::read_npy_disparity(out.join(npy)).unwrap();
+        for extra in ["c.png", "m.png"] {
+            let path = out.join(format!("{stem}_{extra}"));
+            assert!(path.is_file(), "{npy} written without {}", path.display());
+        }
+    }
+}
+
+#[test]
+fn sigint_and_sigterm_leave_only_complete_pairs() {
+    for (signal, code) in [("-INT", 130), ("-TERM", 143)] {
+        let (output, out) = interrupted_batch(&format!("plan-signal{code}"), signal);
+        assert_eq!(output.status.code(), Some(code), "{signal}");
+        assert_only_complete_outputs(&out);
+    }
+}
+
+#[test]
+fn usage_errors_print_clap_s_whole_message() {
+    let l = fixture_path("case-b", "left.png");
+    let base = [
+        "infer",
+        "--left",
+        s(&l),
+        "--right",
+        s(&l),
+        "--output",
+        "/tmp/never.npy",
+    ];
+    let usage = |extra: &[&str], needles: &[&str]| {
+        let mut args = base.to_vec();
+        args.extend_from_slice(extra);
+        let out = mcstereo(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{stderr}");
+        for n in needles {
+            assert!(stderr.contains(n), "want {n:?} in: {stderr}");
+        }
+    };
+    usage(
+        &["--focal", "200", "--depth", "/tmp/z.npy"],
+        &["--baseline <BASELINE>", "Usage:"],
+    );
+    usage(&["--mask", "/tmp/m.png"], &["--lr-check", "Usage:"]);
+    usage(&["--format", "xyz"], &["npy", "pfm", "png"]);
+    usage(&["--color", "red"], &["turbo", "gray"]);
+    let out = mcstereo(&["infer"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--left") && stderr.contains("--right"),
+        "{stderr}"
+    );
+    // A negative --focal reaches the calibration check, which names it.
+    let mut args = base.to_vec();
+    args.extend_from_slice(&[
+        "--focal",
+        "-200",
+        "--baseline",
+        "3",
+        "--depth",
+        "/tmp/z.npy",
+    ]);
+    let out = mcstereo(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("focal length must be finite and > 0, got -200"),
+        "{stderr}"
+    );
+    // Every default and allowed value is in the help.
+    let help = String::from_utf8_lossy(&mcstereo(&["infer", "--help"]).stdout).to_string();
+    for want in [
+        "bare --lr-check: 1.0",
+        "turbo, gray",
+        "[default: npy]",
+        "npy, pfm, png",
+        "[default: 32]",
+    ] {
+        assert!(help.contains(want), "help lacks {want:?}");
+    }
+}
