@@ -627,3 +627,55 @@ fn usage_errors_print_clap_s_whole_message() {
         assert!(help.contains(want), "help lacks {want:?}");
     }
 }
+
+#[test]
+fn a_calibration_says_what_it_read_and_fits_the_image_or_is_refused() {
+    let dir = workspace("plan-calib");
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let (o, z) = (dir.join("o.npy"), dir.join("z.npy"));
+    let calib = dir.join("calib.txt");
+    let run = |text: &str, extra: &[&str], needle: &str| {
+        std::fs::write(&calib, text).unwrap();
+        let mut args = pair_args(s(&l), s(&r));
+        args.extend_from_slice(&["--output", s(&o), "--calib", s(&calib), "--depth", s(&z)]);
+        args.extend_from_slice(extra);
+        assert_refused_before_load(&dir, &args, needle)
+    };
+    let m = run("P_rect_03: 1 0 0 0 0 1 0 0 0 0 1 0\n", &[], "'P_rect_02'");
+    assert!(m.contains("read as a KITTI calib_cam_to_cam.txt"), "{m}");
+    run("", &[], "not a calibration");
+    run("\u{1}garbage\n", &[], "not a calibration");
+    // case-b is 160x96: a calibration for the 320x192 original.
+    let full = "cam0=[200 0 150; 0 200 90; 0 0 1]\ndoffs=8\nbaseline=100\nwidth=320\nheight=192\n";
+    let twice = format!("{full}doffs=9\n");
+    run(&twice, &[], "'doffs' is given twice");
+    let fy = full.replace("0 200 90", "0 190 90");
+    run(&fy, &[], "fx = 200 and fy = 190 differ");
+    let m = run(full, &[], "320x192 images but this one is 160x96");
+    assert!(
+        m.contains("--calib-scale auto") && m.contains("calib.txt"),
+        "{m}"
+    );
+    let unsized_calib = "cam0=[200 0 150; 0 200 90; 0 0 1]\ndoffs=8\nbaseline=100\n";
+    run(
+        unsized_calib,
+        &["--calib-scale", "auto"],
+        "gives no image size",
+    );
+    // Rescaled: f, cx, cy and doffs halve, so Z = 100 * 100 / (d + 4).
+    std::fs::write(&calib, full).unwrap();
+    let ck = checkpoint();
+    let mut args = with_weights(&pair_args(s(&l), s(&r)), s(&ck));
+    args.extend_from_slice(&["--output", s(&o), "--calib", s(&calib), "--depth", s(&z)]);
+    args.extend_from_slice(&["--calib-scale", "auto", "--iters", "1"]);
+    assert_ok(&mcstereo(&args));
+    let d = mcstereo::io::read_npy_disparity(&o).unwrap();
+    let depth = mcstereo::io::read_npy_disparity(&z).unwrap();
+    for (&d, &zv) in d.data.iter().zip(&depth.data).step_by(97) {
+        let want = 100.0 * 100.0 / (d as f64 + 4.0);
+        assert!(
+            ((zv as f64) - want).abs() <= 1e-3 * want,
+            "Z {zv} for d {d}, want {want}"
+        );
+    }
+}

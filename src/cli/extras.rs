@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mcstereo::geometry::{self, depth_map, point_cloud, write_depth_png, write_ply, Calibration};
+use mcstereo::geometry::{
+    self, depth_map, point_cloud, write_depth_png, write_ply, Calibration, CalibrationFile,
+};
 use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
 
 use super::output::{self, check_extension, MAP_EXTENSIONS};
@@ -28,8 +30,14 @@ pub struct Args {
     #[arg(long, value_name = "OUT.png", requires = "lr_check")]
     pub mask: Option<PathBuf>,
     /// Calibration file: Middlebury 2014 calib.txt or KITTI calib_cam_to_cam.txt.
+    /// Its `width`/`height` (KITTI: `S_rect_02`), when given, must be the
+    /// image's, unless --calib-scale auto.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["focal", "baseline"])]
     pub calib: Option<PathBuf>,
+    /// `auto`: rescale a --calib made for another image size (f, cx, cy and
+    /// doffs by the ratio of the sizes) instead of refusing it.
+    #[arg(long, value_parser = ["auto"], requires = "calib")]
+    pub calib_scale: Option<String>,
     /// Focal length in pixels (calibration by hand, with --baseline).
     #[arg(long, requires = "baseline", allow_negative_numbers = true)]
     pub focal: Option<f64>,
@@ -109,7 +117,12 @@ impl Paths {
 /// principal point depends on each image's size.
 #[derive(Debug, Clone)]
 pub enum Camera {
-    File(Calibration),
+    File {
+        path: PathBuf,
+        file: CalibrationFile,
+        /// `--calib-scale auto`.
+        rescale: bool,
+    },
     ByHand {
         focal: f64,
         baseline: f64,
@@ -120,10 +133,26 @@ pub enum Camera {
 }
 
 impl Camera {
-    fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
-        let calib = match *self {
-            Camera::File(c) => c,
-            Camera::ByHand {
+    /// The calibration of a `width` x `height` image; one made for another
+    /// size is refused, or rescaled with --calib-scale auto.
+    pub fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
+        let calib = match self {
+            Camera::File {
+                path,
+                file,
+                rescale,
+            } => file.for_image(width, height, *rescale).with_context(|| {
+                format!(
+                    "--calib {}{}",
+                    path.display(),
+                    if *rescale {
+                        ""
+                    } else {
+                        " (--calib-scale auto rescales it)"
+                    }
+                )
+            })?,
+            &Camera::ByHand {
                 focal,
                 baseline,
                 cx,
@@ -168,8 +197,13 @@ impl Args {
         if camera.is_none() && (self.depth.is_some() || self.ply.is_some()) {
             bail!("--depth and --ply need a calibration: --calib FILE, or --focal F --baseline B");
         }
-        if let Some(c) = &camera {
+        if let Some(c @ Camera::ByHand { .. }) = &camera {
             c.for_image(1, 1)?; // refuses a bad --focal or --baseline now
+        }
+        if let Some(Camera::File { file, .. }) = &camera {
+            if self.calib_scale.is_some() && file.image_size.is_none() {
+                bail!("--calib-scale auto: the --calib file gives no image size (width/height, S_rect_02) to scale from");
+            }
         }
         self.check_used(camera.is_some(), color)?;
         Ok(camera)
@@ -194,7 +228,11 @@ impl Args {
 
     fn camera(&self) -> Result<Option<Camera>> {
         if let Some(path) = &self.calib {
-            return Ok(Some(Camera::File(Calibration::read(path)?)));
+            return Ok(Some(Camera::File {
+                path: path.clone(),
+                file: CalibrationFile::read(path)?,
+                rescale: self.calib_scale.is_some(),
+            }));
         }
         Ok(match (self.focal, self.baseline) {
             (Some(focal), Some(baseline)) => Some(Camera::ByHand {

@@ -116,7 +116,7 @@ fn parse_positive(s: &str) -> Result<f32, String> {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     let camera = args.extras.check(args.color.is_some())?;
-    let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args)?
+    let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args, camera.as_ref())?
         .into_iter()
         .partition(|job| !(args.skip_existing && job.outputs().all(|p| p.is_file())));
     let style = PngStyle {
@@ -145,7 +145,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
 /// [`Plan`]), then creates --output-dir: all before the model loads. The
 /// plan covers every pair, not only this shard's, so that shards cannot
 /// overwrite each other's outputs.
-fn plan(args: &Args) -> Result<Vec<Job>> {
+fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
     let inputs = inputs(args)?;
     let jobs = match (&args.output, &args.output_dir) {
         (Some(_), Some(_)) => {
@@ -165,6 +165,9 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
         (None, dir) => batch_jobs(args, inputs, dir.as_deref())?,
     };
     check_options(args, &jobs)?;
+    if let Some(camera) = camera {
+        check_image_sizes(camera, &jobs)?;
+    }
     let mut plan = Plan::default();
     plan.weights(args.model.weights.as_deref());
     if let Some(list) = &args.pairs {
@@ -251,6 +254,25 @@ fn check_options(args: &Args, jobs: &[Job]) -> Result<()> {
     }
     if args.max_disp.is_some() && !(args.color.is_some() && png_disparity) {
         bail!("--max-disp sets the top of the --color scale of a .png disparity: add --color and a .png output, or drop --max-disp");
+    }
+    Ok(())
+}
+
+/// Refuses a calibration of another size than a pair's images, reading only
+/// the images' headers (a pair whose header cannot be read fails on its own later).
+fn check_image_sizes(camera: &Camera, jobs: &[Job]) -> Result<()> {
+    let Camera::File { file, .. } = camera else {
+        return Ok(());
+    };
+    if file.image_size.is_none() {
+        return Ok(());
+    }
+    for job in jobs {
+        if let Ok((w, h)) = image::image_dimensions(&job.left) {
+            camera
+                .for_image(w as usize, h as usize)
+                .with_context(|| format!("{}", job.left.display()))?;
+        }
     }
     Ok(())
 }

@@ -24,21 +24,148 @@ pub struct Calibration {
     pub doffs: f64,
 }
 
+/// A calibration as read from a file, with the image size it was made for
+/// (Middlebury `width`/`height`, KITTI `S_rect_02`) when the file gives one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationFile {
+    pub calibration: Calibration,
+    pub image_size: Option<(usize, usize)>,
+}
+
+/// The two layouts read, told apart by their lines: `key=value` or `key: value`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Middlebury,
+    Kitti,
+}
+
+impl Format {
+    fn name(self) -> &'static str {
+        match self {
+            Format::Middlebury => "a Middlebury calib.txt (key=value lines)",
+            Format::Kitti => "a KITTI calib_cam_to_cam.txt (key: value lines)",
+        }
+    }
+
+    fn separator(self) -> char {
+        match self {
+            Format::Middlebury => '=',
+            Format::Kitti => ':',
+        }
+    }
+
+    /// The format whose separator comes first on most lines; neither is an error.
+    fn detect(text: &str, path: &Path) -> Result<Self> {
+        let (mut equals, mut colons) = (0, 0);
+        for line in text.lines() {
+            match line.find(['=', ':']).map(|i| &line[i..i + 1]) {
+                Some("=") => equals += 1,
+                Some(_) => colons += 1,
+                None => {}
+            }
+        }
+        match (equals, colons) {
+            (0, 0) => Err(Error::format(
+                path,
+                "not a calibration: neither a Middlebury calib.txt (key=value lines: cam0, \
+                 doffs, baseline) nor a KITTI calib_cam_to_cam.txt (key: value lines: \
+                 P_rect_02, P_rect_03)",
+            )),
+            (e, c) if e >= c => Ok(Format::Middlebury),
+            _ => Ok(Format::Kitti),
+        }
+    }
+}
+
+/// The `key<sep>value` lines of a calibration, each key once.
+struct Fields<'a> {
+    values: HashMap<&'a str, &'a str>,
+    format: Format,
+    path: &'a Path,
+}
+
+impl<'a> Fields<'a> {
+    fn parse(text: &'a str, format: Format, path: &'a Path) -> Result<Self> {
+        let mut values = HashMap::new();
+        let mut lines: HashMap<&str, usize> = HashMap::new();
+        for (n, line) in text.lines().enumerate() {
+            let Some((key, value)) = line.split_once(format.separator()) else {
+                continue;
+            };
+            let key = key.trim();
+            if let Some(first) = lines.insert(key, n + 1) {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "read as {}: key '{key}' is given twice (lines {first} and {})",
+                        format.name(),
+                        n + 1
+                    ),
+                ));
+            }
+            values.insert(key, value.trim());
+        }
+        Ok(Fields {
+            values,
+            format,
+            path,
+        })
+    }
+
+    fn get(&self, key: &str) -> Result<&'a str> {
+        self.values.get(key).copied().ok_or_else(|| {
+            Error::format(
+                self.path,
+                format!("read as {}: missing key '{key}'", self.format.name()),
+            )
+        })
+    }
+
+    fn numbers(&self, key: &str, count: usize, shape: &str) -> Result<Vec<f64>> {
+        let m = numbers(self.get(key)?.trim_matches(['[', ']']), key, self.path)?;
+        if m.len() != count {
+            return Err(Error::format(
+                self.path,
+                format!(
+                    "key '{key}': expected {count} numbers ({shape}), got {}",
+                    m.len()
+                ),
+            ));
+        }
+        Ok(m)
+    }
+
+    /// Two whole numbers `width height` from `width_key` (and `height_key`).
+    fn size(&self, width_key: &str, height_key: Option<&str>) -> Result<Option<(usize, usize)>> {
+        let mut parts = Vec::new();
+        for key in std::iter::once(width_key).chain(height_key) {
+            match self.values.get(key) {
+                Some(v) => parts.extend(numbers(v, key, self.path)?),
+                None => return Ok(None),
+            }
+        }
+        let whole = |v: f64| (v.fract() == 0.0 && v >= 1.0).then_some(v as usize);
+        match parts[..] {
+            [w, h] => match (whole(w), whole(h)) {
+                (Some(w), Some(h)) => Ok(Some((w, h))),
+                _ => Err(Error::format(
+                    self.path,
+                    format!("key '{width_key}': the image size {w} x {h} is not two whole numbers"),
+                )),
+            },
+            _ => Err(Error::format(
+                self.path,
+                format!("key '{width_key}': expected the image size as width and height"),
+            )),
+        }
+    }
+}
+
 impl Calibration {
-    /// Reads a KITTI `calib_cam_to_cam.txt` (recognised by its `P_rect_02`)
-    /// or else a Middlebury 2014 `calib.txt`.
+    /// Reads a Middlebury 2014 `calib.txt` or a KITTI `calib_cam_to_cam.txt`
+    /// (see [`CalibrationFile::read`]).
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let calib = if text.contains("P_rect_02") {
-            Self::parse_kitti(&text, path)?
-        } else {
-            Self::parse_middlebury(&text, path)?
-        };
-        calib
-            .validate()
-            .map_err(|e| Error::format(path, e.to_string()))?;
-        Ok(calib)
+        Ok(CalibrationFile::read(path)?.calibration)
     }
 
     /// Checks the values that divide or scale depth; the error names the field.
@@ -59,54 +186,27 @@ impl Calibration {
         Ok(())
     }
 
-    /// `cam0=[f 0 cx; 0 f cy; 0 0 1]`, `cam1` likewise, `doffs`, `baseline` (mm).
-    fn parse_middlebury(text: &str, path: &Path) -> Result<Self> {
-        let fields: HashMap<&str, &str> = text
-            .lines()
-            .filter_map(|l| l.split_once('='))
-            .map(|(k, v)| (k.trim(), v.trim()))
-            .collect();
-        let get = |key: &str| {
-            fields
-                .get(key)
-                .copied()
-                .ok_or_else(|| Error::format(path, format!("missing key '{key}'")))
-        };
-        let cam0 = numbers(get("cam0")?.trim_matches(['[', ']']), "cam0", path)?;
-        let [f, _, cx, _, _, cy, _, _, _] = cam0[..] else {
-            return Err(Error::format(
-                path,
-                "key 'cam0': expected a 3x3 matrix [f 0 cx; 0 f cy; 0 0 1]",
-            ));
-        };
+    /// `cam0=[f 0 cx; 0 f cy; 0 0 1]`, `doffs`, `baseline` (mm).
+    fn from_middlebury(fields: &Fields) -> Result<Self> {
+        let cam0 = fields.numbers("cam0", 9, "a 3x3 matrix [f 0 cx; 0 f cy; 0 0 1]")?;
+        square_pixels(cam0[0], cam0[4], "cam0", fields.path)?;
+        let number = |key: &str| number(fields.get(key)?, key, fields.path);
         Ok(Calibration {
-            focal: f,
-            cx,
-            cy,
-            baseline: number(get("baseline")?, "baseline", path)?,
+            focal: cam0[0],
+            cx: cam0[2],
+            cy: cam0[5],
+            baseline: number("baseline")?,
             millimetres_per_unit: 1.0,
-            doffs: number(get("doffs")?, "doffs", path)?,
+            doffs: number("doffs")?,
         })
     }
 
     /// `P_rect_02` and `P_rect_03`, 3x4 row-major `[f 0 cx -f t; 0 f cy 0; 0 0 1 0]`:
     /// the baseline is the difference of the two `-f t` entries over f, in metres.
-    fn parse_kitti(text: &str, path: &Path) -> Result<Self> {
-        let matrix = |key: &str| -> Result<Vec<f64>> {
-            let line = text
-                .lines()
-                .find_map(|l| l.strip_prefix(key)?.strip_prefix(':'))
-                .ok_or_else(|| Error::format(path, format!("missing key '{key}'")))?;
-            let m = numbers(line, key, path)?;
-            if m.len() != 12 {
-                return Err(Error::format(
-                    path,
-                    format!("key '{key}': expected 12 numbers (3x4), got {}", m.len()),
-                ));
-            }
-            Ok(m)
-        };
+    fn from_kitti(fields: &Fields) -> Result<Self> {
+        let matrix = |key: &str| fields.numbers(key, 12, "3x4");
         let (left, right) = (matrix("P_rect_02")?, matrix("P_rect_03")?);
+        square_pixels(left[0], left[5], "P_rect_02", fields.path)?;
         let focal = left[0];
         Ok(Calibration {
             focal,
@@ -117,6 +217,88 @@ impl Calibration {
             doffs: right[2] - left[2],
         })
     }
+
+    /// The calibration of the same cameras for images scaled by `sx`, `sy`:
+    /// the focal length, cx and doffs scale with x, cy with y.
+    fn scaled(&self, sx: f64, sy: f64) -> Self {
+        Calibration {
+            focal: self.focal * sx,
+            cx: self.cx * sx,
+            cy: self.cy * sy,
+            doffs: self.doffs * sx,
+            ..*self
+        }
+    }
+}
+
+impl CalibrationFile {
+    /// Reads a Middlebury 2014 `calib.txt` (`key=value` lines) or a KITTI
+    /// `calib_cam_to_cam.txt` (`key: value` lines), told apart by the lines'
+    /// separator. A missing key is named with the format it was read as; a
+    /// key given twice, and a focal length that differs between x and y, are
+    /// refused.
+    pub fn read(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let format = Format::detect(&text, path)?;
+        let fields = Fields::parse(&text, format, path)?;
+        let (calibration, image_size) = match format {
+            Format::Middlebury => (
+                Calibration::from_middlebury(&fields)?,
+                fields.size("width", Some("height"))?,
+            ),
+            Format::Kitti => (
+                Calibration::from_kitti(&fields)?,
+                fields.size("S_rect_02", None)?,
+            ),
+        };
+        calibration
+            .validate()
+            .map_err(|e| Error::format(path, e.to_string()))?;
+        Ok(CalibrationFile {
+            calibration,
+            image_size,
+        })
+    }
+
+    /// The calibration for a `width` x `height` image. One of another size
+    /// than the file's is refused unless `rescale`, which scales it by the
+    /// ratio of the sizes (the aspect ratio must agree within 1 %).
+    pub fn for_image(&self, width: usize, height: usize, rescale: bool) -> Result<Calibration> {
+        let Some((w, h)) = self.image_size else {
+            return Ok(self.calibration);
+        };
+        if (w, h) == (width, height) {
+            return Ok(self.calibration);
+        }
+        if !rescale {
+            return Err(Error::input(format!(
+                "the calibration is for {w}x{h} images but this one is {width}x{height}: \
+                 every depth would be off by the scale"
+            )));
+        }
+        let (sx, sy) = (width as f64 / w as f64, height as f64 / h as f64);
+        if (sx / sy - 1.0).abs() > 0.01 {
+            return Err(Error::input(format!(
+                "the calibration is for {w}x{h} images but this one is {width}x{height}, \
+                 another aspect ratio: not a rescaled image"
+            )));
+        }
+        Ok(self.calibration.scaled(sx, sy))
+    }
+}
+
+/// Refuses a camera matrix whose focal lengths in x and y differ.
+fn square_pixels(fx: f64, fy: f64, key: &str, path: &Path) -> Result<()> {
+    if (fx - fy).abs() > 1e-9 * fx.abs().max(1.0) {
+        return Err(Error::format(
+            path,
+            format!(
+                "key '{key}': fx = {fx} and fy = {fy} differ: only square pixels are supported"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn number(text: &str, key: &str, path: &Path) -> Result<f64> {
@@ -209,5 +391,70 @@ mod tests {
             Calibration::read("/no/such/calib.txt"),
             Err(Error::Io { .. })
         ));
+    }
+
+    #[test]
+    fn the_format_read_is_named_with_the_missing_key() {
+        let kitti = "calib_time: 09-Jan-2012\nP_rect_03: 1 0 0 0 0 1 0 0 0 0 1 0\n";
+        let err = read(kitti).unwrap_err().to_string();
+        assert!(
+            err.contains("KITTI") && err.contains("'P_rect_02'"),
+            "{err}"
+        );
+        let err = read(&MIDDLEBURY.replace("cam0=", "cam9="))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("Middlebury") && err.contains("'cam0'"),
+            "{err}"
+        );
+        for garbage in ["", "hello world\n\x01\x02\n"] {
+            let err = read(garbage).unwrap_err().to_string();
+            assert!(err.contains("not a calibration"), "{err}");
+        }
+    }
+
+    #[test]
+    fn duplicated_keys_and_non_square_pixels_are_refused() {
+        let twice = format!("{MIDDLEBURY}baseline=100\n");
+        let err = read(&twice).unwrap_err().to_string();
+        assert!(
+            err.contains("'baseline' is given twice (lines 4 and 8)"),
+            "{err}"
+        );
+        let fy = MIDDLEBURY.replacen("0 3979.911 1019.507", "0 3000 1019.507", 1);
+        let err = read(&fy).unwrap_err().to_string();
+        assert!(err.contains("fx = 3979.911 and fy = 3000"), "{err}");
+    }
+
+    #[test]
+    fn the_image_size_is_checked_and_rescaled_on_request() {
+        let dir = TempDir::new("calib-size");
+        let path = dir.join("calib.txt");
+        std::fs::write(&path, MIDDLEBURY).unwrap();
+        let file = CalibrationFile::read(&path).unwrap();
+        assert_eq!(file.image_size, Some((2964, 1988)));
+        assert_eq!(file.for_image(2964, 1988, false).unwrap(), file.calibration);
+        let err = file.for_image(741, 497, false).unwrap_err().to_string();
+        assert!(
+            err.contains("2964x1988") && err.contains("741x497"),
+            "{err}"
+        );
+        let quarter = file.for_image(741, 497, true).unwrap();
+        let c = file.calibration;
+        assert_eq!(quarter.focal, c.focal * 0.25);
+        assert_eq!((quarter.cx, quarter.cy), (c.cx * 0.25, c.cy * 0.25));
+        assert_eq!(
+            (quarter.doffs, quarter.baseline),
+            (c.doffs * 0.25, c.baseline)
+        );
+        assert!(
+            file.for_image(741, 900, true).is_err(),
+            "another aspect ratio"
+        );
+        let none = MIDDLEBURY.replace("width=2964\nheight=1988\n", "");
+        std::fs::write(&path, none).unwrap();
+        let file = CalibrationFile::read(&path).unwrap();
+        assert_eq!(file.for_image(7, 5, false).unwrap(), file.calibration);
     }
 }

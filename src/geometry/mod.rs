@@ -7,7 +7,7 @@ pub mod depth;
 pub mod lr_check;
 pub mod ply;
 
-pub use calib::Calibration;
+pub use calib::{Calibration, CalibrationFile};
 pub use depth::{depth_map, write_depth_png};
 pub use lr_check::{consistency_mask, invalidate, right_disparity};
 pub use ply::{point_cloud, write_ply, Point};
