@@ -679,3 +679,108 @@ fn a_calibration_says_what_it_read_and_fits_the_image_or_is_refused() {
         );
     }
 }
+
+/// A Middlebury-style root: A and B complete, C without im1.png, D with a
+/// ground truth of the wrong size.
+fn dataset_with_bad_scenes(dir: &Path) -> PathBuf {
+    let root = dir.join("mb");
+    for scene in ["A", "B", "C", "D"] {
+        let d = root.join(scene);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::copy(dir.join("left.png"), d.join("im0.png")).unwrap();
+        if scene != "C" {
+            std::fs::copy(dir.join("right.png"), d.join("im1.png")).unwrap();
+        }
+        let (w, h) = if scene == "D" { (10, 10) } else { (160, 96) };
+        let gt = mcstereo::io::DisparityMap::new(w, h, vec![5.0; w * h]).unwrap();
+        mcstereo::io::write_pfm(d.join("disp0GT.pfm"), &gt).unwrap();
+    }
+    root
+}
+
+#[test]
+fn dataset_runs_survive_bad_scenes_and_merge_only_one_run() {
+    let dir = workspace("plan-dataset");
+    let root = dataset_with_bad_scenes(&dir);
+    let ck = checkpoint();
+    let shard = |i: usize, iters: &str| {
+        let part = dir.join(format!("part{i}-{iters}.jsonl"));
+        let sh = format!("{i}/2");
+        let args = [
+            "eval",
+            "--dataset",
+            "middlebury",
+            "--root",
+            s(&root),
+            "--weights",
+            s(&ck),
+            "--iters",
+            iters,
+            "--shard",
+            &sh,
+            "--json-out",
+            s(&part),
+        ];
+        let out = mcstereo(&args);
+        (out, part)
+    };
+    // Shard 0 holds A and C, shard 1 B and D: each scores its good scene
+    // and fails its bad one, naming what is wrong.
+    let (out0, part0) = shard(0, "1");
+    let (out1, part1) = shard(1, "1");
+    let (e0, e1) = (
+        String::from_utf8_lossy(&out0.stderr),
+        String::from_utf8_lossy(&out1.stderr),
+    );
+    assert_eq!(out0.status.code(), Some(1), "{e0}");
+    assert!(
+        e0.contains("C/im1.png") && e0.contains("1 of 2 pairs failed: C"),
+        "{e0}"
+    );
+    assert!(
+        String::from_utf8_lossy(&out0.stdout).contains("\nA "),
+        "A is scored"
+    );
+    assert_eq!(out1.status.code(), Some(1), "{e1}");
+    assert!(
+        e1.contains("D/disp0GT.pfm is 10x10 but the images are 160x96"),
+        "{e1}"
+    );
+    // The totals line records the run.
+    let text = std::fs::read_to_string(&part0).unwrap();
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    let run = &last["run"];
+    assert_eq!(run["iterations"], 1);
+    assert_eq!(run["dataset"], "middlebury");
+    assert_eq!(run["precision"], "f64");
+    assert_eq!(run["weights_sha256"].as_str().unwrap().len(), 64);
+    assert_eq!(run["pair_list_sha256"].as_str().unwrap().len(), 64);
+    assert_eq!(run["root"], s(&root.canonicalize().unwrap()));
+    // The two shards merge into one run with both bad scenes failed.
+    let merged = mcstereo(&["eval", "--merge", s(&part0), s(&part1)]);
+    let stderr = String::from_utf8_lossy(&merged.stderr);
+    assert_eq!(merged.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("2 of 4 pairs failed: C, D"), "{stderr}");
+
+    let refused = |files: &[&Path], needle: &str| {
+        let before = snapshot(&dir);
+        let mut args = vec!["eval", "--merge"];
+        args.extend(files.iter().map(|f| s(f)));
+        let out = mcstereo(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains(needle), "want {needle:?} in {stderr}");
+        assert!(out.stdout.is_empty(), "no table for a refused merge");
+        assert_eq!(snapshot(&dir), before);
+    };
+    refused(&[&part0, &part0], "pair 0 (A) is in both");
+    let (_, part1_iters2) = shard(1, "2");
+    refused(&[&part0, &part1_iters2], "iterations is 2 there but 1");
+    // Another dataset root (edited, as from another copy of the data).
+    let other = dir.join("other-root.jsonl");
+    let edited = std::fs::read_to_string(&part1)
+        .unwrap()
+        .replace(s(&root), "/elsewhere/mb");
+    std::fs::write(&other, edited).unwrap();
+    refused(&[&part0, &other], "root is \"/elsewhere/mb\" there");
+}

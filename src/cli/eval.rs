@@ -3,12 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use mcstereo::eval::sparsification::{sparsification, STEPS};
 use mcstereo::eval::{self, EvalPair};
 use mcstereo::MCStereo;
+use serde_json::{json, Value};
+use sha2::{Digest, Sha256};
 
-use super::plan::Plan;
+use super::plan::{resolve, Plan};
 use super::report::{self, PairRecord, Report};
 use super::shard::{self, Shard};
 use super::{pairs, ModelArgs};
@@ -62,9 +64,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
             plan.input("a --merge file", file);
         }
         check_json_out(plan, &args)?;
-        let (records, listed) = report::read_shards(&args.merge)?;
+        let (records, listed, run) = report::read_shards(&args.merge)?;
         let confidence = records.iter().any(|r| r.sparsification.is_some());
-        let mut report = Report::new(confidence, listed)?;
+        let mut report = Report::new(confidence, listed, run)?;
         for record in records {
             report.add(record)?;
         }
@@ -89,7 +91,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
     check_json_out(plan, &args)?;
     let listed = pairs.len();
     let model = args.model.load()?;
-    let mut report = Report::new(args.confidence, listed)?;
+    let run = run_record(&args, &model, &pairs)?;
+    let mut report = Report::new(args.confidence, listed, Some(run))?;
     for (index, pair) in shard::select(args.shard, pairs) {
         let record = match score(&model, &pair, &args) {
             Ok((counts, sparsification)) => {
@@ -108,6 +111,64 @@ fn check_json_out(mut plan: Plan, args: &Args) -> Result<()> {
         plan.output("--json-out", out, "the run");
     }
     plan.check()
+}
+
+/// What makes the `--json-out` files of shards parts of one run, for
+/// `--merge` to compare: the weights (and their SHA-256), iterations,
+/// precision, whether confidence is scored, the dataset and its root (or the
+/// pair list), and the SHA-256 of the sorted pair list.
+fn run_record(args: &Args, model: &MCStereo, pairs: &[EvalPair]) -> Result<Value> {
+    let (dataset, root) = match (&args.dataset, &args.root, &args.pairs) {
+        (Some(d), Some(root), _) => (format!("{d:?}").to_lowercase(), root),
+        (_, _, Some(list)) => ("pairs".to_string(), list),
+        _ => bail!("give --dataset NAME --root DIR or --pairs FILE"),
+    };
+    let mut list = Sha256::new();
+    for p in pairs {
+        for field in [
+            PathBuf::from(&p.name),
+            resolve(&p.left),
+            resolve(&p.right),
+            resolve(&p.gt),
+        ] {
+            list.update(field.as_os_str().as_encoded_bytes());
+            list.update([0]);
+        }
+    }
+    Ok(json!({
+        "weights": args.model.weights,
+        "weights_sha256": args.model.weights.as_deref().map(weights_sha256).transpose()?,
+        "iterations": args.model.iters,
+        "precision": model.config.feature_precision,
+        "confidence": args.confidence,
+        "dataset": dataset,
+        "root": resolve(root),
+        "pair_list_sha256": hex(&list.finalize()),
+    }))
+}
+
+/// SHA-256 of a weights file, or of a folder's files in name order; `None`
+/// for a hub id (no local file).
+fn weights_sha256(weights: &str) -> Result<Option<String>> {
+    let path = Path::new(weights);
+    let mut files = match std::fs::read_dir(path) {
+        Ok(entries) => entries.filter_map(|e| Some(e.ok()?.path())).collect(),
+        Err(_) if path.is_file() => vec![path.to_path_buf()],
+        Err(_) => return Ok(None),
+    };
+    files.sort();
+    let mut hash = Sha256::new();
+    for f in files.iter().filter(|f| f.is_file()) {
+        let mut file =
+            std::fs::File::open(f).with_context(|| format!("--weights {}", f.display()))?;
+        std::io::copy(&mut file, &mut hash)
+            .with_context(|| format!("--weights {}", f.display()))?;
+    }
+    Ok(Some(hex(&hash.finalize())))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// One pair's error counts and, with --confidence, its sparsification.

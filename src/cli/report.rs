@@ -1,6 +1,7 @@
 //! What `eval` prints and writes, pair by pair and in total, the same whether
 //! the pairs come from a run or from the `--json-out` files of its shards.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -69,10 +70,12 @@ pub struct Report {
     auc: (f64, f64, u64),
     failed: Vec<String>,
     lines: Vec<String>,
+    /// What the run was (see `eval::run_record`), for the totals line.
+    run: Option<Value>,
 }
 
 impl Report {
-    pub fn new(confidence: bool, listed: usize) -> Result<Self> {
+    pub fn new(confidence: bool, listed: usize, run: Option<Value>) -> Result<Self> {
         let auc = if confidence { "   AUC  optAUC" } else { "" };
         outln!(
             "{:<28} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}{auc}",
@@ -91,6 +94,7 @@ impl Report {
             auc: (0.0, 0.0, 0),
             failed: Vec::new(),
             lines: Vec::new(),
+            run,
         })
     }
 
@@ -151,7 +155,7 @@ impl Report {
         }
         outln!("{totals}")?;
         if let Some(path) = json_out {
-            let last = json!({ "totals": totals, "pairs_listed": self.listed });
+            let last = json!({ "totals": totals, "pairs_listed": self.listed, "run": self.run });
             let text: String = self
                 .lines
                 .iter()
@@ -179,11 +183,15 @@ impl Report {
     }
 }
 
-/// The pair records of all shards' `--json-out` files in list order, and the
-/// size of the list; refuses shards that overlap or leave pairs out.
-pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
+/// The pair records of all shards' `--json-out` files in list order, the
+/// size of the list and the run they record; refuses shards of different
+/// runs (naming the field that differs), shards that overlap (naming the
+/// pair) or that leave pairs out.
+pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize, Option<Value>)> {
     let mut records = Vec::new();
     let mut listed = None;
+    let mut run: Option<(Value, &PathBuf)> = None;
+    let mut holder: HashMap<usize, &PathBuf> = HashMap::new();
     for file in files {
         let text =
             std::fs::read_to_string(file).with_context(|| format!("--merge {}", file.display()))?;
@@ -211,9 +219,24 @@ pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
                         );
                     }
                     listed = Some(count);
+                    let this = value.get("run").cloned().unwrap_or(Value::Null);
+                    match &run {
+                        Some((first, first_file)) => same_run(first, first_file, &this, file)?,
+                        None => run = Some((this, file)),
+                    }
                 }
                 None => {
-                    records.push(serde_json::from_value::<PairRecord>(value).with_context(bad)?)
+                    let record = serde_json::from_value::<PairRecord>(value).with_context(bad)?;
+                    if let Some(other) = holder.insert(record.index, file) {
+                        bail!(
+                            "--merge: pair {} ({}) is in both {} and {}: give every shard's file once",
+                            record.index,
+                            record.name,
+                            other.display(),
+                            file.display()
+                        );
+                    }
+                    records.push(record);
                 }
             }
         }
@@ -221,17 +244,47 @@ pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize)> {
     let listed = listed
         .context("--merge: no totals line: were these files written by `eval --json-out`?")?;
     records.sort_by_key(|r| r.index);
-    let indices: Vec<usize> = records.iter().map(|r| r.index).collect();
-    if indices != (0..listed).collect::<Vec<_>>() {
-        let missing: Vec<String> = (0..listed)
-            .filter(|i| !indices.contains(i))
-            .map(|i| i.to_string())
-            .collect();
+    let missing: Vec<String> = (0..listed)
+        .filter(|i| !holder.contains_key(i))
+        .map(|i| i.to_string())
+        .collect();
+    if !missing.is_empty() || records.len() != listed {
         bail!(
             "--merge: the shards hold {} results for {listed} pairs (missing pair indices: [{}]); give every shard's file once",
-            indices.len(),
+            records.len(),
             missing.join(", ")
         );
     }
-    Ok((records, listed))
+    Ok((
+        records,
+        listed,
+        run.and_then(|(r, _)| (!r.is_null()).then_some(r)),
+    ))
+}
+
+/// Refuses two shards whose recorded runs differ, naming the first field that does.
+fn same_run(first: &Value, first_file: &Path, this: &Value, file: &Path) -> Result<()> {
+    if first == this {
+        return Ok(());
+    }
+    let field = |v: &Value, key: &str| v.get(key).cloned().unwrap_or(Value::Null);
+    let mut keys: Vec<&String> = [first, this]
+        .iter()
+        .filter_map(|v| v.as_object())
+        .flat_map(|m| m.keys())
+        .collect();
+    keys.sort();
+    keys.dedup();
+    let differs = keys
+        .into_iter()
+        .find(|k| field(first, k) != field(this, k))
+        .map_or("the run record".to_string(), |k| {
+            format!("{k} is {} there but {}", field(this, k), field(first, k))
+        });
+    bail!(
+        "--merge {}: from another run than {}: {differs} in {}",
+        file.display(),
+        first_file.display(),
+        first_file.display()
+    )
 }

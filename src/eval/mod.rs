@@ -364,9 +364,9 @@ pub fn eth3d_pairs(root: impl AsRef<Path>) -> Result<Vec<EvalPair>> {
     for (name, dir) in subfolders(&images)? {
         let gt_dir = gt_root.join(&name);
         let pair = EvalPair {
-            left: require(dir.join(SCENE_FILES[0]), &name)?,
-            right: require(dir.join(SCENE_FILES[1]), &name)?,
-            gt: require(gt_dir.join(SCENE_FILES[2]), &name)?,
+            left: dir.join(SCENE_FILES[0]),
+            right: dir.join(SCENE_FILES[1]),
+            gt: gt_dir.join(SCENE_FILES[2]),
             nocc_mask: optional(gt_dir.join(NOCC_MASK)),
             name,
         };
@@ -402,8 +402,8 @@ pub fn kitti2015_pairs(root: impl AsRef<Path>) -> Result<Vec<EvalPair>> {
         let name = file.trim_end_matches(".png").to_string();
         pairs.push(EvalPair {
             left: left_dir.join(&file),
-            right: require(base.join("image_3").join(&file), &name)?,
-            gt: require(base.join("disp_occ_0").join(&file), &name)?,
+            right: base.join("image_3").join(&file),
+            gt: base.join("disp_occ_0").join(&file),
             nocc_mask: None,
             name,
         });
@@ -430,30 +430,21 @@ fn scene_folder_pairs(root: &Path, dataset: &str) -> Result<Vec<EvalPair>> {
     )
 }
 
-/// `Some` if `dir` is a scene; a folder holding some of the scene files but
-/// not all is an error, one holding none is not a scene.
+/// `Some` if `dir` is a scene: a folder holding any of the scene files. One
+/// that lacks some is still a pair, which fails when read (naming the missing
+/// file) in whichever shard holds it, so that one bad scene does not stop the
+/// others or the other shards.
 fn scene_pair(dir: &Path, name: &str) -> Result<Option<EvalPair>> {
     if !SCENE_FILES.iter().any(|f| dir.join(f).is_file()) {
         return Ok(None);
     }
     Ok(Some(EvalPair {
         name: name.to_string(),
-        left: require(dir.join(SCENE_FILES[0]), name)?,
-        right: require(dir.join(SCENE_FILES[1]), name)?,
-        gt: require(dir.join(SCENE_FILES[2]), name)?,
+        left: dir.join(SCENE_FILES[0]),
+        right: dir.join(SCENE_FILES[1]),
+        gt: dir.join(SCENE_FILES[2]),
         nocc_mask: optional(dir.join(NOCC_MASK)),
     }))
-}
-
-fn require(path: PathBuf, scene: &str) -> Result<PathBuf> {
-    if path.is_file() {
-        Ok(path)
-    } else {
-        Err(Error::format(
-            &path,
-            format!("missing: needed for scene {scene}"),
-        ))
-    }
 }
 
 fn optional(path: PathBuf) -> Option<PathBuf> {
@@ -679,11 +670,13 @@ mod tests {
         touch(dir.join("B/mask0nocc.png"));
         touch(dir.join("A/im0.png"));
         std::fs::create_dir_all(dir.join("unrelated")).unwrap();
-        let err = middlebury_pairs(dir.path()).unwrap_err().to_string();
-        assert!(
-            err.contains("A/im1.png") && err.contains("missing"),
-            "{err}"
-        );
+        // An incomplete scene is a pair whose missing file fails it when read.
+        let pairs = middlebury_pairs(dir.path()).unwrap();
+        assert_eq!(pairs.len(), 2);
+        let err = crate::io::load_image(&pairs[0].right)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("A/im1.png"), "{err}");
         touch(dir.join("A/im1.png"));
         touch(dir.join("A/disp0GT.pfm"));
         let pairs = eth3d_pairs(dir.path()).unwrap();
@@ -697,7 +690,10 @@ mod tests {
         let dir = TempDir::new("eth");
         touch(dir.join("two_view_training/delivery_area_1l/im0.png"));
         touch(dir.join("two_view_training/delivery_area_1l/im1.png"));
-        let err = eth3d_pairs(dir.path()).unwrap_err().to_string();
+        let missing_gt = eth3d_pairs(dir.path()).unwrap();
+        let err = read_ground_truth(&missing_gt[0].gt)
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("two_view_training_gt/delivery_area_1l/disp0GT.pfm"),
             "{err}"
@@ -724,7 +720,10 @@ mod tests {
             touch(dir.join("training/image_3").join(name));
         }
         touch(dir.join("training/disp_occ_0/000000_10.png"));
-        let err = kitti2015_pairs(dir.path()).unwrap_err().to_string();
+        let missing_gt = kitti2015_pairs(dir.path()).unwrap();
+        let err = read_ground_truth(&missing_gt[1].gt)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("disp_occ_0/000001_10.png"), "{err}");
         touch(dir.join("training/disp_occ_0/000001_10.png"));
         let pairs = kitti2015_pairs(dir.path()).unwrap();
