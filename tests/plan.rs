@@ -784,3 +784,58 @@ fn dataset_runs_survive_bad_scenes_and_merge_only_one_run() {
     std::fs::write(&other, edited).unwrap();
     refused(&[&part0, &other], "root is \"/elsewhere/mb\" there");
 }
+
+#[test]
+fn pair_lists_follow_shell_quoting_and_allow_comments() {
+    let dir = workspace("plan-quoting");
+    let spaced = dir.join("my scenes");
+    std::fs::create_dir_all(&spaced).unwrap();
+    std::fs::copy(dir.join("left.png"), spaced.join("left 1.png")).unwrap();
+    std::fs::copy(dir.join("right.png"), spaced.join("right 1.png")).unwrap();
+    let list = dir.join("pairs.txt");
+    let text = "# left right output\n\
+        \"my scenes/left 1.png\" my\\ scenes/right\\ 1.png 'out put.npy'  # the spaced pair\n\
+        left.png right.png plain.npy # a trailing comment\n";
+    std::fs::write(&list, text).unwrap();
+    let ck = checkpoint();
+    let args = [
+        "infer",
+        "--weights",
+        s(&ck),
+        "--pairs",
+        s(&list),
+        "--iters",
+        "1",
+    ];
+    assert_ok(&mcstereo(&args));
+    for out in ["out put.npy", "plain.npy"] {
+        mcstereo::io::read_npy_disparity(dir.join(out)).unwrap();
+    }
+    std::fs::write(&list, "left.png \"right.png\n").unwrap();
+    let args = [
+        "infer",
+        "--weights",
+        "{W}",
+        "--pairs",
+        s(&list),
+        "--output-dir",
+        s(&dir),
+    ];
+    assert_refused_before_load(&dir, &args, "line 1: a quote is not closed");
+}
+
+#[test]
+fn the_readme_says_how_tiny_disparities_are_stored_in_kitti_pngs() {
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let row = readme
+        .lines()
+        .find(|l| l.starts_with("  | `.png` | KITTI 16-bit"))
+        .expect("the format table's KITTI row");
+    assert!(row.contains("`0 < d < 1/512` is stored as 1"), "{row}");
+    assert!(row.contains("saturates at 65535"), "{row}");
+    use mcstereo::io::png16::kitti_value;
+    assert_eq!(kitti_value(1.0 / 1024.0), 1, "round(256 d) would give 0");
+    assert_eq!(kitti_value(1e-30), 1);
+    assert_eq!(kitti_value(300.0), 65535);
+}

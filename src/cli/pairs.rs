@@ -61,20 +61,26 @@ pub fn pair(left: &str, right: &str) -> Result<Vec<(PathBuf, PathBuf)>> {
     Ok(l.into_iter().zip(r).collect())
 }
 
-/// A `--pairs` list: one line of `columns` whitespace-separated paths per
-/// pair, the last `optional` of them may be left out; blank lines and `#`
-/// comments are skipped. Paths are relative to the list's folder.
+/// A `--pairs` list: one line of `columns` paths per pair, split as a shell
+/// splits words (quotes and backslashes keep spaces in a path; a `#` that
+/// starts a word comments out the rest of the line); the last `optional`
+/// columns may be left out. Paths are relative to the list's folder.
 pub fn read_list(list: &Path, columns: &[&str], optional: usize) -> Result<Vec<Vec<PathBuf>>> {
     let text =
         std::fs::read_to_string(list).with_context(|| format!("--pairs {}", list.display()))?;
     let base = list.parent().unwrap_or(Path::new("."));
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
+        let Some(fields) = shlex::split(line) else {
+            bail!(
+                "--pairs {} line {}: a quote is not closed (or the line ends in a backslash)",
+                list.display(),
+                n + 1
+            );
+        };
+        if fields.is_empty() {
+            continue; // blank, or only a comment
         }
-        let fields: Vec<&str> = line.split_whitespace().collect();
         if !(columns.len() - optional..=columns.len()).contains(&fields.len()) {
             bail!(
                 "--pairs {} line {}: expected {}",
