@@ -96,6 +96,30 @@ fn assert_refused_before_load(dir: &Path, args: &[&str], needle: &str) -> String
     stderr
 }
 
+/// `infer` on the workspace's pair with the case-a weights and one iteration.
+fn infer_ws(dir: &Path, extra: &[&str]) -> Output {
+    let ck = checkpoint();
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    let mut args = with_weights(&pair_args(s(&l), s(&r)), s(&ck));
+    args.extend_from_slice(&["--iters", "1"]);
+    args.extend_from_slice(extra);
+    mcstereo(&args)
+}
+
+/// `infer --pairs LIST --output-dir OUT`, `{W}` for the weights.
+fn pairs_into<'a>(list: &'a Path, out: &'a Path) -> [&'a str; 7] {
+    let (list, out) = (s(list), s(out));
+    [
+        "infer",
+        "--weights",
+        "{W}",
+        "--pairs",
+        list,
+        "--output-dir",
+        out,
+    ]
+}
+
 fn pair_args<'a>(left: &'a str, right: &'a str) -> Vec<&'a str> {
     vec![
         "infer",
@@ -401,15 +425,7 @@ fn unwritable_folders_bad_values_and_options_that_do_nothing_are_refused() {
     // A bad --pairs file creates no --output-dir.
     let out = dir.join("new-out");
     std::fs::write(&list, "left.png\n").unwrap();
-    let args = [
-        "infer",
-        "--weights",
-        "{W}",
-        "--pairs",
-        s(&list),
-        "--output-dir",
-        s(&out),
-    ];
+    let args = pairs_into(&list, &out);
     assert_refused_before_load(&dir, &args, "line 1");
     assert!(!out.exists());
 }
@@ -417,32 +433,24 @@ fn unwritable_folders_bad_values_and_options_that_do_nothing_are_refused() {
 #[test]
 fn a_pair_that_fails_while_writing_leaves_no_output() {
     let dir = workspace("plan-all-or-nothing");
-    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
     let (o, p) = (dir.join("o.npy"), dir.join("p.ply"));
     std::fs::write(&o, b"an older result").unwrap();
     let before = snapshot(&dir);
-    let ck = checkpoint();
-    let out = mcstereo(&[
-        "infer",
-        "--weights",
-        s(&ck),
-        "--left",
-        s(&l),
-        "--right",
-        s(&r),
-        "--output",
-        s(&o),
-        "--ply",
-        s(&p),
-        "--focal",
-        "100",
-        "--baseline",
-        "3",
-        "--max-depth",
-        "0.001",
-        "--iters",
-        "1",
-    ]);
+    let out = infer_ws(
+        &dir,
+        &[
+            "--output",
+            s(&o),
+            "--ply",
+            s(&p),
+            "--focal",
+            "100",
+            "--baseline",
+            "3",
+            "--max-depth",
+            "0.001",
+        ],
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
@@ -461,21 +469,7 @@ fn long_output_names_fit_their_temporaries() {
     let dir = workspace("plan-long");
     let name = format!("{}.npy", "d".repeat(251)); // 255 bytes, NAME_MAX
     let o = dir.join(&name);
-    let ck = checkpoint();
-    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
-    assert_ok(&mcstereo(&[
-        "infer",
-        "--weights",
-        s(&ck),
-        "--left",
-        s(&l),
-        "--right",
-        s(&r),
-        "--output",
-        s(&o),
-        "--iters",
-        "1",
-    ]));
+    assert_ok(&infer_ws(&dir, &["--output", s(&o)]));
     mcstereo::io::read_npy_disparity(&o).unwrap();
 }
 
@@ -812,15 +806,7 @@ fn pair_lists_follow_shell_quoting_and_allow_comments() {
         mcstereo::io::read_npy_disparity(dir.join(out)).unwrap();
     }
     std::fs::write(&list, "left.png \"right.png\n").unwrap();
-    let args = [
-        "infer",
-        "--weights",
-        "{W}",
-        "--pairs",
-        s(&list),
-        "--output-dir",
-        s(&dir),
-    ];
+    let args = pairs_into(&list, &dir);
     assert_refused_before_load(&dir, &args, "line 1: a quote is not closed");
 }
 
