@@ -768,6 +768,16 @@ fn dataset_runs_survive_bad_scenes_and_merge_only_one_run() {
         assert_eq!(snapshot(&dir), before);
     };
     refused(&[&part0, &part0], "pair 0 (A) is in both");
+    let args = [
+        "eval",
+        "--merge",
+        s(&part0),
+        s(&part1),
+        "--json-out",
+        s(&part1),
+    ];
+    let m = assert_refused_before_load(&dir, &args, "a --merge file");
+    assert!(m.contains("refusing to overwrite"), "{m}");
     let (_, part1_iters2) = shard(1, "2");
     refused(&[&part0, &part1_iters2], "iterations is 2 there but 1");
     // Another dataset root (edited, as from another copy of the data).

@@ -31,7 +31,8 @@ use crate::error::{Error, Result};
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `path` atomically: `write` fills a temporary file in the same folder
-/// (`.{name}.tmp-{pid}-{n}`), which is flushed, synced and renamed over `path`.
+/// (`.{name}.tmp-{pid}-{n}`, the name cut to 200 bytes to fit NAME_MAX), which
+/// is flushed, synced and renamed over `path`.
 /// On any error (or a panic in `write`) the temporary file is removed and
 /// `path` is left untouched.
 ///
@@ -85,8 +86,26 @@ fn temp_path_for(path: &Path) -> Result<PathBuf> {
         return Err(Error::io(folder, io::Error::new(kind, message)));
     }
     let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp_name = format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id());
+    let tmp_name = format!(
+        ".{}.tmp-{}-{n}",
+        name_prefix(&name.to_string_lossy(), TEMP_NAME_KEEP),
+        std::process::id()
+    );
     Ok(folder.join(tmp_name))
+}
+
+/// Bytes of the output's name kept in its temporary's name: with the dot and
+/// the `.tmp-PID-N` suffix (at most 1 + 5 + 10 + 1 + 20 bytes) it stays
+/// within NAME_MAX, 255 bytes, however long the output's name is.
+const TEMP_NAME_KEEP: usize = 200;
+
+/// The longest prefix of `name` of at most `max` bytes that ends on a character.
+fn name_prefix(name: &str, max: usize) -> &str {
+    let mut end = name.len().min(max);
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    &name[..end]
 }
 
 /// Removes the temporary file when dropped, unless disarmed after the rename.
@@ -228,6 +247,15 @@ mod tests {
             other => panic!("unexpected error {other:?}"),
         }
         assert!(err.to_string().contains("no-such-folder"));
+    }
+
+    #[test]
+    fn write_atomic_takes_a_name_of_name_max_bytes() {
+        let dir = TempDir::new("atomic-long");
+        let name = format!("{}é.txt", "x".repeat(248)); // 255 bytes
+        let path = dir.join(&name);
+        write_atomic(&path, |w| write_all(w, b"long", &path)).unwrap();
+        assert_eq!(dir.entries(), vec![name]);
     }
 
     #[test]
