@@ -361,6 +361,7 @@ fn unwritable_folders_bad_values_and_options_that_do_nothing_are_refused() {
         "does not exist",
     );
     run(&["--output", s(&o), "--threads", "0"], "--threads");
+    run(&["--output", s(&o), "--max-pixels", "0"], "--max-pixels");
     run(
         &[
             "--output",

@@ -38,7 +38,7 @@ pub struct Args {
     #[command(flatten)]
     model: ModelArgs,
     /// Refuse images whose padded size exceeds this many pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse_count)]
     max_pixels: Option<usize>,
     /// Also score the model's confidence: the area under the sparsification
     /// curve of EPE (AUC, px) and the optimal AUC (pixels ranked by true error).

@@ -60,7 +60,7 @@ pub struct Args {
     max_disp: Option<f32>,
     /// Refuse images whose padded size exceeds this many pixels (default: what
     /// fits in the memory available now).
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse_count)]
     max_pixels: Option<usize>,
     #[command(flatten)]
     extras: extras::Args,

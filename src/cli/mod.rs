@@ -69,7 +69,7 @@ pub struct ModelArgs {
     #[arg(long, default_value_t = 32, value_parser = parse_iters)]
     pub iters: usize,
     /// Worker threads, >= 1 (default: all cores).
-    #[arg(long, value_parser = parse_threads)]
+    #[arg(long, value_parser = parse_count)]
     pub threads: Option<usize>,
     /// Feature precision: f64 (matches the original) or f32 (faster)
     /// [default: the checkpoint config's, f64 for a .pth].
@@ -93,10 +93,11 @@ fn parse_iters(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-fn parse_threads(s: &str) -> Result<usize, String> {
+/// A count that must be at least 1 (`--threads`, `--max-pixels`).
+fn parse_count(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!("'{s}' is not a thread count >= 1")),
+        _ => Err(format!("'{s}' is not a whole number >= 1")),
     }
 }
 
