@@ -3,11 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use mcstereo::eval::sparsification::{sparsification, STEPS};
 use mcstereo::eval::{self, EvalPair};
 use mcstereo::MCStereo;
+use serde_json::{json, Value};
+use sha2::{Digest, Sha256};
 
+use super::plan::{resolve, Plan};
 use super::report::{self, PairRecord, Report};
 use super::shard::{self, Shard};
 use super::{pairs, ModelArgs};
@@ -35,7 +38,7 @@ pub struct Args {
     #[command(flatten)]
     model: ModelArgs,
     /// Refuse images whose padded size exceeds this many pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse_count)]
     max_pixels: Option<usize>,
     /// Also score the model's confidence: the area under the sparsification
     /// curve of EPE (AUC, px) and the optimal AUC (pixels ranked by true error).
@@ -56,13 +59,15 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     args.model.check()?;
-    if let Some(out) = &args.json_out {
-        super::output::check_folder("--json-out", out)?;
-    }
     if !args.merge.is_empty() {
-        let (records, listed) = report::read_shards(&args.merge)?;
+        let mut plan = Plan::default();
+        for file in &args.merge {
+            plan.input("a --merge file", file);
+        }
+        check_json_out(plan, &args)?;
+        let (records, listed, run) = report::read_shards(&args.merge)?;
         let confidence = records.iter().any(|r| r.sparsification.is_some());
-        let mut report = Report::new(confidence, listed)?;
+        let mut report = Report::new(confidence, listed, run)?;
         for record in records {
             report.add(record)?;
         }
@@ -74,9 +79,21 @@ pub fn run(args: Args) -> Result<ExitCode> {
         _ => bail!("give --dataset NAME --root DIR, --pairs FILE, or --merge FILE..."),
     };
     pairs.sort_by(|a, b| a.left.cmp(&b.left));
+    let mut plan = Plan::default();
+    plan.weights(args.model.weights.as_deref());
+    if let Some(list) = &args.pairs {
+        plan.input("the --pairs file", list);
+    }
+    for pair in &pairs {
+        plan.input(format!("the left image of {}", pair.name), &pair.left);
+        plan.input(format!("the right image of {}", pair.name), &pair.right);
+        plan.input(format!("the ground truth of {}", pair.name), &pair.gt);
+    }
+    check_json_out(plan, &args)?;
     let listed = pairs.len();
     let model = args.model.load()?;
-    let mut report = Report::new(args.confidence, listed)?;
+    let run = run_record(&args, &model, &pairs)?;
+    let mut report = Report::new(args.confidence, listed, Some(run))?;
     for (index, pair) in shard::select(args.shard, pairs) {
         let record = match score(&model, &pair, &args) {
             Ok((counts, sparsification)) => {
@@ -87,6 +104,72 @@ pub fn run(args: Args) -> Result<ExitCode> {
         report.add(record)?;
     }
     report.finish(args.json_out.as_deref())
+}
+
+/// Checks `--json-out` against the run's inputs and its folder, before any work.
+fn check_json_out(mut plan: Plan, args: &Args) -> Result<()> {
+    if let Some(out) = &args.json_out {
+        plan.output("--json-out", out, "the run");
+    }
+    plan.check()
+}
+
+/// What makes the `--json-out` files of shards parts of one run, for
+/// `--merge` to compare: the weights (and their SHA-256), iterations,
+/// precision, whether confidence is scored, the dataset and its root (or the
+/// pair list), and the SHA-256 of the sorted pair list.
+fn run_record(args: &Args, model: &MCStereo, pairs: &[EvalPair]) -> Result<Value> {
+    let (dataset, root) = match (&args.dataset, &args.root, &args.pairs) {
+        (Some(d), Some(root), _) => (format!("{d:?}").to_lowercase(), root),
+        (_, _, Some(list)) => ("pairs".to_string(), list),
+        _ => bail!("give --dataset NAME --root DIR or --pairs FILE"),
+    };
+    let mut list = Sha256::new();
+    for p in pairs {
+        for field in [
+            PathBuf::from(&p.name),
+            resolve(&p.left),
+            resolve(&p.right),
+            resolve(&p.gt),
+        ] {
+            list.update(field.as_os_str().as_encoded_bytes());
+            list.update([0]);
+        }
+    }
+    Ok(json!({
+        "weights": args.model.weights,
+        "weights_sha256": args.model.weights.as_deref().map(weights_sha256).transpose()?,
+        "iterations": args.model.iters,
+        "precision": model.config.feature_precision,
+        "confidence": args.confidence,
+        "dataset": dataset,
+        "root": resolve(root),
+        "pair_list_sha256": hex(&list.finalize()),
+    }))
+}
+
+/// SHA-256 of a weights file, or of a folder's files in name order; `None`
+/// for a hub id (no local file).
+fn weights_sha256(weights: &str) -> Result<Option<String>> {
+    let path = Path::new(weights);
+    let mut files = match std::fs::read_dir(path) {
+        Ok(entries) => entries.filter_map(|e| Some(e.ok()?.path())).collect(),
+        Err(_) if path.is_file() => vec![path.to_path_buf()],
+        Err(_) => return Ok(None),
+    };
+    files.sort();
+    let mut hash = Sha256::new();
+    for f in files.iter().filter(|f| f.is_file()) {
+        let mut file =
+            std::fs::File::open(f).with_context(|| format!("--weights {}", f.display()))?;
+        std::io::copy(&mut file, &mut hash)
+            .with_context(|| format!("--weights {}", f.display()))?;
+    }
+    Ok(Some(hex(&hash.finalize())))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// One pair's error counts and, with --confidence, its sparsification.
@@ -100,6 +183,16 @@ fn score(
 )> {
     let (left, right) = super::infer::load_pair(&pair.left, &pair.right, args.max_pixels)?;
     let gt = eval::read_ground_truth(&pair.gt)?;
+    if (gt.width, gt.height) != (left.width, left.height) {
+        bail!(
+            "the ground truth {} is {}x{} but the images are {}x{}",
+            pair.gt.display(),
+            gt.width,
+            gt.height,
+            left.width,
+            left.height
+        );
+    }
     let (pred, confidence) =
         super::infer::predict(model, &left, &right, args.model.iters, args.confidence)?;
     let counts = eval::error_counts(&pred, &gt, None)?;

@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mcstereo::geometry::{self, depth_map, point_cloud, write_depth_png, write_ply, Calibration};
+use mcstereo::geometry::{
+    self, depth_map, point_cloud, write_depth_png, write_ply, Calibration, CalibrationFile,
+};
 use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
 
 use super::output::{self, check_extension, MAP_EXTENSIONS};
@@ -19,7 +21,8 @@ pub struct Args {
     pub confidence: Option<PathBuf>,
     /// Left-right consistency check: also compute the right view's disparity
     /// and mark left pixels whose match points back more than PX away as
-    /// invalid (inf in .npy/.pfm, 0 in KITTI PNG).
+    /// invalid (inf in .npy/.pfm, 0 in KITTI PNG). PX >= 0 [default for a
+    /// bare --lr-check: 1.0].
     #[arg(long, value_name = "PX", num_args = 0..=1, default_missing_value = "1.0",
           allow_negative_numbers = true, value_parser = parse_tolerance)]
     pub lr_check: Option<f32>,
@@ -27,22 +30,28 @@ pub struct Args {
     #[arg(long, value_name = "OUT.png", requires = "lr_check")]
     pub mask: Option<PathBuf>,
     /// Calibration file: Middlebury 2014 calib.txt or KITTI calib_cam_to_cam.txt.
+    /// Its `width`/`height` (KITTI: `S_rect_02`), when given, must be the
+    /// image's, unless --calib-scale auto.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["focal", "baseline"])]
     pub calib: Option<PathBuf>,
+    /// `auto`: rescale a --calib made for another image size (f, cx, cy and
+    /// doffs by the ratio of the sizes) instead of refusing it.
+    #[arg(long, value_parser = ["auto"], requires = "calib")]
+    pub calib_scale: Option<String>,
     /// Focal length in pixels (calibration by hand, with --baseline).
-    #[arg(long, requires = "baseline")]
+    #[arg(long, requires = "baseline", allow_negative_numbers = true)]
     pub focal: Option<f64>,
     /// Baseline in millimetres (calibration by hand, with --focal).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub baseline: Option<f64>,
     /// Principal point x in pixels (by hand; default: the image centre).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub cx: Option<f64>,
     /// Principal point y in pixels (by hand; default: the image centre).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub cy: Option<f64>,
     /// Disparity offset cx_right - cx_left in pixels (by hand; default 0).
-    #[arg(long, requires = "focal")]
+    #[arg(long, requires = "focal", allow_negative_numbers = true)]
     pub doffs: Option<f64>,
     /// Write depth Z = f * baseline / (d + doffs) in the baseline's unit
     /// (.npy, .pfm; .png: 16-bit millimetres, 0 invalid). Needs a calibration.
@@ -51,8 +60,8 @@ pub struct Args {
     /// Write the valid pixels as a coloured point cloud (binary PLY). Needs a calibration.
     #[arg(long, value_name = "OUT.ply")]
     pub ply: Option<PathBuf>,
-    /// Leave points farther than this (baseline's unit) out of --ply; top of
-    /// the --depth colour scale with --color.
+    /// Leave points farther than this (baseline's unit, > 0) out of --ply; top
+    /// of the --depth colour scale with --color (default: no limit).
     #[arg(long, value_name = "Z")]
     pub max_depth: Option<f64>,
 }
@@ -79,13 +88,41 @@ impl Paths {
             .into_iter()
             .flatten()
     }
+
+    /// Each path with the flag that asked for it.
+    pub fn flagged(&self) -> impl Iterator<Item = (&'static str, &Path)> {
+        [
+            ("--confidence", &self.confidence),
+            ("--mask", &self.mask),
+            ("--depth", &self.depth),
+            ("--ply", &self.ply),
+        ]
+        .into_iter()
+        .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
+    }
+
+    /// The same outputs at the paths `f` gives.
+    pub fn map(&self, mut f: impl FnMut(&Path) -> PathBuf) -> Paths {
+        let mut each = |p: &Option<PathBuf>| p.as_deref().map(&mut f);
+        Paths {
+            confidence: each(&self.confidence),
+            mask: each(&self.mask),
+            depth: each(&self.depth),
+            ply: each(&self.ply),
+        }
+    }
 }
 
 /// A calibration read once, or the hand-given values, whose default
 /// principal point depends on each image's size.
 #[derive(Debug, Clone)]
 pub enum Camera {
-    File(Calibration),
+    File {
+        path: PathBuf,
+        file: CalibrationFile,
+        /// `--calib-scale auto`.
+        rescale: bool,
+    },
     ByHand {
         focal: f64,
         baseline: f64,
@@ -96,10 +133,26 @@ pub enum Camera {
 }
 
 impl Camera {
-    fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
-        let calib = match *self {
-            Camera::File(c) => c,
-            Camera::ByHand {
+    /// The calibration of a `width` x `height` image; one made for another
+    /// size is refused, or rescaled with --calib-scale auto.
+    pub fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
+        let calib = match self {
+            Camera::File {
+                path,
+                file,
+                rescale,
+            } => file.for_image(width, height, *rescale).with_context(|| {
+                format!(
+                    "--calib {}{}",
+                    path.display(),
+                    if *rescale {
+                        ""
+                    } else {
+                        " (--calib-scale auto rescales it)"
+                    }
+                )
+            })?,
+            &Camera::ByHand {
                 focal,
                 baseline,
                 cx,
@@ -120,8 +173,9 @@ impl Camera {
 }
 
 impl Args {
-    /// Checks the flags, the extensions and the calibration before any work.
-    pub fn check(&self) -> Result<Option<Camera>> {
+    /// Checks the flags, the extensions and the calibration before any work;
+    /// `color` is whether --color is given.
+    pub fn check(&self, color: bool) -> Result<Option<Camera>> {
         let maps = [("--confidence", &self.confidence), ("--depth", &self.depth)];
         for (flag, path) in maps {
             if let Some(p) = path {
@@ -143,15 +197,42 @@ impl Args {
         if camera.is_none() && (self.depth.is_some() || self.ply.is_some()) {
             bail!("--depth and --ply need a calibration: --calib FILE, or --focal F --baseline B");
         }
-        if let Some(c) = &camera {
+        if let Some(c @ Camera::ByHand { .. }) = &camera {
             c.for_image(1, 1)?; // refuses a bad --focal or --baseline now
         }
+        if let Some(Camera::File { file, .. }) = &camera {
+            if self.calib_scale.is_some() && file.image_size.is_none() {
+                bail!("--calib-scale auto: the --calib file gives no image size (width/height, S_rect_02) to scale from");
+            }
+        }
+        self.check_used(camera.is_some(), color)?;
         Ok(camera)
+    }
+
+    /// Refuses a calibration or --max-depth that no output would use.
+    fn check_used(&self, camera: bool, color: bool) -> Result<()> {
+        let geometry = self.depth.is_some() || self.ply.is_some();
+        if camera && !geometry {
+            let flag = if self.calib.is_some() {
+                "--calib"
+            } else {
+                "--focal/--baseline"
+            };
+            bail!("{flag} is used only by --depth and --ply: add one of them, or drop {flag}");
+        }
+        if self.max_depth.is_some() && !(self.ply.is_some() || (self.depth.is_some() && color)) {
+            bail!("--max-depth limits --ply, and the --color scale of --depth: add --ply (or --depth with --color), or drop --max-depth");
+        }
+        Ok(())
     }
 
     fn camera(&self) -> Result<Option<Camera>> {
         if let Some(path) = &self.calib {
-            return Ok(Some(Camera::File(Calibration::read(path)?)));
+            return Ok(Some(Camera::File {
+                path: path.clone(),
+                file: CalibrationFile::read(path)?,
+                rescale: self.calib_scale.is_some(),
+            }));
         }
         Ok(match (self.focal, self.baseline) {
             (Some(focal), Some(baseline)) => Some(Camera::ByHand {
@@ -178,10 +259,12 @@ impl Args {
     /// For one of many pairs: beside `output`, named `<output stem>_<flag's file name>`
     /// (`--depth depth.png` and `scene_im0.npy` give `scene_im0_depth.png`).
     pub fn paths_beside(&self, output: &Path) -> Paths {
-        let stem = output.file_stem().unwrap_or_default().to_string_lossy();
+        let stem = output.file_stem().unwrap_or_default();
         let beside = |flag: &Option<PathBuf>| {
-            let name = flag.as_ref()?.file_name()?.to_string_lossy();
-            Some(output.with_file_name(format!("{stem}_{name}")))
+            let mut name = stem.to_os_string();
+            name.push("_");
+            name.push(flag.as_ref()?.file_name()?);
+            Some(output.with_file_name(name))
         };
         Paths {
             confidence: beside(&self.confidence),
@@ -244,6 +327,13 @@ pub fn write(
     }
     if let Some(path) = &paths.ply {
         let points = point_cloud(disparity, left, &calib, args.max_depth)?;
+        if points.is_empty() {
+            // A PLY without vertices is one that Open3D refuses to read.
+            match args.max_depth {
+                Some(m) => bail!("--ply: no valid pixel is within --max-depth {m}: raise it"),
+                None => bail!("--ply: no pixel has a valid depth"),
+            }
+        }
         write_ply(path, &points)?;
     }
     Ok(())
