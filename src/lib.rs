@@ -38,6 +38,7 @@ pub mod geometry;
 pub mod io;
 pub mod kernels;
 pub mod model;
+pub mod predict;
 pub mod testing;
 pub mod verify;
 

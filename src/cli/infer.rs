@@ -206,7 +206,7 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     let want_confidence = job.extras.confidence.is_some();
     let (mut disparity, confidence) = predict(model, &left, &right, iters, want_confidence)?;
     let valid = extras::lr_check(args.extras.lr_check, &mut disparity, || {
-        right_disparity(model, &left, &right, iters)
+        right_disparity(model, &left, &right, iters, &mut |_, _| Ok(()))
     })?;
     let prediction = Prediction {
         disparity,

@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::error::{Error, Result};
-use crate::io::{decode_kitti_png, decode_pfm, read_npy_disparity, DisparityMap};
+use crate::io::DisparityMap;
 
 /// Thresholds of the bad-N metrics, in pixels (error strictly greater counts).
 pub const BAD_THRESHOLDS: [f32; 4] = [1.0, 2.0, 3.0, 4.0];
@@ -290,19 +290,7 @@ impl Serialize for DatasetMetrics {
 /// Reads ground truth by extension: `.pfm` (inf = unknown, kept as inf),
 /// `.png` (KITTI 16-bit, 0 = unknown, read as NaN) or `.npy` (H, W) float.
 pub fn read_ground_truth(path: impl AsRef<Path>) -> Result<DisparityMap> {
-    let path = path.as_ref();
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase());
-    match ext.as_deref() {
-        Some("pfm") => decode_pfm(&read_bytes(path)?, path),
-        Some("png") => decode_kitti_png(&read_bytes(path)?, path),
-        Some("npy") => read_npy_disparity(path),
-        _ => Err(Error::format(
-            path,
-            "unknown ground-truth format: expected a .pfm, .png (KITTI) or .npy file",
-        )),
-    }
+    crate::io::read_disparity(path)
 }
 
 /// Reads a Middlebury / ETH3D `mask0nocc.png`: true where the value is 255
@@ -326,9 +314,6 @@ pub fn read_nocc_mask(path: impl AsRef<Path>, width: usize, height: usize) -> Re
         .collect())
 }
 
-fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
-}
 
 /// One stereo pair to evaluate: images, ground truth of the left view, and
 /// the non-occlusion mask where the dataset ships one.

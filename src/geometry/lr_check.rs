@@ -6,21 +6,24 @@ use candle_core::Device;
 
 use crate::error::{Error, Result};
 use crate::io::{DisparityMap, StereoImage};
+use crate::model::Progress;
 use crate::MCStereo;
 
 /// The disparity of the right image (`d_R(x)`: right pixel x matches left
 /// pixel `x + d_R(x)`). Mirrored, the right image is a left view whose partner
 /// is the mirrored left image, so the model runs on that pair unchanged and
-/// its output is mirrored back.
+/// its output is mirrored back. `progress` is called before every iteration.
 pub fn right_disparity(
     model: &MCStereo,
     left: &StereoImage,
     right: &StereoImage,
     iters: usize,
+    progress: &mut Progress,
 ) -> Result<DisparityMap> {
     let device = Device::Cpu;
     let (l, r) = (mirrored(right), mirrored(left));
-    let disp = model.disparity(&l.to_tensor(&device)?, &r.to_tensor(&device)?, iters)?;
+    let (l, r) = (l.to_tensor(&device)?, r.to_tensor(&device)?);
+    let (disp, _) = model.disparity_with_progress(&l, &r, iters, false, progress)?;
     let mut map = DisparityMap::from_tensor(&disp)?;
     mirror_rows(&mut map.data, map.width);
     Ok(map)

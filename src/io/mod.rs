@@ -7,16 +7,20 @@
 
 pub mod colormap;
 mod disparity;
+mod format;
 pub mod image;
 pub mod npy;
 pub mod pfm;
 pub mod png16;
+mod samples;
 
 pub use self::image::{load_image, StereoImage};
 pub use colormap::{colorize, write_colormap_png, Colormap};
 pub use disparity::DisparityMap;
+pub use format::{read_disparity, write_disparity, MapFormat};
 pub use npy::{read_npy_disparity, read_npy_f32, read_npy_i64, write_disparity_npy, write_npy_f32};
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
+pub use samples::{ChannelOrder, Sample};
 pub use png16::{decode_kitti_png, read_kitti_png, write_kitti_png, write_png16, write_png8};
 
 use std::fs::{self, File};

@@ -43,6 +43,10 @@ pub struct IterationTrace<'a> {
 /// Called after every iteration; returning an error stops the run.
 pub type Observer<'o> = dyn FnMut(&IterationTrace) -> Result<()> + 'o;
 
+/// Called with `(iteration, iterations)` before every iteration, for progress
+/// bars and cancellation: returning an error stops the run with that error.
+pub type Progress<'p> = dyn FnMut(usize, usize) -> Result<()> + 'p;
+
 /// The MC-Stereo network. Field names follow the original module names.
 #[derive(Debug, Clone)]
 pub struct MCStereo {
@@ -172,7 +176,7 @@ impl MCStereo {
         observer: Option<&mut Observer>,
     ) -> Result<Tensor> {
         Ok(self
-            .run_outputs(left, right, iters, observer, false)?
+            .run_outputs(left, right, iters, Hooks { observer, progress: None }, false)?
             .disparity)
     }
 
@@ -184,9 +188,13 @@ impl MCStereo {
         left: &Tensor,
         right: &Tensor,
         iters: usize,
-        mut observer: Option<&mut Observer>,
+        hooks: Hooks,
         confidence: bool,
     ) -> Result<Output> {
+        let Hooks {
+            mut observer,
+            mut progress,
+        } = hooks;
         let Prepared {
             mut net,
             gates,
@@ -196,6 +204,9 @@ impl MCStereo {
         } = self.prepare(left, right)?;
         let mut last = None;
         for index in 0..iters {
+            if let Some(progress) = progress.as_mut() {
+                progress(index, iters)?;
+            }
             let is_last = index + 1 == iters;
             let want = Want {
                 mask: observer.is_some() || is_last,
@@ -266,7 +277,7 @@ impl MCStereo {
     /// Images are 0..255 float (B, 3, H, W) of any size; they are padded to a
     /// multiple of 32 by replication and the result is cropped back.
     pub fn disparity(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<Tensor> {
-        Ok(self.padded(left, right, iters, false)?.disparity)
+        Ok(self.padded(left, right, iters, false, None)?.disparity)
     }
 
     /// [`MCStereo::disparity`] and, from the same forward pass, a per-pixel
@@ -281,11 +292,26 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
     ) -> Result<(Tensor, Tensor)> {
-        let out = self.padded(left, right, iters, true)?;
+        let out = self.padded(left, right, iters, true, None)?;
         let confidence = out
             .confidence
             .ok_or_else(|| Error::input("no confidence was computed"))?;
         Ok((out.disparity, confidence))
+    }
+
+    /// [`MCStereo::disparity`], and with `confidence` also the confidence of
+    /// [`MCStereo::disparity_with_confidence`], calling `progress` before
+    /// every iteration. The outputs are bit-identical to those two methods'.
+    pub fn disparity_with_progress(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+        confidence: bool,
+        progress: &mut Progress,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let out = self.padded(left, right, iters, confidence, Some(progress))?;
+        Ok((out.disparity, out.confidence))
     }
 
     /// Pads, runs, and crops both outputs back to the input size, (B, H, W).
@@ -295,6 +321,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
         confidence: bool,
+        progress: Option<&mut Progress>,
     ) -> Result<Output> {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
@@ -303,7 +330,10 @@ impl MCStereo {
             &padder.pad(left)?,
             &padder.pad(right)?,
             iters,
-            None,
+            Hooks {
+                observer: None,
+                progress,
+            },
             confidence,
         )?;
         let crop =
@@ -324,6 +354,12 @@ impl MCStereo {
             Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
         })
     }
+}
+
+/// The callbacks of one run.
+struct Hooks<'a, 'o, 'p> {
+    observer: Option<&'a mut Observer<'o>>,
+    progress: Option<&'a mut Progress<'p>>,
 }
 
 /// What an iteration computes beyond the next hypotheses.

@@ -1,0 +1,105 @@
+//! From a stereo pair to everything a user asks of it in one call: the
+//! disparity and, on request, its confidence and the left-right check. The
+//! `mcstereo infer` command and the Python binding both go through here, so
+//! they give the same bits.
+
+use candle_core::Device;
+
+use crate::error::{Error, Result};
+use crate::geometry::{consistency_mask, invalidate, right_disparity};
+use crate::io::{DisparityMap, StereoImage};
+use crate::model::Progress;
+use crate::MCStereo;
+
+/// What to compute for a pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Request {
+    pub iters: usize,
+    /// Also the confidence in [0, 1] (one forward pass gives both).
+    pub confidence: bool,
+    /// Keep a pixel only where the right view's disparity agrees within this
+    /// many pixels; the others become inf. Runs the model a second time.
+    pub lr_check: Option<f32>,
+}
+
+impl Request {
+    /// The disparity alone, after `iters` iterations.
+    pub fn new(iters: usize) -> Self {
+        Request {
+            iters,
+            confidence: false,
+            lr_check: None,
+        }
+    }
+
+    /// Forward passes the request takes, each of `iters` iterations.
+    pub fn passes(&self) -> usize {
+        1 + usize::from(self.lr_check.is_some())
+    }
+}
+
+/// What the model gave for a pair, at the input size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// In pixels; with the left-right check, inf where it failed.
+    pub disparity: DisparityMap,
+    pub confidence: Option<DisparityMap>,
+    /// The left-right check's result, true where consistent.
+    pub valid: Option<Vec<bool>>,
+}
+
+/// Runs `request` on a pair of the same size. `progress` sees every
+/// iteration of every pass, numbered over all of them, and may stop the run.
+pub fn predict(
+    model: &MCStereo,
+    left: &StereoImage,
+    right: &StereoImage,
+    request: &Request,
+    progress: &mut Progress,
+) -> Result<Prediction> {
+    check_request(left, right, request)?;
+    let total = request.passes() * request.iters;
+    let device = Device::Cpu;
+    let (l, r) = (left.to_tensor(&device)?, right.to_tensor(&device)?);
+    let mut first = |i: usize, _: usize| progress(i, total);
+    let (disparity, confidence) =
+        model.disparity_with_progress(&l, &r, request.iters, request.confidence, &mut first)?;
+    let mut disparity = DisparityMap::from_tensor(&disparity)?;
+    let confidence = confidence
+        .map(|c| DisparityMap::from_tensor(&c))
+        .transpose()?;
+    let valid = match request.lr_check {
+        None => None,
+        Some(tolerance) => {
+            let mut second = |i: usize, n: usize| progress(n + i, total);
+            let right_view = right_disparity(model, left, right, request.iters, &mut second)?;
+            let valid = consistency_mask(&disparity, &right_view, tolerance)?;
+            invalidate(&mut disparity, &valid);
+            Some(valid)
+        }
+    };
+    Ok(Prediction {
+        disparity,
+        confidence,
+        valid,
+    })
+}
+
+/// Refuses, before any work, what the run would refuse after it.
+fn check_request(left: &StereoImage, right: &StereoImage, request: &Request) -> Result<()> {
+    if (left.width, left.height) != (right.width, right.height) {
+        return Err(Error::input(format!(
+            "the left image is {}x{} but the right one is {}x{}: a stereo pair has one size",
+            left.width, left.height, right.width, right.height
+        )));
+    }
+    if request.iters == 0 {
+        return Err(Error::input("iterations must be at least 1"));
+    }
+    match request.lr_check {
+        Some(t) if !(t.is_finite() && t >= 0.0) => Err(Error::input(format!(
+            "the left-right tolerance must be a finite number of pixels >= 0, got {t}"
+        ))),
+        _ => Ok(()),
+    }
+}
