@@ -314,7 +314,6 @@ pub fn read_nocc_mask(path: impl AsRef<Path>, width: usize, height: usize) -> Re
         .collect())
 }
 
-
 /// One stereo pair to evaluate: images, ground truth of the left view, and
 /// the non-occlusion mask where the dataset ships one.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]

@@ -39,7 +39,9 @@ impl MapFormat {
             .ok_or_else(|| {
                 Error::format(
                     path,
-                    format!("unknown extension '.{ext}': expected .npy, .pfm or .png (KITTI 16-bit)"),
+                    format!(
+                        "unknown extension '.{ext}': expected .npy, .pfm or .png (KITTI 16-bit)"
+                    ),
                 )
             })
     }

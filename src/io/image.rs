@@ -135,7 +135,12 @@ fn planar_rgb(image: &DynamicImage) -> std::result::Result<Vec<f32>, String> {
 
 /// Interleaved samples with `channels` per pixel to planar RGB: one or two
 /// channels (gray, gray + alpha) replicate the gray, three or four keep RGB.
-pub(crate) fn to_planar<T: Copy>(raw: &[T], channels: usize, n: usize, conv: impl Fn(T) -> f32) -> Vec<f32> {
+pub(crate) fn to_planar<T: Copy>(
+    raw: &[T],
+    channels: usize,
+    n: usize,
+    conv: impl Fn(T) -> f32,
+) -> Vec<f32> {
     let mut out = vec![0.0f32; 3 * n];
     for (i, px) in raw.chunks_exact(channels).take(n).enumerate() {
         for c in 0..3 {

@@ -20,8 +20,8 @@ pub use disparity::DisparityMap;
 pub use format::{read_disparity, write_disparity, MapFormat};
 pub use npy::{read_npy_disparity, read_npy_f32, read_npy_i64, write_disparity_npy, write_npy_f32};
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
-pub use samples::{ChannelOrder, Sample};
 pub use png16::{decode_kitti_png, read_kitti_png, write_kitti_png, write_png16, write_png8};
+pub use samples::{ChannelOrder, Sample};
 
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};

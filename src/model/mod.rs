@@ -176,7 +176,16 @@ impl MCStereo {
         observer: Option<&mut Observer>,
     ) -> Result<Tensor> {
         Ok(self
-            .run_outputs(left, right, iters, Hooks { observer, progress: None }, false)?
+            .run_outputs(
+                left,
+                right,
+                iters,
+                Hooks {
+                    observer,
+                    progress: None,
+                },
+                false,
+            )?
             .disparity)
     }
 

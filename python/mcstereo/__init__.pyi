@@ -1,0 +1,95 @@
+"""Type stubs of mcstereo: MC-Stereo stereo matching, NumPy in and out."""
+
+from os import PathLike
+from typing import Any, Callable, Dict, Literal, Optional, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_Path = Union[str, PathLike[str]]
+_Image = npt.ArrayLike
+_Channels = Literal["rgb", "bgr"]
+_Callback = Callable[[int, int], Any]
+
+class Error(RuntimeError):
+    """A checkpoint, image or file mcstereo cannot use; the message names it."""
+
+class Inference:
+    """What MCStereo.infer returns."""
+
+    @property
+    def disparity(self) -> npt.NDArray[np.float32]: ...
+    @property
+    def confidence(self) -> Optional[npt.NDArray[np.float32]]: ...
+    @property
+    def valid(self) -> Optional[npt.NDArray[np.bool_]]: ...
+
+class MCStereo:
+    """The stereo network: load it once, then call disparity or infer."""
+
+    @staticmethod
+    def from_pretrained(
+        source: _Path,
+        threads: Optional[int] = None,
+        precision: Optional[Literal["f64", "f32"]] = None,
+    ) -> MCStereo: ...
+    def disparity(
+        self,
+        left: _Image,
+        right: _Image,
+        iters: int = 32,
+        *,
+        channels: _Channels = "rgb",
+        callback: Optional[_Callback] = None,
+    ) -> npt.NDArray[np.float32]: ...
+    def infer(
+        self,
+        left: _Image,
+        right: _Image,
+        iters: int = 32,
+        *,
+        confidence: bool = False,
+        lr_check: Optional[float] = None,
+        channels: _Channels = "rgb",
+        callback: Optional[_Callback] = None,
+    ) -> Inference: ...
+    @property
+    def threads(self) -> int: ...
+    @property
+    def precision(self) -> Literal["f64", "f32"]: ...
+    @property
+    def isa(self) -> str: ...
+
+class Calibration:
+    """Rectified pinhole intrinsics and baseline: disparity to depth and points."""
+
+    def __init__(
+        self, focal: float, baseline: float, cx: float, cy: float, doffs: float = 0.0
+    ) -> None: ...
+    @staticmethod
+    def from_file(path: _Path) -> Calibration: ...
+    def depth(self, disparity: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
+    def point_cloud(
+        self,
+        disparity: npt.ArrayLike,
+        image: _Image,
+        max_depth: Optional[float] = None,
+        *,
+        channels: _Channels = "rgb",
+    ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8]]: ...
+    @property
+    def focal(self) -> float: ...
+    @property
+    def baseline(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def doffs(self) -> float: ...
+
+def read_disparity(path: _Path) -> npt.NDArray[np.float32]: ...
+def write_disparity(path: _Path, disparity: npt.ArrayLike) -> None: ...
+def metrics(
+    disparity: npt.ArrayLike, gt: npt.ArrayLike, valid: Optional[npt.ArrayLike] = None
+) -> Dict[str, float]: ...

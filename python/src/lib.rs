@@ -1,0 +1,524 @@
+//! `mcstereo._mcstereo`: the compiled part of the `mcstereo` Python package.
+//!
+//! Everything here converts between Python and the public Rust API and
+//! nothing else: the pipeline is `mcstereo::predict`, the files are
+//! `mcstereo::io`'s, the metrics `mcstereo::eval`'s, so that Python and the
+//! `mcstereo` command give the same bits.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use candle_core::Device;
+use mcstereo::geometry::{self, Calibration as RustCalibration};
+use mcstereo::io::{ChannelOrder, DisparityMap, StereoImage};
+use mcstereo::predict::{predict, Prediction, Request};
+use mcstereo::Precision;
+use numpy::ndarray::Array2;
+use numpy::{
+    IntoPyArray, PyArray2, PyArrayDescrMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+pyo3::create_exception!(
+    mcstereo,
+    Error,
+    PyRuntimeError,
+    "A checkpoint, image or file mcstereo cannot use; the message names it."
+);
+
+/// The Python exception for a library error: missing files are
+/// `FileNotFoundError`, bad values `ValueError`, the rest `mcstereo.Error`.
+fn to_py_err(e: mcstereo::Error) -> PyErr {
+    let message = e.to_string();
+    match &e {
+        mcstereo::Error::Io { error, .. } if error.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(message)
+        }
+        mcstereo::Error::Io { .. } => PyOSError::new_err(message),
+        mcstereo::Error::Input(_) => PyValueError::new_err(message),
+        _ => Error::new_err(message),
+    }
+}
+
+trait OrPyErr<T> {
+    fn py(self) -> PyResult<T>;
+}
+
+impl<T> OrPyErr<T> for mcstereo::Result<T> {
+    fn py(self) -> PyResult<T> {
+        self.map_err(to_py_err)
+    }
+}
+
+/// The stereo network: load it once, then call `disparity` or `infer`.
+#[pyclass(name = "MCStereo", module = "mcstereo", frozen)]
+struct Model {
+    inner: mcstereo::MCStereo,
+    source: String,
+}
+
+#[pymethods]
+impl Model {
+    /// Loads a model from a released `.pth`, a `.safetensors`, or a folder
+    /// written by `mcstereo convert` (config.json + model.safetensors).
+    ///
+    /// threads: worker threads of this model (default: one per logical CPU).
+    /// precision: "f64" (default: keeps every top-K pick of the original) or
+    /// "f32" (faster; near-tied picks can flip).
+    #[staticmethod]
+    #[pyo3(signature = (source, threads=None, precision=None))]
+    fn from_pretrained(
+        py: Python<'_>,
+        source: PathBuf,
+        threads: Option<usize>,
+        precision: Option<&str>,
+    ) -> PyResult<Self> {
+        let precision = precision.map(str::parse::<Precision>).transpose().py()?;
+        let text = source.to_string_lossy().into_owned();
+        let model = py
+            .detach(|| {
+                let model =
+                    mcstereo::MCStereo::from_pretrained_with(&text, &Device::Cpu, precision)?;
+                match threads {
+                    Some(n) => model.with_threads(n),
+                    None => Ok(model),
+                }
+            })
+            .map_err(|e| missing_source(&source, e))?;
+        Ok(Model {
+            inner: model,
+            source: text,
+        })
+    }
+
+    /// The disparity of the left image in pixels, float32 (H, W).
+    ///
+    /// left, right: arrays (H, W, 3) RGB, (H, W) gray or (H, W, 4) with alpha
+    /// dropped; uint8, uint16 (divided by 257, as image files are) or float
+    /// in 0..255. Anything `numpy.asarray` takes (PIL images too), strided or
+    /// not. channels="bgr" for `cv2.imread` arrays.
+    /// callback: called as callback(iteration, total) before every iteration.
+    #[pyo3(signature = (left, right, iters=32, *, channels="rgb", callback=None))]
+    fn disparity<'py>(
+        &self,
+        py: Python<'py>,
+        left: &Bound<'py, PyAny>,
+        right: &Bound<'py, PyAny>,
+        iters: usize,
+        channels: &str,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let request = Request::new(iters);
+        let prediction = self.run(py, (left, right), channels, &request, callback)?;
+        map_to_array(py, prediction.disparity)
+    }
+
+    /// The disparity and, on request, its confidence and the left-right check,
+    /// from one call: an `Inference` with `disparity` (float32, inf where the
+    /// check failed), `confidence` (float32 in [0, 1] or None) and `valid`
+    /// (bool or None). lr_check: the tolerance in pixels (the CLI's 1.0 is
+    /// usual); it runs the model a second time on the mirrored pair.
+    #[pyo3(signature = (left, right, iters=32, *, confidence=false, lr_check=None, channels="rgb", callback=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn infer<'py>(
+        &self,
+        py: Python<'py>,
+        left: &Bound<'py, PyAny>,
+        right: &Bound<'py, PyAny>,
+        iters: usize,
+        confidence: bool,
+        lr_check: Option<f32>,
+        channels: &str,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Inference> {
+        let request = Request {
+            iters,
+            confidence,
+            lr_check,
+        };
+        let p = self.run(py, (left, right), channels, &request, callback)?;
+        let (width, height) = (p.disparity.width, p.disparity.height);
+        Ok(Inference {
+            disparity: map_to_array(py, p.disparity)?.unbind(),
+            confidence: p
+                .confidence
+                .map(|c| map_to_array(py, c).map(Bound::unbind))
+                .transpose()?,
+            valid: p
+                .valid
+                .map(|v| array(py, height, width, v).map(Bound::unbind))
+                .transpose()?,
+        })
+    }
+
+    /// Worker threads the model runs on.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.inner.threads()
+    }
+
+    /// "f64" or "f32": the precision of the feature encoder and the volume.
+    #[getter]
+    fn precision(&self) -> &'static str {
+        match self.inner.config.feature_precision {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
+
+    /// The SIMD tier of the CPU kernels (avx512, avx2, neon or portable).
+    #[getter]
+    fn isa(&self) -> &'static str {
+        mcstereo::kernels::isa::current().name()
+    }
+
+    fn __repr__(&self) -> String {
+        let cfg = &self.inner.config;
+        format!(
+            "MCStereo(source={:?}, threads={}, precision={:?}, isa={:?}, max_disp={}, peaks={}, cascade={:?})",
+            self.source,
+            self.threads(),
+            self.precision(),
+            self.isa(),
+            cfg.max_disp,
+            cfg.peaks,
+            cfg.schedule
+                .iter()
+                .map(|s| (s.first_iteration, s.radius, s.peaks_kept))
+                .collect::<Vec<_>>()
+        )
+    }
+}
+
+impl Model {
+    /// Converts the pair, then runs `request` with the GIL released. Between
+    /// iterations the GIL is taken back briefly to run `callback` and Python's
+    /// signal handlers, so Ctrl-C stops the run with `KeyboardInterrupt`.
+    fn run(
+        &self,
+        py: Python<'_>,
+        (left, right): (&Bound<'_, PyAny>, &Bound<'_, PyAny>),
+        channels: &str,
+        request: &Request,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Prediction> {
+        let order = channel_order(channels)?;
+        let left = to_image(py, left, order, "left")?;
+        let right = to_image(py, right, order, "right")?;
+        let raised: Mutex<Option<PyErr>> = Mutex::new(None);
+        let result = py.detach(|| {
+            let mut progress = |i: usize, n: usize| -> mcstereo::Result<()> {
+                Python::attach(|py| {
+                    let checked = py.check_signals().and_then(|()| match &callback {
+                        Some(f) => f.call1(py, (i, n)).map(drop),
+                        None => Ok(()),
+                    });
+                    checked.map_err(|e| {
+                        let mut slot = raised.lock().unwrap_or_else(|p| p.into_inner());
+                        *slot = Some(e);
+                        mcstereo::Error::input("stopped by Python")
+                    })
+                })
+            };
+            predict(&self.inner, &left, &right, request, &mut progress)
+        });
+        result.map_err(|e| {
+            let raised = raised.into_inner().unwrap_or_else(|p| p.into_inner());
+            raised.unwrap_or_else(|| to_py_err(e))
+        })
+    }
+}
+
+/// What `MCStereo.infer` returns.
+#[pyclass(module = "mcstereo", frozen, get_all)]
+struct Inference {
+    /// float32 (H, W), pixels; inf where the left-right check failed.
+    disparity: Py<PyArray2<f32>>,
+    /// float32 (H, W) in [0, 1], or None.
+    confidence: Option<Py<PyArray2<f32>>>,
+    /// bool (H, W), true where the left-right check passed, or None.
+    valid: Option<Py<PyArray2<bool>>>,
+}
+
+#[pymethods]
+impl Inference {
+    fn __repr__(&self, py: Python<'_>) -> String {
+        let shape = self.disparity.bind(py).shape().to_vec();
+        format!(
+            "Inference(shape={shape:?}, confidence={}, valid={})",
+            self.confidence.is_some(),
+            self.valid.is_some()
+        )
+    }
+}
+
+/// Pinhole intrinsics of the rectified left camera and the baseline: what
+/// turns a disparity into depth and points.
+#[pyclass(name = "Calibration", module = "mcstereo", frozen)]
+struct Calibration(RustCalibration);
+
+#[pymethods]
+impl Calibration {
+    /// focal, cx, cy in pixels; baseline in the unit depth comes out in;
+    /// doffs = cx_right - cx_left (Middlebury), added to every disparity.
+    #[new]
+    #[pyo3(signature = (focal, baseline, cx, cy, doffs=0.0))]
+    fn new(focal: f64, baseline: f64, cx: f64, cy: f64, doffs: f64) -> PyResult<Self> {
+        let calib = RustCalibration {
+            focal,
+            cx,
+            cy,
+            baseline,
+            millimetres_per_unit: 1.0,
+            doffs,
+        };
+        calib.validate().py()?;
+        Ok(Calibration(calib))
+    }
+
+    /// Reads a Middlebury 2014 `calib.txt` or a KITTI `calib_cam_to_cam.txt`.
+    #[staticmethod]
+    fn from_file(path: PathBuf) -> PyResult<Self> {
+        RustCalibration::read(&path).py().map(Calibration)
+    }
+
+    /// Depth of every pixel, float32 (H, W), in the baseline's unit; inf where
+    /// the disparity is invalid.
+    fn depth<'py>(
+        &self,
+        py: Python<'py>,
+        disparity: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let map = to_map(py, disparity)?;
+        map_to_array(py, geometry::depth_map(&map, &self.0))
+    }
+
+    /// The coloured points of every valid pixel no farther than max_depth:
+    /// (xyz float32 (N, 3) in the left camera's frame, rgb uint8 (N, 3)),
+    /// ready for open3d.utility.Vector3dVector.
+    #[pyo3(signature = (disparity, image, max_depth=None, *, channels="rgb"))]
+    fn point_cloud<'py>(
+        &self,
+        py: Python<'py>,
+        disparity: &Bound<'py, PyAny>,
+        image: &Bound<'py, PyAny>,
+        max_depth: Option<f64>,
+        channels: &str,
+    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<u8>>)> {
+        let map = to_map(py, disparity)?;
+        let image = to_image(py, image, channel_order(channels)?, "image")?;
+        let points = geometry::point_cloud(&map, &image, &self.0, max_depth).py()?;
+        let xyz = points.iter().flat_map(|p| p.position).collect();
+        let rgb = points.iter().flat_map(|p| p.color).collect();
+        Ok((
+            array(py, points.len(), 3, xyz)?,
+            array(py, points.len(), 3, rgb)?,
+        ))
+    }
+
+    #[getter]
+    fn focal(&self) -> f64 {
+        self.0.focal
+    }
+    #[getter]
+    fn baseline(&self) -> f64 {
+        self.0.baseline
+    }
+    #[getter]
+    fn cx(&self) -> f64 {
+        self.0.cx
+    }
+    #[getter]
+    fn cy(&self) -> f64 {
+        self.0.cy
+    }
+    #[getter]
+    fn doffs(&self) -> f64 {
+        self.0.doffs
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.0;
+        format!(
+            "Calibration(focal={}, baseline={}, cx={}, cy={}, doffs={})",
+            c.focal, c.baseline, c.cx, c.cy, c.doffs
+        )
+    }
+}
+
+/// Reads a disparity map as float32 (H, W): `.npy`, `.pfm` (inf = unknown) or
+/// a KITTI 16-bit `.png` (0 = unknown, read as NaN).
+#[pyfunction]
+fn read_disparity(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyArray2<f32>>> {
+    map_to_array(py, mcstereo::io::read_disparity(&path).py()?)
+}
+
+/// Writes a float32 (H, W) disparity as the extension says: `.npy`, `.pfm`
+/// or a KITTI 16-bit `.png`, as `mcstereo infer` writes them.
+#[pyfunction]
+fn write_disparity(py: Python<'_>, path: PathBuf, disparity: &Bound<'_, PyAny>) -> PyResult<()> {
+    let map = to_map(py, disparity)?;
+    mcstereo::io::write_disparity(&path, &map).py()
+}
+
+/// EPE (px), bad-1..4 and D1-all (percent of scored pixels) of `disparity`
+/// against `gt`, as `mcstereo eval` defines them: pixels with a finite
+/// ground truth (and `valid`, if given) are scored.
+#[pyfunction]
+#[pyo3(signature = (disparity, gt, valid=None))]
+fn metrics<'py>(
+    py: Python<'py>,
+    disparity: &Bound<'py, PyAny>,
+    gt: &Bound<'py, PyAny>,
+    valid: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (pred, gt) = (to_map(py, disparity)?, to_map(py, gt)?);
+    let mask: Option<Vec<bool>> = valid
+        .map(|v| {
+            let v = asarray(py, v)?;
+            let v: PyReadonlyArrayDyn<'_, bool> = v.extract().map_err(|_| {
+                PyValueError::new_err("valid must be a bool array of the disparity's shape")
+            })?;
+            Ok::<_, PyErr>(v.as_array().iter().copied().collect())
+        })
+        .transpose()?;
+    let m = mcstereo::eval::error_counts(&pred, &gt, mask.as_deref())
+        .py()?
+        .metrics();
+    let out = PyDict::new(py);
+    out.set_item("valid_pixels", m.valid_pixels)?;
+    for (key, value) in [
+        ("epe", m.epe),
+        ("bad1", m.bad1),
+        ("bad2", m.bad2),
+        ("bad3", m.bad3),
+        ("bad4", m.bad4),
+        ("d1_all", m.d1_all),
+    ] {
+        out.set_item(key, value)?;
+    }
+    Ok(out)
+}
+
+// ---- conversions ----------------------------------------------------------
+
+fn channel_order(channels: &str) -> PyResult<ChannelOrder> {
+    match channels {
+        "rgb" => Ok(ChannelOrder::Rgb),
+        "bgr" => Ok(ChannelOrder::Bgr),
+        other => Err(PyValueError::new_err(format!(
+            "channels must be \"rgb\" or \"bgr\", got {other:?}"
+        ))),
+    }
+}
+
+fn asarray<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyUntypedArray>> {
+    let array = py.import("numpy")?.call_method1("asarray", (obj,))?;
+    Ok(array.cast_into::<PyUntypedArray>()?)
+}
+
+/// An image array of any layout, by the rules of `StereoImage::from_interleaved`.
+fn to_image(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    order: ChannelOrder,
+    which: &str,
+) -> PyResult<StereoImage> {
+    let array = asarray(py, obj)?;
+    let (height, width, channels) = match *array.shape() {
+        [h, w] => (h, w, 1),
+        [h, w, c] => (h, w, c),
+        ref other => {
+            return Err(PyValueError::new_err(format!(
+                "{which} image has shape {other:?}: expected (H, W), (H, W, 3) or (H, W, 4)"
+            )))
+        }
+    };
+    let dtype = array.dtype();
+    let image = if dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
+        interleaved::<u8>(&array, height, width, channels, order)
+    } else if dtype.is_equiv_to(&numpy::dtype::<u16>(py)) {
+        interleaved::<u16>(&array, height, width, channels, order)
+    } else if dtype.is_equiv_to(&numpy::dtype::<f32>(py)) {
+        interleaved::<f32>(&array, height, width, channels, order)
+    } else if dtype.is_equiv_to(&numpy::dtype::<f64>(py)) {
+        let as_f32 = array.call_method1("astype", ("float32",))?;
+        interleaved::<f32>(&asarray(py, &as_f32)?, height, width, channels, order)
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{which} image has dtype {dtype}: expected uint8, uint16 or float in 0..255"
+        )))
+    };
+    image.map_err(|e| match e.is_instance_of::<PyValueError>(py) {
+        true => PyValueError::new_err(format!("{which} image: {}", e.value(py))),
+        false => e,
+    })
+}
+
+fn interleaved<T: mcstereo::io::Sample + numpy::Element>(
+    array: &Bound<'_, PyUntypedArray>,
+    height: usize,
+    width: usize,
+    channels: usize,
+    order: ChannelOrder,
+) -> PyResult<StereoImage> {
+    let typed: PyReadonlyArrayDyn<'_, T> = array.extract()?;
+    // Logical (row-major) order, whatever the strides.
+    let samples: Vec<T> = typed.as_array().iter().copied().collect();
+    StereoImage::from_interleaved(height, width, channels, order, &samples).py()
+}
+
+/// A 2-D float array as a disparity map (any float dtype, any layout).
+fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<DisparityMap> {
+    let array = asarray(py, obj)?;
+    let [height, width] = *array.shape() else {
+        return Err(PyValueError::new_err(format!(
+            "a disparity map is (H, W), got shape {:?}",
+            array.shape()
+        )));
+    };
+    let as_f32 = array.call_method1("astype", ("float32",))?;
+    let typed: PyReadonlyArrayDyn<'_, f32> = as_f32.extract()?;
+    let data = typed.as_array().iter().copied().collect();
+    DisparityMap::new(width, height, data).py()
+}
+
+fn map_to_array(py: Python<'_>, map: DisparityMap) -> PyResult<Bound<'_, PyArray2<f32>>> {
+    array(py, map.height, map.width, map.data)
+}
+
+fn array<T: numpy::Element>(
+    py: Python<'_>,
+    rows: usize,
+    cols: usize,
+    data: Vec<T>,
+) -> PyResult<Bound<'_, PyArray2<T>>> {
+    Array2::from_shape_vec((rows, cols), data)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| Error::new_err(format!("internal shape error: {e}")))
+}
+
+/// `from_pretrained` of a path that is not there is a `FileNotFoundError`.
+fn missing_source(source: &Path, e: mcstereo::Error) -> PyErr {
+    match e {
+        mcstereo::Error::Weights { .. } if !source.exists() && source.extension().is_some() => {
+            PyFileNotFoundError::new_err(e.to_string())
+        }
+        e => to_py_err(e),
+    }
+}
+
+#[pymodule]
+fn _mcstereo(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("Error", m.py().get_type::<Error>())?;
+    m.add_class::<Model>()?;
+    m.add_class::<Inference>()?;
+    m.add_class::<Calibration>()?;
+    m.add_function(wrap_pyfunction!(read_disparity, m)?)?;
+    m.add_function(wrap_pyfunction!(write_disparity, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics, m)?)?;
+    Ok(())
+}
