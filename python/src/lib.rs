@@ -255,6 +255,9 @@ impl Inference {
     }
 }
 
+/// A point cloud: positions (N, 3) and colours (N, 3).
+type Points<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<u8>>);
+
 /// Pinhole intrinsics of the rectified left camera and the baseline: what
 /// turns a disparity into depth and points.
 #[pyclass(name = "Calibration", module = "mcstereo", frozen)]
@@ -307,7 +310,7 @@ impl Calibration {
         image: &Bound<'py, PyAny>,
         max_depth: Option<f64>,
         channels: &str,
-    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<u8>>)> {
+    ) -> PyResult<Points<'py>> {
         let map = to_map(py, disparity)?;
         let image = to_image(py, image, channel_order(channels)?, "image")?;
         let points = geometry::point_cloud(&map, &image, &self.0, max_depth).py()?;
