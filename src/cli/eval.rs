@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use mcstereo::eval::sparsification::{sparsification, STEPS};
 use mcstereo::eval::{self, EvalPair};
+use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
@@ -193,8 +194,12 @@ fn score(
             left.height
         );
     }
-    let (pred, confidence) =
-        super::infer::predict(model, &left, &right, args.model.iters, args.confidence)?;
+    let request = Request {
+        confidence: args.confidence,
+        ..Request::new(args.model.iters)
+    };
+    let prediction = predict(model, &left, &right, &request, &mut |_, _| Ok(()))?;
+    let (pred, confidence) = (prediction.disparity, prediction.confidence);
     let counts = eval::error_counts(&pred, &gt, None)?;
     let sparsification = match &confidence {
         Some(c) => sparsification(&pred, &gt, c, None, STEPS)?,

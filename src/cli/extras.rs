@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use mcstereo::geometry::{
-    self, depth_map, point_cloud, write_depth_png, write_ply, Calibration, CalibrationFile,
+    depth_map, point_cloud, write_depth_png, write_ply, Calibration, CalibrationFile,
 };
 use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
+use mcstereo::predict::Prediction;
 
 use super::output::{self, check_extension, MAP_EXTENSIONS};
 
@@ -273,28 +274,6 @@ impl Args {
             ply: beside(&self.ply),
         }
     }
-}
-
-/// Applies `--lr-check` to `disparity` (invalid pixels become inf) and
-/// returns the mask, or `None` without the check.
-pub fn lr_check(
-    tolerance: Option<f32>,
-    disparity: &mut DisparityMap,
-    right_view: impl FnOnce() -> mcstereo::Result<DisparityMap>,
-) -> Result<Option<Vec<bool>>> {
-    let Some(px) = tolerance else { return Ok(None) };
-    let valid = geometry::consistency_mask(disparity, &right_view()?, px)?;
-    geometry::invalidate(disparity, &valid);
-    Ok(Some(valid))
-}
-
-/// What the model gave for one pair.
-pub struct Prediction {
-    /// With `--lr-check`, inf where the check failed.
-    pub disparity: DisparityMap,
-    pub confidence: Option<DisparityMap>,
-    /// The `--lr-check` result, true = consistent.
-    pub valid: Option<Vec<bool>>,
 }
 
 /// Writes the extra outputs of one pair.

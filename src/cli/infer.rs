@@ -6,13 +6,12 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
-use mcstereo::geometry::right_disparity;
-use mcstereo::io::{load_image, read_image_header, Colormap, DisparityMap, StereoImage};
+use mcstereo::io::{load_image, read_image_header, Colormap, StereoImage};
+use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
 
-use super::extras::{self, Camera, Prediction};
+use super::extras::{self, Camera};
 use super::output::{self, PngStyle, MAP_EXTENSIONS};
 use super::plan::Plan;
 use super::shard::{self, Shard};
@@ -361,16 +360,12 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     let args = cx.args;
     let iters = args.model.iters;
     let (left, right) = load_pair(&job.left, &job.right, args.max_pixels)?;
-    let want_confidence = job.extras.confidence.is_some();
-    let (mut disparity, confidence) = predict(model, &left, &right, iters, want_confidence)?;
-    let valid = extras::lr_check(args.extras.lr_check, &mut disparity, || {
-        right_disparity(model, &left, &right, iters, &mut |_, _| Ok(()))
-    })?;
-    let prediction = Prediction {
-        disparity,
-        confidence,
-        valid,
+    let request = Request {
+        iters,
+        confidence: job.extras.confidence.is_some(),
+        lr_check: args.extras.lr_check,
     };
+    let prediction = predict(model, &left, &right, &request, &mut |_, _| Ok(()))?;
     let mut stage = Stage::begin();
     let output = stage.temp(&job.output);
     let extras = job.extras.map(|p| stage.temp(p));
@@ -408,27 +403,6 @@ pub fn load_pair(
     mcstereo::model::memory::check(l.height as usize, l.width as usize, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
     Ok((load_image(left)?, load_image(right)?))
-}
-
-/// The disparity of the left image and, if asked, its confidence (one forward pass).
-pub fn predict(
-    model: &MCStereo,
-    left: &StereoImage,
-    right: &StereoImage,
-    iters: usize,
-    confidence: bool,
-) -> Result<(DisparityMap, Option<DisparityMap>)> {
-    let device = Device::Cpu;
-    let (l, r) = (left.to_tensor(&device)?, right.to_tensor(&device)?);
-    if !confidence {
-        let disparity = model.disparity(&l, &r, iters)?;
-        return Ok((DisparityMap::from_tensor(&disparity)?, None));
-    }
-    let (disparity, confidence) = model.disparity_with_confidence(&l, &r, iters)?;
-    Ok((
-        DisparityMap::from_tensor(&disparity)?,
-        Some(DisparityMap::from_tensor(&confidence)?),
-    ))
 }
 
 fn run_batch(jobs: &[Job], skipped: usize, cx: &Run) -> Result<ExitCode> {
