@@ -68,8 +68,8 @@ pub struct ModelArgs {
     /// Refinement iterations (the released models were evaluated with 32).
     #[arg(long, default_value_t = 32, value_parser = parse_iters)]
     pub iters: usize,
-    /// Worker threads, >= 1 (default: all cores).
-    #[arg(long, value_parser = parse_count)]
+    /// Worker threads, 1 to 16 per logical CPU (default: all cores).
+    #[arg(long)]
     pub threads: Option<usize>,
     /// Feature precision: f64 (matches the original) or f32 (faster)
     /// [default: the checkpoint config's, f64 for a .pth].
@@ -93,7 +93,7 @@ fn parse_iters(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-/// A count that must be at least 1 (`--threads`, `--max-pixels`).
+/// A count that must be at least 1 (`--max-pixels`).
 fn parse_count(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
