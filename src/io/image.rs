@@ -214,9 +214,12 @@ fn open_decoder(
     path: &Path,
 ) -> Result<(ImageHeader, impl ImageDecoder)> {
     let format = format_of(&reader, path)?;
-    let decoder = reader
+    let mut decoder = reader
         .into_decoder()
         .map_err(|e| Error::image(path, format!("cannot read the {format:?} header: {e}")))?;
+    if format == ImageFormat::Png {
+        check_icc_profile(&mut decoder, path)?;
+    }
     let (width, height) = decoder.dimensions();
     let header = ImageHeader {
         width,
@@ -226,6 +229,45 @@ fn open_decoder(
     };
     header.check().map_err(|m| Error::image(path, m))?;
     Ok((header, decoder))
+}
+
+/// The png decoder drops an ICC profile that inflates past the metadata
+/// limit without a word, so that an image would load with its colours'
+/// meaning silently lost. A profile the file declares must be one it gets.
+fn check_icc_profile(decoder: &mut impl ImageDecoder, path: &Path) -> Result<()> {
+    let kept = decoder
+        .icc_profile()
+        .map_err(|e| Error::image(path, format!("cannot read the ICC profile: {e}")))?;
+    if kept.is_none() && png_declares_icc_profile(path)? {
+        return Err(Error::image(
+            path,
+            format!("its ICC profile (iCCP) inflates past the {MAX_METADATA_BYTES}-byte limit for metadata, or is corrupt"),
+        ));
+    }
+    Ok(())
+}
+
+/// Whether a PNG has an `iCCP` chunk before its image data, from the chunk
+/// headers alone (length, type), skipping over their contents.
+fn png_declares_icc_profile(path: &Path) -> Result<bool> {
+    use std::io::{Read, Seek, SeekFrom};
+    let (mut file, _) = bounded_read::open_regular_file(path)?;
+    let io = |e| Error::io(path, e);
+    file.seek(SeekFrom::Start(8)).map_err(io)?;
+    let mut head = [0u8; 8];
+    loop {
+        if file.read_exact(&mut head).is_err() {
+            return Ok(false);
+        }
+        let len = u32::from_be_bytes([head[0], head[1], head[2], head[3]]);
+        match &head[4..] {
+            b"iCCP" => return Ok(true),
+            b"IDAT" | b"IEND" => return Ok(false),
+            _ => file
+                .seek(SeekFrom::Current(i64::from(len) + 4))
+                .map_err(io)?,
+        };
+    }
 }
 
 type ZuneJpeg<'a> = zune_jpeg::JpegDecoder<ZCursor<&'a [u8]>>;
@@ -627,13 +669,15 @@ mod tests {
 
     #[cfg(unix)]
     #[test]
-    fn icc_profile_inflating_to_1_gib_is_never_allocated() {
+    fn icc_profile_inflating_to_1_gib_is_refused_unallocated() {
         // The child half: load the crafted file within a 1 GiB address space,
         // where inflating the profile would abort the process.
         const CHILD: &str = "MCSTEREO_TEST_ICC_BOMB";
         if let Ok(path) = std::env::var(CHILD) {
-            let img = load_image(&path).unwrap();
-            assert_eq!(img.get(0, 1, 1), 4.0);
+            let e = load_image(&path).unwrap_err().to_string();
+            assert!(e.contains("icc.png") && e.contains("ICC profile"), "{e}");
+            let e = read_image_header(&path).unwrap_err().to_string();
+            assert!(e.contains("ICC profile"), "{e}");
             return;
         }
         let dir = TempDir::new("img-icc");
@@ -642,7 +686,7 @@ mod tests {
         iccp.extend(zlib_zeros(1 << 30));
         let pixels = zlib(&[0, 1, 2, 0, 3, 4]);
         std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
-        let name = "io::image::tests::icc_profile_inflating_to_1_gib_is_never_allocated";
+        let name = "io::image::tests::icc_profile_inflating_to_1_gib_is_refused_unallocated";
         let out = std::process::Command::new("sh")
             .args(["-c", "ulimit -v 1048576 && exec \"$0\" \"$@\""])
             .arg(std::env::current_exe().unwrap())
