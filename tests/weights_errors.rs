@@ -3,6 +3,8 @@
 //! `../shared/parity/case-a/checkpoint.pth` (written by the PyTorch code), which
 //! is rewritten, truncated and mutated here; a missing fixture fails the tests.
 
+mod common;
+
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -12,12 +14,12 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
+use common::pickle::{crafted_pickle, write_pth, write_stored_zip, Crafted, Pickle};
 use mcstereo::checkpoint::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, validate, StateDict};
 use mcstereo::testing::{crc32, Rng};
 use mcstereo::{Config, Error, MCStereo};
-use zip::write::SimpleFileOptions;
-use zip::{CompressionMethod, ZipArchive, ZipWriter};
+use zip::{CompressionMethod, ZipArchive};
 
 // ---------------------------------------------------------------------------
 // Fixtures and helpers
@@ -117,17 +119,6 @@ fn real_pickle() -> (&'static str, &'static [u8]) {
     (name, bytes)
 }
 
-/// Writes a zip of stored (uncompressed) entries with the `zip` crate.
-fn write_stored_zip<'a>(path: &Path, entries: impl IntoIterator<Item = (&'a str, &'a [u8])>) {
-    let mut zip = ZipWriter::new(File::create(path).unwrap());
-    let options = SimpleFileOptions::default().compression_method(CompressionMethod::Stored);
-    for (name, bytes) in entries {
-        zip.start_file(name, options).unwrap();
-        zip.write_all(bytes).unwrap();
-    }
-    zip.finish().unwrap();
-}
-
 /// A folder holding the real weights as model.safetensors (made by `convert`).
 fn model_folder() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
@@ -186,153 +177,6 @@ fn config_path(e: &Error) -> &Path {
         Error::Config { path, .. } => path,
         other => panic!("expected Error::Config, got {other:?}"),
     }
-}
-
-// ---------------------------------------------------------------------------
-// A tiny pickle writer, for crafted state dicts
-// ---------------------------------------------------------------------------
-
-struct Pickle(Vec<u8>);
-
-impl Pickle {
-    fn new() -> Self {
-        Pickle(vec![0x80, 0x02])
-    }
-    fn op(&mut self, op: u8) -> &mut Self {
-        self.0.push(op);
-        self
-    }
-    fn unicode(&mut self, s: &str) -> &mut Self {
-        self.0.push(b'X');
-        self.0.extend((s.len() as u32).to_le_bytes());
-        self.0.extend(s.as_bytes());
-        self
-    }
-    fn int(&mut self, v: i32) -> &mut Self {
-        self.0.push(b'J');
-        self.0.extend(v.to_le_bytes());
-        self
-    }
-    fn ints(&mut self, vs: &[i32]) -> &mut Self {
-        self.op(b'(');
-        for &v in vs {
-            self.int(v);
-        }
-        self.op(b't')
-    }
-    fn global(&mut self, module: &str, name: &str) -> &mut Self {
-        self.0.push(b'c');
-        self.0.extend(module.as_bytes());
-        self.0.push(b'\n');
-        self.0.extend(name.as_bytes());
-        self.0.push(b'\n');
-        self
-    }
-    fn bytes(&mut self, raw: &[u8]) -> &mut Self {
-        self.0.extend(raw);
-        self
-    }
-    fn finish(&mut self) -> Vec<u8> {
-        self.0.push(b'.');
-        std::mem::take(&mut self.0)
-    }
-}
-
-/// How one crafted tensor entry is pickled.
-struct Crafted<'a> {
-    name: &'a str,
-    storage_class: &'a str,
-    storage_key: &'a str,
-    numel: i32,
-    shape: &'a [i32],
-    stride: &'a [i32],
-    /// Elements of the persistent id tuple kept (5 is torch's).
-    persistent_len: usize,
-    /// Arguments of `_rebuild_tensor_v2` kept (6 is torch's).
-    rebuild_len: usize,
-}
-
-impl Default for Crafted<'_> {
-    fn default() -> Self {
-        Crafted {
-            name: "module.w",
-            storage_class: "FloatStorage",
-            storage_key: "0",
-            numel: 6,
-            shape: &[2, 3],
-            stride: &[3, 1],
-            persistent_len: 5,
-            rebuild_len: 6,
-        }
-    }
-}
-
-/// `{name: tensor}` as torch pickles it (protocol 2).
-fn crafted_pickle(t: &Crafted) -> Vec<u8> {
-    let mut p = Pickle::new();
-    p.op(b'}').unicode(t.name);
-    p.global("torch._utils", "_rebuild_tensor_v2").op(b'(');
-    let mut args = 0;
-    let mut arg = |p: &mut Pickle, f: &dyn Fn(&mut Pickle)| {
-        if args < t.rebuild_len {
-            f(p);
-        }
-        args += 1;
-    };
-    arg(&mut p, &|p| {
-        p.op(b'(');
-        let fields: [&dyn Fn(&mut Pickle); 5] = [
-            &|p| {
-                p.unicode("storage");
-            },
-            &|p| {
-                p.global("torch", t.storage_class);
-            },
-            &|p| {
-                p.unicode(t.storage_key);
-            },
-            &|p| {
-                p.unicode("cpu");
-            },
-            &|p| {
-                p.int(t.numel);
-            },
-        ];
-        for f in fields.iter().take(t.persistent_len) {
-            f(p);
-        }
-        p.op(b't').op(b'Q');
-    });
-    arg(&mut p, &|p| {
-        p.int(0);
-    });
-    arg(&mut p, &|p| {
-        p.ints(t.shape);
-    });
-    arg(&mut p, &|p| {
-        p.ints(t.stride);
-    });
-    arg(&mut p, &|p| {
-        p.op(0x89);
-    });
-    arg(&mut p, &|p| {
-        p.global("collections", "OrderedDict").op(b')').op(b'R');
-    });
-    p.op(b't').op(b'R').op(b's');
-    p.finish()
-}
-
-/// A `.pth` zip holding `pickle` and one storage `archive/data/0` of `storage` bytes.
-fn write_pth(path: &Path, pickle: &[u8], storage: &[u8]) {
-    write_stored_zip(
-        path,
-        [
-            ("archive/data.pkl", pickle),
-            ("archive/byteorder", b"little".as_slice()),
-            ("archive/data/0", storage),
-            ("archive/version", b"3\n".as_slice()),
-        ],
-    );
 }
 
 // ---------------------------------------------------------------------------
@@ -947,7 +791,7 @@ fn crafted_pickles_give_errors() {
         (
             "overflowing-shape",
             crafted_pickle(&Crafted {
-                shape: &[i32::MAX, i32::MAX, i32::MAX],
+                shape: &[i32::MAX as i64; 3],
                 stride: &[1, 1, 1],
                 ..Crafted::default()
             }),

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod bin;
+pub mod pickle;
 
 use std::path::PathBuf;
 use std::sync::OnceLock;

@@ -1,0 +1,26 @@
+//! An `eval --json-out` file given to `eval --merge`, read by the binary's own
+//! `cli/report.rs` (compiled in here by path with the `stdout` module it uses:
+//! the binary's modules are not part of the library).
+#![no_main]
+#![allow(dead_code)]
+
+#[path = "../../src/cli/stdout.rs"]
+#[macro_use]
+mod stdout;
+#[path = "../../src/cli/report.rs"]
+mod report;
+
+/// `outln!` names its module as `$crate::cli::stdout`, as in the binary.
+mod cli {
+    pub use super::stdout;
+}
+
+use libfuzzer_sys::fuzz_target;
+use mcstereo_fuzz::write_input;
+
+fuzz_target!(|data: &[u8]| {
+    let path = write_input("shard.jsonl", data);
+    // Errors without a file are legitimate here ("--merge: no totals line"
+    // is about the set of files), so only the absence of panics is checked.
+    let _ = report::read_shards(&[path]);
+});
