@@ -5,14 +5,13 @@
 #![allow(dead_code)]
 
 #[path = "../../src/cli/stdout.rs"]
-#[macro_use]
 mod stdout;
 #[path = "../../src/cli/report.rs"]
 mod report;
 
 /// `outln!` names its module as `$crate::cli::stdout`, as in the binary.
 mod cli {
-    pub use super::stdout;
+    pub(crate) use super::stdout;
 }
 
 use libfuzzer_sys::fuzz_target;
