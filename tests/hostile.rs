@@ -443,6 +443,20 @@ fn pickle_nested_200000_deep() {
 }
 
 #[test]
+fn pickle_string_longer_than_the_file() {
+    // Found by the pth_pickle fuzz target: BINUNICODE says 4 GB follow, and
+    // candle's reader allocates them before reading a byte.
+    let case = Case::new("long-string");
+    let pth = case.path("long-string.pth");
+    write_pth_with_value(&pth, |p| {
+        p.op(b'X')
+            .bytes(&0xff00_0003u32.to_le_bytes())
+            .bytes(b"abc");
+    });
+    assert_weights_refused(&case, &pth, s(&pth));
+}
+
+#[test]
 fn storage_tuple_shorter_than_torch_writes() {
     let case = Case::new("short-storage");
     let pth = case.path("short.pth");
