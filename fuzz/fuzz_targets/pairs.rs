@@ -13,6 +13,7 @@ use mcstereo_fuzz::{assert_names, write_input};
 fuzz_target!(|data: &[u8]| {
     let path = write_input("pairs.txt", data);
     if let Err(e) = pairs::read_list(&path, &["left", "right", "gt"], 1) {
-        assert_names(&e, &path);
+        // With its causes, as the binary prints it ("--pairs: FILE: ...").
+        assert_names(&format!("{e:#}"), &path);
     }
 });
