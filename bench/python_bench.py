@@ -5,7 +5,7 @@ call should cost what the binary costs (the conversions are a copy or two).
 Also prints the import time, the load time of the checkpoint and the size of
 the installed package. Medians of --repeats runs after one warm-up each.
 
-    python python/bench.py --weights ../shared/parity/case-a/checkpoint.pth \\
+    python bench/python_bench.py --weights ../shared/parity/case-a/checkpoint.pth \\
         --sizes 128x256 384x1248 --threads 1 2 --iters 32 --repeats 3
 
 Run it with the venv that holds the installed wheel (.ci/python makes one)."""
