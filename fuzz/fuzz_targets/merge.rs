@@ -1,6 +1,6 @@
 //! An `eval --json-out` file given to `eval --merge`, read by the binary's own
-//! `cli/report.rs` (compiled in here by path with the `stdout` module it uses:
-//! the binary's modules are not part of the library).
+//! `cli/report.rs` (compiled in here by path with the `stdout` and `stage`
+//! modules it uses: the binary's modules are not part of the library).
 #![no_main]
 #![allow(dead_code)]
 
@@ -8,6 +8,8 @@
 mod stdout;
 #[path = "../../src/cli/report.rs"]
 mod report;
+#[path = "../../src/cli/stage.rs"]
+mod stage;
 
 /// `outln!` names its module as `$crate::cli::stdout`, as in the binary.
 mod cli {
