@@ -40,9 +40,13 @@ pub mod io;
 pub mod kernels;
 pub mod model;
 pub mod predict;
+// Fixture paths, NaN-safe comparisons, a seeded RNG and CRC32 for `mcstereo
+// verify`, the tests and the fuzz targets: shared, but not part of the API.
+#[doc(hidden)]
 pub mod testing;
 pub mod verify;
 
+pub use checkpoint::builder::Builder;
 pub use error::{Error, Result};
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

@@ -3,10 +3,8 @@
 //! `mcstereo infer` command and the Python binding both go through here, so
 //! they give the same bits.
 
-use candle_core::Device;
-
 use crate::error::{Error, Result};
-use crate::geometry::{consistency_mask, invalidate, right_disparity};
+use crate::geometry::{consistency_mask, invalidate};
 use crate::io::{DisparityMap, StereoImage};
 use crate::model::Progress;
 use crate::MCStereo;
@@ -59,8 +57,8 @@ pub fn predict(
 ) -> Result<Prediction> {
     check_request(left, right, request)?;
     let total = request.passes() * request.iters;
-    let device = Device::Cpu;
-    let (l, r) = (left.to_tensor(&device)?, right.to_tensor(&device)?);
+    let device = model.device();
+    let (l, r) = (left.to_tensor(device)?, right.to_tensor(device)?);
     let mut first = |i: usize, _: usize| progress(i, total);
     let (disparity, confidence) =
         model.disparity_with_progress(&l, &r, request.iters, request.confidence, &mut first)?;
@@ -72,7 +70,8 @@ pub fn predict(
         None => None,
         Some(tolerance) => {
             let mut second = |i: usize, n: usize| progress(n + i, total);
-            let right_view = right_disparity(model, left, right, request.iters, &mut second)?;
+            let right_view = model.right_disparity(&l, &r, request.iters, Some(&mut second))?;
+            let right_view = DisparityMap::from_tensor(&right_view)?;
             let valid = consistency_mask(&disparity, &right_view, tolerance)?;
             invalidate(&mut disparity, &valid);
             Some(valid)

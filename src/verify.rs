@@ -14,7 +14,6 @@ use candle_core::{DType, Device, Tensor};
 use crate::error::{Error, Result};
 use crate::io::{read_npy_f32, read_npy_i64};
 use crate::model::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
-use crate::model::lookup::multi_peak_lookup;
 use crate::model::update::refine;
 use crate::model::upsample::upsample_disparity;
 use crate::model::{IterationTrace, MCStereo};
@@ -188,7 +187,7 @@ fn iterations(
     for i in dump.full_iterations() {
         let stage = model.config.stage(i);
         let disp_topk = dump.load(&it(i, "in_disp_topk"))?;
-        let lookup = multi_peak_lookup(&pyramid, &disp_topk, stage.radius)?;
+        let lookup = pyramid.lookup(&disp_topk, stage.radius)?;
         let corr = dump.load(&it(i, "in_corr"))?;
         rows.push(compare(it(i, "lookup"), &lookup.corr, &corr)?);
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));

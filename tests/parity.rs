@@ -150,8 +150,11 @@ fn f32_features_stay_close() {
         feature_precision: mcstereo::Precision::F32,
         ..mcstereo::Config::default()
     };
-    let model = mcstereo::MCStereo::load(&path, &cfg, &candle_core::Device::Cpu).unwrap();
-    assert_eq!(model.fnet.dtype(), candle_core::DType::F32);
+    let model = mcstereo::MCStereo::builder()
+        .config(cfg.clone())
+        .load(&path)
+        .unwrap();
+    assert_eq!(model.feature_dtype(), candle_core::DType::F32);
     for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
         let (left, right) = (load(case, "image_left"), load(case, "image_right"));
         let disp = model.run(&left, &right, iters, None).unwrap();

@@ -200,7 +200,7 @@ fn truncated_pth_is_refused() {
         );
         assert_eq!(weights_path(&e), path);
         let e = err_naming(
-            MCStereo::load(&path, &Config::default(), &Device::Cpu),
+            MCStereo::builder().load(&path),
             &path,
             &["truncated or corrupt"],
         );
@@ -372,12 +372,9 @@ fn nested_state_dicts_are_accepted() {
         validate(&path, sd, &Config::default())
             .unwrap_or_else(|e| panic!("nested under '{key}' must validate: {e}"));
     }
-    MCStereo::load(
-        &dir.join("nested-state_dict.pth"),
-        &Config::default(),
-        &Device::Cpu,
-    )
-    .unwrap_or_else(|e| panic!("the nested checkpoint must load as a model: {e}"));
+    MCStereo::builder()
+        .load(dir.join("nested-state_dict.pth"))
+        .unwrap_or_else(|e| panic!("the nested checkpoint must load as a model: {e}"));
 }
 
 // ---------------------------------------------------------------------------
@@ -442,7 +439,7 @@ fn another_models_checkpoint_lists_missing_and_unexpected_keys() {
     assert_eq!(listed(&message, "unexpected").len(), 10, "{message}");
     // The model loader says the same.
     err_naming(
-        MCStereo::load(&path, &Config::default(), &Device::Cpu),
+        MCStereo::builder().load(&path),
         &path,
         &["17 missing tensors", "15 unexpected tensors"],
     );
@@ -711,7 +708,10 @@ fn config_that_disagrees_with_the_weights_is_named() {
         &config,
         &[says],
     );
-    let e = MCStereo::load(&weights, &zero, &Device::Cpu).expect_err("refused");
+    let e = MCStereo::builder()
+        .config(zero.clone())
+        .load(&weights)
+        .expect_err("refused");
     assert!(e.to_string().contains(says), "{e}");
     // The config it was converted with loads.
     let dir = model_folder();
@@ -734,11 +734,7 @@ fn missing_files_are_named() {
         &path,
         &["does not exist", "MC-Stereo"],
     );
-    err_naming(
-        MCStereo::load(&path, &Config::default(), &Device::Cpu),
-        &path,
-        &["does not exist"],
-    );
+    err_naming(MCStereo::builder().load(&path), &path, &["does not exist"]);
     err_naming(
         mcstereo::checkpoint::convert::convert(&path, &dir.join("out"), &Config::default()),
         &path,

@@ -8,7 +8,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use candle_core::Device;
 use mcstereo::geometry::{self, Calibration as RustCalibration};
 use mcstereo::io::{ChannelOrder, DisparityMap, StereoImage};
 use mcstereo::predict::{predict, Prediction, Request};
@@ -62,8 +61,10 @@ struct Model {
 
 #[pymethods]
 impl Model {
-    /// Loads a model from a released `.pth`, a `.safetensors`, or a folder
-    /// written by `mcstereo convert` (config.json + model.safetensors).
+    /// Loads a model from a released `.pth`, a `.safetensors`, a folder
+    /// written by `mcstereo convert` (config.json + model.safetensors), or a
+    /// HuggingFace hub id `owner/name` holding such a folder (downloaded
+    /// into the HF cache, `HF_HOME`; `HF_HUB_OFFLINE=1` reads the cache only).
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
     /// precision: "f64" (default: keeps every top-K pick of the original) or
@@ -80,12 +81,14 @@ impl Model {
         let text = source.to_string_lossy().into_owned();
         let model = py
             .detach(|| {
-                let model =
-                    mcstereo::MCStereo::from_pretrained_with(&text, &Device::Cpu, precision)?;
-                match threads {
-                    Some(n) => model.with_threads(n),
-                    None => Ok(model),
+                let mut builder = mcstereo::MCStereo::builder();
+                if let Some(n) = threads {
+                    builder = builder.threads(n);
                 }
+                if let Some(p) = precision {
+                    builder = builder.precision(p);
+                }
+                builder.load(&source)
             })
             .map_err(|e| missing_source(&source, e))?;
         Ok(Model {
@@ -163,7 +166,7 @@ impl Model {
     /// "f64" or "f32": the precision of the feature encoder and the volume.
     #[getter]
     fn precision(&self) -> &'static str {
-        match self.inner.config.feature_precision {
+        match self.inner.config().feature_precision {
             Precision::F64 => "f64",
             Precision::F32 => "f32",
         }
@@ -176,7 +179,7 @@ impl Model {
     }
 
     fn __repr__(&self) -> String {
-        let cfg = &self.inner.config;
+        let cfg = self.inner.config();
         format!(
             "MCStereo(source={:?}, threads={}, precision={:?}, isa={:?}, max_disp={}, peaks={}, cascade={:?})",
             self.source,

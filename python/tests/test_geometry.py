@@ -1,7 +1,10 @@
 """Depth, point clouds, disparity files and metrics against the CLI."""
 
+import json
+
 import numpy as np
 import pytest
+from PIL import Image
 
 import mcstereo
 from conftest import DATA, cli, fixture_path
@@ -81,3 +84,16 @@ def test_metrics_follow_their_definitions():
     assert m["d1_all"] == pytest.approx(100 / 3)
     masked = mcstereo.metrics(pred, gt, valid=np.array([[True, False, True, False]]))
     assert masked["valid_pixels"] == 1 and masked["epe"] == pytest.approx(0.5)
+
+
+def test_metrics_match_mcstereo_eval(model, checkpoint, motorcycle, tmp_path):
+    cli("eval", "--dataset", "middlebury", "--root", DATA / "middlebury", "--weights", checkpoint,
+        "--iters", 1, "--json-out", tmp_path / "eval.jsonl")
+    lines = [json.loads(line) for line in (tmp_path / "eval.jsonl").read_text().splitlines()]
+    [pair] = [line for line in lines if line.get("name") == "Motorcycle"]
+    left, right = (np.asarray(Image.open(p).convert("RGB")) for p in motorcycle)
+    gt = mcstereo.read_disparity(fixture_path(DATA, "middlebury/Motorcycle/disp0GT.pfm"))
+    got = mcstereo.metrics(model.disparity(left, right, iters=1), gt)
+    assert got.keys() == pair["metrics"].keys()
+    for key, value in pair["metrics"].items():
+        assert got[key] == value, key

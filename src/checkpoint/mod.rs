@@ -1,9 +1,10 @@
 //! Checkpoints: the released `.pth` files as they are ([`pth`], read by the
-//! restricted unpickler [`pickle`]), safetensors, the
-//! strict check of their tensors against a [`Config`](crate::Config)
-//! ([`weights`], [`schema`]), the converter ([`convert`]) and `from_pretrained` with the hub
-//! ([`pretrained`]).
+//! restricted unpickler [`pickle`]), safetensors, the strict check of their
+//! tensors against a [`Config`](crate::Config) ([`weights`], [`schema`]), the
+//! converter ([`convert`]), where a model's files are, the hub included
+//! ([`pretrained`]), and loading with options ([`builder`]).
 
+pub mod builder;
 pub mod convert;
 pub mod pickle;
 pub mod pretrained;

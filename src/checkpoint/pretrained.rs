@@ -1,14 +1,11 @@
-//! `MCStereo::from_pretrained`: a HuggingFace-style folder (config.json +
+//! Where a model's files are: a HuggingFace-style folder (config.json +
 //! model.safetensors), a single `.pth` / `.safetensors` file, or a hub repo id.
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
-
 use crate::bounded_read::{read_text, MAX_TEXT_BYTES};
 use crate::error::{Error, Result};
-use crate::model::config::{Config, Precision};
-use crate::model::MCStereo;
+use crate::model::config::Config;
 
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
@@ -29,8 +26,7 @@ pub fn read_config(path: &Path) -> Result<Config> {
 }
 
 /// The files a source resolves to: weights and, for folders, a config.
-fn resolve(source: &str) -> Result<(PathBuf, Option<PathBuf>)> {
-    let path = Path::new(source);
+pub(crate) fn resolve(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
     if path.is_dir() {
         let weights = path.join(WEIGHTS_FILE);
         if !weights.is_file() {
@@ -52,8 +48,8 @@ fn resolve(source: &str) -> Result<(PathBuf, Option<PathBuf>)> {
     if path.exists() {
         return Ok((path.to_path_buf(), None));
     }
-    if looks_like_hub_id(source) {
-        return hub::download(source);
+    if let Some(repo) = path.to_str().filter(|s| looks_like_hub_id(s)) {
+        return hub::download(repo);
     }
     Err(Error::weights(
         path,
@@ -71,50 +67,6 @@ fn looks_like_hub_id(source: &str) -> bool {
         })
         && !source.ends_with(".pth")
         && !source.ends_with(".safetensors")
-}
-
-impl MCStereo {
-    /// Loads a `.pth` or `.safetensors` checkpoint, checked strictly against `cfg`.
-    pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<Self> {
-        // Before the file: a config that describes no model has no schema to check.
-        cfg.validate()?;
-        let vb = super::weights::load(path, cfg, device)?;
-        Self::new(cfg, vb)
-    }
-
-    /// Loads a model from a folder (config.json + model.safetensors), a `.pth` or
-    /// `.safetensors` file (released configuration), or a hub repo id such as
-    /// `owner/mc-stereo-sceneflow` (needs the `hub` feature).
-    pub fn from_pretrained(source: &str, device: &Device) -> Result<Self> {
-        Self::from_pretrained_with(source, device, None)
-    }
-
-    /// `from_pretrained` with the feature precision set to `precision` when
-    /// given, whatever the folder's config.json says.
-    pub fn from_pretrained_with(
-        source: &str,
-        device: &Device,
-        precision: Option<Precision>,
-    ) -> Result<Self> {
-        let (weights, config) = resolve(source)?;
-        let mut cfg = match &config {
-            Some(path) => read_config(path)?,
-            None => Config::default(),
-        };
-        if let Some(precision) = precision {
-            cfg.feature_precision = precision;
-        }
-        MCStereo::load(&weights, &cfg, device).map_err(|e| match (&config, e) {
-            (Some(config), Error::Weights { path, message }) => Error::weights(
-                path,
-                format!(
-                    "{message} (the model was built from {}: does it belong to these weights?)",
-                    config.display()
-                ),
-            ),
-            (_, e) => e,
-        })
-    }
 }
 
 #[cfg(feature = "hub")]
@@ -172,6 +124,8 @@ mod hub {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::MCStereo;
+    use candle_core::Device;
 
     #[test]
     fn hub_ids_are_told_apart_from_paths() {

@@ -6,7 +6,8 @@ use std::time::Instant;
 use super::stdout::outln;
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
-use mcstereo::{Config, MCStereo, Precision};
+use candle_nn::VarBuilder;
+use mcstereo::{MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -37,6 +38,9 @@ pub struct Args {
     /// Print one JSON line instead of text.
     #[arg(long)]
     json: bool,
+    /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
+    #[arg(long, default_value = "cpu", value_parser = super::parse_device)]
+    device: super::DeviceArg,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -46,15 +50,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     for &n in &args.threads {
         super::check_threads(Some(n))?;
     }
-    let device = Device::Cpu;
+    let device = args.device.open()?;
+    let builder = |threads| super::builder(threads, args.precision).device(&device);
     let start = Instant::now();
-    let model = load(&args, &device)?;
+    let (source, model) = load(&args, builder(None), &device)?;
     let load_s = start.elapsed().as_secs_f64();
     let models = match args.threads.as_slice() {
         [] => vec![model],
         counts => counts
             .iter()
-            .map(|&n| super::with_threads(model.clone(), Some(n)))
+            .map(|&n| source.load(builder(Some(n))))
             .collect::<Result<_>>()?,
     };
     let image = |seed: f64| -> Result<Tensor> {
@@ -62,8 +67,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Ok((t + seed)?.clamp(0f32, 255f32)?)
     };
     let (left, right) = (image(0.0)?, image(3.0)?);
+    // A GPU runs ahead of the host: a time counts only the finished work.
     let times = time_rounds(&models, args.repeats, |model| {
-        model.disparity(&left, &right, args.iters).map(drop)
+        model.disparity(&left, &right, args.iters)?;
+        Ok(device.synchronize()?)
     })?;
     let rss = peak_rss_bytes();
     for (i, model) in models.iter().enumerate() {
@@ -74,18 +81,30 @@ pub fn run(args: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn load(args: &Args, device: &Device) -> Result<MCStereo> {
-    Ok(match (&args.weights, args.random_weights) {
-        (Some(w), false) => MCStereo::from_pretrained_with(w, device, args.precision)?,
-        (None, true) => {
-            let cfg = Config {
-                feature_precision: args.precision.unwrap_or_default(),
-                ..Config::default()
-            };
-            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(device))?
-        }
+/// Where the benchmarked weights come from: a checkpoint, or random weights
+/// of the released shapes (drawn once, so every thread count runs the same).
+enum Source {
+    Weights(String),
+    Random(VarBuilder<'static>),
+}
+
+impl Source {
+    fn load(&self, builder: mcstereo::Builder) -> Result<MCStereo> {
+        Ok(match self {
+            Source::Weights(w) => builder.load(w)?,
+            Source::Random(vb) => builder.build(vb.clone())?,
+        })
+    }
+}
+
+fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<(Source, MCStereo)> {
+    let source = match (&args.weights, args.random_weights) {
+        (Some(w), false) => Source::Weights(w.clone()),
+        (None, true) => Source::Random(mcstereo::checkpoint::weights::random(device)),
         _ => bail!("give --weights FILE or --random-weights"),
-    })
+    };
+    let model = source.load(builder)?;
+    Ok((source, model))
 }
 
 /// Seconds of each model's runs: one warm-up each, then `rounds` rounds that run
@@ -161,7 +180,7 @@ fn report(
         let mut json = serde_json::json!({
             "height": args.height, "width": args.width, "iters": args.iters,
             "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
-            "precision": model.config.feature_precision,
+            "precision": model.config().feature_precision,
             "median_s": time.median, "min_s": time.min, "max_s": time.max, "peak_rss_bytes": rss,
             "load_s": load_s,
         });

@@ -141,7 +141,7 @@ fn run_record(args: &Args, model: &MCStereo, pairs: &[EvalPair]) -> Result<Value
         "weights": args.model.weights,
         "weights_sha256": args.model.weights.as_deref().map(weights_sha256).transpose()?,
         "iterations": args.model.iters,
-        "precision": model.config.feature_precision,
+        "precision": model.config().feature_precision,
         "confidence": args.confidence,
         "dataset": dataset,
         "root": resolve(root),

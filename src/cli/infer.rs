@@ -400,7 +400,7 @@ pub fn load_pair(
             r.height
         );
     }
-    mcstereo::model::memory::check(l.height as usize, l.width as usize, max_pixels)
+    super::memory::check_fits(l.height as usize, l.width as usize, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
     Ok((load_image(left)?, load_image(right)?))
 }

@@ -6,6 +6,7 @@ mod eval;
 mod extras;
 mod infer;
 pub mod malloc;
+mod memory;
 pub mod notes;
 mod output;
 mod pairs;
@@ -21,7 +22,7 @@ pub use stdout::Closed as StdoutClosed;
 
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use mcstereo::checkpoint::pretrained::WHERE_TO_GET_WEIGHTS;
 use mcstereo::{MCStereo, Precision};
@@ -75,6 +76,40 @@ pub struct ModelArgs {
     /// [default: the checkpoint config's, f64 for a .pth].
     #[arg(long, value_name = "f32|f64")]
     pub precision: Option<Precision>,
+    /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    pub device: DeviceArg,
+}
+
+/// A `--device` value, opened when the model loads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DeviceArg {
+    Cpu,
+    Cuda(usize),
+}
+
+impl DeviceArg {
+    /// Opens the device; a CUDA device needs a build with `--features cuda`.
+    pub fn open(self) -> Result<candle_core::Device> {
+        match self {
+            DeviceArg::Cpu => Ok(candle_core::Device::Cpu),
+            DeviceArg::Cuda(_) if !cfg!(feature = "cuda") => {
+                bail!("--device cuda: this mcstereo was built without CUDA (build it with `--features cuda`)")
+            }
+            DeviceArg::Cuda(n) => candle_core::Device::new_cuda(n)
+                .with_context(|| format!("--device cuda:{n}: cannot open the GPU")),
+        }
+    }
+}
+
+fn parse_device(s: &str) -> Result<DeviceArg, String> {
+    let bad = || format!("'{s}' is not a device: use cpu, cuda or cuda:N");
+    match s.split_once(':') {
+        None if s == "cpu" => Ok(DeviceArg::Cpu),
+        None if s == "cuda" => Ok(DeviceArg::Cuda(0)),
+        Some(("cuda", n)) => n.parse().map(DeviceArg::Cuda).map_err(|_| bad()),
+        _ => Err(bad()),
+    }
 }
 
 /// The largest iteration count accepted: far beyond any useful value, small
@@ -113,9 +148,24 @@ impl ModelArgs {
             .weights
             .as_deref()
             .with_context(|| format!("no checkpoint given: {WHERE_TO_GET_WEIGHTS}"))?;
-        let device = candle_core::Device::Cpu;
-        let model = MCStereo::from_pretrained_with(weights, &device, self.precision)?;
-        with_threads(model, self.threads)
+        self.check()?;
+        let device = self.device.open()?;
+        Ok(builder(self.threads, self.precision)
+            .device(&device)
+            .load(weights)?)
+    }
+}
+
+/// A builder with `--threads` and `--precision` when given.
+pub fn builder(threads: Option<usize>, precision: Option<Precision>) -> mcstereo::Builder {
+    let builder = MCStereo::builder();
+    let builder = match threads {
+        Some(n) => builder.threads(n),
+        None => builder,
+    };
+    match precision {
+        Some(p) => builder.precision(p),
+        None => builder,
     }
 }
 
@@ -124,13 +174,5 @@ pub fn check_threads(threads: Option<usize>) -> Result<()> {
     match threads {
         Some(n) => mcstereo::model::check_threads(n).context("--threads"),
         None => Ok(()),
-    }
-}
-
-/// `--threads N` as the model's own pool; without it, rayon's global pool (all cores).
-pub fn with_threads(model: MCStereo, threads: Option<usize>) -> Result<MCStereo> {
-    match threads {
-        Some(n) => Ok(model.with_threads(n).context("--threads")?),
-        None => Ok(model),
     }
 }

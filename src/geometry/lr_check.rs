@@ -2,43 +2,8 @@
 //! disparity at the matched position points back to it. Occluded pixels (seen
 //! by one camera only) and most mismatches fail the check.
 
-use candle_core::Device;
-
 use crate::error::{Error, Result};
-use crate::io::{DisparityMap, StereoImage};
-use crate::model::Progress;
-use crate::MCStereo;
-
-/// The disparity of the right image (`d_R(x)`: right pixel x matches left
-/// pixel `x + d_R(x)`). Mirrored, the right image is a left view whose partner
-/// is the mirrored left image, so the model runs on that pair unchanged and
-/// its output is mirrored back. `progress` is called before every iteration.
-pub fn right_disparity(
-    model: &MCStereo,
-    left: &StereoImage,
-    right: &StereoImage,
-    iters: usize,
-    progress: &mut Progress,
-) -> Result<DisparityMap> {
-    let device = Device::Cpu;
-    let (l, r) = (mirrored(right), mirrored(left));
-    let (l, r) = (l.to_tensor(&device)?, r.to_tensor(&device)?);
-    let (disp, _) = model.disparity_with_progress(&l, &r, iters, false, progress)?;
-    let mut map = DisparityMap::from_tensor(&disp)?;
-    mirror_rows(&mut map.data, map.width);
-    Ok(map)
-}
-
-fn mirrored(image: &StereoImage) -> StereoImage {
-    let mut out = image.clone();
-    mirror_rows(&mut out.data, out.width);
-    out
-}
-
-/// Reverses every row of `width` values (any number of planes).
-fn mirror_rows(data: &mut [f32], width: usize) {
-    data.chunks_exact_mut(width).for_each(<[f32]>::reverse);
-}
+use crate::io::DisparityMap;
 
 /// True where left pixel x with disparity d satisfies `|d - d_R(x - d)| <=
 /// max_diff`, `d_R` read by linear interpolation between the two nearest
@@ -51,7 +16,7 @@ pub fn consistency_mask(
 ) -> Result<Vec<bool>> {
     if !(max_diff.is_finite() && max_diff >= 0.0) {
         return Err(Error::input(format!(
-            "--lr-check tolerance must be a finite number of pixels >= 0, got {max_diff}"
+            "the left-right tolerance must be a finite number of pixels >= 0, got {max_diff}"
         )));
     }
     if (left.width, left.height) != (right.width, right.height) {
@@ -155,12 +120,9 @@ mod tests {
     }
 
     #[test]
-    fn invalidate_and_mirror() {
+    fn invalidate_sets_inf() {
         let mut map = row(&[1.0, 2.0, 3.0]);
         invalidate(&mut map, &[true, false, true]);
         assert_eq!(map.data, [1.0, f32::INFINITY, 3.0]);
-        let mut planes = vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        mirror_rows(&mut planes, 3);
-        assert_eq!(planes, [3.0, 2.0, 1.0, 6.0, 5.0, 4.0]);
     }
 }

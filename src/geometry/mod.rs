@@ -9,5 +9,5 @@ pub mod ply;
 
 pub use calib::{Calibration, CalibrationFile};
 pub use depth::{depth_map, write_depth_png};
-pub use lr_check::{consistency_mask, invalidate, right_disparity};
+pub use lr_check::{consistency_mask, invalidate};
 pub use ply::{point_cloud, write_ply, Point};

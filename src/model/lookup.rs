@@ -14,25 +14,24 @@ pub struct Lookup {
     pub local_cost: Tensor,
 }
 
-/// Samples `2r + 1` costs around each hypothesis of `disp_topk` (B, K, H, W) at
-/// both pyramid levels, with linear interpolation and zeros outside the volume.
-pub fn multi_peak_lookup(
-    pyramid: &CostPyramid,
-    disp_topk: &Tensor,
-    radius: usize,
-) -> Result<Lookup> {
-    let [level0, level1] = pyramid.levels.as_slice() else {
-        candle_core::bail!(
-            "the lookup needs a 2-level pyramid, got {}",
-            pyramid.levels.len()
-        )
-    };
-    let corr = kernels::window_gather(level0, level1, disp_topk, radius)?;
-    let (b, _, h, w) = corr.dims4()?;
-    let (k, window) = (disp_topk.dim(1)?, 2 * radius + 1);
-    let local_cost = corr
-        .reshape((b, k, 2, window, h, w))?
-        .narrow(2, 0, 1)?
-        .reshape((b, k * window, h, w))?;
-    Ok(Lookup { corr, local_cost })
+impl CostPyramid {
+    /// The multi-peak lookup: samples `2r + 1` costs around each hypothesis
+    /// of `disp_topk` (B, K, H, W) at both pyramid levels, with linear
+    /// interpolation and zeros outside the volume.
+    pub fn lookup(&self, disp_topk: &Tensor, radius: usize) -> Result<Lookup> {
+        let [level0, level1] = self.levels.as_slice() else {
+            candle_core::bail!(
+                "the lookup needs a 2-level pyramid, got {}",
+                self.levels.len()
+            )
+        };
+        let corr = kernels::window_gather(level0, level1, disp_topk, radius)?;
+        let (b, _, h, w) = corr.dims4()?;
+        let (k, window) = (disp_topk.dim(1)?, 2 * radius + 1);
+        let local_cost = corr
+            .reshape((b, k, 2, window, h, w))?
+            .narrow(2, 0, 1)?
+            .reshape((b, k * window, h, w))?;
+        Ok(Lookup { corr, local_cost })
+    }
 }

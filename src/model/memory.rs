@@ -1,6 +1,6 @@
-//! Refusing inputs that would not fit in memory, before allocating anything.
+//! How much memory a forward pass needs, estimated before anything is
+//! allocated, and how much the system has: the caller decides what to refuse.
 
-use crate::error::{Error, Result};
 use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
@@ -8,12 +8,28 @@ use crate::model::padding::InputPadder;
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
 
-/// The peak memory a forward pass on an H x W pair needs, estimated.
-pub fn estimated_peak_bytes(height: usize, width: usize) -> usize {
-    let (h, w) = InputPadder::new(height, width).padded();
-    h.saturating_mul(w)
-        .saturating_mul(BYTES_PER_PIXEL)
-        .saturating_add(FIXED_BYTES)
+/// What a forward pass on one H x W pair needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Estimate {
+    /// The size the pair is padded to, (height, width).
+    pub padded: (usize, usize),
+    /// Pixels of the padded size.
+    pub pixels: usize,
+    /// Peak resident bytes, estimated.
+    pub peak_bytes: usize,
+}
+
+/// The padded size and peak memory of a forward pass on an H x W pair.
+pub fn estimate(height: usize, width: usize) -> Estimate {
+    let padded = InputPadder::new(height, width).padded();
+    let pixels = padded.0.saturating_mul(padded.1);
+    Estimate {
+        padded,
+        pixels,
+        peak_bytes: pixels
+            .saturating_mul(BYTES_PER_PIXEL)
+            .saturating_add(FIXED_BYTES),
+    }
 }
 
 /// Memory the kernel says is available now (Linux), if it says.
@@ -22,25 +38,4 @@ pub fn available_bytes() -> Option<usize> {
     let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kib: usize = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib * 1024)
-}
-
-/// Refuses a size whose padded pixel count exceeds `max_pixels`, or, without a
-/// limit, whose estimated peak exceeds the memory available.
-pub fn check(height: usize, width: usize, max_pixels: Option<usize>) -> Result<()> {
-    let (h, w) = InputPadder::new(height, width).padded();
-    let pixels = h.saturating_mul(w);
-    let estimate = estimated_peak_bytes(height, width);
-    let gib = |b: usize| b as f64 / (1u64 << 30) as f64;
-    match (max_pixels, available_bytes()) {
-        (Some(max), _) if pixels > max => Err(Error::input(format!(
-            "{width}x{height} pads to {w}x{h} = {pixels} pixels, over --max-pixels {max} (needs about {:.1} GiB)",
-            gib(estimate)
-        ))),
-        (None, Some(available)) if estimate > available => Err(Error::input(format!(
-            "{width}x{height} needs about {:.1} GiB but {:.1} GiB is available; downscale the images, or pass --max-pixels {pixels} to try anyway",
-            gib(estimate),
-            gib(available)
-        ))),
-        _ => Ok(()),
-    }
 }

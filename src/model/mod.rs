@@ -24,7 +24,6 @@ use self::config::{Config, Precision, Stage};
 use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::features::FeatureEncoder;
-use self::lookup::multi_peak_lookup;
 use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
@@ -50,12 +49,15 @@ pub type Progress<'p> = dyn FnMut(usize, usize) -> Result<()> + 'p;
 /// The MC-Stereo network. Field names follow the original module names.
 #[derive(Debug, Clone)]
 pub struct MCStereo {
-    pub config: Config,
-    pub fnet: FeatureEncoder,
-    pub cnet: ContextEncoder,
-    pub context_zqr_convs: ContextZqrConvs,
-    pub update_blocks: Vec<UpdateBlock>,
-    /// The model's own thread pool ([`MCStereo::with_threads`]); `None` runs on
+    // Crate-private: the schedule in `config` indexes `update_blocks`, so
+    // neither may change after `new` checked them together.
+    pub(crate) config: Config,
+    pub(crate) fnet: FeatureEncoder,
+    pub(crate) cnet: ContextEncoder,
+    pub(crate) context_zqr_convs: ContextZqrConvs,
+    pub(crate) update_blocks: Vec<UpdateBlock>,
+    device: Device,
+    /// The model's own thread pool (`Builder::threads`); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
 }
@@ -70,7 +72,7 @@ pub struct Prepared {
     pub disp_topk: Tensor,
 }
 
-/// Most threads [`MCStereo::with_threads`] starts per logical CPU: more only
+/// Most threads a model's pool has per logical CPU: more only
 /// cost memory and start-up (100000 threads take a minute to create, then
 /// fail with "Resource temporarily unavailable").
 pub const MAX_THREADS_PER_CPU: usize = 16;
@@ -120,18 +122,15 @@ impl MCStereo {
             cnet: ContextEncoder::new(cfg, vb.pp("cnet"))?,
             context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
             update_blocks,
+            device: vb.device().clone(),
             pool: None,
         })
     }
 
-    /// Runs the model on a pool of `threads` threads of its own: every kernel,
-    /// GEMM and element-wise op of [`MCStereo::run`], [`MCStereo::disparity`] and
-    /// [`MCStereo::prepare`]. Without it the model runs on the caller's rayon
-    /// pool (rayon's global pool: one thread per logical CPU, or
-    /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
-    /// candle's own element-wise pool stays out of the hot path (see `ops`).
-    /// Refuses 0 and more than [`max_threads`] before starting any.
-    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
+    /// Gives the model a pool of `threads` threads of its own (see
+    /// [`crate::checkpoint::builder::Builder::threads`]), refusing 0 and more
+    /// than [`max_threads`] before starting any.
+    pub(crate) fn with_threads(mut self, threads: usize) -> Result<Self> {
         check_threads(threads)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -140,6 +139,21 @@ impl MCStereo {
             .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))?;
         self.pool = Some(Arc::new(pool));
         Ok(self)
+    }
+
+    /// The architecture and schedule the model was built with.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The device the weights are on and the model runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The dtype the feature encoder and the volume run in (see [`Precision`]).
+    pub fn feature_dtype(&self) -> DType {
+        self.fnet.dtype()
     }
 
     /// The number of threads the model runs on.
@@ -266,7 +280,7 @@ impl MCStereo {
             }
             disp_topk = next;
         }
-        last.ok_or_else(|| Error::input("--iters must be at least 1"))
+        last.ok_or_else(|| Error::input("the iteration count must be at least 1, got 0"))
     }
 
     /// One iteration: lookup, update, refinement; returns the next hypotheses
@@ -285,7 +299,7 @@ impl MCStereo {
     ) -> Result<(Tensor, Option<Output>)> {
         let stage = self.config.stage(index);
         let block = &self.update_blocks[stage.update_block];
-        let lookup = multi_peak_lookup(pyramid, disp_topk, stage.radius)?;
+        let lookup = pyramid.lookup(disp_topk, stage.radius)?;
         let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want.mask)?;
         let refined = refine(
             &lookup.local_cost,
@@ -348,6 +362,22 @@ impl MCStereo {
     ) -> Result<(Tensor, Option<Tensor>)> {
         let out = self.padded(left, right, iters, confidence, Some(progress))?;
         Ok((out.disparity, out.confidence))
+    }
+
+    /// The disparity of the right image, (B, H, W): right pixel x matches
+    /// left pixel `x + d_R(x)`. Mirrored, the right image is a left view
+    /// whose partner is the mirrored left image, so the model runs on that
+    /// pair unchanged and its output is mirrored back. `progress` is called
+    /// before every iteration.
+    pub fn right_disparity(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+        progress: Option<&mut Progress>,
+    ) -> Result<Tensor> {
+        let out = self.padded(&mirrored(right)?, &mirrored(left)?, iters, false, progress)?;
+        mirrored(&out.disparity)
     }
 
     /// Pads, runs, and crops both outputs back to the input size, (B, H, W).
@@ -439,9 +469,19 @@ fn feature_dtype(device: &Device, precision: Precision) -> DType {
     }
 }
 
+/// `x` with its last dimension (the image width) reversed, on its own device.
+fn mirrored(x: &Tensor) -> Result<Tensor> {
+    let width = x.dim(x.rank() - 1)?;
+    let reversed: Vec<u32> = (0..width as u32).rev().collect();
+    let index = Tensor::from_vec(reversed, width, x.device())?;
+    Ok(x.index_select(&index, x.rank() - 1)?)
+}
+
 fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
     if iters == 0 {
-        return Err(Error::input("--iters must be at least 1"));
+        return Err(Error::input(
+            "the iteration count must be at least 1, got 0",
+        ));
     }
     let (l, r) = (left.dims(), right.dims());
     if l.len() != 4 || l[1] != 3 {
@@ -463,6 +503,21 @@ fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mirrored_reverses_every_row_of_every_plane() {
+        let x = Tensor::arange(0f32, 12., &Device::Cpu)
+            .unwrap()
+            .reshape((1, 2, 2, 3))
+            .unwrap();
+        let got: Vec<f32> = mirrored(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(got, [2., 1., 0., 5., 4., 3., 8., 7., 6., 11., 10., 9.]);
+    }
 
     #[test]
     fn thread_counts_outside_1_to_the_cap_are_refused_with_the_cap() {

@@ -13,7 +13,7 @@ use mcstereo::kernels::isa::{self, Isa};
 use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
 use mcstereo::verify::Dump;
-use mcstereo::{Config, MCStereo};
+use mcstereo::MCStereo;
 
 /// `<parity dir>/<case>/<name>`; a missing file fails the test, naming it.
 pub fn fixture_path(case: &str, name: &str) -> PathBuf {
@@ -51,7 +51,8 @@ pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
         isa::with_isa(isa, || {
             let model = MODELS[slot].get_or_init(|| {
                 let path = fixture_path("case-a", "checkpoint.pth");
-                MCStereo::load(&path, &Config::default(), &Device::Cpu)
+                MCStereo::builder()
+                    .load(&path)
                     .unwrap_or_else(|e| panic!("{e}"))
             });
             f(model)

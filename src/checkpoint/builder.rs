@@ -1,0 +1,164 @@
+//! [`Builder`]: how a model is loaded with options, from a folder, a file, a
+//! hub id or a VarBuilder. Every option is checked before a weight is read.
+
+use std::path::Path;
+
+use candle_core::Device;
+use candle_nn::VarBuilder;
+
+use super::pretrained::{read_config, resolve};
+use crate::error::{Error, Result};
+use crate::model::config::{Config, Precision};
+use crate::model::{check_threads, MCStereo};
+
+/// Options for loading an [`MCStereo`]; made by [`MCStereo::builder`].
+///
+/// ```no_run
+/// # fn main() -> mcstereo::Result<()> {
+/// use mcstereo::{MCStereo, Precision};
+/// let model = MCStereo::builder()
+///     .threads(4)
+///     .precision(Precision::F32)
+///     .load("sceneflow.pth")?;
+/// # Ok(())
+/// # }
+/// ```
+#[derive(Clone, Debug)]
+pub struct Builder {
+    device: Device,
+    threads: Option<usize>,
+    precision: Option<Precision>,
+    config: Option<Config>,
+}
+
+impl Default for Builder {
+    fn default() -> Self {
+        Self {
+            device: Device::Cpu,
+            threads: None,
+            precision: None,
+            config: None,
+        }
+    }
+}
+
+impl MCStereo {
+    /// The options of a load, all at their defaults: the CPU, rayon's global
+    /// pool, the precision of the config.
+    pub fn builder() -> Builder {
+        Builder::default()
+    }
+
+    /// Loads a model from a folder (config.json + model.safetensors), a `.pth`
+    /// or `.safetensors` file (released configuration), or a hub repo id such
+    /// as `owner/mc-stereo-sceneflow` (needs the `hub` feature), with the
+    /// default options of [`MCStereo::builder`] on `device`.
+    pub fn from_pretrained(source: impl AsRef<Path>, device: &Device) -> Result<Self> {
+        Self::builder().device(device).load(source)
+    }
+}
+
+impl Builder {
+    /// The device the weights are loaded on and the model runs on.
+    pub fn device(mut self, device: &Device) -> Self {
+        self.device = device.clone();
+        self
+    }
+
+    /// Runs the model on a pool of `threads` threads of its own: every kernel,
+    /// GEMM and element-wise op of a forward pass. Without it the model runs
+    /// on the caller's rayon pool (rayon's global pool: one thread per logical
+    /// CPU, or `RAYON_NUM_THREADS`). No environment variable is read or set.
+    /// The count must be between 1 and [`crate::model::max_threads`].
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.threads = Some(threads);
+        self
+    }
+
+    /// The precision of the feature encoder and the volume, whatever the
+    /// folder's config.json says (see [`Precision`]).
+    pub fn precision(mut self, precision: Precision) -> Self {
+        self.precision = Some(precision);
+        self
+    }
+
+    /// The architecture a single weights file is checked against, instead of
+    /// the released one ([`Config::default`]). A folder's config.json is its
+    /// own: giving both is an error.
+    pub fn config(mut self, config: Config) -> Self {
+        self.config = Some(config);
+        self
+    }
+
+    /// Loads the weights of `source`: a model folder, a `.pth` or
+    /// `.safetensors` file, or a hub id (see [`MCStereo::from_pretrained`]).
+    pub fn load(self, source: impl AsRef<Path>) -> Result<MCStereo> {
+        self.check_options()?;
+        let (weights, config_file) = resolve(source.as_ref())?;
+        let cfg = match (&config_file, &self.config) {
+            (Some(path), Some(_)) => {
+                return Err(Error::config(
+                    path,
+                    "a model folder has its own config.json; a config was also given",
+                ))
+            }
+            (Some(path), None) => read_config(path)?,
+            (None, Some(cfg)) => cfg.clone(),
+            (None, None) => Config::default(),
+        };
+        let cfg = self.with_precision(cfg);
+        self.load_file(&weights, &cfg)
+            .map_err(|e| blame_config(e, config_file.as_deref()))
+    }
+
+    /// Builds the model from a VarBuilder whose paths spell the checkpoint
+    /// keys without `module.` (for example [`super::weights::random`]).
+    pub fn build(self, vb: VarBuilder) -> Result<MCStereo> {
+        self.check_options()?;
+        let cfg = self.with_precision(self.config.clone().unwrap_or_default());
+        self.finish(&cfg, vb)
+    }
+
+    fn load_file(&self, weights: &Path, cfg: &Config) -> Result<MCStereo> {
+        // Before the file: a config that describes no model has no schema to check.
+        cfg.validate()?;
+        let vb = super::weights::load(weights, cfg, &self.device)?;
+        self.finish(cfg, vb)
+    }
+
+    fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
+        let model = MCStereo::new(cfg, vb)?;
+        match self.threads {
+            Some(threads) => model.with_threads(threads),
+            None => Ok(model),
+        }
+    }
+
+    fn check_options(&self) -> Result<()> {
+        self.threads.map_or(Ok(()), check_threads)
+    }
+
+    fn with_precision(&self, cfg: Config) -> Config {
+        match self.precision {
+            Some(feature_precision) => Config {
+                feature_precision,
+                ..cfg
+            },
+            None => cfg,
+        }
+    }
+}
+
+/// A folder's weights that do not fit its config.json: the error names both.
+fn blame_config(e: Error, config_file: Option<&Path>) -> Error {
+    match (config_file, e) {
+        (Some(config), Error::Weights { path, message }) => Error::weights(
+            path,
+            format!(
+                "{message} (the model was built from {}: does it belong to these weights?)",
+                config.display()
+            ),
+        ),
+        (_, e) => e,
+    }
+}
