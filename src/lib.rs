@@ -3,27 +3,33 @@
 //! are and computes what the original computes.
 //!
 //! ```
-//! # fn main() -> mcstereo::Result<()> {
 //! use candle_core::Device;
-//! use mcstereo::io::{load_image, DisparityMap};
+//! use mcstereo::io::{load_image, write_disparity, DisparityMap};
 //! use mcstereo::MCStereo;
 //!
-//! # use mcstereo::testing::{fixture, parity_dir};
-//! # let checkpoint = fixture(parity_dir(), "case-a/checkpoint.pth")?;
-//! # let checkpoint = checkpoint.to_str().unwrap();
-//! # let left_png = fixture(parity_dir(), "case-b/left.png")?;
-//! # let right_png = fixture(parity_dir(), "case-b/right.png")?;
-//! let device = Device::Cpu;
-//! // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
-//! let model = MCStereo::from_pretrained(checkpoint, &device)?;
-//! let left = load_image(&left_png)?.to_tensor(&device)?;
-//! let right = load_image(&right_png)?.to_tensor(&device)?;
-//! // Any size: padded to a multiple of 32 inside, cropped back.
-//! let disparity = model.disparity(&left, &right, 4)?; // (1, H, W), pixels
-//! let map = DisparityMap::from_tensor(&disparity)?;
-//! assert_eq!((map.width, map.height), (160, 96));
-//! # Ok(())
-//! # }
+//! fn main() -> mcstereo::Result<()> {
+//!     let (weights, left, right, out) = ("sceneflow.pth", "im0.png", "im1.png", "disparity.pfm");
+//! #   use mcstereo::testing::{fixture, parity_dir};
+//! #   let weights = fixture(parity_dir(), "case-a/checkpoint.pth")?;
+//! #   let weights = weights.to_str().expect("the fixture path is UTF-8");
+//! #   let left = fixture(parity_dir(), "case-b/left.png")?;
+//! #   let right = fixture(parity_dir(), "case-b/right.png")?;
+//! #   let out = std::env::temp_dir().join(format!("mcstereo-doctest-{}.pfm", std::process::id()));
+//! #   let out = out.as_path();
+//!     let device = Device::Cpu;
+//!     // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
+//!     let model = MCStereo::from_pretrained(weights, &device)?;
+//!     let left = load_image(left)?.to_tensor(&device)?; // (1, 3, H, W), 0..255
+//!     let right = load_image(right)?.to_tensor(&device)?;
+//!     // Any size: padded to a multiple of 32 inside, cropped back.
+//!     let disparity = model.disparity(&left, &right, 32)?; // (1, H, W), pixels
+//!     let map = DisparityMap::from_tensor(&disparity)?;
+//!     write_disparity(out, &map)?; // .npy, .pfm or KITTI .png, from the extension
+//! #   assert_eq!((map.width, map.height), (160, 96));
+//! #   assert_eq!(mcstereo::io::read_disparity(out)?.data, map.data);
+//! #   std::fs::remove_file(out).expect("the doctest's output exists");
+//!     Ok(())
+//! }
 //! ```
 
 #![deny(unsafe_op_in_unsafe_fn)]
