@@ -18,7 +18,7 @@
 //! #   let out = out.as_path();
 //!     let device = Device::Cpu;
 //!     // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
-//!     let model = MCStereo::from_pretrained(weights, &device)?;
+//!     let model = MCStereo::builder().device(&device).threads(2).load(weights)?;
 //!     let left = load_image(left)?.to_tensor(&device)?; // (1, 3, H, W), 0..255
 //!     let right = load_image(right)?.to_tensor(&device)?;
 //!     // Any size: padded to a multiple of 32 inside, cropped back.
