@@ -32,6 +32,8 @@ def main():
     p.add_argument("--iters", type=int, default=32)
     p.add_argument("--threads", default="2", help="a count, or a comma list such as 1,2")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--stages", action="store_true",
+                   help="also time each stage (bench/torch_stages.py) at the first thread count")
     a = p.parse_args()
     counts = [int(t) for t in a.threads.split(",")]
     torch.manual_seed(0)
@@ -52,6 +54,13 @@ def main():
         for r in range(a.repeats):
             for t in (counts if r % 2 == 0 else counts[::-1]):
                 times[t].append(run(t))
+    if a.stages:
+        import torch_stages
+
+        torch.set_num_threads(counts[0])
+        stages = torch_stages.profile(model, left, right, a.iters, a.repeats)
+        print(json.dumps({"height": a.height, "width": a.width, "iters": a.iters,
+                          "threads": counts[0], "stages": stages}))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     for t in counts:
         line = {"height": a.height, "width": a.width, "iters": a.iters, "threads": t,
