@@ -80,7 +80,7 @@ fn main() -> candle_core::Result<()> {
             let wt =
                 (Tensor::randn(0f32, 1.0, (cout, cin, 3, 3), &dev)? / (9.0 * cin as f64).sqrt())?;
             let b = Tensor::randn(0f32, 0.1, cout, &dev)?;
-            let conv = Conv3x3::new(&wt, Some(&b))?;
+            let conv = Conv3x3::new(&wt, Some(&b), tier)?;
             let flop = 2.0 * (cout * cin * 9 * h * w) as f64;
             let (t_ref, t_win, err) = pool.install(|| -> candle_core::Result<Measured> {
                 let t_ref = time_ms(runs, || {

@@ -152,7 +152,8 @@ pub fn verify(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
         }
     }
     let depth = model.config.volume_depth();
-    let volume = correlation_volume(&dump.load("fmap_left")?, &dump.load("fmap_right")?, depth)?;
+    let (left, right) = (dump.load("fmap_left")?, dump.load("fmap_right")?);
+    let volume = correlation_volume(&left, &right, depth, model.isa())?;
     let dumped_volume = dump.load("corr_volume")?.squeeze(1)?;
     rows.push(compare(
         "correlation volume".into(),

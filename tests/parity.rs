@@ -2,7 +2,9 @@
 //! `mcstereo::verify` (teacher forcing: each stage gets the dumped inputs, so the
 //! walk and its pass rules exist once, shared with `mcstereo verify`), then free
 //! running end to end. Every test runs once per kernel tier this CPU has
-//! (`common::for_each_tier`), and each tier must keep every top-k pick.
+//! (`common::for_each_tier`, on a model built for that tier), checks that each
+//! tiered kernel ran on that tier and no other, and each tier must keep every
+//! top-k pick.
 
 mod common;
 
@@ -145,6 +147,7 @@ fn batch_of_two(model: &MCStereo) {
 /// "Precision") less a margin for rounding differences between machines.
 #[test]
 fn f32_features_stay_close() {
+    let _alone = common::exclusive();
     let path = common::fixture_path("case-a", "checkpoint.pth");
     let cfg = mcstereo::Config {
         feature_precision: mcstereo::Precision::F32,

@@ -160,7 +160,7 @@ fn depthwise_conv_matches_torch_grouped_conv() -> Result<()> {
         let x = randn(&[b, c, h, w])?;
         let wt = (randn(&[c, 1, k, k])? * 0.3)?;
         let bias = randn(&[c])?;
-        let got = kernels::depthwise_conv2d(&x, &wt, &bias)?;
+        let got = kernels::depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
         let p = (k / 2) as i64;
         let want = to_tch(&x)?.conv2d(
             &to_tch(&wt)?,
@@ -229,7 +229,7 @@ fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
             1,
         );
         for isa in Isa::available() {
-            let conv = Conv3x3::new(&weight, Some(&bias))?.with_isa(isa)?;
+            let conv = Conv3x3::new(&weight, Some(&bias), isa)?;
             // Winograd F(2x2, 3x3) rounds differently from a direct convolution:
             // measured 3.1e-7 relative here on every tier, 6.7e-7 on the model's layers.
             assert_rel_close(
@@ -265,7 +265,7 @@ fn gru_gates_and_blend_match_torch() -> Result<()> {
     let want_blend = (1.0 - &tz) * &th + &tz * (to_tch(&q)? + to_tch(&cq)?).tanh();
     for isa in Isa::available() {
         println!("gru: tier {isa}");
-        let gru = kernels::Gru::with_isa(isa)?;
+        let gru = kernels::Gru::for_tier(isa)?;
         let gates = gru.gates(&zr, &cz, &cr, &hidden)?;
         assert_close("gru_gates", &gates, &want_gates, 1e-6)?;
         let blend = gru.blend(&q, &cq, &zc, &hidden)?;
@@ -300,7 +300,7 @@ fn correlation_volume_matches_torch_in_f32_and_f64() -> Result<()> {
         let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
         assert_close(
             &format!("correlation volume {dtype:?}"),
-            &kernels::correlation_volume(&left, &right, 12)?,
+            &kernels::correlation_volume(&left, &right, 12, Isa::best())?,
             &want,
             tol,
         )?;

@@ -172,7 +172,7 @@ impl Model {
     /// The SIMD tier of the CPU kernels (avx512, avx2, neon or portable).
     #[getter]
     fn isa(&self) -> &'static str {
-        mcstereo::kernels::isa::current().name()
+        self.inner.isa().name()
     }
 
     fn __repr__(&self) -> String {

@@ -79,7 +79,7 @@ impl MCStereo {
         // Before the file: a config that describes no model has no schema to check.
         cfg.validate()?;
         let vb = super::weights::load(path, cfg, device)?;
-        Self::new(cfg, vb)
+        Self::new(cfg, crate::kernels::isa::resolve(None)?, vb)
     }
 
     /// Loads a model from a folder (config.json + model.safetensors), a `.pth` or

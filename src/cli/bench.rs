@@ -82,7 +82,8 @@ fn load(args: &Args, device: &Device) -> Result<MCStereo> {
                 feature_precision: args.precision.unwrap_or_default(),
                 ..Config::default()
             };
-            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(device))?
+            let isa = mcstereo::kernels::isa::resolve(None)?;
+            MCStereo::new(&cfg, isa, mcstereo::checkpoint::weights::random(device))?
         }
         _ => bail!("give --weights FILE or --random-weights"),
     })
@@ -155,7 +156,7 @@ fn report(
     let Measured { load_s, rss } = measured;
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
-    let isa = mcstereo::kernels::isa::current().name();
+    let isa = model.isa().name();
     let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({

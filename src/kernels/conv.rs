@@ -4,10 +4,8 @@
 //!
 //! candle's CPU conv2d first copies the input to NHWC on one thread, then
 //! builds each im2col tile element by element, one tap row after another per
-//! pixel. At 384x1248 (32 iterations, 2 threads) building the tiles took 4760
-//! samples against 1981 in their GEMMs, 5.8 % of the run (`perf record`), and
-//! the NHWC copy of fnet's `conv1` input was 61 MiB per image at the memory
-//! peak. This version builds the same tiles straight from the NCHW rows and
+//! pixel: building the tiles took longer than the GEMMs that use them, and the
+//! NHWC copy of fnet's `conv1` input sat at the memory peak. This version builds the same tiles straight from the NCHW rows and
 //! multiplies them by the same GEMM (candle's, with the same shapes), so it
 //! gives candle's bits.
 

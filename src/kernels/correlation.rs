@@ -8,14 +8,16 @@
 //! cost is still summed over the channels in order, so every tier gives the
 //! same bits.
 
-use super::isa;
-use super::{route, rows_per_image_row, with_cpu_slices, zeroed, Route, Takes};
+use super::isa::{self, Isa};
+use super::{rows_per_image_row, with_cpu_slices, zeroed};
 use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// `C[b, d, y, x] = mean_c left[b, c, y, x] * right[b, c, y, x - d]` for `x >= d`,
-/// else 0; (B, depth, H, W) in the features' dtype.
-pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize) -> Result<Tensor> {
+/// else 0; (B, depth, H, W) in the features' dtype. f32 and f64 CPU tensors
+/// run on `isa` (an error if the CPU lacks it), others through
+/// [`correlation_volume_reference`].
+pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize, isa: Isa) -> Result<Tensor> {
     if left.dims() != right.dims() {
         bail!(
             "correlation_volume: left {:?} and right {:?} differ",
@@ -23,25 +25,31 @@ pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize) -> Result
             right.dims()
         );
     }
-    match route(&[left, right], Takes::F32OrF64) {
-        Route::F64 => volume_cpu::<f64>(left, right, depth),
-        Route::F32 => volume_cpu::<f32>(left, right, depth),
-        Route::Reference => correlation_volume_reference(left, right, depth),
-    }
+    isa.check()?;
+    by_float!(
+        &[left, right],
+        |T| volume_cpu::<T>(left, right, depth, isa),
+        correlation_volume_reference(left, right, depth)
+    )
 }
 
-fn volume_cpu<T: WithDType>(left: &Tensor, right: &Tensor, depth: usize) -> Result<Tensor> {
+fn volume_cpu<T: WithDType>(
+    left: &Tensor,
+    right: &Tensor,
+    depth: usize,
+    isa: Isa,
+) -> Result<Tensor> {
     let (b, c, h, w) = left.dims4()?;
     let (l, r) = (left.contiguous()?, right.contiguous()?);
     let mut out = zeroed::<T>(b * depth * h * w);
     if w > 0 && depth > 0 {
-        let costs_of_row = row_fn::<T>(isa::current());
+        let costs_of_row = row_fn::<T>(isa);
         let tasks = rows_per_image_row(&mut out, b, depth, h, w);
         with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
             tasks.into_par_iter().enumerate().for_each(|(t, mut rows)| {
                 let (bi, y) = (t / h, t % h);
                 let (l, r) = (row_of(lf, bi, y, c, h, w), row_of(rf, bi, y, c, h, w));
-                // SAFETY: the tier came from `isa::current`, which only returns tiers the CPU runs.
+                // SAFETY: `correlation_volume` checked that the CPU runs `isa`.
                 unsafe { costs_of_row(&l, &r, &mut rows) };
             });
         })?;
@@ -59,7 +67,7 @@ fn row_of<T>(f: &[T], b: usize, y: usize, c: usize, h: usize, w: usize) -> Vec<&
 isa::tiered! {
     /// [`row_costs`] for `isa`: `costs(left, right, out)` for one image row,
     /// `left` and `right` its row in each channel, `out` its row in each disparity.
-    fn row_fn<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) => row_costs
+    fn row_fn<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) => row_costs, Correlation
 }
 
 /// Pixels of a row whose costs are accumulated together: their right-image
@@ -117,7 +125,6 @@ pub fn correlation_volume_reference(left: &Tensor, right: &Tensor, depth: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::isa::Isa;
     use crate::kernels::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
@@ -132,7 +139,7 @@ mod tests {
             ] {
                 let l = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?.to_dtype(dtype)?;
                 let r = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?.to_dtype(dtype)?;
-                let ours = correlation_volume(&l, &r, depth)?;
+                let ours = correlation_volume(&l, &r, depth, Isa::best())?;
                 let theirs = correlation_volume_reference(&l, &r, depth)?;
                 assert_eq!(ours.dims(), &[b, depth, h, w]);
                 let err = max_abs_diff(&ours, &theirs)?;
@@ -155,17 +162,14 @@ mod tests {
             let r = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?;
             let (l64, r64) = (l.to_dtype(DType::F64)?, r.to_dtype(DType::F64)?);
             let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
-                isa::with_isa(isa, || -> Result<_> {
-                    Ok((
-                        correlation_volume(&l, &r, depth)?
-                            .flatten_all()?
-                            .to_vec1()?,
-                        correlation_volume(&l64, &r64, depth)?
-                            .flatten_all()?
-                            .to_vec1()?,
-                    ))
-                })
-                .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+                Ok((
+                    correlation_volume(&l, &r, depth, isa)?
+                        .flatten_all()?
+                        .to_vec1()?,
+                    correlation_volume(&l64, &r64, depth, isa)?
+                        .flatten_all()?
+                        .to_vec1()?,
+                ))
             };
             let want = run(Isa::Portable)?;
             for isa in Isa::available() {
@@ -179,7 +183,7 @@ mod tests {
     #[test]
     fn costs_left_of_the_disparity_are_exactly_zero() -> Result<()> {
         let f = Tensor::ones((1, 4, 2, 3), DType::F32, &Device::Cpu)?;
-        let v = correlation_volume(&f, &f, 5)?;
+        let v = correlation_volume(&f, &f, 5, Isa::best())?;
         // x = 1 sees d = 0, 1 only.
         let at_x1: Vec<f32> = v
             .narrow(3, 1, 1)?

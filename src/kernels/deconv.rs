@@ -1,11 +1,10 @@
 //! The 4x4, stride-2, padding-1 transposed convolution of `fnet.deconv8_4`, as
 //! GEMMs and a 2x2 phase interleave. candle's CPU conv_transpose2d loops
-//! over pixels and taps directly, ~10x slower in float64 (which fnet runs in).
+//! over pixels and taps directly, far slower in float64 (which fnet runs in).
 //! The interleave is one parallel pass over the output planes: built from
 //! candle's narrow, pad, add and stack it made about 40 fresh buffers of the
-//! output's size per call, and at 512x768 the kernel's zeroing of their pages
-//! alone took as long as the GEMM (`perf record`: 470 samples in
-//! `clear_page_erms` against 441 in the GEMM, most on one thread).
+//! output's size per call, and the kernel's zeroing of their pages alone took
+//! as long as the GEMM, mostly on one thread.
 
 use candle_core::{Result, Tensor, WithDType};
 

@@ -4,8 +4,9 @@
 //! kernel works one (b, c) plane per task and keeps a block of output pixels in
 //! registers while it runs through all k*k taps. It takes f32 and f64 tensors
 //! (all three inputs of one dtype); both run the same generic code, compiled
-//! once per SIMD tier (`plane_fn`): only the vector width changes, not the
-//! operations, so every tier gives the same bits.
+//! once per SIMD tier (`plane_fn`) and run on the tier the caller passes:
+//! only the vector width changes, not the operations, so every tier gives the
+//! same bits.
 
 use super::isa::{self, Isa};
 use super::{cpu_slice, route, zeroed, Route, Takes};
@@ -36,19 +37,19 @@ fn check_shapes(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<(usize, us
 
 /// Depthwise convolution of `x` (B,C,H,W) with `weight` (C,1,k,k), k odd, plus
 /// `bias` (C); stride 1, padding k/2, output (B,C,H,W). f32 or f64 CPU tensors
-/// take the custom kernel, anything else the candle-ops reference.
-pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+/// take the custom kernel on `isa` (an error if the CPU lacks it), anything
+/// else the candle-ops reference.
+pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, isa: Isa) -> Result<Tensor> {
     check_shapes(x, weight, bias)?;
     if route(&[x, weight, bias], Takes::F32OrF64) == Route::Reference {
         return depthwise_conv2d_reference(x, weight, bias);
     }
-    let op = DepthwiseConv {
-        isa: isa::current(),
-    };
+    let op = DepthwiseConv { isa: isa.check()? };
     x.contiguous()?
         .apply_op3_no_bwd(&weight.contiguous()?, &bias.contiguous()?, &op)
 }
 
+/// The custom op; `isa` is a tier the CPU runs.
 struct DepthwiseConv {
     isa: Isa,
 }
@@ -102,7 +103,7 @@ fn conv_block<T: WithDType>(
 
 isa::tiered! {
     /// [`conv_plane`] for `isa`: `conv(src, dst, w, taps, k, bias)`.
-    fn plane_fn<T: WithDType>(src: &[T], dst: &mut [T], w: usize, taps: &[T], k: usize, bias: T) => conv_plane
+    fn plane_fn<T: WithDType>(src: &[T], dst: &mut [T], w: usize, taps: &[T], k: usize, bias: T) => conv_plane, DepthwiseConv
 }
 
 /// Convolves one (H, W) plane with a k x k kernel.
@@ -158,7 +159,7 @@ fn conv_storage<T: WithDType>(
         .for_each(|(t, (dst, src))| {
             let ch = t % c;
             let taps = &weight[ch * k * k..(ch + 1) * k * k];
-            // SAFETY: `isa` came from `isa::current`, which only returns tiers the CPU runs.
+            // SAFETY: `depthwise_conv2d` checked that the CPU runs `isa`.
             unsafe { plane(src, dst, w, taps, k, bias[ch]) };
         });
     Ok(T::to_cpu_storage_owned(out))
@@ -248,15 +249,14 @@ mod tests {
             let (x, wt, bias) = random(b, c, h, w, k)?;
             let (x64, wt64, bias64) = random_f64(b, c, h, w, k)?;
             let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
-                isa::with_isa(isa, || -> Result<_> {
-                    Ok((
-                        depthwise_conv2d(&x, &wt, &bias)?.flatten_all()?.to_vec1()?,
-                        depthwise_conv2d(&x64, &wt64, &bias64)?
-                            .flatten_all()?
-                            .to_vec1()?,
-                    ))
-                })
-                .map_err(|e| candle_core::Error::Msg(e.to_string()))?
+                Ok((
+                    depthwise_conv2d(&x, &wt, &bias, isa)?
+                        .flatten_all()?
+                        .to_vec1()?,
+                    depthwise_conv2d(&x64, &wt64, &bias64, isa)?
+                        .flatten_all()?
+                        .to_vec1()?,
+                ))
             };
             let want = run(Isa::Portable)?;
             for isa in Isa::available() {
@@ -271,7 +271,7 @@ mod tests {
     fn matches_reference_on_random_inputs() -> Result<()> {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random(b, c, h, w, k)?;
-            let got = depthwise_conv2d(&x, &wt, &bias)?;
+            let got = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
             let want = depthwise_conv2d_reference(&x, &wt, &bias)?;
             assert_eq!(got.dims(), x.dims());
             let diff = max_abs_diff(&got, &want)?;
@@ -285,7 +285,7 @@ mod tests {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random_f64(b, c, h, w, k)?;
             assert_ne!(route(&[&x, &wt, &bias], Takes::F32OrF64), Route::Reference);
-            let got = depthwise_conv2d(&x, &wt, &bias)?;
+            let got = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
             let want = depthwise_conv2d_reference(&x, &wt, &bias)?;
             assert_eq!(got.dims(), x.dims());
             assert_eq!(got.dtype(), DType::F64);
@@ -302,8 +302,8 @@ mod tests {
         let (x, wt, bias) = random(2, 4, 9, 40, 7)?;
         let up = |t: &Tensor| t.to_dtype(DType::F64);
         let want = depthwise_conv2d_reference(&up(&x)?, &up(&wt)?, &up(&bias)?)?;
-        let got64 = depthwise_conv2d(&up(&x)?, &up(&wt)?, &up(&bias)?)?;
-        let got32 = up(&depthwise_conv2d(&x, &wt, &bias)?)?;
+        let got64 = depthwise_conv2d(&up(&x)?, &up(&wt)?, &up(&bias)?, Isa::best())?;
+        let got32 = up(&depthwise_conv2d(&x, &wt, &bias, Isa::best())?)?;
         assert!(max_abs_diff(&got64, &want)? < 1e-12);
         assert!(max_abs_diff(&got32, &want)? > 1e-9);
         Ok(())
@@ -316,7 +316,7 @@ mod tests {
         for ((x, wt, bias), tol) in [((x, wt, bias), 1e-5), ((x64, wt64, bias64), 1e-12)] {
             let t = x.transpose(2, 3)?.contiguous()?.transpose(2, 3)?;
             let diff = max_abs_diff(
-                &depthwise_conv2d(&t, &wt, &bias)?,
+                &depthwise_conv2d(&t, &wt, &bias, Isa::best())?,
                 &depthwise_conv2d_reference(&x, &wt, &bias)?,
             )?;
             assert!(diff < tol, "{:?}: {diff}", x.dtype());
@@ -333,7 +333,7 @@ mod tests {
             let x = Tensor::ones((1, 1, 3, 20), dtype, &dev)?;
             let wt = Tensor::ones((1, 1, 3, 3), dtype, &dev)?;
             let bias = Tensor::new(&[0.5f64], &dev)?.to_dtype(dtype)?;
-            let out = depthwise_conv2d(&x, &wt, &bias)?;
+            let out = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
             assert_eq!(out.dtype(), dtype);
             let out = out
                 .to_dtype(DType::F64)?
@@ -359,7 +359,7 @@ mod tests {
         taps[5] = 1.0;
         let wt = Tensor::from_vec(taps, (1, 1, 3, 3), &dev)?;
         let bias = Tensor::zeros(1, DType::F32, &dev)?;
-        let out = depthwise_conv2d(&x, &wt, &bias)?
+        let out = depthwise_conv2d(&x, &wt, &bias, Isa::best())?
             .flatten_all()?
             .to_vec1::<f32>()?;
         for (i, &v) in out.iter().enumerate() {
@@ -373,10 +373,10 @@ mod tests {
     fn rejects_bad_shapes() -> Result<()> {
         let (x, wt, bias) = random(1, 3, 4, 4, 3)?;
         let even = Tensor::zeros((3, 1, 4, 4), DType::F32, &Device::Cpu)?;
-        assert!(depthwise_conv2d(&x, &even, &bias).is_err());
-        assert!(depthwise_conv2d(&x, &wt, &bias.narrow(0, 0, 2)?).is_err());
-        assert!(depthwise_conv2d(&x.narrow(1, 0, 2)?, &wt, &bias).is_err());
-        assert!(depthwise_conv2d(&x, &wt, &bias).is_ok());
+        assert!(depthwise_conv2d(&x, &even, &bias, Isa::best()).is_err());
+        assert!(depthwise_conv2d(&x, &wt, &bias.narrow(0, 0, 2)?, Isa::best()).is_err());
+        assert!(depthwise_conv2d(&x.narrow(1, 0, 2)?, &wt, &bias, Isa::best()).is_err());
+        assert!(depthwise_conv2d(&x, &wt, &bias, Isa::best()).is_ok());
         Ok(())
     }
 
@@ -390,16 +390,10 @@ mod tests {
             route(&[&x64, &wt, &bias], Takes::F32OrF64),
             Route::Reference
         );
-        assert!(depthwise_conv2d(&x64, &wt, &bias).is_err());
+        assert!(depthwise_conv2d(&x64, &wt, &bias, Isa::best()).is_err());
         // Handed to the op directly, the kernel refuses them too.
         assert!(x64
-            .apply_op3_no_bwd(
-                &wt,
-                &bias,
-                &DepthwiseConv {
-                    isa: isa::current()
-                }
-            )
+            .apply_op3_no_bwd(&wt, &bias, &DepthwiseConv { isa: Isa::Portable })
             .is_err());
         Ok(())
     }

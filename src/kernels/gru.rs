@@ -4,10 +4,10 @@
 //! each a full pass over the hidden state, and candle's tanh runs on one thread.
 //! Here each pass reads its inputs once, on all rayon threads, with the
 //! branch-free `simd_math` sigmoid and tanh compiled once per tier ([`Gru`]
-//! keeps the tier it was made on). Every tier gives the same bits; against the
+//! keeps the tier it was made for). Every tier gives the same bits; against the
 //! candle references (libm's `expf` and `tanhf`) results differ by a few ulp.
 
-use super::isa::{self, Isa, IsaError};
+use super::isa::{self, Isa, IsaError, Kernel};
 use super::simd_math::{sigmoid, tanh};
 use super::{filled, route, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor};
@@ -28,27 +28,12 @@ impl std::fmt::Debug for Gru {
     }
 }
 
-impl Default for Gru {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 impl Gru {
-    /// On the tier of [`isa::current`].
-    pub fn new() -> Self {
-        Self {
-            tier: Tier::of(isa::current()),
-        }
-    }
-
-    /// On `isa` instead; an error if the CPU lacks it.
-    pub fn with_isa(isa: Isa) -> std::result::Result<Self, IsaError> {
-        if !isa.is_supported() {
-            return Err(IsaError::Unsupported(isa));
-        }
+    /// The passes compiled for `isa`, kept for every call; an error if the
+    /// CPU lacks it.
+    pub fn for_tier(isa: Isa) -> std::result::Result<Self, IsaError> {
         Ok(Self {
-            tier: Tier::of(isa),
+            tier: Tier::of(isa.check()?),
         })
     }
 
@@ -83,6 +68,7 @@ impl Gru {
         );
         let n = h.elem_count();
         let mut out = zeroed::<f32>(2 * n);
+        isa::record(Kernel::Gru, self.tier.isa);
         let pass = self.tier.gates;
         with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
             let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
@@ -127,6 +113,7 @@ impl Gru {
             z.contiguous()?,
             h.contiguous()?,
         );
+        isa::record(Kernel::Gru, self.tier.isa);
         let pass = self.tier.blend;
         let out = with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
             filled(h.elem_count(), CHUNK, |at, dst| {
@@ -293,7 +280,7 @@ mod tests {
         let mut first: Option<(Isa, Vec<f32>)> = None;
         for isa in Isa::available() {
             println!("gru: tier {isa}");
-            let out = values(&f(Gru::with_isa(isa).unwrap()));
+            let out = values(&f(Gru::for_tier(isa).unwrap()));
             match &first {
                 None => first = Some((isa, out)),
                 Some((i0, v0)) => assert!(&out == v0, "{isa} and {i0} differ"),
@@ -345,7 +332,7 @@ mod tests {
                 .reshape((1, 1, 1, 1))
                 .unwrap()
         };
-        let gru = Gru::new();
+        let gru = Gru::for_tier(Isa::Portable).unwrap();
         // z = 0 keeps h; z = 1 takes tanh(q + cq).
         let kept = gru
             .blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5))
@@ -362,16 +349,16 @@ mod tests {
     #[test]
     fn tier_is_kept_and_checked() {
         for isa in Isa::available() {
-            assert_eq!(Gru::with_isa(isa).unwrap().isa(), isa);
+            assert_eq!(Gru::for_tier(isa).unwrap().isa(), isa);
         }
         for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-            assert!(Gru::with_isa(isa).is_err());
+            assert!(Gru::for_tier(isa).is_err());
         }
     }
 
     #[test]
     fn mismatched_shapes_are_errors() {
-        let gru = Gru::new();
+        let gru = Gru::for_tier(Isa::Portable).unwrap();
         assert!(gru
             .blend(
                 &randn(2, 3, 3),

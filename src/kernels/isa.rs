@@ -1,14 +1,17 @@
 //! Which SIMD instruction set the CPU kernels use.
 //!
-//! Detected once from the CPU and capped by the environment variable
-//! `MCSTEREO_ISA` (`avx512`, `avx2`, `neon` or `portable`). Kernels read the
-//! tier once per construction or call ([`current`]) and pick a table of
-//! functions compiled for it; nothing inside a kernel checks the CPU again.
-//! [`with_isa`] forces a tier on the calling thread, so tests can run every
-//! kernel once per tier the CPU has.
+//! The tier is a value, chosen once when a model is built ([`resolve`]: the
+//! CPU's widest, capped by the environment variable `MCSTEREO_ISA` —
+//! `avx512`, `avx2`, `neon` or `portable` — or the one the caller asks for),
+//! stored in the model and passed to every tiered kernel as an argument, as
+//! rav1e passes its CPU feature level. A kernel picks the table of functions
+//! compiled for the tier it is given; nothing reads a tier from global or
+//! thread-local state per call, so work handed to rayon workers runs on the
+//! tier of the model that handed it out, and one process can hold models on
+//! different tiers (the per-tier tests do).
 
-use std::cell::Cell;
 use std::fmt;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
 /// The environment variable that caps the tier.
@@ -68,6 +71,27 @@ impl Isa {
     pub fn best() -> Isa {
         Isa::available()[0]
     }
+
+    /// `Ok` when this CPU can run the tier. The tiered kernels check it before
+    /// they call code compiled for the tier: `Isa` is a plain value anyone can
+    /// write, and running AVX-512 code on a CPU without it is undefined.
+    pub fn check(self) -> Result<Isa, IsaError> {
+        if self.is_supported() {
+            Ok(self)
+        } else {
+            Err(IsaError::Unavailable(self))
+        }
+    }
+
+    /// The narrower of two tiers (each tier runs everywhere a wider one of its
+    /// architecture does; tiers of different architectures meet at `Portable`).
+    pub fn narrower(self, other: Isa) -> Isa {
+        match (self, other) {
+            (a, b) if a == b => a,
+            (Isa::Avx512, Isa::Avx2) | (Isa::Avx2, Isa::Avx512) => Isa::Avx2,
+            _ => Isa::Portable,
+        }
+    }
 }
 
 impl fmt::Display for Isa {
@@ -101,8 +125,10 @@ fn has_avx2_fma() -> bool {
 pub enum IsaError {
     /// `MCSTEREO_ISA` holds no tier name.
     Unknown(String),
-    /// The tier exists but this CPU lacks it.
+    /// `MCSTEREO_ISA` names a tier this CPU lacks.
     Unsupported(Isa),
+    /// A tier asked for in code ([`resolve`], a kernel) that this CPU lacks.
+    Unavailable(Isa),
 }
 
 impl fmt::Display for IsaError {
@@ -119,14 +145,25 @@ impl fmt::Display for IsaError {
                 "{ENV_VAR}={isa}: this CPU cannot run it (available: {})",
                 names.join(", ")
             ),
+            IsaError::Unavailable(isa) => write!(
+                f,
+                "the {isa} tier: this CPU cannot run it (available: {})",
+                names.join(", ")
+            ),
         }
     }
 }
 
 impl std::error::Error for IsaError {}
 
-/// The tier for this process: the widest the CPU has, or `MCSTEREO_ISA` when
-/// set. Read once; the model calls it at construction to report a bad value.
+impl From<IsaError> for candle_core::Error {
+    fn from(e: IsaError) -> Self {
+        candle_core::Error::Msg(e.to_string())
+    }
+}
+
+/// The default tier for this process: the widest the CPU has, or `MCSTEREO_ISA`
+/// when set. The environment is read once per process.
 pub fn selected() -> Result<Isa, IsaError> {
     static SELECTED: OnceLock<Result<Isa, IsaError>> = OnceLock::new();
     SELECTED
@@ -149,6 +186,18 @@ pub fn matmul_isa() -> Isa {
     }
 }
 
+/// The tier a model is built on. `None`: [`selected`] (the `MCSTEREO_ISA` cap,
+/// else the CPU's widest). `Some(t)`: an error naming `t` if this CPU lacks it,
+/// otherwise the narrower of `t` and the `MCSTEREO_ISA` cap (a bad cap is an
+/// error either way).
+pub fn resolve(requested: Option<Isa>) -> Result<Isa, IsaError> {
+    let cap = selected()?;
+    match requested {
+        None => Ok(cap),
+        Some(isa) => Ok(isa.check()?.narrower(cap)),
+    }
+}
+
 /// The tier an `MCSTEREO_ISA` value asks for (`None`: the widest available).
 pub fn from_setting(value: Option<&str>) -> Result<Isa, IsaError> {
     let Some(value) = value.filter(|v| !v.trim().is_empty()) else {
@@ -162,35 +211,56 @@ pub fn from_setting(value: Option<&str>) -> Result<Isa, IsaError> {
     }
 }
 
-thread_local! {
-    static FORCED: Cell<Option<Isa>> = const { Cell::new(None) };
+/// The kernels that have code per tier, for [`record`].
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    Winograd,
+    DepthwiseConv,
+    Gelu,
+    Correlation,
+    Gru,
 }
 
-/// The tier kernels use on this thread: the one [`with_isa`] forces, else
-/// [`selected`]. A bad `MCSTEREO_ISA` falls back to `Portable` here (every CPU
-/// runs it); `MCStereo::new` reports the bad value as an error.
-pub fn current() -> Isa {
-    FORCED
-        .with(Cell::get)
-        .unwrap_or_else(|| selected().unwrap_or(Isa::Portable))
+impl Kernel {
+    #[doc(hidden)]
+    pub const ALL: [Kernel; 5] = [
+        Kernel::Winograd,
+        Kernel::DepthwiseConv,
+        Kernel::Gelu,
+        Kernel::Correlation,
+        Kernel::Gru,
+    ];
 }
 
-/// Runs `f` with kernels on this thread using `isa` (kernels read the tier
-/// on the calling thread, before they hand work to rayon). Errors when the CPU
-/// lacks `isa`.
-pub fn with_isa<R>(isa: Isa, f: impl FnOnce() -> R) -> Result<R, IsaError> {
-    if !isa.is_supported() {
-        return Err(IsaError::Unsupported(isa));
-    }
-    // Restores the previous tier even when `f` panics (a failing test).
-    struct Restore(Option<Isa>);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            FORCED.with(|c| c.set(self.0));
+/// Calls per (kernel, tier) since the last [`take_tally`].
+static CALLS: [[AtomicUsize; Isa::ALL.len()]; Kernel::ALL.len()] =
+    [const { [const { AtomicUsize::new(0) }; Isa::ALL.len()] }; Kernel::ALL.len()];
+
+/// Counts one call of `kernel` on `isa`: a test hook, so that the per-tier
+/// tests can prove every kernel ran on the tier they asked for. One relaxed
+/// increment per kernel call (not per element).
+#[doc(hidden)]
+pub fn record(kernel: Kernel, isa: Isa) {
+    let tier = Isa::ALL.iter().position(|&i| i == isa).unwrap_or(0);
+    CALLS[kernel as usize][tier].fetch_add(1, Ordering::Relaxed);
+}
+
+/// The calls counted since the last call, per kernel and tier (only those
+/// with calls), and resets the counts. Process-wide: a test that reads it must
+/// keep other model runs of its process out meanwhile.
+#[doc(hidden)]
+pub fn take_tally() -> Vec<(Kernel, Isa, usize)> {
+    let mut out = Vec::new();
+    for kernel in Kernel::ALL {
+        for (t, isa) in Isa::ALL.into_iter().enumerate() {
+            let n = CALLS[kernel as usize][t].swap(0, Ordering::Relaxed);
+            if n > 0 {
+                out.push((kernel, isa, n));
+            }
         }
     }
-    let _restore = Restore(FORCED.with(|c| c.replace(Some(isa))));
-    Ok(f())
+    out
 }
 
 /// `fn $pick<T>(isa) -> unsafe fn(args)`: the generic function `$body`
@@ -200,12 +270,13 @@ pub fn with_isa<R>(isa: Isa, f: impl FnOnce() -> R) -> Result<R, IsaError> {
 /// the compiler may use changes between the builds, not the arithmetic, so a
 /// body without FMA or reductions gives every tier the same bits.
 ///
-/// The returned function is `unsafe`: call it only on a CPU that runs `isa`
-/// (every tier [`current`] returns is one).
+/// The pick counts the call for `$kernel` ([`record`]). The returned function
+/// is `unsafe`: call it only on a CPU that runs `isa` ([`Isa::check`]).
 macro_rules! tiered {
-    ($(#[$doc:meta])* $vis:vis fn $pick:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) => $body:path) => {
+    ($(#[$doc:meta])* $vis:vis fn $pick:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) => $body:path, $kernel:ident) => {
         $(#[$doc])*
         $vis fn $pick<$t: $bound>(isa: $crate::kernels::isa::Isa) -> unsafe fn($($ty),*) {
+            $crate::kernels::isa::record($crate::kernels::isa::Kernel::$kernel, isa);
             /// # Safety
             /// The CPU must have AVX-512F.
             #[cfg(target_arch = "x86_64")]
@@ -268,15 +339,32 @@ mod tests {
     }
 
     #[test]
-    fn with_isa_forces_and_restores() {
-        let before = current();
-        for isa in Isa::available() {
-            assert_eq!(with_isa(isa, current), Ok(isa));
+    fn resolve_checks_the_cpu_and_applies_the_cap() {
+        let cap = selected().unwrap();
+        assert_eq!(resolve(None), Ok(cap));
+        for isa in Isa::ALL {
+            let got = resolve(Some(isa));
+            if isa.is_supported() {
+                assert_eq!(got, Ok(isa.narrower(cap)));
+                assert!(Isa::available().contains(&got.unwrap()));
+            } else {
+                let err = got.unwrap_err();
+                assert_eq!(err, IsaError::Unavailable(isa));
+                assert!(err.to_string().contains(isa.name()), "{err}");
+            }
         }
-        assert_eq!(current(), before);
+        assert_eq!(resolve(Some(Isa::Portable)), Ok(Isa::Portable));
+    }
+
+    #[test]
+    fn narrower_is_the_common_tier() {
+        assert_eq!(Isa::Avx512.narrower(Isa::Avx2), Isa::Avx2);
+        assert_eq!(Isa::Avx2.narrower(Isa::Avx512), Isa::Avx2);
+        assert_eq!(Isa::Neon.narrower(Isa::Neon), Isa::Neon);
+        assert_eq!(Isa::Neon.narrower(Isa::Avx2), Isa::Portable);
+        for isa in Isa::ALL {
+            assert_eq!(isa.narrower(Isa::Portable), Isa::Portable);
+        }
         assert_eq!(*Isa::available().last().unwrap(), Isa::Portable);
-        for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-            assert_eq!(with_isa(isa, || ()), Err(IsaError::Unsupported(isa)));
-        }
     }
 }

@@ -2,8 +2,8 @@
 //! crate with the arguments candle's CPU matmul passes it, so the bits are
 //! candle's. Two things differ:
 //! - The output is not zeroed first. candle allocates it with `vec![0; m * n]`,
-//!   a serial `memset` of up to 8 MiB per ConvNeXt MLP layer in f64: 2.5 % of
-//!   the encoders' samples at 128x256 (`perf record`), with the other core idle.
+//!   a serial `memset` of up to 8 MiB per ConvNeXt MLP layer in f64, with the
+//!   other cores idle meanwhile.
 //!   gemm does not read the destination when told not to (`read_dst = false`
 //!   sets its `alpha` to zero, and the kernels then only write).
 //! - The GEMM splits over the threads of the pool it runs on, where candle asks

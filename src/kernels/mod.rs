@@ -1,14 +1,41 @@
-//! CPU kernels for the hot spots of the model, written as candle custom ops.
+//! CPU kernels for the model: its hot spots, written as candle custom ops or
+//! rayon passes, and the element-wise, layout, norm and softmax ops it runs
+//! on every pass.
 //!
 //! Every kernel comes as a pair: `foo` (or a method of a struct that holds
 //! the kernel's tier or prepared weights, as `Gru::gates` and
-//! `Conv3x3::forward`) dispatches to a rayon-parallel
-//! `CustomOp` when all inputs are f32 tensors on the CPU, and to
-//! `foo_reference` (plain candle ops) otherwise, so other devices keep working
-//! and the tests have an independent implementation to compare against.
-//! `conv2d`, `conv_transpose2d_s2`, `depthwise_conv2d` and `instance_norm`
-//! also take f64 CPU tensors (the feature encoder runs in f64 on the CPU),
-//! when all their inputs share it.
+//! `Conv3x3::forward`) runs rayon-parallel CPU code when all inputs are f32
+//! tensors on the CPU, and `foo_reference` (plain candle ops) otherwise, so
+//! other devices keep working and the tests have an independent
+//! implementation to compare against. `conv2d`, `conv_transpose2d_s2`,
+//! `depthwise_conv2d`, `instance_norm`, `correlation_volume`, `matmul` and the
+//! element-wise, layout, norm and softmax ops also take f64 CPU tensors (the
+//! feature encoder and the volume run in f64 on the CPU), when all their
+//! inputs share it.
+//!
+//! The kernels with code per SIMD tier (`Conv3x3`, `Gru`,
+//! `depthwise_conv2d`, `correlation_volume`, `gelu_erf`) take the tier as a
+//! value ([`isa::Isa`]): an argument, or a constructor argument that the
+//! struct keeps. The model chooses it once when it is built.
+
+/// `match route(inputs, Takes::F32OrF64)` written once: `$body` with the type
+/// alias `$t` set to the inputs' float type when they take the CPU code,
+/// `$fallback` (candle ops) otherwise.
+macro_rules! by_float {
+    ($inputs:expr, |$t:ident| $body:expr, $fallback:expr $(,)?) => {
+        match $crate::kernels::route($inputs, $crate::kernels::Takes::F32OrF64) {
+            $crate::kernels::Route::F32 => {
+                type $t = f32;
+                $body
+            }
+            $crate::kernels::Route::F64 => {
+                type $t = f64;
+                $body
+            }
+            $crate::kernels::Route::Reference => $fallback,
+        }
+    };
+}
 
 mod buffer;
 mod conv;
@@ -16,14 +43,21 @@ mod convex;
 mod correlation;
 mod deconv;
 mod dwconv;
+mod elementwise;
 mod erf;
+mod float;
 mod gather;
+#[cfg(test)]
+mod golden;
 mod gru;
 mod instance_norm;
 pub mod isa;
+mod layer_norm;
+mod layout;
 mod matmul;
 mod resample;
 mod simd_math;
+mod softmax;
 mod topk;
 pub mod winograd;
 
@@ -32,13 +66,24 @@ pub use convex::{convex_upsample, convex_upsample_reference};
 pub use correlation::{correlation_volume, correlation_volume_reference};
 pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference, ConvTranspose4x4S2};
 pub use dwconv::{depthwise_conv2d, depthwise_conv2d_reference};
+pub use elementwise::{
+    add, add_relu, channel_affine, channel_affine_reference, channel_bias, channel_bias_reference,
+    gelu_erf, layer_scale_residual, layer_scale_residual_reference, plane_offsets,
+    plane_offsets_reference, relu, tanh,
+};
+pub(crate) use elementwise::{bias_add, leaky_relu};
 pub use gather::{window_gather, window_gather_reference};
 pub use gru::{gru_blend_reference, gru_gates_reference, Gru};
 pub use instance_norm::{instance_norm, instance_norm_reference};
+pub use layer_norm::{layer_norm, layer_norm_reference};
+pub use layout::{cat_channels, channels_last, channels_last_reference};
 pub use matmul::{matmul, matmul_reference};
 pub use resample::{
     avg_pool3x3_s2, avg_pool3x3_s2_reference, bilinear_align_corners,
     bilinear_align_corners_reference,
+};
+pub use softmax::{
+    expectation, expectation_reference, softmax_channels, softmax_channels_reference,
 };
 pub use topk::{topk_channels, topk_channels_reference};
 
@@ -96,9 +141,9 @@ fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, op: &str) -> Resul
     }
 }
 
-/// Calls `f` with the `T` data of contiguous CPU tensors, for the kernels that
-/// are not candle custom ops (those get their storages from candle and use
-/// [`cpu_slice`] directly).
+/// Calls `f` with the `T` data of CPU tensors (strided ones copied first), for
+/// the kernels that are not candle custom ops (those get their storages from
+/// candle and use [`cpu_slice`] directly).
 pub(crate) fn with_cpu_slices<T: WithDType, const N: usize, R>(
     ts: [&Tensor; N],
     op: &str,
@@ -113,6 +158,10 @@ pub(crate) fn with_cpu_slice_list<T: WithDType, R>(
     op: &str,
     f: impl FnOnce(&[&[T]]) -> R,
 ) -> Result<R> {
+    let ts = ts
+        .iter()
+        .map(|t| t.contiguous())
+        .collect::<Result<Vec<_>>>()?;
     let guards: Vec<_> = ts.iter().map(|t| t.storage_and_layout()).collect();
     let mut slices: Vec<&[T]> = Vec::with_capacity(ts.len());
     for (storage, layout) in guards.iter() {

@@ -3,8 +3,7 @@
 //! align_corners = True).
 //!
 //! candle runs both on one thread, and both sit on every iteration's
-//! critical path: the bilinear resize alone was 2.5 % of a 2-thread run's
-//! samples at 128x256 with the other core idle. These versions split the
+//! critical path, with the other cores idle. These versions split the
 //! channel planes over rayon and repeat candle's arithmetic term for term, so
 //! they give its bits.
 

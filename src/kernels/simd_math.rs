@@ -1,7 +1,7 @@
 //! `exp`, `sigmoid` and `tanh` for f32 without branches or library calls, so
 //! that a loop over them vectorises for whatever tier its `#[target_feature]`
-//! wrapper compiles it for (libm's `expf` and `tanhf` are scalar calls: 7 % of
-//! the samples of a 1-thread AVX-512 run went to them).
+//! wrapper compiles it for (libm's `expf` and `tanhf` are scalar calls, which
+//! keep the GRU's gate loops scalar).
 //!
 //! Each is a fixed sequence of IEEE additions, multiplications and one
 //! division (Rust never fuses them), so every tier and the scalar tail of

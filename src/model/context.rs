@@ -5,10 +5,11 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
+use crate::kernels;
+use crate::kernels::isa::Isa;
 use crate::model::config::Config;
 use crate::model::features::Backbone;
 use crate::model::layers::{BatchNorm, Conv2d};
-use crate::model::ops;
 
 /// RAFT's ResidualBlock with batch norm: two 3x3 convs, and a 1x1 projection
 /// (`downsample.0`, normalised by `downsample.1`) when the shape changes.
@@ -22,21 +23,21 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize, stride: usize) -> Result<Self> {
+    pub fn new(c_in: usize, c_out: usize, stride: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let downsample = if stride == 1 && c_in == c_out {
             None
         } else {
             let ds = vb.pp("downsample");
             Some((
-                Conv2d::new(ds.pp("0"), (c_in, c_out, 1), stride, 0, true)?,
-                BatchNorm::new(ds.pp("1"), c_out)?,
+                Conv2d::new((c_in, c_out, 1), stride, 0, true, isa, ds.pp("0"))?,
+                BatchNorm::new(c_out, ds.pp("1"))?,
             ))
         };
         Ok(Self {
-            conv1: Conv2d::new(vb.pp("conv1"), (c_in, c_out, 3), stride, 1, true)?,
-            norm1: BatchNorm::new(vb.pp("norm1"), c_out)?,
-            conv2: Conv2d::same3x3(vb.pp("conv2"), c_out, c_out)?,
-            norm2: BatchNorm::new(vb.pp("norm2"), c_out)?,
+            conv1: Conv2d::new((c_in, c_out, 3), stride, 1, true, isa, vb.pp("conv1"))?,
+            norm1: BatchNorm::new(c_out, vb.pp("norm1"))?,
+            conv2: Conv2d::same3x3(c_out, c_out, isa, vb.pp("conv2"))?,
+            norm2: BatchNorm::new(c_out, vb.pp("norm2"))?,
             downsample,
         })
     }
@@ -50,7 +51,7 @@ impl Module for ResidualBlock {
             Some((conv, norm)) => norm.forward(&conv.forward(x)?)?,
             None => x.clone(),
         };
-        ops::add_relu(&shortcut, &y)
+        kernels::add_relu(&shortcut, &y)
     }
 }
 
@@ -62,16 +63,16 @@ struct OutputHead {
 }
 
 impl OutputHead {
-    fn new(vb: VarBuilder, dim: usize, with_block: bool) -> Result<Self> {
+    fn new(dim: usize, with_block: bool, isa: Isa, vb: VarBuilder) -> Result<Self> {
         if with_block {
             Ok(Self {
-                block: Some(ResidualBlock::new(vb.pp("0"), dim, dim, 1)?),
-                conv: Conv2d::same3x3(vb.pp("1"), dim, dim)?,
+                block: Some(ResidualBlock::new(dim, dim, 1, isa, vb.pp("0"))?),
+                conv: Conv2d::same3x3(dim, dim, isa, vb.pp("1"))?,
             })
         } else {
             Ok(Self {
                 block: None,
-                conv: Conv2d::same3x3(vb, dim, dim)?,
+                conv: Conv2d::same3x3(dim, dim, isa, vb)?,
             })
         }
     }
@@ -101,22 +102,22 @@ pub struct ContextEncoder {
 }
 
 impl ContextEncoder {
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let [_, d1] = cfg.backbone_dims;
         let [h0, h1, h2] = cfg.hidden_dims;
         let heads = |name: &str, dim: usize, with_block: bool| -> Result<[OutputHead; 2]> {
             let vb = vb.pp(name);
             Ok([
-                OutputHead::new(vb.pp("0"), dim, with_block)?,
-                OutputHead::new(vb.pp("1"), dim, with_block)?,
+                OutputHead::new(dim, with_block, isa, vb.pp("0"))?,
+                OutputHead::new(dim, with_block, isa, vb.pp("1"))?,
             ])
         };
         Ok(Self {
-            backbone: Backbone::new(cfg, vb.pp("backbone"))?,
-            conv1: Conv2d::same3x3(vb.pp("conv1"), d1, h1)?,
+            backbone: Backbone::new(cfg, isa, vb.pp("backbone"))?,
+            conv1: Conv2d::same3x3(d1, h1, isa, vb.pp("conv1"))?,
             layer: [
-                ResidualBlock::new(vb.pp("layer.0"), d1, h2, 2)?,
-                ResidualBlock::new(vb.pp("layer.1"), h2, h2, 1)?,
+                ResidualBlock::new(d1, h2, 2, isa, vb.pp("layer.0"))?,
+                ResidualBlock::new(h2, h2, 1, isa, vb.pp("layer.1"))?,
             ],
             outputs04: heads("outputs04", h0, true)?,
             outputs08: heads("outputs08", h1, true)?,
@@ -154,12 +155,12 @@ pub struct ContextZqrConvs {
 }
 
 impl ContextZqrConvs {
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let convs = cfg
             .hidden_dims
             .iter()
             .enumerate()
-            .map(|(l, &h)| Conv2d::same3x3(vb.pp(l.to_string()), h, 3 * h))
+            .map(|(l, &h)| Conv2d::same3x3(h, 3 * h, isa, vb.pp(l.to_string())))
             .collect::<Result<_>>()?;
         Ok(Self { convs })
     }
@@ -169,8 +170,8 @@ impl ContextZqrConvs {
         let mut net = Vec::with_capacity(3);
         let mut gates = Vec::with_capacity(3);
         for (conv, [hidden, input]) in self.convs.iter().zip(outputs.iter()) {
-            net.push(ops::tanh(hidden)?);
-            let zqr = conv.forward(&ops::relu(input)?)?;
+            net.push(kernels::tanh(hidden)?);
+            let zqr = conv.forward(&kernels::relu(input)?)?;
             let h = conv.out_channels() / 3;
             gates.push(GateContext {
                 cz: zqr.narrow(1, 0, h)?.contiguous()?,

@@ -17,7 +17,7 @@ pub struct CostPyramid {
 impl CostPyramid {
     /// Level l + 1 averages neighbouring pairs of level l (avg_pool over [1, 2]).
     pub fn new(volume: &Tensor, num_levels: usize) -> Result<Self> {
-        let mut level = crate::model::ops::channels_last(volume)?;
+        let mut level = kernels::channels_last(volume)?;
         let mut levels = Vec::with_capacity(num_levels);
         for _ in 1..num_levels {
             let (b, h, w, d) = level.dims4()?;
@@ -36,6 +36,6 @@ impl CostPyramid {
 /// The K indices of the largest `softmax_d(volume)`, largest first, ties to the
 /// lower index, as float disparities (B, K, H, W).
 pub fn initial_hypotheses(volume: &Tensor, peaks: usize) -> Result<Tensor> {
-    let prob = crate::model::ops::softmax_channels(volume)?;
+    let prob = kernels::softmax_channels(volume)?;
     kernels::topk_channels(&prob, peaks)?.to_dtype(volume.dtype())
 }

@@ -5,9 +5,9 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::kernels;
+use crate::kernels::isa::Isa;
 use crate::model::config::Config;
 use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
-use crate::model::ops;
 
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;
@@ -22,18 +22,21 @@ pub struct ConvNextBlock {
     fc1: Linear,
     fc2: Linear,
     gamma: Tensor,
+    /// The tier of the depthwise convolution.
+    isa: Isa,
 }
 
 impl ConvNextBlock {
-    pub fn new(vb: VarBuilder, dim: usize) -> Result<Self> {
+    pub fn new(dim: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let dw = vb.pp("conv_dw");
         Ok(Self {
             conv_dw_weight: dw.get((dim, 1, 7, 7), "weight")?,
             conv_dw_bias: dw.get(dim, "bias")?,
-            norm: ChannelLayerNorm::channels_last(vb.pp("norm"), dim, LN_EPS)?,
-            fc1: Linear::new(vb.pp("mlp.fc1"), dim, 4 * dim)?,
-            fc2: Linear::new(vb.pp("mlp.fc2"), 4 * dim, dim)?,
+            norm: ChannelLayerNorm::channels_last(dim, LN_EPS, vb.pp("norm"))?,
+            fc1: Linear::new(dim, 4 * dim, isa, vb.pp("mlp.fc1"))?,
+            fc2: Linear::new(4 * dim, dim, isa, vb.pp("mlp.fc2"))?,
             gamma: vb.get(dim, "gamma")?,
+            isa,
         })
     }
 }
@@ -52,9 +55,9 @@ impl ConvNextBlock {
     /// row would take gemm's matrix-vector path, whose sums differ in the last
     /// bit on aarch64.
     fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
-        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias)?;
+        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias, self.isa)?;
         let (b, c, h, w) = y.dims4()?;
-        let rows = ops::channels_last(&y)?.reshape((b * h * w, c))?;
+        let rows = kernels::channels_last(&y)?.reshape((b * h * w, c))?;
         let mlp = |r: &Tensor| {
             self.fc2
                 .gemm(&self.fc1.forward_gelu(&self.norm.forward(r)?)?)
@@ -72,7 +75,7 @@ impl ConvNextBlock {
             }
             rows
         };
-        ops::layer_scale_residual(&rows, self.fc2.bias(), &self.gamma, x)
+        kernels::layer_scale_residual(&rows, self.fc2.bias(), &self.gamma, x)
     }
 }
 
@@ -90,18 +93,19 @@ pub struct ConvNextStage {
 }
 
 impl ConvNextStage {
-    fn new(vb: VarBuilder, c_in: usize, dim: usize, depth: usize) -> Result<Self> {
+    fn new(c_in: usize, dim: usize, depth: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let downsample = if c_in == dim {
             None
         } else {
             let ds = vb.pp("downsample");
             // Stage 0's output is channels-last in memory, which sends timm to its
             // unbiased-variance fallback here.
-            let norm = ChannelLayerNorm::new(ds.pp("0"), c_in, LN_EPS, true)?;
-            Some((norm, Conv2d::new(ds.pp("1"), (c_in, dim, 2), 2, 0, true)?))
+            let norm = ChannelLayerNorm::new(c_in, LN_EPS, true, ds.pp("0"))?;
+            let conv = Conv2d::new((c_in, dim, 2), 2, 0, true, isa, ds.pp("1"))?;
+            Some((norm, conv))
         };
         let blocks = (0..depth)
-            .map(|i| ConvNextBlock::new(vb.pp(format!("blocks.{i}")), dim))
+            .map(|i| ConvNextBlock::new(dim, isa, vb.pp(format!("blocks.{i}"))))
             .collect::<Result<_>>()?;
         Ok(Self { downsample, blocks })
     }
@@ -129,15 +133,15 @@ pub struct Backbone {
 }
 
 impl Backbone {
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
         let [n0, n1] = cfg.backbone_depths;
         Ok(Self {
-            stem_0: Conv2d::new(vb.pp("stem_0"), (3, d0, 4), 4, 0, true)?,
-            stem_1: ChannelLayerNorm::new(vb.pp("stem_1"), d0, LN_EPS, false)?,
+            stem_0: Conv2d::new((3, d0, 4), 4, 0, true, isa, vb.pp("stem_0"))?,
+            stem_1: ChannelLayerNorm::new(d0, LN_EPS, false, vb.pp("stem_1"))?,
             stages: [
-                ConvNextStage::new(vb.pp("stages_0"), d0, d0, n0)?,
-                ConvNextStage::new(vb.pp("stages_1"), d0, d1, n1)?,
+                ConvNextStage::new(d0, d0, n0, isa, vb.pp("stages_0"))?,
+                ConvNextStage::new(d0, d1, n1, isa, vb.pp("stages_1"))?,
             ],
         })
     }
@@ -153,7 +157,7 @@ impl Backbone {
 
 /// Conv, InstanceNorm (no affine), LeakyReLU(0.01): fnet's `deconv8_4` and `conv1`.
 fn norm_act(x: &Tensor) -> Result<Tensor> {
-    ops::leaky_relu(kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
+    kernels::leaky_relu(kernels::instance_norm(x, IN_EPS)?, LEAKY_SLOPE)
 }
 
 /// `fnet`: backbone, 1/8 features deconvolved to 1/4, fused with the 1/4 features.
@@ -165,14 +169,14 @@ pub struct FeatureEncoder {
 }
 
 impl FeatureEncoder {
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
         Ok(Self {
-            backbone: Backbone::new(cfg, vb.pp("backbone"))?,
+            backbone: Backbone::new(cfg, isa, vb.pp("backbone"))?,
             deconv8_4: kernels::ConvTranspose4x4S2::new(
                 vb.pp("deconv8_4.0").get((d1, d0, 4, 4), "weight")?,
             )?,
-            conv1: Conv2d::new(vb.pp("conv1.0"), (2 * d0, d1, 3), 1, 1, false)?,
+            conv1: Conv2d::new((2 * d0, d1, 3), 1, 1, false, isa, vb.pp("conv1.0"))?,
         })
     }
 }
@@ -193,7 +197,7 @@ impl Module for FeatureEncoder {
             let (x4, x8) = self.backbone.forward(image)?;
             let up = norm_act(&self.deconv8_4.forward(&x8)?)?;
             drop(x8);
-            ops::cat_channels(&[&x4, &up])?
+            kernels::cat_channels(&[&x4, &up])?
         };
         let fused = self.conv1.forward(&both)?;
         drop(both);
@@ -209,6 +213,7 @@ mod tests {
     use candle_nn::VarBuilder;
 
     use super::ConvNextBlock;
+    use crate::kernels::isa::Isa;
 
     /// A block of random f64 weights with timm's parameter names.
     fn random_block(dim: usize) -> ConvNextBlock {
@@ -231,7 +236,8 @@ mod tests {
                 (name.to_owned(), t)
             })
             .collect();
-        ConvNextBlock::new(VarBuilder::from_tensors(tensors, DType::F64, &dev), dim).unwrap()
+        let vb = VarBuilder::from_tensors(tensors, DType::F64, &dev);
+        ConvNextBlock::new(dim, Isa::best(), vb).unwrap()
     }
 
     /// Large images run the MLP in passes of a few thousand pixels; that must

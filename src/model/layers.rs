@@ -1,13 +1,14 @@
-//! Building blocks shared by the encoders and the update blocks.
+//! Building blocks shared by the encoders and the update blocks. Those that
+//! run a tiered kernel get the model's tier in their constructor and keep it.
 
 use std::sync::Arc;
 
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
+use crate::kernels::isa::Isa;
 use crate::kernels::winograd::Conv3x3;
 use crate::kernels::{self, route, Route, Takes};
-use crate::model::ops;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
 #[derive(Debug, Clone)]
@@ -30,13 +31,15 @@ enum ConvKernel {
 }
 
 impl Conv2d {
-    /// Loads `weight` (out, in, k, k) and, when `bias`, `bias` (out) from `vb`.
+    /// Loads `weight` (out, in, k, k) and, when `bias`, `bias` (out) from `vb`;
+    /// a Winograd convolution runs on `isa`.
     pub fn new(
-        vb: VarBuilder,
         (c_in, c_out, k): (usize, usize, usize),
         stride: usize,
         padding: usize,
         bias: bool,
+        isa: Isa,
+        vb: VarBuilder,
     ) -> Result<Self> {
         let weight = vb.get((c_out, c_in, k, k), "weight")?;
         let bias = if bias {
@@ -44,7 +47,7 @@ impl Conv2d {
         } else {
             None
         };
-        Self::from_parts(weight, bias, stride, padding)
+        Self::from_parts(weight, bias, stride, padding, isa)
     }
 
     fn from_parts(
@@ -52,12 +55,13 @@ impl Conv2d {
         bias: Option<Tensor>,
         stride: usize,
         padding: usize,
+        isa: Isa,
     ) -> Result<Self> {
         let (out_channels, _, k, _) = weight.dims4()?;
         let fast =
             k == 3 && stride == 1 && padding == 1 && route(&[&weight], Takes::F32) == Route::F32;
         let kernel = if fast {
-            ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref())?))
+            ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref(), isa)?))
         } else {
             ConvKernel::Im2col {
                 conv: kernels::Im2colConv::new(weight, stride, padding)?,
@@ -71,14 +75,19 @@ impl Conv2d {
     }
 
     /// The "same" 3x3 convolution with bias that most of the network uses.
-    pub fn same3x3(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
-        Self::new(vb, (c_in, c_out, 3), 1, 1, true)
+    pub fn same3x3(c_in: usize, c_out: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+        Self::new((c_in, c_out, 3), 1, 1, true, isa, vb)
     }
 
     /// One "same" 3x3 convolution computing the outputs of several that share
     /// an input (one `vb` each, `c_out` channels each), stacked along the output
     /// channels in the given order.
-    pub fn stacked_same3x3(vbs: &[VarBuilder], c_in: usize, c_out: usize) -> Result<Self> {
+    pub fn stacked_same3x3(
+        c_in: usize,
+        c_out: usize,
+        isa: Isa,
+        vbs: &[VarBuilder],
+    ) -> Result<Self> {
         let weights = vbs
             .iter()
             .map(|vb| vb.get((c_out, c_in, 3, 3), "weight"))
@@ -92,6 +101,7 @@ impl Conv2d {
             Some(Tensor::cat(&biases, 0)?),
             1,
             1,
+            isa,
         )
     }
 
@@ -107,7 +117,7 @@ impl Module for Conv2d {
             ConvKernel::Im2col { conv, bias } => {
                 let y = conv.forward(x)?;
                 match bias {
-                    Some(b) => ops::channel_bias(&y, b),
+                    Some(b) => kernels::channel_bias(&y, b),
                     None => Ok(y),
                 }
             }
@@ -118,7 +128,8 @@ impl Module for Conv2d {
 /// LayerNorm over the channels, which sit in dim 1 (NCHW, timm's `LayerNorm2d`)
 /// or in the last dim (NHWC, inside the ConvNeXt blocks). `unbiased` divides the
 /// variance by C - 1, as timm 0.5.4's fallback path does for non-contiguous
-/// inputs (see NOTES.md: `stages_1.downsample.0`).
+/// inputs: stage 0's output is channels-last in memory, so the original's
+/// `stages_1.downsample.0` takes that path (see `ConvNextStage::new`).
 #[derive(Debug, Clone)]
 pub struct ChannelLayerNorm {
     weight: Tensor,
@@ -129,9 +140,9 @@ pub struct ChannelLayerNorm {
 }
 
 impl ChannelLayerNorm {
-    pub fn new(vb: VarBuilder, channels: usize, eps: f64, unbiased: bool) -> Result<Self> {
-        let weight = vb.get(channels, "weight")?.reshape((1, channels, 1, 1))?;
-        let bias = vb.get(channels, "bias")?.reshape((1, channels, 1, 1))?;
+    pub fn new(channels: usize, eps: f64, unbiased: bool, vb: VarBuilder) -> Result<Self> {
+        let weight = vb.get(channels, "weight")?;
+        let bias = vb.get(channels, "bias")?;
         Ok(Self {
             weight,
             bias,
@@ -142,7 +153,7 @@ impl ChannelLayerNorm {
     }
 
     /// The same norm for NHWC inputs (biased variance, as `nn.LayerNorm`).
-    pub fn channels_last(vb: VarBuilder, channels: usize, eps: f64) -> Result<Self> {
+    pub fn channels_last(channels: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
         let weight = vb.get(channels, "weight")?;
         let bias = vb.get(channels, "bias")?;
         Ok(Self {
@@ -158,18 +169,7 @@ impl ChannelLayerNorm {
 impl Module for ChannelLayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (w, b) = (&self.weight, &self.bias);
-        if let Some(y) = ops::layer_norm(x, w, b, self.eps, self.unbiased, self.channels_last)? {
-            return Ok(y);
-        }
-        let dim = if self.channels_last { x.rank() - 1 } else { 1 };
-        let c = x.dim(dim)?;
-        let divisor = if self.unbiased { c - 1 } else { c } as f64;
-        let centred = x.broadcast_sub(&x.mean_keepdim(dim)?)?;
-        let var = (centred.sqr()?.sum_keepdim(dim)? / divisor)?;
-        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        normed
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+        kernels::layer_norm(x, w, b, self.eps, self.unbiased, self.channels_last)
     }
 }
 
@@ -181,7 +181,7 @@ pub struct BatchNorm {
 }
 
 impl BatchNorm {
-    pub fn new(vb: VarBuilder, channels: usize) -> Result<Self> {
+    pub fn new(channels: usize, vb: VarBuilder) -> Result<Self> {
         let mean = vb.get(channels, "running_mean")?;
         let var = vb.get(channels, "running_var")?;
         let weight = vb.get(channels, "weight")?;
@@ -199,13 +199,13 @@ impl BatchNorm {
 impl BatchNorm {
     /// `relu(norm(x))`, in one pass.
     pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
-        ops::channel_affine(x, &self.scale, &self.shift, true)
+        kernels::channel_affine(x, &self.scale, &self.shift, true)
     }
 }
 
 impl Module for BatchNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        ops::channel_affine(x, &self.scale, &self.shift, false)
+        kernels::channel_affine(x, &self.scale, &self.shift, false)
     }
 }
 
@@ -214,13 +214,19 @@ impl Module for BatchNorm {
 pub struct Linear {
     weight_t: Tensor,
     bias: Tensor,
+    /// The tier of the GELU in [`Linear::forward_gelu`].
+    isa: Isa,
 }
 
 impl Linear {
-    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
+    pub fn new(c_in: usize, c_out: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let weight_t = vb.get((c_out, c_in), "weight")?.t()?.contiguous()?;
         let bias = vb.get(c_out, "bias")?;
-        Ok(Self { weight_t, bias })
+        Ok(Self {
+            weight_t,
+            bias,
+            isa,
+        })
     }
 }
 
@@ -243,7 +249,7 @@ impl Linear {
 
     fn with_bias(&self, x: &Tensor, gelu: bool) -> Result<Tensor> {
         let mut dims = x.dims().to_vec();
-        let y = ops::bias_add(self.gemm(x)?, &self.bias, gelu)?;
+        let y = kernels::bias_add(self.gemm(x)?, &self.bias, gelu, self.isa)?;
         *dims.last_mut().expect("rank >= 1") = self.bias.dim(0)?;
         y.reshape(dims)
     }
@@ -286,7 +292,7 @@ mod tests {
             .reshape((1, 3, 1, 1))
             .unwrap();
         let out = |unbiased: bool| -> Vec<f32> {
-            let norm = ChannelLayerNorm::new(vb.clone(), 3, 0.0, unbiased).unwrap();
+            let norm = ChannelLayerNorm::new(3, 0.0, unbiased, vb.clone()).unwrap();
             norm.forward(&x)
                 .unwrap()
                 .flatten_all()

@@ -1,7 +1,8 @@
 //! The network, one module per stage of the original: `fnet` ([`features`]),
 //! `cnet` ([`context`]), the cost volume and its pyramid ([`correlation`]), the
 //! multi-peak lookup ([`lookup`]), the update blocks ([`update`]) and the convex
-//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade.
+//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade, with
+//! every tiered kernel on the SIMD tier chosen when the model is built.
 
 pub mod config;
 pub mod context;
@@ -10,7 +11,6 @@ pub mod features;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
-pub mod ops;
 pub mod padding;
 pub mod update;
 pub mod upsample;
@@ -29,6 +29,7 @@ use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
+use crate::kernels::isa::{Isa, IsaError};
 
 /// What the model hands an observer after each iteration (see `MCStereo::run`).
 pub struct IterationTrace<'a> {
@@ -55,6 +56,8 @@ pub struct MCStereo {
     pub cnet: ContextEncoder,
     pub context_zqr_convs: ContextZqrConvs,
     pub update_blocks: Vec<UpdateBlock>,
+    /// The SIMD tier every tiered kernel of this model runs on.
+    isa: Isa,
     /// The model's own thread pool ([`MCStereo::with_threads`]); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
@@ -101,27 +104,36 @@ pub fn check_threads(threads: usize) -> Result<()> {
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`), after checking that `cfg` describes a model this
-    /// code can run (the schedule indexes the blocks).
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    /// code can run (the schedule indexes the blocks) and that this CPU runs
+    /// `isa`, the tier every tiered kernel of the model then uses
+    /// ([`crate::kernels::isa::resolve`] gives the default one).
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
-        // A bad MCSTEREO_ISA is a one-line error here rather than a silent fallback.
-        crate::kernels::isa::selected().map_err(|e| Error::input(e.to_string()))?;
+        isa.check()?;
         let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         let update_blocks = cfg
             .update_blocks
             .iter()
             .enumerate()
-            .map(|(i, &block)| UpdateBlock::new(cfg, block, vb.pp(format!("update_block_{i}"))))
+            .map(|(i, &block)| {
+                UpdateBlock::new(cfg, block, isa, vb.pp(format!("update_block_{i}")))
+            })
             .collect::<candle_core::Result<_>>()?;
         Ok(Self {
             config: cfg.clone(),
-            fnet: FeatureEncoder::new(cfg, feature_vb)?,
-            cnet: ContextEncoder::new(cfg, vb.pp("cnet"))?,
-            context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
+            fnet: FeatureEncoder::new(cfg, isa, feature_vb)?,
+            cnet: ContextEncoder::new(cfg, isa, vb.pp("cnet"))?,
+            context_zqr_convs: ContextZqrConvs::new(cfg, isa, vb.pp("context_zqr_convs"))?,
             update_blocks,
+            isa,
             pool: None,
         })
+    }
+
+    /// The SIMD tier this model's kernels run on.
+    pub fn isa(&self) -> Isa {
+        self.isa
     }
 
     /// Runs the model on a pool of `threads` threads of its own: every kernel,
@@ -129,7 +141,8 @@ impl MCStereo {
     /// [`MCStereo::prepare`]. Without it the model runs on the caller's rayon
     /// pool (rayon's global pool: one thread per logical CPU, or
     /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
-    /// candle's own element-wise pool stays out of the hot path (see `ops`).
+    /// candle's own element-wise pool stays out of the hot path (see
+    /// `kernels::relu` and its kin).
     /// Refuses 0 and more than [`max_threads`] before starting any.
     pub fn with_threads(mut self, threads: usize) -> Result<Self> {
         check_threads(threads)?;
@@ -176,8 +189,9 @@ impl MCStereo {
         );
         let (net, gates) = context?;
         let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
-        let volume = correlation_volume(&fmap_left, &fmap_right, self.config.volume_depth())?
-            .to_dtype(left.dtype())?;
+        let depth = self.config.volume_depth();
+        let volume =
+            correlation_volume(&fmap_left, &fmap_right, depth, self.isa)?.to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
         let net: [Tensor; 3] = net
@@ -389,6 +403,14 @@ impl MCStereo {
                 .to_dtype(self.fnet.dtype())?;
             Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
         })
+    }
+}
+
+/// A tier that cannot be used is a bad input (`MCSTEREO_ISA`, or a tier asked
+/// for that this CPU lacks).
+impl From<IsaError> for Error {
+    fn from(e: IsaError) -> Self {
+        Error::input(e.to_string())
     }
 }
 

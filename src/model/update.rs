@@ -5,10 +5,10 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::kernels;
+use crate::kernels::isa::Isa;
 use crate::model::config::{Config, UpdateBlockConfig};
 use crate::model::context::GateContext;
 use crate::model::layers::Conv2d;
-use crate::model::ops;
 
 /// ConvGRU with 3x3 gates and per-level context biases `cz, cr, cq`.
 #[derive(Debug, Clone)]
@@ -16,17 +16,18 @@ pub struct ConvGru {
     /// `convz` and `convr` stacked: both read the same `[h, x]`.
     convzr: Conv2d,
     convq: Conv2d,
-    /// The element-wise gate passes, on the tier of construction.
+    /// The element-wise gate passes, on the model's tier.
     math: kernels::Gru,
 }
 
 impl ConvGru {
-    pub fn new(vb: VarBuilder, hidden: usize, input: usize) -> Result<Self> {
+    pub fn new(hidden: usize, input: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let c_in = hidden + input;
+        let zr = [vb.pp("convz"), vb.pp("convr")];
         Ok(Self {
-            convzr: Conv2d::stacked_same3x3(&[vb.pp("convz"), vb.pp("convr")], c_in, hidden)?,
-            convq: Conv2d::same3x3(vb.pp("convq"), c_in, hidden)?,
-            math: kernels::Gru::new(),
+            convzr: Conv2d::stacked_same3x3(c_in, hidden, isa, &zr)?,
+            convq: Conv2d::same3x3(c_in, hidden, isa, vb.pp("convq"))?,
+            math: kernels::Gru::for_tier(isa)?,
         })
     }
 
@@ -36,7 +37,7 @@ impl ConvGru {
             let all: Vec<&Tensor> = std::iter::once(first)
                 .chain(inputs.iter().copied())
                 .collect();
-            ops::cat_channels(&all)
+            kernels::cat_channels(&all)
         };
         let zr = self.convzr.forward(&with_inputs(h)?)?;
         let z_rh = self.math.gates(&zr, &ctx.cz, &ctx.cr, h)?;
@@ -57,30 +58,30 @@ pub struct MotionEncoder {
 }
 
 impl MotionEncoder {
-    pub fn new(vb: VarBuilder, corr_channels: usize, peaks: usize) -> Result<Self> {
+    pub fn new(corr_channels: usize, peaks: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            convc1: Conv2d::new(vb.pp("convc1"), (corr_channels, 32, 1), 1, 0, true)?,
-            convc2: Conv2d::same3x3(vb.pp("convc2"), 32, 64)?,
-            convd1: Conv2d::new(vb.pp("convd1"), (peaks, 64, 7), 1, 3, true)?,
-            convd2: Conv2d::same3x3(vb.pp("convd2"), 64, 64)?,
-            conv: Conv2d::same3x3(vb.pp("conv"), 128, 128 - peaks)?,
+            convc1: Conv2d::new((corr_channels, 32, 1), 1, 0, true, isa, vb.pp("convc1"))?,
+            convc2: Conv2d::same3x3(32, 64, isa, vb.pp("convc2"))?,
+            convd1: Conv2d::new((peaks, 64, 7), 1, 3, true, isa, vb.pp("convd1"))?,
+            convd2: Conv2d::same3x3(64, 64, isa, vb.pp("convd2"))?,
+            conv: Conv2d::same3x3(128, 128 - peaks, isa, vb.pp("conv"))?,
         })
     }
 
     /// `cat(relu(conv(cat(c, d))), disp_topk, context)`: 256 channels.
     pub fn forward(&self, disp_topk: &Tensor, corr: &Tensor, context: &Tensor) -> Result<Tensor> {
-        let c = ops::relu(
+        let c = kernels::relu(
             &self
                 .convc2
-                .forward(&ops::relu(&self.convc1.forward(corr)?)?)?,
+                .forward(&kernels::relu(&self.convc1.forward(corr)?)?)?,
         )?;
-        let d = ops::relu(
+        let d = kernels::relu(
             &self
                 .convd2
-                .forward(&ops::relu(&self.convd1.forward(disp_topk)?)?)?,
+                .forward(&kernels::relu(&self.convd1.forward(disp_topk)?)?)?,
         )?;
-        let out = ops::relu(&self.conv.forward(&ops::cat_channels(&[&c, &d])?)?)?;
-        ops::cat_channels(&[&out, disp_topk, context])
+        let out = kernels::relu(&self.conv.forward(&kernels::cat_channels(&[&c, &d])?)?)?;
+        kernels::cat_channels(&[&out, disp_topk, context])
     }
 }
 
@@ -99,7 +100,8 @@ impl Head {
 
 impl Module for Head {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.second.forward(&ops::relu(&self.first.forward(x)?)?)
+        self.second
+            .forward(&kernels::relu(&self.first.forward(x)?)?)
     }
 }
 
@@ -124,7 +126,7 @@ pub struct UpdateBlock {
 }
 
 impl UpdateBlock {
-    pub fn new(cfg: &Config, block: UpdateBlockConfig, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, block: UpdateBlockConfig, isa: Isa, vb: VarBuilder) -> Result<Self> {
         let [h0, h1, h2] = cfg.hidden_dims;
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
@@ -134,17 +136,17 @@ impl UpdateBlock {
         let mask = vb.pp("mask");
         Ok(Self {
             block,
-            encoder: MotionEncoder::new(vb.pp("encoder"), corr_channels, block.peaks)?,
-            gru08: ConvGru::new(vb.pp("gru08"), h0, motion + h1)?,
-            gru16: ConvGru::new(vb.pp("gru16"), h1, h0 + h2)?,
-            gru32: ConvGru::new(vb.pp("gru32"), h2, h1)?,
+            encoder: MotionEncoder::new(corr_channels, block.peaks, isa, vb.pp("encoder"))?,
+            gru08: ConvGru::new(h0, motion + h1, isa, vb.pp("gru08"))?,
+            gru16: ConvGru::new(h1, h0 + h2, isa, vb.pp("gru16"))?,
+            gru32: ConvGru::new(h2, h1, isa, vb.pp("gru32"))?,
             local_cost_head: Head::new(
-                Conv2d::same3x3(cost.pp("conv1"), h0, 256)?,
-                Conv2d::same3x3(cost.pp("conv2"), 256, window)?,
+                Conv2d::same3x3(h0, 256, isa, cost.pp("conv1"))?,
+                Conv2d::same3x3(256, window, isa, cost.pp("conv2"))?,
             ),
             mask: Head::new(
-                Conv2d::same3x3(mask.pp("0"), h0, 256)?,
-                Conv2d::new(mask.pp("2"), (256, mask_channels, 1), 1, 0, true)?,
+                Conv2d::same3x3(h0, 256, isa, mask.pp("0"))?,
+                Conv2d::new((256, mask_channels, 1), 1, 0, true, isa, mask.pp("2"))?,
             ),
         })
     }
@@ -241,9 +243,9 @@ pub fn refine(
     radius: usize,
     keep: usize,
 ) -> Result<Refined> {
-    let prob = ops::softmax_channels(&ops::add(local_cost, delta)?)?;
+    let prob = kernels::softmax_channels(&kernels::add(local_cost, delta)?)?;
     let samples = window_samples(disp_topk, radius)?;
-    let disparity = ops::expectation(&prob, &samples)?;
+    let disparity = kernels::expectation(&prob, &samples)?;
     let index = kernels::topk_channels(&prob, keep)?;
     let disp_topk = samples.contiguous()?.gather(&index, 1)?;
     Ok(Refined {
@@ -261,7 +263,7 @@ fn window_samples(disp_topk: &Tensor, radius: usize) -> Result<Tensor> {
     let offsets: Vec<f32> = (0..window).map(|j| j as f32 - radius as f32).collect();
     let offsets =
         Tensor::from_vec(offsets, window, disp_topk.device())?.to_dtype(disp_topk.dtype())?;
-    ops::plane_offsets(disp_topk, &offsets)?.reshape((b, k * window, h, w))
+    kernels::plane_offsets(disp_topk, &offsets)?.reshape((b, k * window, h, w))
 }
 
 #[cfg(test)]

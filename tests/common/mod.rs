@@ -6,10 +6,10 @@ pub mod bin;
 pub mod pickle;
 
 use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use candle_core::{DType, Device, Tensor};
-use mcstereo::kernels::isa::{self, Isa};
+use mcstereo::kernels::isa::{self, Isa, Kernel};
 use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
 use mcstereo::verify::Dump;
@@ -40,23 +40,59 @@ pub fn load(case: &str, name: &str) -> Tensor {
     tensor.unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// Runs `f` once per kernel tier this CPU has, with the tier forced on this
-/// thread and the model built from `case-a/checkpoint.pth` on that tier (loaded
-/// once per tier and test binary); prints the tier.
-pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
+/// Keeps the model runs of one test binary apart, so that the kernel call
+/// counts [`for_each_tier`] reads ([`isa::take_tally`], process-wide) come from
+/// its own run only. Every test of a binary that uses `for_each_tier` and runs
+/// a model must hold it.
+pub fn exclusive() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    // A test that failed while holding it leaves it poisoned; the others go on.
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The model of `case-a/checkpoint.pth` on `isa`, built once per tier and test
+/// binary with `MCStereo::new`.
+pub fn model_on(isa: Isa) -> &'static MCStereo {
     static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] = [const { OnceLock::new() }; 4];
+    let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
+    MODELS[slot].get_or_init(|| {
+        let path = fixture_path("case-a", "checkpoint.pth");
+        let cfg = Config::default();
+        let vb = mcstereo::checkpoint::weights::load(&path, &cfg, &Device::Cpu)
+            .unwrap_or_else(|e| panic!("{e}"));
+        MCStereo::new(&cfg, isa, vb).unwrap_or_else(|e| panic!("{e}"))
+    })
+}
+
+/// Runs `f` once per kernel tier this CPU has, on a model built for that tier,
+/// and prints the tier. Then checks that every tiered kernel ran during `f`, and
+/// only on that tier: a kernel that ignored the model's tier fails here.
+pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
+    let _alone = exclusive();
     for isa in Isa::available() {
         println!("== kernel tier {isa}");
-        let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
-        isa::with_isa(isa, || {
-            let model = MODELS[slot].get_or_init(|| {
-                let path = fixture_path("case-a", "checkpoint.pth");
-                MCStereo::load(&path, &Config::default(), &Device::Cpu)
-                    .unwrap_or_else(|e| panic!("{e}"))
-            });
-            f(model)
-        })
-        .unwrap_or_else(|e| panic!("{e}"));
+        let model = model_on(isa);
+        assert_eq!(model.isa(), isa);
+        isa::take_tally();
+        f(model);
+        assert_ran_on(isa, &isa::take_tally());
+    }
+}
+
+/// Every kernel of `Kernel::ALL` has calls in `tally`, all of them on `isa`.
+pub fn assert_ran_on(isa: Isa, tally: &[(Kernel, Isa, usize)]) {
+    let elsewhere: Vec<_> = tally.iter().filter(|(_, at, _)| *at != isa).collect();
+    assert!(
+        elsewhere.is_empty(),
+        "asked for tier {isa}, but kernels ran elsewhere (kernel, tier, calls): {elsewhere:?}"
+    );
+    for kernel in Kernel::ALL {
+        let calls: usize = tally
+            .iter()
+            .filter(|(k, _, _)| *k == kernel)
+            .map(|(_, _, n)| n)
+            .sum();
+        assert!(calls > 0, "{kernel:?} never ran on tier {isa}: {tally:?}");
     }
 }
 

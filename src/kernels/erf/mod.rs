@@ -9,18 +9,10 @@
 //! `libm`'s bits: the same IEEE operations in the same order, no FMA (tested
 //! against `libm` over dense sweeps and at every branch boundary).
 //!
-//! In `perf record -F 2000` of `bench --random-weights --height 256 --width
-//! 512 --iters 1 --threads 1 --repeats 2` on AVX-512, libm's f64 `erf` and
-//! `exp` took 2951 samples and this pass 2307-2419 (every branch costs five
-//! vector divisions per value, slow in f64); libm's f32 GELU took 1504
-//! samples and this pass 636.
-//!
-//! On AVX2 the f64 pass stayed scalar until its range tests became float
-//! comparisons ([`Fdlibm::below`]), and [`gelu_pass`] now sends only the
-//! values that need erf's tail through the five divisions. The same `perf`
-//! command on an AVX2 EPYC put the f64 GELU at 13.4 % of the samples before
-//! and 10.7 % after; with the weights of `../shared/parity/case-a` (hardly
-//! any value needs the tail) both GELUs went from 8.7 % to 5.3 %.
+//! Computing every branch costs five vector divisions per value, slow in f64,
+//! so [`gelu_pass`] sends only the values that need erf's tail (hardly any,
+//! with the released weights) through them. On AVX2 the f64 pass stayed
+//! scalar until its range tests became float comparisons ([`Fdlibm::below`]).
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -253,7 +245,7 @@ fn gelu_values<T: Fdlibm, const TAIL: bool>(xs: &mut [T]) {
 
 isa::tiered! {
     /// [`gelu_pass`] for `isa`: `gelu(xs)` replaces each value by its GELU.
-    pub(crate) fn gelu_fn<T: Fdlibm>(xs: &mut [T]) => gelu_pass
+    pub(crate) fn gelu_fn<T: Fdlibm>(xs: &mut [T]) => gelu_pass, Gelu
 }
 
 mod constants;

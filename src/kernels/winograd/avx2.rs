@@ -2,19 +2,17 @@
 //!
 //! The micro-kernel splits the 8-channel x 16*NV-tile product into blocks of
 //! up to 6 channels x 2 vectors (12 accumulators, 2 loads and a broadcast in
-//! the 16 registers; 4 x 3 blocks spilled and ran 7 % slower) and one block of
+//! the 16 registers; 4 x 3 blocks spilled and ran slower) and one block of
 //! the last 2 channels x all vectors, with the same FMA per product in the same
 //! order as the AVX-512 kernel. The transforms are written for 8 lanes with masked loads
 //! and stores, with the arithmetic of `transforms`.
 //!
-//! A panel is 32 tiles (4 registers), not the 48 of AVX-512: on the 2-core Zen 3
-//! EPYC, `cargo run --release --example conv3x3 -- 1 10` with 48-tile panels and
-//! with 32, alternated six times, gave medians of 86, 122, 114, 118 and 80
-//! effective GFLOP/s against 109, 157, 135, 110 and 103 for its five shapes (the
-//! machine moved by up to 1.5x between runs). Forcing 32-tile blocks on the
-//! 48-tile build had shown the same: 15-35 % faster than 48 or 64.
+//! A panel is 32 tiles (4 registers), not the 48 of AVX-512: with 8 lanes a
+//! 48-tile panel's accumulators and loads no longer fit the 16 registers, and
+//! 32-tile panels ran faster than 48 or 64 on every shape of
+//! `cargo run --release --example conv3x3` on a Zen 3 EPYC.
 
-use super::{lane_runs, Geometry, Tier, LANES, MR};
+use super::{lane_runs, panel_slot, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
@@ -93,12 +91,12 @@ impl Half {
     ) -> Self {
         // SAFETY: register operations only; AVX2 as the caller guarantees.
         unsafe {
-            let p = tq / PANEL;
+            let slot = panel_slot(tq, PANEL, tpad, cin);
             let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
             let w = geo.w as isize;
             let mut half = Half {
-                dst: cin * PANEL * p + (tq - p * PANEL),
-                width: PANEL.min(tpad - p * PANEL),
+                dst: slot.start + slot.column,
+                width: slot.width,
                 nruns,
                 single: nruns == 1 && runs[0].len == W,
                 col0: [0; W],

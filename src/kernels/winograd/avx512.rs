@@ -3,7 +3,7 @@
 // The transforms index several arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, kernel_table, Geometry, Tier, LANES, MR};
+use super::{chunk_runs, kernel_table, panel_slot, Geometry, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
@@ -86,11 +86,11 @@ unsafe fn input_transform(
         let chunks: Vec<Chunk> = (0..tpad / LANES)
             .map(|q| {
                 let tq = q * LANES;
-                let p = tq / PANEL;
+                let slot = panel_slot(tq, PANEL, tpad, cin);
                 let (runs, nruns) = chunk_runs(geo, t0, tn, tq);
                 let mut ch = Chunk {
-                    dst: cin * PANEL * p + (tq - p * PANEL),
-                    width: PANEL.min(tpad - p * PANEL),
+                    dst: slot.start + slot.column,
+                    width: slot.width,
                     nruns,
                     single: nruns == 1 && runs[0].len == LANES,
                     col0: [0; LANES],

@@ -20,15 +20,15 @@
 //!
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
 //! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the 16
-//! products are done by a register-blocked micro-kernel (8 output channels x one panel of up to
-//! 48 tiles per call, the tier's width), and the output transform adds the bias and writes
-//! straight into the output buffer.
+//! products are done by a register-blocked micro-kernel (8 output channels x one panel of
+//! tiles per call, the tier's width: 48 tiles for AVX-512, NEON and portable, 32 for AVX2),
+//! and the output transform adds the bias and writes straight into the output buffer.
 //! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
 //! FMA per product in the same order, so they give the same bits. The filter transform `U` is
 //! computed once in [`Conv3x3::new`] (in f64, rounded once to f32) and stored pre-packed for
-//! the kernel.
+//! the kernel, on the tier given to [`Conv3x3::new`], which every call then uses.
 
 // The transforms index several arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
@@ -44,7 +44,7 @@ mod portable;
 mod tests;
 mod transforms;
 
-use super::isa::{self, Isa, IsaError};
+use super::isa::{self, Isa};
 use super::{with_cpu_slices, SendPtr};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
@@ -113,9 +113,10 @@ pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> 
 }
 
 impl Conv3x3 {
-    /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on the tier of
-    /// [`isa::current`].
-    pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> Result<Self> {
+    /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
+    /// kept for every call (an error if the CPU lacks it).
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>, isa: Isa) -> Result<Self> {
+        isa.check()?;
         let dims = weight.dims();
         if dims.len() != 4 || dims[2] != 3 || dims[3] != 3 {
             bail!("Conv3x3: weight must be (Cout, Cin, 3, 3), got {:?}", dims);
@@ -176,7 +177,7 @@ impl Conv3x3 {
             u,
             bias: bias_v,
             tiles_per_block: 0,
-            tier: Tier::of(isa::current()),
+            tier: Tier::of(isa),
         })
     }
 
@@ -185,15 +186,6 @@ impl Conv3x3 {
     pub fn with_tiles_per_block(mut self, tiles: usize) -> Self {
         self.tiles_per_block = tiles;
         self
-    }
-
-    /// Runs on `isa` instead (tests, benchmarks); an error if the CPU lacks it.
-    pub fn with_isa(mut self, isa: Isa) -> std::result::Result<Self, IsaError> {
-        if !isa.is_supported() {
-            return Err(IsaError::Unsupported(isa));
-        }
-        self.tier = Tier::of(isa);
-        Ok(self)
     }
 
     /// The tier this convolution runs on.
@@ -232,6 +224,7 @@ impl Conv3x3 {
         if b == 0 || h == 0 || w == 0 {
             return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
         }
+        isa::record(isa::Kernel::Winograd, self.tier.isa);
         let x = x.contiguous()?;
         // Not zeroed first: the blocks write every output element (below).
         let n = b * cout * h * w;
@@ -361,9 +354,10 @@ impl Conv3x3 {
         let npanels = tpad.div_ceil(panel);
         for xi in 0..16 {
             for p in 0..npanels {
-                let width = panel.min(tpad - p * panel);
+                let slot = panel_slot(p * panel, panel, tpad, cin);
+                let width = slot.width;
                 let nv = width / LANES;
-                let vp = &v[xi * xi_stride(cin, tpad) + cin * panel * p..][..cin * width];
+                let vp = &v[xi * xi_stride(cin, tpad) + slot.start..][..cin * width];
                 for cp in 0..cps {
                     let rows = MR.min(cout - cp * MR);
                     let up = &self.u[(xi * cps + cp) * cin * MR..][..cin * MR];
@@ -438,6 +432,29 @@ fn input_span(geo: &Geometry, t0: usize, tn: usize) -> Range<usize> {
         (y * geo.w as isize + x).clamp(0, (geo.h * geo.w) as isize) as usize
     };
     pixel(t0, -1, -1)..pixel(t0 + tn - 1, 2, 3)
+}
+
+/// Where block tile `tq` sits in one of V's 16 matrices (`rows` = cin rows): V is
+/// stored panel by panel, panel `p` holding tiles `p * panel ..` as a `rows` x
+/// `width` matrix (the last panel may be narrower) that starts at `rows * panel * p`.
+#[derive(Clone, Copy)]
+struct PanelSlot {
+    /// Offset of the tile's panel within the matrix.
+    start: usize,
+    /// Tiles in that panel: the row length.
+    width: usize,
+    /// The tile's column within the panel.
+    column: usize,
+}
+
+#[inline(always)]
+fn panel_slot(tq: usize, panel: usize, tpad: usize, rows: usize) -> PanelSlot {
+    let p = tq / panel;
+    PanelSlot {
+        start: rows * panel * p,
+        width: panel.min(tpad - p * panel),
+        column: tq - p * panel,
+    }
 }
 
 /// Distance between the 16 matrices of V (rows = cin) or M (rows = cout) of a block: rounded

@@ -23,7 +23,7 @@ fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, is
     let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
     for with_bias in [false, true] {
         let bias = with_bias.then_some(&bias);
-        let conv = Conv3x3::new(&wt, bias).unwrap().with_isa(isa).unwrap();
+        let conv = Conv3x3::new(&wt, bias, isa).unwrap();
         let y = conv.forward(&x).unwrap();
         assert_eq!(y.dims(), &[b, cout, h, w]);
         let r = conv3x3_reference(&x, &wt, bias).unwrap();
@@ -74,11 +74,33 @@ fn shapes_match(isa: Isa) {
 }
 
 /// The SIMD tiers do the same operations in the same order (one FMA per product), so they
-/// must agree bit for bit; the portable tier rounds products separately.
+/// must agree bit for bit; the portable tier rounds products separately. Each tier's bits are
+/// checked against a committed CRC-32 of its class's output (made on an x86_64 CPU with
+/// AVX-512, AVX2 and portable, where both SIMD tiers agreed; `MCSTEREO_GOLDEN_PRINT=1`
+/// prints them), so a CPU with a single SIMD tier, as NEON under qemu, still proves it gives
+/// the others' bits, and a change to the arithmetic fails on any CPU.
 #[test]
 fn simd_tiers_give_the_same_bits() {
+    const SIMD: u32 = 0x1371_3738;
+    const PORTABLE: u32 = 0x4833_E0EE;
+    let wrong: Vec<String> = Isa::available()
+        .into_iter()
+        .filter_map(|isa| {
+            let want = if isa == Isa::Portable { PORTABLE } else { SIMD };
+            let got = three_shapes_digest(isa);
+            println!("winograd simd_tiers_give_the_same_bits: tier {isa}, digest {got:#010X}");
+            (got != want).then(|| format!("{isa}: {got:#010X}, committed {want:#010X}"))
+        })
+        .collect();
+    assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
+}
+
+/// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
+/// ragged tiles, panels and channel blocks.
+fn three_shapes_digest(isa: Isa) -> u32 {
     let mut rng = Rng::new(12345);
     let dev = Device::Cpu;
+    let mut bytes = Vec::new();
     for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
         let x =
             Tensor::from_vec(rng.uniform_vec(2 * cin * h * w, 1.0), (2, cin, h, w), &dev).unwrap();
@@ -89,46 +111,26 @@ fn simd_tiers_give_the_same_bits() {
         )
         .unwrap();
         let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
-        let run = |isa: Isa| {
-            let conv = Conv3x3::new(&wt, Some(&bias))
+        let conv = Conv3x3::new(&wt, Some(&bias), isa).unwrap();
+        let y = conv.forward(&x).unwrap().flatten_all().unwrap();
+        bytes.extend(
+            y.to_vec1::<f32>()
                 .unwrap()
-                .with_isa(isa)
-                .unwrap();
-            conv.forward(&x)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
-        };
-        let simd: Vec<Isa> = Isa::available()
-            .into_iter()
-            .filter(|&i| i != Isa::Portable)
-            .collect();
-        let Some(&first) = simd.first() else {
-            println!("winograd simd_tiers_give_the_same_bits: no SIMD tier on this CPU");
-            return;
-        };
-        let expected = run(first);
-        for &isa in &simd[1..] {
-            println!("winograd simd_tiers_give_the_same_bits: {isa} against {first}");
-            assert!(
-                run(isa) == expected,
-                "{isa} and {first} differ at {cin} {cout} {h} {w}"
-            );
-        }
+                .iter()
+                .flat_map(|v| v.to_le_bytes()),
+        );
     }
+    crate::testing::crc32(&bytes)
 }
 
 #[test]
 fn tier_is_chosen_at_construction() {
     let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu).unwrap();
     for isa in Isa::available() {
-        let conv = isa::with_isa(isa, || Conv3x3::new(&wt, None).unwrap()).unwrap();
-        assert_eq!(conv.isa(), isa);
+        assert_eq!(Conv3x3::new(&wt, None, isa).unwrap().isa(), isa);
     }
     for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-        assert!(Conv3x3::new(&wt, None).unwrap().with_isa(isa).is_err());
+        assert!(Conv3x3::new(&wt, None, isa).is_err());
     }
 }
 
@@ -190,11 +192,9 @@ fn block_sizes_and_threads() {
     let r: Vec<f64> = r.iter().map(|&v| v as f64).collect();
     for (isa, tpb) in tiers_and(&[0, 1, 16, 17, 32, 48, 50, 64, 96, 200, 1000]) {
         println!("winograd block_sizes_and_threads: tier {isa}, {tpb} tiles per block");
-        let conv = Conv3x3::new(&wt, None)
+        let conv = Conv3x3::new(&wt, None, isa)
             .unwrap()
-            .with_tiles_per_block(tpb)
-            .with_isa(isa)
-            .unwrap();
+            .with_tiles_per_block(tpb);
         for threads in [1, 2, 3] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -233,7 +233,7 @@ fn non_contiguous_input() {
     let r = conv3x3_reference(&x, &wt, None).unwrap();
     for isa in Isa::available() {
         println!("winograd non_contiguous_input: tier {isa}");
-        let conv = Conv3x3::new(&wt, None).unwrap().with_isa(isa).unwrap();
+        let conv = Conv3x3::new(&wt, None, isa).unwrap();
         let y = conv.forward(&x).unwrap();
         let d = max_abs_diff(&y, &r).unwrap();
         assert!(d < 1e-5, "{isa}: max diff {d:e}");
@@ -244,15 +244,26 @@ fn non_contiguous_input() {
 fn errors_instead_of_panics() {
     let dev = Device::Cpu;
     let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &dev).unwrap();
-    assert!(Conv3x3::new(&Tensor::zeros((4, 3, 3), DType::F32, &dev).unwrap(), None).is_err());
     assert!(Conv3x3::new(
-        &Tensor::zeros((4, 3, 5, 5), DType::F32, &dev).unwrap(),
-        None
+        &Tensor::zeros((4, 3, 3), DType::F32, &dev).unwrap(),
+        None,
+        Isa::Portable
     )
     .is_err());
-    assert!(Conv3x3::new(&wt.to_dtype(DType::F64).unwrap(), None).is_err());
-    assert!(Conv3x3::new(&wt, Some(&Tensor::zeros(5, DType::F32, &dev).unwrap())).is_err());
-    let conv = Conv3x3::new(&wt, None).unwrap();
+    assert!(Conv3x3::new(
+        &Tensor::zeros((4, 3, 5, 5), DType::F32, &dev).unwrap(),
+        None,
+        Isa::Portable
+    )
+    .is_err());
+    assert!(Conv3x3::new(&wt.to_dtype(DType::F64).unwrap(), None, Isa::Portable).is_err());
+    assert!(Conv3x3::new(
+        &wt,
+        Some(&Tensor::zeros(5, DType::F32, &dev).unwrap()),
+        Isa::Portable
+    )
+    .is_err());
+    let conv = Conv3x3::new(&wt, None, Isa::best()).unwrap();
     assert!(conv
         .forward(&Tensor::zeros((1, 4, 5, 5), DType::F32, &dev).unwrap())
         .is_err());
@@ -316,9 +327,7 @@ fn accuracy_vs_f64_direct() {
         .unwrap();
     let e_c = rel_l2(&r, &exact);
     for isa in Isa::available() {
-        let y = Conv3x3::new(&wt, Some(&bt))
-            .unwrap()
-            .with_isa(isa)
+        let y = Conv3x3::new(&wt, Some(&bt), isa)
             .unwrap()
             .forward(&x)
             .unwrap()
@@ -338,7 +347,7 @@ fn accuracy_vs_f64_direct() {
 fn each_thread_gets_an_equal_share_of_tiles() {
     // The tile counts of the model's levels at 128x256 and 384x1248, and ragged ones.
     let wt = Tensor::zeros((8, 128, 3, 3), DType::F32, &Device::Cpu).unwrap();
-    let conv = Conv3x3::new(&wt, None).unwrap();
+    let conv = Conv3x3::new(&wt, None, Isa::best()).unwrap();
     let two_threads = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()

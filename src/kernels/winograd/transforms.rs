@@ -7,7 +7,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, xi_stride, Geometry, LANES};
+use super::{chunk_runs, panel_slot, xi_stride, Geometry, LANES};
 
 /// See [`super::InputTransform`], for a tier of `panel` tiles per panel; lanes past `tn`
 /// are written as zeros.
@@ -28,10 +28,7 @@ pub(super) fn input(
     let xi_stride = xi_stride(cin, tpad);
     for q in 0..tpad / LANES {
         let tq = q * LANES;
-        let p = tq / panel;
-        let width = panel.min(tpad - p * panel);
-        let slab = cin * panel * p;
-        let jcol = tq - p * panel;
+        let slot = panel_slot(tq, panel, tpad, cin);
         let (runs, nruns) = chunk_runs(geo, t0, tn, tq);
         // Lanes past `tn` are never written and stay zero.
         let mut hbuf = [[[0f32; LANES]; 4]; 4];
@@ -63,7 +60,7 @@ pub(super) fn input(
                 }
             }
             // Column transform, write the 16 transformed values of each lane.
-            let off = slab + c * width + jcol;
+            let off = slot.start + c * slot.width + slot.column;
             for j in 0..4 {
                 let (h0, h1, h2, h3) = (&hbuf[0][j], &hbuf[1][j], &hbuf[2][j], &hbuf[3][j]);
                 let d0 = &mut v[off + j * xi_stride..][..LANES];

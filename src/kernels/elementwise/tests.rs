@@ -1,0 +1,174 @@
+//! Each op bit for bit against its candle reference, in both float types, on
+//! a contiguous and a strided input.
+
+use candle_core::{DType, Device, Tensor};
+
+use super::*;
+use crate::testing::Rng;
+
+fn values(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+fn random(rng: &mut Rng, shape: &[usize], dtype: DType) -> Tensor {
+    let n = shape.iter().product();
+    Tensor::from_vec(rng.uniform_vec(n, 3.0), shape, &Device::Cpu)
+        .unwrap()
+        .to_dtype(dtype)
+        .unwrap()
+}
+
+/// The same values as `x` (rank 2 or more) in a strided layout.
+fn strided(x: &Tensor) -> Tensor {
+    let s = x.t().unwrap().contiguous().unwrap().t().unwrap();
+    assert!(!s.is_contiguous());
+    s
+}
+
+fn same(got: Tensor, want: Tensor, what: &str) {
+    assert_eq!(got.dims(), want.dims(), "{what}");
+    assert_eq!(got.dtype(), want.dtype(), "{what}");
+    assert_eq!(values(&got), values(&want), "{what}");
+}
+
+const DTYPES: [DType; 2] = [DType::F32, DType::F64];
+
+#[test]
+fn unary_ops_are_candles() {
+    let mut rng = Rng::new(11);
+    for dtype in DTYPES {
+        let x = random(&mut rng, &[2, 3, 5, 7], dtype);
+        for input in [x.clone(), strided(&x)] {
+            same(relu(&input).unwrap(), x.relu().unwrap(), "relu");
+            same(tanh(&input).unwrap(), x.tanh().unwrap(), "tanh");
+            for isa in Isa::available() {
+                let got = gelu_erf(&input, isa).unwrap();
+                same(got, x.gelu_erf().unwrap(), &format!("gelu_erf {isa}"));
+            }
+        }
+    }
+}
+
+#[test]
+fn add_and_add_relu_are_candles() {
+    let mut rng = Rng::new(12);
+    for dtype in DTYPES {
+        let (a, b) = (
+            random(&mut rng, &[2, 4, 3, 9], dtype),
+            random(&mut rng, &[2, 4, 3, 9], dtype),
+        );
+        let want = (&a + &b).unwrap();
+        for (x, y) in [
+            (a.clone(), b.clone()),
+            (strided(&a), b.clone()),
+            (a.clone(), strided(&b)),
+        ] {
+            same(add(&x, &y).unwrap(), want.clone(), "add");
+            same(add_relu(&x, &y).unwrap(), want.relu().unwrap(), "add_relu");
+        }
+        // Other shapes go to candle's `a + b`, which refuses them.
+        let row = random(&mut rng, &[9], dtype);
+        assert!(add(&a, &row).is_err() && add_relu(&a, &row).is_err());
+    }
+}
+
+#[test]
+fn in_place_ops_are_candles() {
+    let mut rng = Rng::new(13);
+    for dtype in DTYPES {
+        let x = random(&mut rng, &[70, 9], dtype);
+        let bias = random(&mut rng, &[9], dtype);
+        for input in [x.copy().unwrap(), strided(&x)] {
+            for isa in Isa::available() {
+                for gelu in [false, true] {
+                    let sum = x.broadcast_add(&bias).unwrap();
+                    let want = if gelu { sum.gelu_erf().unwrap() } else { sum };
+                    let got = bias_add(input.copy().unwrap(), &bias, gelu, isa).unwrap();
+                    same(got, want, &format!("{dtype:?} bias_add gelu {gelu} {isa}"));
+                }
+            }
+            let want = candle_nn::ops::leaky_relu(&x, 0.01).unwrap();
+            same(
+                leaky_relu(input.copy().unwrap(), 0.01).unwrap(),
+                want,
+                "leaky_relu",
+            );
+        }
+    }
+}
+
+#[test]
+fn channel_affine_and_bias_are_candles() {
+    let mut rng = Rng::new(14);
+    for dtype in DTYPES {
+        let x = random(&mut rng, &[2, 5, 4, 6], dtype);
+        let (scale, shift) = (random(&mut rng, &[5], dtype), random(&mut rng, &[5], dtype));
+        for input in [x.clone(), strided(&x)] {
+            for relu in [false, true] {
+                same(
+                    channel_affine(&input, &scale, &shift, relu).unwrap(),
+                    channel_affine_reference(&x, &scale, &shift, relu).unwrap(),
+                    &format!("{dtype:?} channel_affine relu {relu}"),
+                );
+            }
+            same(
+                channel_bias(&input, &scale).unwrap(),
+                channel_bias_reference(&x, &scale).unwrap(),
+                &format!("{dtype:?} channel_bias"),
+            );
+        }
+    }
+}
+
+#[test]
+fn layer_scale_residual_is_candles() {
+    let mut rng = Rng::new(15);
+    for dtype in DTYPES {
+        let (b, c, h, w) = (2, 6, 3, 5);
+        let x = random(&mut rng, &[b, c, h, w], dtype);
+        let y = random(&mut rng, &[b * h * w, c], dtype);
+        let (bias, gamma) = (random(&mut rng, &[c], dtype), random(&mut rng, &[c], dtype));
+        let want = layer_scale_residual_reference(&y, &bias, &gamma, &x).unwrap();
+        for (yi, xi) in [(y.clone(), x.clone()), (strided(&y), strided(&x))] {
+            let got = layer_scale_residual(&yi, &bias, &gamma, &xi).unwrap();
+            same(
+                got,
+                want.clone(),
+                &format!("{dtype:?} layer_scale_residual"),
+            );
+        }
+    }
+}
+
+#[test]
+fn plane_offsets_is_candles() {
+    let mut rng = Rng::new(16);
+    for dtype in DTYPES {
+        let x = random(&mut rng, &[2, 3, 4, 5], dtype);
+        let offsets = random(&mut rng, &[7], dtype);
+        let want = plane_offsets_reference(&x, &offsets).unwrap();
+        assert_eq!(want.dims(), [2, 3, 7, 4, 5]);
+        for input in [x.clone(), strided(&x)] {
+            same(
+                plane_offsets(&input, &offsets).unwrap(),
+                want.clone(),
+                "plane_offsets",
+            );
+        }
+    }
+}
+
+/// A tier the CPU lacks is an error, not undefined behaviour.
+#[test]
+fn a_tier_the_cpu_lacks_is_refused() {
+    let x = Tensor::ones((2, 3), DType::F32, &Device::Cpu).unwrap();
+    for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
+        assert!(gelu_erf(&x, isa).is_err(), "{isa}");
+        assert!(bias_add(x.copy().unwrap(), &x.get(0).unwrap(), true, isa).is_err());
+    }
+}
