@@ -8,6 +8,7 @@ use candle_nn::VarBuilder;
 
 use super::pretrained::{read_config, resolve};
 use crate::error::{Error, Result};
+use crate::kernels::isa::{self, Isa};
 use crate::model::config::{Config, Precision};
 use crate::model::{check_threads, MCStereo};
 
@@ -15,10 +16,12 @@ use crate::model::{check_threads, MCStereo};
 ///
 /// ```no_run
 /// # fn main() -> mcstereo::Result<()> {
+/// use mcstereo::kernels::isa::Isa;
 /// use mcstereo::{MCStereo, Precision};
 /// let model = MCStereo::builder()
 ///     .threads(4)
 ///     .precision(Precision::F32)
+///     .isa(Isa::Avx2)
 ///     .load("sceneflow.pth")?;
 /// # Ok(())
 /// # }
@@ -28,6 +31,7 @@ pub struct Builder {
     device: Device,
     threads: Option<usize>,
     precision: Option<Precision>,
+    isa: Option<Isa>,
     config: Option<Config>,
 }
 
@@ -37,6 +41,7 @@ impl Default for Builder {
             device: Device::Cpu,
             threads: None,
             precision: None,
+            isa: None,
             config: None,
         }
     }
@@ -79,6 +84,14 @@ impl Builder {
     /// folder's config.json says (see [`Precision`]).
     pub fn precision(mut self, precision: Precision) -> Self {
         self.precision = Some(precision);
+        self
+    }
+
+    /// The SIMD tier of the CPU kernels: an error if this CPU lacks it,
+    /// capped by `MCSTEREO_ISA` (default: the cap, else the CPU's widest).
+    /// The result is [`MCStereo::isa`].
+    pub fn isa(mut self, isa: Isa) -> Self {
+        self.isa = Some(isa);
         self
     }
 
@@ -127,7 +140,7 @@ impl Builder {
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
-        let model = MCStereo::new(cfg, vb)?;
+        let model = MCStereo::new(cfg, self.tier()?, vb)?;
         match self.threads {
             Some(threads) => model.with_threads(threads),
             None => Ok(model),
@@ -135,7 +148,12 @@ impl Builder {
     }
 
     fn check_options(&self) -> Result<()> {
+        self.tier()?;
         self.threads.map_or(Ok(()), check_threads)
+    }
+
+    fn tier(&self) -> Result<Isa> {
+        isa::resolve(self.isa).map_err(|e| Error::input(e.to_string()))
     }
 
     fn with_precision(&self, cfg: Config) -> Config {

@@ -174,7 +174,7 @@ fn report(
     let Measured { load_s, rss } = measured;
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
-    let isa = mcstereo::kernels::isa::current().name();
+    let isa = model.isa().name();
     let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({
