@@ -301,6 +301,11 @@ fn verify_passes_on_the_dump_and_flags_a_wrong_stage() {
 
 /// `mcstereo bench --json` of random weights on a 16x32 image, one iteration.
 fn tiny_bench() -> std::process::Command {
+    bench_of_iterations("1")
+}
+
+/// `mcstereo bench --json` of random weights on a 16x32 image.
+fn bench_of_iterations(iters: &str) -> std::process::Command {
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"));
     cmd.args([
         "bench",
@@ -310,7 +315,7 @@ fn tiny_bench() -> std::process::Command {
         "--width",
         "32",
     ])
-    .args(["--iters", "1", "--json"]);
+    .args(["--iters", iters, "--json"]);
     cmd
 }
 
@@ -537,4 +542,46 @@ fn thread_counts_are_refused_before_the_model_loads() {
         &["--threads: 100000 threads is over the cap", &cap],
         &out_file,
     );
+}
+
+/// `bench --stages --json` adds a line with every stage of the cascade that
+/// ran, each with its seconds and share: the update block of each cascade
+/// stage appears (3 at 20 iterations), and the shares add up to 1.
+#[test]
+fn bench_stages_cover_the_cascade() {
+    let out = bench_of_iterations("20")
+        .args(["--repeats", "1", "--stages"])
+        .output()
+        .expect("run mcstereo");
+    assert_ok(&out);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().expect("a stages line");
+    let json: serde_json::Value = serde_json::from_str(last).unwrap();
+    let stages = json["stages"]
+        .as_object()
+        .unwrap_or_else(|| panic!("{last}"));
+    for name in [
+        "fnet",
+        "cnet",
+        "volume",
+        "lookup",
+        "update_block_0",
+        "update_block_1",
+        "update_block_2",
+        "refine",
+        "upsample",
+        "other",
+        "total",
+    ] {
+        assert!(
+            stages[name]["s"].as_f64().unwrap_or(-1.0) >= 0.0,
+            "{name}: {last}"
+        );
+    }
+    let shares: f64 = stages
+        .iter()
+        .filter(|(name, _)| *name != "total")
+        .map(|(_, v)| v["share"].as_f64().unwrap())
+        .sum();
+    assert!((shares - 1.0).abs() < 1e-9, "{shares}: {last}");
 }

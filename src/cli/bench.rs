@@ -7,6 +7,7 @@ use super::stdout::outln;
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
+use mcstereo::model::clock::StageTimes;
 use mcstereo::{MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
@@ -41,6 +42,11 @@ pub struct Args {
     /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
     #[arg(long, default_value = "cpu", value_parser = super::parse_device)]
     device: super::DeviceArg,
+    /// Also time each stage (fnet, cnet, volume, lookup, update_block_N,
+    /// refine, upsample, other) over --repeats more runs of the first thread
+    /// count, encoders one after the other; medians and shares of the total.
+    #[arg(long)]
+    stages: bool,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -77,6 +83,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let speedup = (i > 0).then(|| Summary::of(paired_ratios(&times[0], &times[i])));
         let time = Summary::of(times[i].clone());
         report(&args, model, &time, speedup, Measured { load_s, rss })?;
+    }
+    if args.stages {
+        let runs = (0..args.repeats)
+            .map(|_| models[0].profile(&left, &right, args.iters))
+            .collect::<mcstereo::Result<Vec<_>>>()?;
+        report_stages(&args, &median_stages(&runs))?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -218,6 +230,53 @@ fn report(
             "peak RSS {:.1} MiB (of the whole process)",
             rss as f64 / (1 << 20) as f64
         )?;
+    }
+    Ok(())
+}
+
+/// Per stage, in the order of the first run, the median seconds over `runs`;
+/// last, the median total.
+fn median_stages(runs: &[StageTimes]) -> Vec<(String, f64)> {
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let seconds = |run: &StageTimes, stage: &str| {
+        run.stages
+            .iter()
+            .find(|(name, _)| name == stage)
+            .map_or(0.0, |(_, d)| d.as_secs_f64())
+    };
+    let mut rows: Vec<(String, f64)> = runs[0]
+        .stages
+        .iter()
+        .map(|(stage, _)| {
+            let times = runs.iter().map(|r| seconds(r, stage)).collect();
+            (stage.clone(), median(times))
+        })
+        .collect();
+    let total = median(runs.iter().map(|r| r.total().as_secs_f64()).collect());
+    rows.push(("total".to_owned(), total));
+    rows
+}
+
+fn report_stages(args: &Args, rows: &[(String, f64)]) -> Result<()> {
+    let total = rows.last().map_or(f64::NAN, |(_, s)| *s);
+    if args.json {
+        let stages: serde_json::Map<String, serde_json::Value> = rows
+            .iter()
+            .map(|(name, s)| {
+                (
+                    name.clone(),
+                    serde_json::json!({"s": s, "share": s / total}),
+                )
+            })
+            .collect();
+        return Ok(outln!("{}", serde_json::json!({ "stages": stages }))?);
+    }
+    outln!("stage              seconds   share")?;
+    for (name, s) in rows {
+        outln!("{name:<16} {s:>9.4} {:>6.1} %", 100.0 * s / total)?;
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 //! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade, with
 //! every tiered kernel on the SIMD tier chosen when the model is built.
 
+pub mod clock;
 pub mod config;
 pub mod context;
 pub mod correlation;
@@ -20,6 +21,7 @@ use std::sync::Arc;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
+use self::clock::{lap, Clock, StageTimes};
 use self::config::{Config, Precision, Stage};
 use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
@@ -189,17 +191,33 @@ impl MCStereo {
     /// The three encoders run concurrently: each has serial stretches (small
     /// ops, the GEMM packing) that the others' work fills.
     pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
-        self.install(|| self.prepare_here(left, right))
+        self.install(|| self.prepare_here(left, right, None))
     }
 
-    fn prepare_here(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
+    /// With a clock the encoders run one after the other, each timed alone.
+    fn prepare_here(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        mut clock: Option<&mut Clock>,
+    ) -> Result<Prepared> {
         let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
+        lap(&mut clock, "other")?;
         let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
-        let (context, (fmap_left, fmap_right)) = rayon::join(
-            || self.context_zqr_convs.split(&self.cnet.forward(&left)?),
-            || rayon::join(|| features(&left), || features(&right)),
-        );
+        let context = || self.context_zqr_convs.split(&self.cnet.forward(&left)?);
+        let (context, (fmap_left, fmap_right)) = match clock.as_mut() {
+            None => rayon::join(context, || {
+                rayon::join(|| features(&left), || features(&right))
+            }),
+            Some(clock) => {
+                let context = context();
+                clock.lap("cnet")?;
+                let fmaps = (features(&left), features(&right));
+                clock.lap("fnet")?;
+                (context, fmaps)
+            }
+        };
         let (net, gates) = context?;
         let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
         let depth = self.config.volume_depth();
@@ -207,6 +225,7 @@ impl MCStereo {
             correlation_volume(&fmap_left, &fmap_right, depth, self.isa)?.to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
+        lap(&mut clock, "volume")?;
         let net: [Tensor; 3] = net
             .try_into()
             .map_err(|_| Error::input("the context encoder must give 3 GRU levels"))?;
@@ -236,7 +255,7 @@ impl MCStereo {
                 iters,
                 Hooks {
                     observer,
-                    progress: None,
+                    ..Hooks::default()
                 },
                 false,
             )?
@@ -257,6 +276,7 @@ impl MCStereo {
         let Hooks {
             mut observer,
             mut progress,
+            mut clock,
         } = hooks;
         let Prepared {
             mut net,
@@ -264,7 +284,7 @@ impl MCStereo {
             context,
             pyramid,
             mut disp_topk,
-        } = self.prepare(left, right)?;
+        } = self.install(|| self.prepare_here(left, right, clock.as_deref_mut()))?;
         let mut last = None;
         for index in 0..iters {
             if let Some(progress) = progress.as_mut() {
@@ -276,9 +296,15 @@ impl MCStereo {
                 confidence: confidence && is_last,
             };
             let (next, output) = self.install(|| {
-                self.iterate(
-                    index, &mut net, &gates, &context, &pyramid, &disp_topk, want,
-                )
+                let step = Step {
+                    index,
+                    gates: &gates,
+                    context: &context,
+                    pyramid: &pyramid,
+                    disp_topk: &disp_topk,
+                    want,
+                };
+                self.iterate(step, &mut net, clock.as_deref_mut())
             })?;
             if let Some(output) = output {
                 if let Some(observer) = observer.as_mut() {
@@ -299,21 +325,26 @@ impl MCStereo {
     /// One iteration: lookup, update, refinement; returns the next hypotheses
     /// and, when `want.mask`, the outputs upsampled to the input size. Runs on
     /// the model's pool; the observer is called outside (it need not be `Send`).
-    #[allow(clippy::too_many_arguments)]
     fn iterate(
         &self,
-        index: usize,
+        step: Step,
         net: &mut [Tensor; 3],
-        gates: &[GateContext],
-        context: &Tensor,
-        pyramid: &CostPyramid,
-        disp_topk: &Tensor,
-        want: Want,
+        mut clock: Option<&mut Clock>,
     ) -> Result<(Tensor, Option<Output>)> {
+        let Step {
+            index,
+            gates,
+            context,
+            pyramid,
+            disp_topk,
+            want,
+        } = step;
         let stage = self.config.stage(index);
         let block = &self.update_blocks[stage.update_block];
         let lookup = pyramid.lookup(disp_topk, stage.radius)?;
+        lap(&mut clock, "lookup")?;
         let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want.mask)?;
+        lap(&mut clock, &format!("update_block_{}", stage.update_block))?;
         let refined = refine(
             &lookup.local_cost,
             &out.delta_cost,
@@ -321,6 +352,7 @@ impl MCStereo {
             stage.radius,
             stage.peaks_kept,
         )?;
+        lap(&mut clock, "refine")?;
         let Some(mask) = out.mask else {
             return Ok((refined.disp_topk, None));
         };
@@ -333,6 +365,7 @@ impl MCStereo {
             disparity: upsample_disparity(&refined.disparity, &mask, factor)?,
             confidence,
         };
+        lap(&mut clock, "upsample")?;
         Ok((refined.disp_topk, Some(output)))
     }
 
@@ -340,7 +373,9 @@ impl MCStereo {
     /// Images are 0..255 float (B, 3, H, W) of any size; they are padded to a
     /// multiple of 32 by replication and the result is cropped back.
     pub fn disparity(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<Tensor> {
-        Ok(self.padded(left, right, iters, false, None)?.disparity)
+        Ok(self
+            .padded(left, right, iters, false, Hooks::default())?
+            .disparity)
     }
 
     /// [`MCStereo::disparity`] and, from the same forward pass, a per-pixel
@@ -355,7 +390,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
     ) -> Result<(Tensor, Tensor)> {
-        let out = self.padded(left, right, iters, true, None)?;
+        let out = self.padded(left, right, iters, true, Hooks::default())?;
         let confidence = out
             .confidence
             .ok_or_else(|| Error::input("no confidence was computed"))?;
@@ -373,7 +408,11 @@ impl MCStereo {
         confidence: bool,
         progress: &mut Progress,
     ) -> Result<(Tensor, Option<Tensor>)> {
-        let out = self.padded(left, right, iters, confidence, Some(progress))?;
+        let hooks = Hooks {
+            progress: Some(progress),
+            ..Hooks::default()
+        };
+        let out = self.padded(left, right, iters, confidence, hooks)?;
         Ok((out.disparity, out.confidence))
     }
 
@@ -389,7 +428,11 @@ impl MCStereo {
         iters: usize,
         progress: Option<&mut Progress>,
     ) -> Result<Tensor> {
-        let out = self.padded(&mirrored(right)?, &mirrored(left)?, iters, false, progress)?;
+        let hooks = Hooks {
+            progress,
+            ..Hooks::default()
+        };
+        let out = self.padded(&mirrored(right)?, &mirrored(left)?, iters, false, hooks)?;
         mirrored(&out.disparity)
     }
 
@@ -400,7 +443,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
         confidence: bool,
-        progress: Option<&mut Progress>,
+        hooks: Hooks,
     ) -> Result<Output> {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
@@ -409,10 +452,7 @@ impl MCStereo {
             &padder.pad(left)?,
             &padder.pad(right)?,
             iters,
-            Hooks {
-                observer: None,
-                progress,
-            },
+            hooks,
             confidence,
         )?;
         let crop =
@@ -421,6 +461,23 @@ impl MCStereo {
             disparity: crop(&out.disparity)?,
             confidence: out.confidence.as_ref().map(crop).transpose()?,
         })
+    }
+
+    /// [`MCStereo::disparity`] with every stage timed: `fnet` (both images),
+    /// `cnet` (with the `context_zqr_convs`), `volume` (with its pyramid and
+    /// the initial top-k), then per iteration `lookup`, `update_block_N`,
+    /// `refine`, and `upsample` for the last; `other` is the rest (padding,
+    /// normalising, cropping). The encoders run one after the other here, so
+    /// the total exceeds a plain run's by the overlap they have there.
+    pub fn profile(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<StageTimes> {
+        let mut clock = Clock::start(&self.device)?;
+        let hooks = Hooks {
+            clock: Some(&mut clock),
+            ..Hooks::default()
+        };
+        self.padded(left, right, iters, false, hooks)?;
+        clock.lap("other")?;
+        Ok(clock.times)
     }
 
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
@@ -444,9 +501,21 @@ impl From<IsaError> for Error {
 }
 
 /// The callbacks of one run.
+#[derive(Default)]
 struct Hooks<'a, 'o, 'p> {
     observer: Option<&'a mut Observer<'o>>,
     progress: Option<&'a mut Progress<'p>>,
+    clock: Option<&'a mut Clock>,
+}
+
+/// What one iteration reads.
+struct Step<'a> {
+    index: usize,
+    gates: &'a [GateContext],
+    context: &'a Tensor,
+    pyramid: &'a CostPyramid,
+    disp_topk: &'a Tensor,
+    want: Want,
 }
 
 /// What an iteration computes beyond the next hypotheses.
