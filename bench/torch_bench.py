@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Times the original MC-Stereo (PyTorch, CPU) the way `mcstereo bench` times ours:
+"""Times the original MC-Stereo (PyTorch, CPU or --device cuda[:N]) the way `mcstereo bench` times ours:
 one warm-up forward pass, then REPEATS timed ones, test mode, padded input size.
-Prints one JSON line (median_s, min_s, max_s, peak_rss_bytes).
+Prints one JSON line (median_s, min_s, max_s, peak_rss_bytes; on CUDA also
+peak_cuda_bytes, and each timed run ends with torch.cuda.synchronize, as CUDA
+kernels run asynchronously).
 
 --threads 1,2 times each count in turn within every round (order reversed every
 other round, torch.set_num_threads before each run; start the process with
@@ -32,17 +34,22 @@ def main():
     p.add_argument("--iters", type=int, default=32)
     p.add_argument("--threads", default="2", help="a count, or a comma list such as 1,2")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     a = p.parse_args()
     counts = [int(t) for t in a.threads.split(",")]
     torch.manual_seed(0)
+    device = torch.device(a.device)
     model = dump_reference.build_model(a.repo, a.weights) if a.weights else dump_reference.random_model(a.repo)
-    left = torch.rand(1, 3, a.height, a.width) * 255
-    right = (torch.rand(1, 3, a.height, a.width) * 255 + 3).clamp(0, 255)
+    model = model.to(device)
+    left = (torch.rand(1, 3, a.height, a.width) * 255).to(device)
+    right = (torch.rand(1, 3, a.height, a.width) * 255 + 3).clamp(0, 255).to(device)
 
     def run(threads):
         torch.set_num_threads(threads)
         start = time.perf_counter()
         model(left, right, iters=a.iters, test_mode=True)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
         return time.perf_counter() - start
 
     times = {t: [] for t in counts}
@@ -54,8 +61,10 @@ def main():
                 times[t].append(run(t))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     for t in counts:
-        line = {"height": a.height, "width": a.width, "iters": a.iters, "threads": t,
+        line = {"height": a.height, "width": a.width, "iters": a.iters, "threads": t, "device": a.device,
                 **summary(times[t], "_s"), "peak_rss_bytes": rss}
+        if device.type == "cuda":
+            line["peak_cuda_bytes"] = torch.cuda.max_memory_allocated(device)
         if t != counts[0]:
             ratios = [b / o for b, o in zip(times[counts[0]], times[t])]
             line.update(speedup_over_threads=counts[0], **summary(ratios, "", "speedup_"))
