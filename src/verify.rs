@@ -67,8 +67,11 @@ impl EndToEnd {
 }
 
 /// A dump folder.
+#[derive(Clone, Debug)]
 pub struct Dump {
     dir: PathBuf,
+    /// Where [`Dump::load`] puts the arrays.
+    device: Device,
 }
 
 impl Dump {
@@ -81,7 +84,16 @@ impl Dump {
         }
         Ok(Self {
             dir: dir.to_path_buf(),
+            device: Device::Cpu,
         })
+    }
+
+    /// The same dump, loading onto `device`: a model's inputs must be on its device.
+    pub fn on(&self, device: &Device) -> Self {
+        Self {
+            dir: self.dir.clone(),
+            device: device.clone(),
+        }
     }
 
     fn has(&self, name: &str) -> bool {
@@ -92,10 +104,10 @@ impl Dump {
     pub fn load(&self, name: &str) -> Result<Tensor> {
         let path = self.dir.join(format!("{name}.npy"));
         match read_npy_f32(&path) {
-            Ok((shape, data)) => Ok(Tensor::from_vec(data, shape, &Device::Cpu)?),
+            Ok((shape, data)) => Ok(Tensor::from_vec(data, shape, &self.device)?),
             Err(_) => {
                 let (shape, data) = read_npy_i64(&path)?;
-                Ok(Tensor::from_vec(data, shape, &Device::Cpu)?.to_dtype(DType::F32)?)
+                Ok(Tensor::from_vec(data, shape, &self.device)?.to_dtype(DType::F32)?)
             }
         }
     }
@@ -130,6 +142,7 @@ fn compare_picks(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageE
 
 /// Runs every stage the dump holds and returns its errors, in network order.
 pub fn verify(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
+    let dump = &dump.on(model.device());
     let mut rows = Vec::new();
     for side in ["left", "right"] {
         let fmap = model.features(&dump.load(&format!("image_{side}"))?)?;
@@ -238,6 +251,7 @@ fn iterations(
 /// Runs the model freely from the dumped images for `iters` iterations and
 /// compares every iteration's hypotheses and the output with the dump.
 pub fn end_to_end(model: &MCStereo, dump: &Dump, iters: usize) -> Result<EndToEnd> {
+    let dump = &dump.on(model.device());
     let mut hypotheses_differing = Vec::with_capacity(iters);
     let mut observer = |t: &IterationTrace| -> Result<()> {
         let theirs = dump.load(&it(t.index, "in_disp_topk"))?;

@@ -201,7 +201,8 @@ impl MCStereo {
         right: &Tensor,
         mut clock: Option<&mut Clock>,
     ) -> Result<Prepared> {
-        let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
+        // Inputs from another device are moved to the model's.
+        let normalise = |x: &Tensor| x.to_device(&self.device)?.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
         lap(&mut clock, "other")?;
         let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
@@ -485,6 +486,7 @@ impl MCStereo {
     pub fn features(&self, image: &Tensor) -> Result<Tensor> {
         self.install(|| {
             let x = image
+                .to_device(&self.device)?
                 .affine(2.0 / 255.0, -1.0)?
                 .to_dtype(self.fnet.dtype())?;
             Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)

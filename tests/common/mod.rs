@@ -59,9 +59,29 @@ pub fn model_on(isa: Isa) -> &'static MCStereo {
         let path = fixture_path("case-a", "checkpoint.pth");
         MCStereo::builder()
             .isa(isa)
+            .device(&test_device())
             .load(path)
             .unwrap_or_else(|e| panic!("{e}"))
     })
+}
+
+/// The device of the models under test: `MCSTEREO_DEVICE` (`cpu`, `cuda` or
+/// `cuda:N`; default `cpu`). A value that names no device fails the test.
+pub fn test_device() -> Device {
+    static DEVICE: OnceLock<Device> = OnceLock::new();
+    DEVICE
+        .get_or_init(|| {
+            match std::env::var("MCSTEREO_DEVICE").as_deref() {
+                Err(_) | Ok("cpu") => Ok(Device::Cpu),
+                Ok("cuda") => Device::new_cuda(0),
+                Ok(other) => match other.strip_prefix("cuda:").map(str::parse) {
+                    Some(Ok(n)) => Device::new_cuda(n),
+                    _ => panic!("MCSTEREO_DEVICE={other:?}: use cpu, cuda or cuda:N"),
+                },
+            }
+            .unwrap_or_else(|e| panic!("MCSTEREO_DEVICE: {e}"))
+        })
+        .clone()
 }
 
 /// Runs `f` once per kernel tier this CPU has, on a model built for that tier,
@@ -69,6 +89,11 @@ pub fn model_on(isa: Isa) -> &'static MCStereo {
 /// only on that tier: a kernel that ignored the model's tier fails here.
 pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
     let _alone = exclusive();
+    if !test_device().is_cpu() {
+        // The CPU kernels and their tiers do not run on another device.
+        println!("== device {:?}, no kernel tiers", test_device());
+        return f(model_on(Isa::Portable));
+    }
     for isa in Isa::available() {
         println!("== kernel tier {isa}");
         let model = model_on(isa);
@@ -105,7 +130,10 @@ pub fn dump(case: &str) -> Dump {
 /// makes the max NaN, which fails every `<=`.
 pub fn diff_stats(actual: &Tensor, expected: &Tensor, tol: f64) -> (f64, f64, f64) {
     let max = max_abs_diff(actual, expected).unwrap();
-    let flat = |t: &Tensor| t.flatten_all().unwrap().to_dtype(DType::F64).unwrap();
+    let flat = |t: &Tensor| {
+        let t = t.to_device(&Device::Cpu).unwrap();
+        t.flatten_all().unwrap().to_dtype(DType::F64).unwrap()
+    };
     let mut d = (flat(actual) - flat(expected))
         .unwrap()
         .abs()
