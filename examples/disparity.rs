@@ -7,7 +7,7 @@
 
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
-use mcstereo::io::{load_image, write_disparity_npy, DisparityMap};
+use mcstereo::io::{load_image, write_npy_map, FloatMap, MapKind};
 use mcstereo::MCStereo;
 
 fn main() -> Result<()> {
@@ -25,12 +25,12 @@ fn main() -> Result<()> {
     // (1, H, W): positive disparity of the left image, in pixels, at the input size.
     let disparity =
         model.disparity(&left.to_tensor(&device)?, &right.to_tensor(&device)?, iters)?;
-    let map = DisparityMap::from_tensor(&disparity)?;
-    write_disparity_npy(out, &map)?;
+    let map = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
+    write_npy_map(out, &map)?;
     let (lo, hi) = map.finite_range().unwrap_or((0.0, 0.0));
     println!(
-        "{}x{} disparity, {lo:.2}..{hi:.2} px, written to {out}",
-        map.width, map.height
+        "{} disparity, {lo:.2}..{hi:.2} px, written to {out}",
+        map.size
     );
     Ok(())
 }

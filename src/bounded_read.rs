@@ -202,10 +202,7 @@ mod tests {
             ("npy f32", crate::io::read_npy_f32(zero).unwrap_err()),
             ("npy i64", crate::io::read_npy_i64(zero).unwrap_err()),
             ("kitti png", crate::io::read_kitti_png(zero).unwrap_err()),
-            (
-                "ground truth",
-                crate::eval::read_ground_truth(zero).unwrap_err(),
-            ),
+            ("float map", crate::io::read_disparity(zero).unwrap_err()),
             (
                 "calibration",
                 crate::geometry::Calibration::read(zero).unwrap_err(),

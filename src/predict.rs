@@ -7,7 +7,7 @@ use candle_core::Device;
 
 use crate::error::{Error, Result};
 use crate::geometry::{consistency_mask, invalidate, right_disparity};
-use crate::io::{DisparityMap, StereoImage};
+use crate::io::{FloatMap, MapKind, StereoImage};
 use crate::model::Progress;
 use crate::MCStereo;
 
@@ -42,8 +42,9 @@ impl Request {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
     /// In pixels; with the left-right check, inf where it failed.
-    pub disparity: DisparityMap,
-    pub confidence: Option<DisparityMap>,
+    pub disparity: FloatMap,
+    /// Of kind [`MapKind::Confidence`].
+    pub confidence: Option<FloatMap>,
     /// The left-right check's result, true where consistent.
     pub valid: Option<Vec<bool>>,
 }
@@ -64,9 +65,9 @@ pub fn predict(
     let mut first = |i: usize, _: usize| progress(i, total);
     let (disparity, confidence) =
         model.disparity_with_progress(&l, &r, request.iters, request.confidence, &mut first)?;
-    let mut disparity = DisparityMap::from_tensor(&disparity)?;
+    let mut disparity = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
     let confidence = confidence
-        .map(|c| DisparityMap::from_tensor(&c))
+        .map(|c| FloatMap::from_tensor(MapKind::Confidence, &c))
         .transpose()?;
     let valid = match request.lr_check {
         None => None,
@@ -87,10 +88,10 @@ pub fn predict(
 
 /// Refuses, before any work, what the run would refuse after it.
 fn check_request(left: &StereoImage, right: &StereoImage, request: &Request) -> Result<()> {
-    if (left.width, left.height) != (right.width, right.height) {
+    if left.size != right.size {
         return Err(Error::input(format!(
-            "the left image is {}x{} but the right one is {}x{}: a stereo pair has one size",
-            left.width, left.height, right.width, right.height
+            "the left image is {} but the right one is {}: a stereo pair has one size",
+            left.size, right.size
         )));
     }
     if request.iters == 0 {

@@ -8,7 +8,7 @@ use std::process::Output;
 
 use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo, s, scratch};
 use common::{fixture_path, load};
-use mcstereo::io::{read_kitti_png, read_npy_disparity, read_pfm};
+use mcstereo::io::{read_kitti_png, read_npy_map, read_pfm, Size};
 
 fn checkpoint() -> PathBuf {
     fixture_path("case-a", "checkpoint.pth")
@@ -41,13 +41,13 @@ fn infer_npy_matches_the_original_and_other_formats_agree() {
     let dir = scratch("formats");
     let npy = dir.join("d.npy");
     assert_ok(&infer_case_b(&checkpoint(), &npy, &[]));
-    let ours = read_npy_disparity(&npy).unwrap();
+    let ours = read_npy_map(&npy).unwrap();
     let theirs = load("case-b", "disparity")
         .flatten_all()
         .unwrap()
         .to_vec1::<f32>()
         .unwrap();
-    assert_eq!((ours.width, ours.height), (160, 96));
+    assert_eq!(ours.size, Size::new(96, 160));
     let within = ours
         .data
         .iter()

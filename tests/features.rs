@@ -11,7 +11,7 @@ use std::sync::OnceLock;
 
 use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo, s, scratch};
 use common::fixture_path;
-use mcstereo::io::{read_npy_disparity, DisparityMap};
+use mcstereo::io::{read_npy_map, FloatMap};
 
 fn checkpoint() -> &'static str {
     static PATH: OnceLock<String> = OnceLock::new();
@@ -30,8 +30,8 @@ fn infer_b(out: &Path, extra: &[&str]) -> Output {
     mcstereo(&args)
 }
 
-fn npy(path: &Path) -> DisparityMap {
-    read_npy_disparity(path).unwrap_or_else(|e| panic!("{e}"))
+fn npy(path: &Path) -> FloatMap {
+    read_npy_map(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]
@@ -41,10 +41,7 @@ fn confidence_has_the_disparity_shape_and_stays_in_0_1() {
     assert_ok(&infer_b(&d, &["--confidence", s(&c)]));
     assert_ok(&infer_b(&plain, &[]));
     let (disparity, confidence) = (npy(&d), npy(&c));
-    assert_eq!(
-        (confidence.width, confidence.height),
-        (disparity.width, disparity.height)
-    );
+    assert_eq!(confidence.size, disparity.size);
     assert!(confidence.data.iter().all(|v| (0.0..=1.0).contains(v)));
     // Not a constant: the random-weight model is unsure in some places only.
     let (lo, hi) = confidence.finite_range().unwrap();
@@ -138,10 +135,11 @@ fn depth_and_point_cloud_follow_the_formulas() {
         ref other => panic!("{key} is {other:?}"),
     };
     // Vertices come in row-major order of the valid pixels.
-    let pixels = (0..depth.height).flat_map(|v| (0..depth.width).map(move |u| (u, v)));
-    let valid = pixels.filter(|&(u, v)| depth.get(u, v).is_finite());
+    let size = depth.size;
+    let pixels = (0..size.height).flat_map(|v| (0..size.width).map(move |u| (u, v)));
+    let valid = pixels.filter(|&(u, v)| depth.at(v, u).is_finite());
     for (vertex, (u, v)) in vertices.iter().zip(valid) {
-        let z = depth.get(u, v) as f64;
+        let z = depth.at(v, u) as f64;
         let close = |got: f64, want: f64| (got - want).abs() <= 1e-5 * want.abs().max(1.0);
         assert!(close(float(vertex, "z"), z));
         assert!(close(float(vertex, "x"), (u as f64 - 80.0) * z / 100.0));

@@ -471,7 +471,7 @@ fn long_output_names_fit_their_temporaries() {
     let name = format!("{}.npy", "d".repeat(251)); // 255 bytes, NAME_MAX
     let o = dir.join(&name);
     assert_ok(&infer_ws(&dir, &["--output", s(&o)]));
-    mcstereo::io::read_npy_disparity(&o).unwrap();
+    mcstereo::io::read_npy_map(&o).unwrap();
 }
 
 /// Starts a batch of `n` pairs, sends `signal` once the first output is
@@ -542,7 +542,7 @@ fn assert_only_complete_outputs(out: &Path) {
     );
     for npy in pairs {
         let stem = npy.trim_end_matches(".npy");
-        mcstereo::io::read_npy_disparity(out.join(npy)).unwrap();
+        mcstereo::io::read_npy_map(out.join(npy)).unwrap();
         for extra in ["c.png", "m.png"] {
             let path = out.join(format!("{stem}_{extra}"));
             assert!(path.is_file(), "{npy} written without {}", path.display());
@@ -664,8 +664,8 @@ fn a_calibration_says_what_it_read_and_fits_the_image_or_is_refused() {
     args.extend_from_slice(&["--output", s(&o), "--calib", s(&calib), "--depth", s(&z)]);
     args.extend_from_slice(&["--calib-scale", "auto", "--iters", "1"]);
     assert_ok(&mcstereo(&args));
-    let d = mcstereo::io::read_npy_disparity(&o).unwrap();
-    let depth = mcstereo::io::read_npy_disparity(&z).unwrap();
+    let d = mcstereo::io::read_npy_map(&o).unwrap();
+    let depth = mcstereo::io::read_npy_map(&z).unwrap();
     for (&d, &zv) in d.data.iter().zip(&depth.data).step_by(97) {
         let want = 100.0 * 100.0 / (d as f64 + 4.0);
         assert!(
@@ -687,7 +687,8 @@ fn dataset_with_bad_scenes(dir: &Path) -> PathBuf {
             std::fs::copy(dir.join("right.png"), d.join("im1.png")).unwrap();
         }
         let (w, h) = if scene == "D" { (10, 10) } else { (160, 96) };
-        let gt = mcstereo::io::DisparityMap::new(w, h, vec![5.0; w * h]).unwrap();
+        let size = mcstereo::io::Size::new(h, w);
+        let gt = mcstereo::io::FloatMap::disparity(size, vec![5.0; w * h]).unwrap();
         mcstereo::io::write_pfm(d.join("disp0GT.pfm"), &gt).unwrap();
     }
     root
@@ -814,7 +815,7 @@ fn pair_lists_follow_shell_quoting_and_allow_comments() {
     ];
     assert_ok(&mcstereo(&args));
     for out in ["out put.npy", "plain.npy"] {
-        mcstereo::io::read_npy_disparity(dir.join(out)).unwrap();
+        mcstereo::io::read_npy_map(dir.join(out)).unwrap();
     }
     std::fs::write(&list, "left.png \"right.png\n").unwrap();
     let args = pairs_into(&list, &dir);
@@ -831,7 +832,7 @@ fn the_readme_says_how_tiny_disparities_are_stored_in_kitti_pngs() {
         .expect("the format table's KITTI row");
     assert!(row.contains("`0 < d < 1/512` is stored as 1"), "{row}");
     assert!(row.contains("saturates at 65535"), "{row}");
-    use mcstereo::io::png16::kitti_value;
+    use mcstereo::io::png::kitti_value;
     assert_eq!(kitti_value(1.0 / 1024.0), 1, "round(256 d) would give 0");
     assert_eq!(kitti_value(1e-30), 1);
     assert_eq!(kitti_value(300.0), 65535);

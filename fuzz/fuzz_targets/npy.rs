@@ -2,12 +2,12 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use mcstereo::io::{read_npy_disparity, read_npy_f32, read_npy_i64};
+use mcstereo::io::{read_npy_map, read_npy_f32, read_npy_i64};
 use mcstereo_fuzz::{assert_names, write_input};
 
 fuzz_target!(|data: &[u8]| {
     let path = write_input("array.npy", data);
-    if let Err(e) = read_npy_disparity(&path) {
+    if let Err(e) = read_npy_map(&path) {
         assert_names(&e, &path);
     }
     if let Err(e) = read_npy_f32(&path) {

@@ -10,7 +10,7 @@ use std::sync::Mutex;
 
 use candle_core::Device;
 use mcstereo::geometry::{self, Calibration as RustCalibration};
-use mcstereo::io::{ChannelOrder, DisparityMap, StereoImage};
+use mcstereo::io::{ChannelOrder, FloatMap, Size, StereoImage};
 use mcstereo::predict::{predict, Prediction, Request};
 use mcstereo::Precision;
 use numpy::ndarray::Array2;
@@ -140,7 +140,7 @@ impl Model {
             lr_check,
         };
         let p = self.run(py, (left, right), channels, &request, callback)?;
-        let (width, height) = (p.disparity.width, p.disparity.height);
+        let Size { height, width } = p.disparity.size;
         Ok(Inference {
             disparity: map_to_array(py, p.disparity)?.unbind(),
             confidence: p
@@ -364,7 +364,7 @@ fn read_disparity(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyArray2<
 #[pyfunction]
 fn write_disparity(py: Python<'_>, path: PathBuf, disparity: &Bound<'_, PyAny>) -> PyResult<()> {
     let map = to_map(py, disparity)?;
-    mcstereo::io::write_disparity(&path, &map).py()
+    mcstereo::io::write_map(&path, &map).py()
 }
 
 /// EPE (px), bad-1..4 and D1-all (percent of scored pixels) of `disparity`
@@ -393,14 +393,7 @@ fn metrics<'py>(
         .metrics();
     let out = PyDict::new(py);
     out.set_item("valid_pixels", m.valid_pixels)?;
-    for (key, value) in [
-        ("epe", m.epe),
-        ("bad1", m.bad1),
-        ("bad2", m.bad2),
-        ("bad3", m.bad3),
-        ("bad4", m.bad4),
-        ("d1_all", m.d1_all),
-    ] {
+    for (key, value) in m.named() {
         out.set_item(key, value)?;
     }
     Ok(out)
@@ -471,11 +464,11 @@ fn interleaved<T: mcstereo::io::Sample + numpy::Element>(
     let typed: PyReadonlyArrayDyn<'_, T> = array.extract()?;
     // Logical (row-major) order, whatever the strides.
     let samples: Vec<T> = typed.as_array().iter().copied().collect();
-    StereoImage::from_interleaved(height, width, channels, order, &samples).py()
+    StereoImage::from_interleaved(Size::new(height, width), channels, order, &samples).py()
 }
 
 /// A 2-D float array as a disparity map (any float dtype, any layout).
-fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<DisparityMap> {
+fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<FloatMap> {
     let array = asarray(py, obj)?;
     let [height, width] = *array.shape() else {
         return Err(PyValueError::new_err(format!(
@@ -486,11 +479,11 @@ fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<DisparityMap> {
     let as_f32 = array.call_method1("astype", ("float32",))?;
     let typed: PyReadonlyArrayDyn<'_, f32> = as_f32.extract()?;
     let data = typed.as_array().iter().copied().collect();
-    DisparityMap::new(width, height, data).py()
+    FloatMap::disparity(Size::new(height, width), data).py()
 }
 
-fn map_to_array(py: Python<'_>, map: DisparityMap) -> PyResult<Bound<'_, PyArray2<f32>>> {
-    array(py, map.height, map.width, map.data)
+fn map_to_array(py: Python<'_>, map: FloatMap) -> PyResult<Bound<'_, PyArray2<f32>>> {
+    array(py, map.size.height, map.size.width, map.data)
 }
 
 fn array<T: numpy::Element>(

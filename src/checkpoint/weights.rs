@@ -32,15 +32,9 @@ pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
         };
         return Err(Error::weights(path, why));
     }
-    let tensors = match extension(path).as_str() {
-        "safetensors" => read_safetensors(path, device)?,
-        "pth" | "pt" | "bin" | "ckpt" => crate::checkpoint::pth::read_pth(path, device)?,
-        other => {
-            return Err(Error::weights(
-                path,
-                format!("unknown extension '.{other}': expected .pth or .safetensors"),
-            ))
-        }
+    let tensors = match WeightFormat::from_path(path)? {
+        WeightFormat::Safetensors => read_safetensors(path, device)?,
+        WeightFormat::Pth => crate::checkpoint::pth::read_pth(path, device)?,
     };
     Ok(tensors
         .into_iter()
@@ -48,11 +42,54 @@ pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
         .collect())
 }
 
-fn extension(path: &Path) -> String {
-    path.extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase()
+/// A checkpoint's file format, told by its extension: the one place that
+/// maps a weights path to its reader.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightFormat {
+    /// A PyTorch zip pickle, as `torch.save` writes it.
+    Pth,
+    /// A safetensors file.
+    Safetensors,
+}
+
+impl WeightFormat {
+    /// Every extension with its format (lower case, no dot); PyTorch files
+    /// go by several names.
+    pub const EXTENSIONS: [(&'static str, WeightFormat); 5] = [
+        ("pth", WeightFormat::Pth),
+        ("pt", WeightFormat::Pth),
+        ("bin", WeightFormat::Pth),
+        ("ckpt", WeightFormat::Pth),
+        ("safetensors", WeightFormat::Safetensors),
+    ];
+
+    /// The format an extension names (case-insensitive, no dot).
+    pub fn from_extension(ext: &str) -> Option<WeightFormat> {
+        let ext = ext.to_ascii_lowercase();
+        Self::EXTENSIONS
+            .into_iter()
+            .find(|(e, _)| *e == ext)
+            .map(|(_, f)| f)
+    }
+
+    /// The format of `path`; a [`Error::Weights`] naming it and the known
+    /// extensions if its extension is missing or another.
+    pub fn from_path(path: &Path) -> Result<WeightFormat> {
+        let ext = path.extension().map(|e| e.to_string_lossy());
+        ext.as_deref()
+            .and_then(Self::from_extension)
+            .ok_or_else(|| {
+                let known: Vec<String> = Self::EXTENSIONS
+                    .iter()
+                    .map(|(e, _)| format!(".{e}"))
+                    .collect();
+                let what = match &ext {
+                    Some(ext) => format!("unknown extension '.{ext}'"),
+                    None => "no extension".to_string(),
+                };
+                Error::weights(path, format!("{what}: expected {}", known.join(", ")))
+            })
+    }
 }
 
 /// Checks the header (its length, its JSON, that the tensors it lists fill
@@ -222,4 +259,33 @@ fn is_norm_weight(name: &str) -> bool {
             .any(|n| name.contains(n))
         && !name.contains("stages_1.downsample.1")
         && !name.contains("layer.0.downsample.0")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weight_format_from_path() {
+        for (ext, format) in WeightFormat::EXTENSIONS {
+            for name in [
+                format!("w.{ext}"),
+                format!("W.{}", ext.to_ascii_uppercase()),
+            ] {
+                assert_eq!(WeightFormat::from_path(Path::new(&name)).unwrap(), format);
+            }
+        }
+        for (name, why) in [
+            ("dir.pth/model.onnx", "unknown extension '.onnx'"),
+            ("model", "no extension"),
+        ] {
+            let e = WeightFormat::from_path(Path::new(name)).unwrap_err();
+            let text = e.to_string();
+            assert!(matches!(e, Error::Weights { .. }), "{e:?}");
+            assert!(
+                text.contains(name) && text.contains(why) && text.contains(".pth, .pt"),
+                "{text}"
+            );
+        }
+    }
 }

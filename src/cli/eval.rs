@@ -183,15 +183,13 @@ fn score(
     Option<eval::sparsification::Sparsification>,
 )> {
     let (left, right) = super::infer::load_pair(&pair.left, &pair.right, args.max_pixels)?;
-    let gt = eval::read_ground_truth(&pair.gt)?;
-    if (gt.width, gt.height) != (left.width, left.height) {
+    let gt = mcstereo::io::read_disparity(&pair.gt)?;
+    if gt.size != left.size {
         bail!(
-            "the ground truth {} is {}x{} but the images are {}x{}",
+            "the ground truth {} is {} but the images are {}",
             pair.gt.display(),
-            gt.width,
-            gt.height,
-            left.width,
-            left.height
+            gt.size,
+            left.size
         );
     }
     let request = Request {

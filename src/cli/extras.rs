@@ -5,13 +5,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mcstereo::geometry::{
-    depth_map, point_cloud, write_depth_png, write_ply, Calibration, CalibrationFile,
-};
-use mcstereo::io::{self, Colormap, DisparityMap, StereoImage};
+use mcstereo::geometry::{depth_map, point_cloud, write_ply, Calibration, CalibrationFile};
+use mcstereo::io::{self, Colormap, MapKind, Size, StereoImage};
 use mcstereo::predict::Prediction;
 
-use super::output::{self, check_extension, MAP_EXTENSIONS};
+use super::output::{self, check_extension};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -134,15 +132,15 @@ pub enum Camera {
 }
 
 impl Camera {
-    /// The calibration of a `width` x `height` image; one made for another
-    /// size is refused, or rescaled with --calib-scale auto.
-    pub fn for_image(&self, width: usize, height: usize) -> Result<Calibration> {
+    /// The calibration of an image of `size`; one made for another size is
+    /// refused, or rescaled with --calib-scale auto.
+    pub fn for_image(&self, size: Size) -> Result<Calibration> {
         let calib = match self {
             Camera::File {
                 path,
                 file,
                 rescale,
-            } => file.for_image(width, height, *rescale).with_context(|| {
+            } => file.for_image(size, *rescale).with_context(|| {
                 format!(
                     "--calib {}{}",
                     path.display(),
@@ -161,8 +159,8 @@ impl Camera {
                 doffs,
             } => Calibration {
                 focal,
-                cx: cx.unwrap_or((width as f64 - 1.0) / 2.0),
-                cy: cy.unwrap_or((height as f64 - 1.0) / 2.0),
+                cx: cx.unwrap_or((size.width as f64 - 1.0) / 2.0),
+                cy: cy.unwrap_or((size.height as f64 - 1.0) / 2.0),
                 baseline,
                 millimetres_per_unit: 1.0,
                 doffs,
@@ -180,14 +178,14 @@ impl Args {
         let maps = [("--confidence", &self.confidence), ("--depth", &self.depth)];
         for (flag, path) in maps {
             if let Some(p) = path {
-                check_extension(flag, p, MAP_EXTENSIONS)?;
+                output::map_format(flag, p)?;
             }
         }
         if let Some(p) = &self.mask {
-            check_extension("--mask", p, &["png"])?;
+            check_extension("--mask", p, "png")?;
         }
         if let Some(p) = &self.ply {
-            check_extension("--ply", p, &["ply"])?;
+            check_extension("--ply", p, "ply")?;
         }
         if let Some(m) = self.max_depth {
             if !(m.is_finite() && m > 0.0) {
@@ -199,7 +197,7 @@ impl Args {
             bail!("--depth and --ply need a calibration: --calib FILE, or --focal F --baseline B");
         }
         if let Some(c @ Camera::ByHand { .. }) = &camera {
-            c.for_image(1, 1)?; // refuses a bad --focal or --baseline now
+            c.for_image(Size::new(1, 1))?; // refuses a bad --focal or --baseline now
         }
         if let Some(Camera::File { file, .. }) = &camera {
             if self.calib_scale.is_some() && file.image_size.is_none() {
@@ -291,18 +289,15 @@ pub fn write(
     }
     if let (Some(path), Some(valid)) = (&paths.mask, &prediction.valid) {
         let data = valid.iter().map(|&v| if v { 1.0 } else { 0.0 }).collect();
-        let mask = DisparityMap { data, ..*disparity };
+        let mask = disparity.with_data(MapKind::Confidence, data)?;
         io::write_png8(path, &mask, |v| if v > 0.0 { 255 } else { 0 })?;
     }
     let Some(camera) = camera else { return Ok(()) };
-    let calib = camera.for_image(disparity.width, disparity.height)?;
+    let calib = camera.for_image(disparity.size)?;
     if let Some(path) = &paths.depth {
         let z = depth_map(disparity, &calib);
         let max = args.max_depth.map(|m| m as f32);
-        output::write_map(path, &z, |p, m| match color {
-            None => write_depth_png(p, m, &calib),
-            Some(colormap) => io::write_colormap_png(p, m, colormap, max),
-        })?;
+        output::write_map(path, &z, color.map(|c| (c, max)))?;
     }
     if let Some(path) = &paths.ply {
         let points = point_cloud(disparity, left, &calib, args.max_depth)?;

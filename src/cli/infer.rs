@@ -7,12 +7,12 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use mcstereo::io::{load_image, read_image_header, Colormap, StereoImage};
+use mcstereo::io::{load_image, read_image_header, Colormap, MapFormat, StereoImage};
 use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
 
 use super::extras::{self, Camera};
-use super::output::{self, PngStyle, MAP_EXTENSIONS};
+use super::output::{self, PngStyle};
 use super::plan::Plan;
 use super::shard::{self, Shard};
 use super::stage::Stage;
@@ -41,7 +41,7 @@ pub struct Args {
     #[arg(long)]
     output_dir: Option<PathBuf>,
     /// Format of the files written into --output-dir [default: npy].
-    #[arg(long, value_parser = ["npy", "pfm", "png"])]
+    #[arg(long, value_parser = MapFormat::EXTENSIONS)]
     format: Option<String>,
     /// Name each file in --output-dir after the left image's path below the
     /// folder common to all left images, `/` as `_`, its extension kept
@@ -183,7 +183,7 @@ fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
         plan.creates(dir);
     }
     for job in &jobs {
-        output::check_extension("--output", &job.output, MAP_EXTENSIONS)?;
+        output::map_format("--output", &job.output)?;
         let pair = job.left.display().to_string();
         plan.input(format!("the left image of {pair}"), &job.left);
         plan.input(format!("the right image of {pair}"), &job.right);
@@ -271,9 +271,9 @@ fn check_image_sizes(camera: &Camera, jobs: &[Job]) -> Result<()> {
         return Ok(());
     }
     for job in jobs {
-        if let Ok((w, h)) = image::image_dimensions(&job.left) {
+        if let Ok(header) = read_image_header(&job.left) {
             camera
-                .for_image(w as usize, h as usize)
+                .for_image(header.size)
                 .with_context(|| format!("{}", job.left.display()))?;
         }
     }
@@ -389,18 +389,16 @@ pub fn load_pair(
     max_pixels: Option<usize>,
 ) -> Result<(StereoImage, StereoImage)> {
     let (l, r) = (read_image_header(left)?, read_image_header(right)?);
-    if (l.width, l.height) != (r.width, r.height) {
+    if l.size != r.size {
         bail!(
-            "{} is {}x{} but {} is {}x{}: a stereo pair must have one size",
+            "{} is {} but {} is {}: a stereo pair must have one size",
             left.display(),
-            l.width,
-            l.height,
+            l.size,
             right.display(),
-            r.width,
-            r.height
+            r.size
         );
     }
-    mcstereo::model::memory::check(l.height as usize, l.width as usize, max_pixels)
+    mcstereo::model::memory::check(l.size.height, l.size.width, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
     Ok((load_image(left)?, load_image(right)?))
 }

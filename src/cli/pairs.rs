@@ -4,9 +4,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-/// Image extensions picked up from folders.
-const IMAGE_EXTENSIONS: [&str; 8] = ["png", "jpg", "jpeg", "bmp", "tif", "tiff", "ppm", "pgm"];
-
 /// One side's inputs: a file, every image in a folder, or a glob, sorted by name.
 pub fn expand(arg: &str, side: &str) -> Result<Vec<PathBuf>> {
     let path = Path::new(arg);
@@ -18,7 +15,7 @@ pub fn expand(arg: &str, side: &str) -> Result<Vec<PathBuf>> {
             let p = entry
                 .with_context(|| format!("--{side} {arg}: cannot read the folder"))?
                 .path();
-            if p.is_file() && has_image_extension(&p) {
+            if p.is_file() && mcstereo::io::is_input_image(&p) {
                 files.push(p);
             }
         }
@@ -40,12 +37,6 @@ pub fn expand(arg: &str, side: &str) -> Result<Vec<PathBuf>> {
     let mut files = files;
     files.sort();
     Ok(files)
-}
-
-fn has_image_extension(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 /// Pairs left and right inputs by sorted name.

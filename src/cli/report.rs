@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use mcstereo::eval::sparsification::Sparsification;
-use mcstereo::eval::{DatasetMetrics, ErrorCounts, Metrics};
+use mcstereo::eval::{bad_name, DatasetMetrics, ErrorCounts, Metrics, THRESHOLDS};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
@@ -77,16 +77,11 @@ pub struct Report {
 impl Report {
     pub fn new(confidence: bool, listed: usize, run: Option<Value>) -> Result<Self> {
         let auc = if confidence { "   AUC  optAUC" } else { "" };
-        outln!(
-            "{:<28} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}{auc}",
-            "pair",
-            "EPE",
-            "bad1%",
-            "bad2%",
-            "bad3%",
-            "bad4%",
-            "D1%"
-        )?;
+        let bad: String = THRESHOLDS
+            .iter()
+            .map(|&t| format!(" {:>7}", format!("{}%", bad_name(t))))
+            .collect();
+        outln!("{:<28} {:>8}{bad} {:>7}{auc}", "pair", "EPE", "D1%")?;
         Ok(Report {
             confidence,
             listed,
@@ -126,15 +121,8 @@ impl Report {
             (true, Some((a, o))) => format!(" {a:>7.3} {o:>7.3}"),
             (true, None) => format!(" {:>7} {:>7}", "-", "-"),
         };
-        outln!(
-            "{name:<28} {:>8.3} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2}{auc}",
-            m.epe,
-            m.bad1,
-            m.bad2,
-            m.bad3,
-            m.bad4,
-            m.d1_all
-        )
+        let bad: String = m.bad.iter().map(|v| format!(" {v:>7.2}")).collect();
+        outln!("{name:<28} {:>8.3}{bad} {:>7.2}{auc}", m.epe, m.d1_all)
     }
 
     /// Prints the means and the summary JSON line, writes `json_out`, and

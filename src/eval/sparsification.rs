@@ -9,9 +9,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::scored_pixels;
+use super::metrics::scored_pixels;
 use crate::error::{Error, Result};
-use crate::io::DisparityMap;
+use crate::io::FloatMap;
 
 /// Points on the curve: 0 %, 5 %, ..., 95 % of the pixels removed.
 pub const STEPS: usize = 20;
@@ -27,16 +27,16 @@ pub struct Sparsification {
 /// `pred`, over the pixels [`super::error_counts`] scores; `None` when there
 /// are none. Ties keep pixel order; a NaN confidence counts as the lowest.
 pub fn sparsification(
-    pred: &DisparityMap,
-    gt: &DisparityMap,
-    confidence: &DisparityMap,
+    pred: &FloatMap,
+    gt: &FloatMap,
+    confidence: &FloatMap,
     mask: Option<&[bool]>,
     steps: usize,
 ) -> Result<Option<Sparsification>> {
-    if (confidence.width, confidence.height) != (pred.width, pred.height) || steps == 0 {
+    if confidence.size != pred.size || steps == 0 {
         return Err(Error::input(format!(
-            "confidence is {}x{} but the prediction is {}x{} ({steps} steps)",
-            confidence.width, confidence.height, pred.width, pred.height
+            "confidence is {} but the prediction is {} ({steps} steps)",
+            confidence.size, pred.size
         )));
     }
     let mut pixels: Vec<(f32, f64)> = scored_pixels(pred, gt, mask)?
@@ -77,9 +77,10 @@ fn area(errors: &[f64], steps: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Size;
 
-    fn map(data: &[f32]) -> DisparityMap {
-        DisparityMap::new(data.len(), 1, data.to_vec()).unwrap()
+    fn map(data: &[f32]) -> FloatMap {
+        FloatMap::disparity(Size::new(1, data.len()), data.to_vec()).unwrap()
     }
 
     #[test]

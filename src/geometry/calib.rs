@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::io::Size;
 
 /// Pinhole intrinsics of the rectified left camera and the stereo baseline.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,7 +30,7 @@ pub struct Calibration {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CalibrationFile {
     pub calibration: Calibration,
-    pub image_size: Option<(usize, usize)>,
+    pub image_size: Option<Size>,
 }
 
 /// The two layouts read, told apart by their lines: `key=value` or `key: value`.
@@ -136,7 +137,7 @@ impl<'a> Fields<'a> {
     }
 
     /// Two whole numbers `width height` from `width_key` (and `height_key`).
-    fn size(&self, width_key: &str, height_key: Option<&str>) -> Result<Option<(usize, usize)>> {
+    fn size(&self, width_key: &str, height_key: Option<&str>) -> Result<Option<Size>> {
         let mut parts = Vec::new();
         for key in std::iter::once(width_key).chain(height_key) {
             match self.values.get(key) {
@@ -147,7 +148,7 @@ impl<'a> Fields<'a> {
         let whole = |v: f64| (v.fract() == 0.0 && v >= 1.0).then_some(v as usize);
         match parts[..] {
             [w, h] => match (whole(w), whole(h)) {
-                (Some(w), Some(h)) => Ok(Some((w, h))),
+                (Some(w), Some(h)) => Ok(Some(Size::new(h, w))),
                 _ => Err(Error::format(
                     self.path,
                     format!("key '{width_key}': the image size {w} x {h} is not two whole numbers"),
@@ -261,26 +262,27 @@ impl CalibrationFile {
         })
     }
 
-    /// The calibration for a `width` x `height` image. One of another size
-    /// than the file's is refused unless `rescale`, which scales it by the
-    /// ratio of the sizes (the aspect ratio must agree within 1 %).
-    pub fn for_image(&self, width: usize, height: usize, rescale: bool) -> Result<Calibration> {
-        let Some((w, h)) = self.image_size else {
+    /// The calibration for an image of `size`. One of another size than
+    /// the file's is refused unless `rescale`, which scales it by the ratio
+    /// of the sizes (the aspect ratio must agree within 1 %).
+    pub fn for_image(&self, size: Size, rescale: bool) -> Result<Calibration> {
+        let Some(file) = self.image_size else {
             return Ok(self.calibration);
         };
-        if (w, h) == (width, height) {
+        if file == size {
             return Ok(self.calibration);
         }
         if !rescale {
             return Err(Error::input(format!(
-                "the calibration is for {w}x{h} images but this one is {width}x{height}: \
+                "the calibration is for {file} images but this one is {size}: \
                  every depth would be off by the scale"
             )));
         }
-        let (sx, sy) = (width as f64 / w as f64, height as f64 / h as f64);
+        let sx = size.width as f64 / file.width as f64;
+        let sy = size.height as f64 / file.height as f64;
         if (sx / sy - 1.0).abs() > 0.01 {
             return Err(Error::input(format!(
-                "the calibration is for {w}x{h} images but this one is {width}x{height}, \
+                "the calibration is for {file} images but this one is {size}, \
                  another aspect ratio: not a rescaled image"
             )));
         }
@@ -433,14 +435,20 @@ mod tests {
         let path = dir.join("calib.txt");
         std::fs::write(&path, MIDDLEBURY).unwrap();
         let file = CalibrationFile::read(&path).unwrap();
-        assert_eq!(file.image_size, Some((2964, 1988)));
-        assert_eq!(file.for_image(2964, 1988, false).unwrap(), file.calibration);
-        let err = file.for_image(741, 497, false).unwrap_err().to_string();
+        assert_eq!(file.image_size, Some(Size::new(1988, 2964)));
+        assert_eq!(
+            file.for_image(Size::new(1988, 2964), false).unwrap(),
+            file.calibration
+        );
+        let err = file
+            .for_image(Size::new(497, 741), false)
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("2964x1988") && err.contains("741x497"),
             "{err}"
         );
-        let quarter = file.for_image(741, 497, true).unwrap();
+        let quarter = file.for_image(Size::new(497, 741), true).unwrap();
         let c = file.calibration;
         assert_eq!(quarter.focal, c.focal * 0.25);
         assert_eq!((quarter.cx, quarter.cy), (c.cx * 0.25, c.cy * 0.25));
@@ -449,12 +457,15 @@ mod tests {
             (c.doffs * 0.25, c.baseline)
         );
         assert!(
-            file.for_image(741, 900, true).is_err(),
+            file.for_image(Size::new(900, 741), true).is_err(),
             "another aspect ratio"
         );
         let none = MIDDLEBURY.replace("width=2964\nheight=1988\n", "");
         std::fs::write(&path, none).unwrap();
         let file = CalibrationFile::read(&path).unwrap();
-        assert_eq!(file.for_image(7, 5, false).unwrap(), file.calibration);
+        assert_eq!(
+            file.for_image(Size::new(5, 7), false).unwrap(),
+            file.calibration
+        );
     }
 }

@@ -1,10 +1,7 @@
 //! Depth from disparity: `Z = f * baseline / (d + doffs)` for a rectified pair.
 
-use std::path::Path;
-
 use super::Calibration;
-use crate::error::Result;
-use crate::io::{write_png16, DisparityMap};
+use crate::io::{FloatMap, MapKind};
 
 /// The depth of one pixel in the baseline's unit; `None` where the disparity
 /// is not finite or `d + doffs <= 0` (a point at or beyond infinity).
@@ -14,38 +11,28 @@ pub fn depth(d: f32, calib: &Calibration) -> Option<f64> {
 }
 
 /// The depth map of a disparity map, `inf` where [`depth`] has none (the same
-/// convention as an invalid disparity).
-pub fn depth_map(disparity: &DisparityMap, calib: &Calibration) -> DisparityMap {
+/// convention as an invalid disparity). Its kind records the calibration's
+/// unit, which a `.png` of it needs (`crate::io::write_depth_png`).
+pub fn depth_map(disparity: &FloatMap, calib: &Calibration) -> FloatMap {
     let data = disparity
         .data
         .iter()
         .map(|&d| depth(d, calib).map_or(f32::INFINITY, |z| z as f32))
         .collect();
-    DisparityMap { data, ..*disparity }
-}
-
-/// Writes a depth map as a 16-bit PNG in whole millimetres, 0 = invalid;
-/// depths that round to more than 65535 mm cannot be stored and are 0 too.
-pub fn write_depth_png(
-    path: impl AsRef<Path>,
-    depth: &DisparityMap,
-    calib: &Calibration,
-) -> Result<()> {
-    write_png16(path, depth, |z| millimetres(z, calib))
-}
-
-fn millimetres(z: f32, calib: &Calibration) -> u16 {
-    let mm = (z as f64 * calib.millimetres_per_unit).round();
-    if mm.is_finite() && (1.0..=65535.0).contains(&mm) {
-        mm as u16
-    } else {
-        0
+    let kind = MapKind::Depth {
+        millimetres_per_unit: calib.millimetres_per_unit,
+    };
+    FloatMap {
+        kind,
+        size: disparity.size,
+        data,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Size;
 
     /// f = 100 px, baseline 50 mm, doffs 2 px: Z = 5000 / (d + 2) mm.
     pub(crate) fn calib() -> Calibration {
@@ -67,17 +54,12 @@ mod tests {
         assert_eq!(depth(-2.0, &c), None); // d + doffs = 0
         assert_eq!(depth(-3.0, &c), None);
         assert_eq!(depth(f32::INFINITY, &c), None);
-        let disp = DisparityMap::new(3, 1, vec![3.0, f32::NAN, 8.0]).unwrap();
-        assert_eq!(depth_map(&disp, &c).data, [1000.0, f32::INFINITY, 500.0]);
-    }
-
-    #[test]
-    fn millimetre_png_values() {
-        let mut c = calib();
-        assert_eq!(millimetres(1000.4, &c), 1000);
-        assert_eq!(millimetres(f32::INFINITY, &c), 0);
-        assert_eq!(millimetres(70000.0, &c), 0); // too far for 16 bits
-        c.millimetres_per_unit = 1000.0; // metres, as KITTI
-        assert_eq!(millimetres(1.5, &c), 1500);
+        let disp = FloatMap::disparity(Size::new(1, 3), vec![3.0, f32::NAN, 8.0]).unwrap();
+        let z = depth_map(&disp, &c);
+        assert_eq!(z.data, [1000.0, f32::INFINITY, 500.0]);
+        let unit = MapKind::Depth {
+            millimetres_per_unit: 1.0,
+        };
+        assert_eq!((z.kind, z.size), (unit, disp.size));
     }
 }

@@ -5,7 +5,7 @@
 use candle_core::Device;
 
 use crate::error::{Error, Result};
-use crate::io::{DisparityMap, StereoImage};
+use crate::io::{FloatMap, MapKind, StereoImage};
 use crate::model::Progress;
 use crate::MCStereo;
 
@@ -19,19 +19,19 @@ pub fn right_disparity(
     right: &StereoImage,
     iters: usize,
     progress: &mut Progress,
-) -> Result<DisparityMap> {
+) -> Result<FloatMap> {
     let device = Device::Cpu;
     let (l, r) = (mirrored(right), mirrored(left));
     let (l, r) = (l.to_tensor(&device)?, r.to_tensor(&device)?);
     let (disp, _) = model.disparity_with_progress(&l, &r, iters, false, progress)?;
-    let mut map = DisparityMap::from_tensor(&disp)?;
-    mirror_rows(&mut map.data, map.width);
+    let mut map = FloatMap::from_tensor(MapKind::Disparity, &disp)?;
+    mirror_rows(&mut map.data, map.size.width);
     Ok(map)
 }
 
 fn mirrored(image: &StereoImage) -> StereoImage {
     let mut out = image.clone();
-    mirror_rows(&mut out.data, out.width);
+    mirror_rows(&mut out.data, out.size.width);
     out
 }
 
@@ -44,24 +44,20 @@ fn mirror_rows(data: &mut [f32], width: usize) {
 /// max_diff`, `d_R` read by linear interpolation between the two nearest
 /// right pixels. A match outside the right image, or a non-finite value, is
 /// inconsistent.
-pub fn consistency_mask(
-    left: &DisparityMap,
-    right: &DisparityMap,
-    max_diff: f32,
-) -> Result<Vec<bool>> {
+pub fn consistency_mask(left: &FloatMap, right: &FloatMap, max_diff: f32) -> Result<Vec<bool>> {
     if !(max_diff.is_finite() && max_diff >= 0.0) {
         return Err(Error::input(format!(
             "--lr-check tolerance must be a finite number of pixels >= 0, got {max_diff}"
         )));
     }
-    if (left.width, left.height) != (right.width, right.height) {
+    if left.size != right.size {
         return Err(Error::input(format!(
-            "left disparity is {}x{} but right disparity is {}x{}",
-            left.width, left.height, right.width, right.height
+            "left disparity is {} but right disparity is {}",
+            left.size, right.size
         )));
     }
     let mut mask = Vec::with_capacity(left.data.len());
-    for y in 0..left.height {
+    for y in 0..left.size.height {
         let right_row = right.row(y);
         for (x, &d) in left.row(y).iter().enumerate() {
             let back = interpolate(right_row, x as f32 - d);
@@ -89,7 +85,7 @@ fn interpolate(row: &[f32], x: f32) -> Option<f32> {
 
 /// `map` with the pixels where `valid` is false set to `inf` (the Middlebury
 /// "unknown"; the KITTI PNG writer turns it into 0).
-pub fn invalidate(map: &mut DisparityMap, valid: &[bool]) {
+pub fn invalidate(map: &mut FloatMap, valid: &[bool]) {
     for (d, &ok) in map.data.iter_mut().zip(valid) {
         if !ok {
             *d = f32::INFINITY;
@@ -100,9 +96,10 @@ pub fn invalidate(map: &mut DisparityMap, valid: &[bool]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Size;
 
-    fn row(values: &[f32]) -> DisparityMap {
-        DisparityMap::new(values.len(), 1, values.to_vec()).unwrap()
+    fn row(values: &[f32]) -> FloatMap {
+        FloatMap::disparity(Size::new(1, values.len()), values.to_vec()).unwrap()
     }
 
     #[test]

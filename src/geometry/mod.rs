@@ -8,6 +8,6 @@ pub mod lr_check;
 pub mod ply;
 
 pub use calib::{Calibration, CalibrationFile};
-pub use depth::{depth_map, write_depth_png};
+pub use depth::depth_map;
 pub use lr_check::{consistency_mask, invalidate, right_disparity};
 pub use ply::{point_cloud, write_ply, Point};

@@ -6,7 +6,7 @@ use std::path::Path;
 use super::depth::depth;
 use super::Calibration;
 use crate::error::{Error, Result};
-use crate::io::{write_all, write_atomic, DisparityMap, StereoImage};
+use crate::io::{write_all, write_atomic, FloatMap, StereoImage};
 
 /// One point: position in the left camera's frame (x right, y down, z
 /// forward, the baseline's unit) and its colour in the left image.
@@ -19,19 +19,19 @@ pub struct Point {
 /// The point of every pixel with a depth no farther than `max_depth`:
 /// `Z` from [`depth`], `X = (u - cx) Z / f`, `Y = (v - cy) Z / f`.
 pub fn point_cloud(
-    disparity: &DisparityMap,
+    disparity: &FloatMap,
     image: &StereoImage,
     calib: &Calibration,
     max_depth: Option<f64>,
 ) -> Result<Vec<Point>> {
-    if (image.width, image.height) != (disparity.width, disparity.height) {
+    if image.size != disparity.size {
         return Err(Error::input(format!(
-            "image is {}x{} but the disparity is {}x{}",
-            image.width, image.height, disparity.width, disparity.height
+            "image is {} but the disparity is {}",
+            image.size, disparity.size
         )));
     }
     let mut points = Vec::new();
-    for v in 0..disparity.height {
+    for v in 0..disparity.size.height {
         for (u, &d) in disparity.row(v).iter().enumerate() {
             let Some(z) = depth(d, calib).filter(|&z| max_depth.is_none_or(|m| z <= m)) else {
                 continue;
@@ -42,7 +42,7 @@ pub fn point_cloud(
             );
             points.push(Point {
                 position: [x as f32, y as f32, z as f32],
-                color: [0, 1, 2].map(|c| image.get(c, u, v).round().clamp(0.0, 255.0) as u8),
+                color: [0, 1, 2].map(|c| image.at(c, v, u).round().clamp(0.0, 255.0) as u8),
             });
         }
     }
@@ -75,6 +75,7 @@ pub fn write_ply(path: impl AsRef<Path>, points: &[Point]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Size;
 
     #[test]
     fn points_by_hand() {
@@ -88,10 +89,10 @@ mod tests {
             doffs: 2.0,
         };
         // 2x2: (0,0) d = 3 -> Z 1000; (1,0) invalid; (0,1) d = 8 -> Z 500; (1,1) d = 48 -> Z 100.
-        let disp = DisparityMap::new(2, 2, vec![3.0, f32::INFINITY, 8.0, 48.0]).unwrap();
+        let disp =
+            FloatMap::disparity(Size::new(2, 2), vec![3.0, f32::INFINITY, 8.0, 48.0]).unwrap();
         let image = StereoImage {
-            width: 2,
-            height: 2,
+            size: Size::new(2, 2),
             data: (0..12).map(|i| i as f32 * 10.0).collect(),
         };
         let points = point_cloud(&disp, &image, &calib, None).unwrap();
@@ -105,7 +106,10 @@ mod tests {
         assert_eq!(points[1].color, [20, 60, 100]);
         let near = point_cloud(&disp, &image, &calib, Some(500.0)).unwrap();
         assert_eq!(near.len(), 2);
-        let small = StereoImage { width: 1, ..image };
+        let small = StereoImage {
+            size: Size::new(2, 1),
+            ..image
+        };
         assert!(point_cloud(&disp, &small, &calib, None).is_err());
     }
 }

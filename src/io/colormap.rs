@@ -11,7 +11,7 @@ use std::str::FromStr;
 use ::image::codecs::png::PngEncoder;
 use ::image::{ExtendedColorType, ImageEncoder};
 
-use super::{write_atomic, DisparityMap};
+use super::{write_atomic, FloatMap};
 use crate::error::{Error, Result};
 
 /// How disparities become colours. `Turbo` (the default) runs from dark blue
@@ -105,7 +105,7 @@ fn to_u8(v: f64) -> u8 {
 
 /// The map as interleaved RGB bytes. Disparities are scaled by 0..`max_disp`
 /// if given, else by the map's own finite min..max; non-finite pixels are black.
-pub fn colorize(map: &DisparityMap, colormap: Colormap, max_disp: Option<f32>) -> Result<Vec<u8>> {
+pub fn colorize(map: &FloatMap, colormap: Colormap, max_disp: Option<f32>) -> Result<Vec<u8>> {
     map.validate()?;
     let (lo, hi) = match max_disp {
         Some(m) if m.is_finite() && m > 0.0 => (0.0, m),
@@ -133,7 +133,7 @@ pub fn colorize(map: &DisparityMap, colormap: Colormap, max_disp: Option<f32>) -
 /// Writes the colour-mapped preview as an 8-bit RGB PNG.
 pub fn write_colormap_png(
     path: impl AsRef<Path>,
-    map: &DisparityMap,
+    map: &FloatMap,
     colormap: Colormap,
     max_disp: Option<f32>,
 ) -> Result<()> {
@@ -150,6 +150,7 @@ pub fn write_colormap_png(
 #[cfg(test)]
 mod tests {
     use super::super::testutil::TempDir;
+    use super::super::Size;
     use super::*;
 
     #[test]
@@ -190,7 +191,8 @@ mod tests {
 
     #[test]
     fn scaling_uses_max_or_own_range() {
-        let map = DisparityMap::new(4, 1, vec![10.0, 20.0, f32::INFINITY, 30.0]).unwrap();
+        let map =
+            FloatMap::disparity(Size::new(1, 4), vec![10.0, 20.0, f32::INFINITY, 30.0]).unwrap();
         let own = colorize(&map, Colormap::Gray, None).unwrap();
         assert_eq!(own, vec![0, 0, 0, 128, 128, 128, 0, 0, 0, 255, 255, 255]);
         let fixed = colorize(&map, Colormap::Gray, Some(40.0)).unwrap();
@@ -202,12 +204,12 @@ mod tests {
 
     #[test]
     fn constant_and_all_invalid_maps() {
-        let constant = DisparityMap::new(2, 1, vec![5.0, 5.0]).unwrap();
+        let constant = FloatMap::disparity(Size::new(1, 2), vec![5.0, 5.0]).unwrap();
         assert_eq!(
             colorize(&constant, Colormap::Gray, None).unwrap(),
             vec![0; 6]
         );
-        let invalid = DisparityMap::new(2, 1, vec![f32::NAN, f32::INFINITY]).unwrap();
+        let invalid = FloatMap::disparity(Size::new(1, 2), vec![f32::NAN, f32::INFINITY]).unwrap();
         assert_eq!(
             colorize(&invalid, Colormap::Turbo, None).unwrap(),
             vec![0; 6]
@@ -218,7 +220,8 @@ mod tests {
     fn writes_rgb_png() {
         let dir = TempDir::new("cmap");
         let path = dir.join("disp.png");
-        let map = DisparityMap::new(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, f32::NAN]).unwrap();
+        let map =
+            FloatMap::disparity(Size::new(2, 3), vec![1.0, 2.0, 3.0, 4.0, 5.0, f32::NAN]).unwrap();
         write_colormap_png(&path, &map, Colormap::Turbo, None).unwrap();
         let img = ::image::open(&path).unwrap().into_rgb8();
         assert_eq!(img.dimensions(), (3, 2));

@@ -38,13 +38,9 @@ use zune_core::bytestream::ZCursor;
 use zune_core::colorspace::ColorSpace;
 use zune_core::options::DecoderOptions;
 
+use super::Size;
 use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
-
-/// Largest decoded image accepted, in bytes. The image crate's `max_alloc`
-/// limit does not cover the output buffer of every decoder, and a forged
-/// header can claim gigabytes, so the size is checked before decoding.
-pub(crate) const MAX_DECODED_BYTES: u64 = 1 << 30;
 
 /// Largest working set of one input image: its decoded buffer plus the
 /// planar 3-channel f32 copy (12 bytes a pixel). 2 GiB is about 12000 x
@@ -57,19 +53,6 @@ pub const MAX_IMAGE_SIDE: u32 = 1 << 15;
 /// What a decoder may allocate besides the image itself: ICC profiles, text
 /// chunks, row buffers. Real ICC profiles are kilobytes, rarely 1 MB.
 pub const MAX_METADATA_BYTES: u64 = 16 << 20;
-
-/// Refuses images whose decoded size exceeds [`MAX_DECODED_BYTES`].
-pub(crate) fn check_decoded_size(decoder: &impl ImageDecoder) -> std::result::Result<(), String> {
-    let (w, h) = decoder.dimensions();
-    let bytes = decoder.total_bytes();
-    if bytes > MAX_DECODED_BYTES {
-        return Err(format!(
-            "{w}x{h} {:?} image would need {bytes} bytes decoded, more than the {MAX_DECODED_BYTES} allowed",
-            decoder.color_type()
-        ));
-    }
-    Ok(())
-}
 
 /// The limits a decoder reads the header under: sides up to
 /// [`MAX_IMAGE_SIDE`], allocations up to [`MAX_METADATA_BYTES`].
@@ -92,8 +75,7 @@ pub(crate) fn decode_limits(decoded_bytes: u64) -> Limits {
 /// An image's size and sample type, read from its header without decoding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ImageHeader {
-    pub width: u32,
-    pub height: u32,
+    pub size: Size,
     pub color: ColorType,
     pub format: ImageFormat,
 }
@@ -101,22 +83,23 @@ pub struct ImageHeader {
 impl ImageHeader {
     /// Bytes of the decoded buffer plus the planar RGB f32 copy.
     pub fn working_bytes(&self) -> u64 {
-        let pixels = u64::from(self.width) * u64::from(self.height);
+        let pixels = self.size.height as u64 * self.size.width as u64;
         pixels * (u64::from(self.color.bytes_per_pixel()) + 3 * 4)
     }
 
     /// Refuses, before decoding, an empty image, a sample type we do not
-    /// convert and a working set over [`MAX_WORKING_BYTES`].
-    fn check(&self) -> std::result::Result<(), String> {
-        let (w, h) = (self.width, self.height);
-        if w == 0 || h == 0 {
-            return Err(format!("image has zero size {w}x{h}"));
+    /// convert and a working set over [`MAX_WORKING_BYTES`]. Float maps
+    /// stored as images (KITTI PNGs) are held to the same limit.
+    pub(crate) fn check(&self) -> std::result::Result<(), String> {
+        let size = self.size;
+        if size.is_empty() {
+            return Err(format!("image has zero size {size}"));
         }
         check_color_type(self.color)?;
         let bytes = self.working_bytes();
         if bytes > MAX_WORKING_BYTES {
             return Err(format!(
-                "{w}x{h} {:?} image would need {bytes} bytes decoded and converted to 3 float planes, \
+                "{size} {:?} image would need {bytes} bytes decoded and converted to 3 float planes, \
                  more than the {MAX_WORKING_BYTES} allowed",
                 self.color
             ));
@@ -129,8 +112,7 @@ impl ImageHeader {
 /// top to bottom), `3 * height * width` values in 0..=255.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StereoImage {
-    pub width: usize,
-    pub height: usize,
+    pub size: Size,
     pub data: Vec<f32>,
 }
 
@@ -139,15 +121,31 @@ impl StereoImage {
     pub fn to_tensor(&self, device: &Device) -> Result<Tensor> {
         Ok(Tensor::from_slice(
             &self.data,
-            (1, 3, self.height, self.width),
+            (1, 3, self.size.height, self.size.width),
             device,
         )?)
     }
 
-    /// Channel `c` (0 = R) at column `x`, row `y`.
-    pub fn get(&self, c: usize, x: usize, y: usize) -> f32 {
-        self.data[(c * self.height + y) * self.width + x]
+    /// Channel `c` (0 = R) at row `y`, column `x`.
+    pub fn at(&self, c: usize, y: usize, x: usize) -> f32 {
+        let Size { height, width } = self.size;
+        self.data[(c * height + y) * width + x]
     }
+}
+
+/// The formats [`load_image`] decodes (it tells them by content).
+pub const INPUT_FORMATS: [ImageFormat; 5] = [
+    ImageFormat::Png,
+    ImageFormat::Jpeg,
+    ImageFormat::Bmp,
+    ImageFormat::Tiff,
+    ImageFormat::Pnm,
+];
+
+/// Whether `path`'s extension names one of [`INPUT_FORMATS`] (any case):
+/// what a folder of inputs is filtered by.
+pub fn is_input_image(path: impl AsRef<Path>) -> bool {
+    ImageFormat::from_path(path).is_ok_and(|f| INPUT_FORMATS.contains(&f))
 }
 
 /// Reads and checks an image's header (format found from its contents)
@@ -183,8 +181,7 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
     })?;
     let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
     Ok(StereoImage {
-        width: header.width as usize,
-        height: header.height as usize,
+        size: header.size,
         data,
     })
 }
@@ -222,8 +219,7 @@ fn open_decoder(
     }
     let (width, height) = decoder.dimensions();
     let header = ImageHeader {
-        width,
-        height,
+        size: Size::new(height as usize, width as usize),
         color: decoder.color_type(),
         format,
     };
@@ -293,9 +289,7 @@ fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJp
     };
     decoder.set_options(decoder.options().jpeg_set_out_colorspace(out));
     let header = ImageHeader {
-        // JPEG sides are 16-bit.
-        width: width as u32,
-        height: height as u32,
+        size: Size::new(height, width),
         color,
         format: ImageFormat::Jpeg,
     };
@@ -315,15 +309,15 @@ fn load_jpeg(path: &Path) -> Result<StereoImage> {
             "the JPEG data is truncated: its last scan has no end-of-image marker",
         ));
     }
-    let (width, height) = (header.width as usize, header.height as usize);
+    let size = header.size;
+    let pixels = size.height * size.width;
     let channels = usize::from(header.color.channel_count());
-    if raw.len() != width * height * channels {
+    if raw.len() != pixels * channels {
         return Err(Error::image(path, "the JPEG decoder gave a short image"));
     }
     Ok(StereoImage {
-        width,
-        height,
-        data: to_planar(&raw, channels, width * height, |v: u8| v as f32),
+        size,
+        data: to_planar(&raw, channels, pixels, |v: u8| v as f32),
     })
 }
 
@@ -404,13 +398,25 @@ mod tests {
         let img = ImageBuffer::from_fn(3, 2, |x, y| Rgb([x as u8, y as u8, 200]));
         img.save(&path).unwrap();
         let s = load_image(&path).unwrap();
-        assert_eq!((s.width, s.height, s.data.len()), (3, 2, 18));
+        assert_eq!((s.size, s.data.len()), (Size::new(2, 3), 18));
         assert_eq!(&s.data[..6], &[0.0, 1.0, 2.0, 0.0, 1.0, 2.0]);
         assert_eq!(&s.data[6..12], &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
         assert!(s.data[12..].iter().all(|&v| v == 200.0));
         let t = s.to_tensor(&Device::Cpu).unwrap();
         assert_eq!(t.dims(), &[1, 3, 2, 3]);
         assert_eq!(t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), s.data);
+    }
+
+    #[test]
+    fn input_images_are_told_by_extension() {
+        for name in [
+            "a.png", "a.JPG", "a.jpeg", "a.bmp", "a.tif", "a.TIFF", "a.ppm", "a.pgm",
+        ] {
+            assert!(is_input_image(name), "{name}");
+        }
+        for name in ["a.gif", "a.webp", "a.npy", "a.pfm", "png", "a."] {
+            assert!(!is_input_image(name), "{name}");
+        }
     }
 
     #[test]
@@ -422,8 +428,8 @@ mod tests {
             .unwrap();
         let s = load_image(&path).unwrap();
         for c in 0..3 {
-            assert_eq!(s.get(c, 1, 1), 110.0);
-            assert_eq!(s.get(c, 1, 0), 10.0);
+            assert_eq!(s.at(c, 1, 1), 110.0);
+            assert_eq!(s.at(c, 0, 1), 10.0);
         }
     }
 
@@ -471,7 +477,7 @@ mod tests {
         let path = dir.join("looks-like.png");
         img.save_with_format(&path, ::image::ImageFormat::Bmp)
             .unwrap();
-        assert_eq!(load_image(&path).unwrap().get(2, 1, 1), 9.0);
+        assert_eq!(load_image(&path).unwrap().at(2, 1, 1), 9.0);
     }
 
     #[test]
@@ -555,7 +561,7 @@ mod tests {
         for i in 0..super::super::testutil::fuzz_iters(600) {
             std::fs::write(&path, rng.mutate(&bases[i % bases.len()])).unwrap();
             if let Ok(img) = load_image(&path) {
-                assert_eq!(img.data.len(), 3 * img.width * img.height);
+                assert_eq!(Some(img.data.len() / 3), img.size.pixels());
             }
         }
     }
@@ -565,7 +571,7 @@ mod tests {
         let data = crate::testing::data_dir();
         let path = crate::testing::fixture(data, "middlebury/Motorcycle/im0.png").unwrap();
         let s = load_image(&path).unwrap();
-        assert_eq!((s.width, s.height), (741, 500));
+        assert_eq!(s.size, Size::new(500, 741));
         assert!(s.data.iter().all(|&v| (0.0..=255.0).contains(&v)));
     }
 
@@ -610,8 +616,7 @@ mod tests {
 
     #[test]
     fn decompression_bomb_is_refused_from_its_header() {
-        // 32768 x 32767 gray: 1 GiB decoded (under MAX_DECODED_BYTES) but
-        // 12.9 GB as 3 float planes. The IDAT holds only the first rows, so
+        // 32768 x 32767 gray: 1 GiB decoded, 12.9 GB as 3 float planes. The IDAT holds only the first rows, so
         // a refusal that came from decoding would say so instead.
         let dir = TempDir::new("img-bomb");
         let path = dir.join("bomb.png");
@@ -648,8 +653,8 @@ mod tests {
         std::fs::write(&path, crafted_png(8192, 8192, 2, &[], &row)).unwrap();
         let header = read_image_header(&path).unwrap();
         assert_eq!(
-            (header.width, header.height, header.color),
-            (8192, 8192, ColorType::Rgb8)
+            (header.size, header.color),
+            (Size::new(8192, 8192), ColorType::Rgb8)
         );
         assert_eq!(header.working_bytes(), 8192 * 8192 * 15);
         let e = load_image(&path).unwrap_err().to_string();
@@ -705,7 +710,7 @@ mod tests {
         let mut iccp = b"ok\0\0".to_vec();
         iccp.extend(zlib(&[7u8; 3000]));
         std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
-        assert_eq!(load_image(&path).unwrap().get(0, 1, 1), 4.0);
+        assert_eq!(load_image(&path).unwrap().at(0, 1, 1), 4.0);
     }
 
     /// An image of noise, so that every cut lands in entropy-coded data.
@@ -733,7 +738,7 @@ mod tests {
             let path = dir.join(name);
             img.save_with_format(&path, format).unwrap();
             let whole = load_image(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
-            assert_eq!((whole.width, whole.height), (96, 64));
+            assert_eq!(whole.size, Size::new(64, 96));
             let bytes = std::fs::read(&path).unwrap();
             for keep in [bytes.len() / 3, bytes.len() * 2 / 3] {
                 let cut = dir.join(&format!("cut-{keep}-{name}"));

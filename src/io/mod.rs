@@ -1,31 +1,38 @@
-//! Reading and writing the files a stereo run touches: input images, disparity
-//! maps (PFM, KITTI 16-bit PNG, NumPy `.npy`) and colour-mapped previews.
+//! Reading and writing the files a stereo run touches: input images, float
+//! maps (disparity, depth, confidence as PFM, PNG or NumPy `.npy`, picked by
+//! [`MapFormat::from_path`]), ground-truth masks and colour-mapped previews.
 //!
 //! Every writer goes through [`write_atomic`], so an interrupted run leaves
 //! either the old file or the complete new one, never a truncated one.
 //! Every reader returns a typed [`Error`] naming the file on malformed input.
 
 pub mod colormap;
-mod disparity;
 mod format;
+mod ground_truth;
 pub mod image;
+mod map;
 pub mod npy;
 pub mod pfm;
-pub mod png16;
+pub mod png;
 mod samples;
+mod size;
 
-pub use self::image::{load_image, read_image_header, ImageHeader, StereoImage};
+pub use self::image::{is_input_image, load_image, read_image_header, ImageHeader, StereoImage};
 pub use crate::bounded_read::{
     check_regular_file, read_bytes, read_text, MAX_DATA_FILE_BYTES, MAX_IMAGE_FILE_BYTES,
     MAX_TEXT_BYTES,
 };
 pub use colormap::{colorize, write_colormap_png, Colormap};
-pub use disparity::DisparityMap;
-pub use format::{read_disparity, write_disparity, MapFormat};
-pub use npy::{read_npy_disparity, read_npy_f32, read_npy_i64, write_disparity_npy, write_npy_f32};
+pub use format::{read_disparity, read_map, write_map, MapFormat};
+pub use ground_truth::read_nocc_mask;
+pub use map::{FloatMap, MapKind};
+pub use npy::{read_npy_f32, read_npy_i64, read_npy_map, write_npy_f32, write_npy_map};
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
-pub use png16::{decode_kitti_png, read_kitti_png, write_kitti_png, write_png16, write_png8};
+pub use png::{
+    decode_kitti_png, read_kitti_png, write_depth_png, write_kitti_png, write_png16, write_png8,
+};
 pub use samples::{ChannelOrder, Sample};
+pub use size::Size;
 
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};

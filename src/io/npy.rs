@@ -8,7 +8,7 @@ use std::path::Path;
 
 use npyz::{DType, NpyFile, NpyHeader, Order, TypeChar, WriteOptions, WriterBuilder};
 
-use super::{io_err, write_atomic, DisparityMap};
+use super::{io_err, write_atomic, FloatMap, Size};
 use crate::error::{Error, Result};
 
 /// numpy itself refuses headers above 10 000 bytes by default; allow more, but
@@ -38,10 +38,10 @@ pub fn write_npy_f32(path: impl AsRef<Path>, shape: &[usize], data: &[f32]) -> R
     })
 }
 
-/// Writes a disparity map as a (H, W) float32 `.npy`.
-pub fn write_disparity_npy(path: impl AsRef<Path>, map: &DisparityMap) -> Result<()> {
+/// Writes a float map as a (H, W) float32 `.npy`.
+pub fn write_npy_map(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
     map.validate()?;
-    write_npy_f32(path, &[map.height, map.width], &map.data)
+    write_npy_f32(path, &[map.size.height, map.size.width], &map.data)
 }
 
 /// Reads a float array of any rank (float32, or float64 narrowed to f32):
@@ -103,19 +103,21 @@ pub fn read_npy_i64(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<i64>)> {
     Ok((shape, values))
 }
 
-/// Reads a 2-D float array as a disparity map; leading axes of size 1 are
-/// allowed ((1, H, W), (1, 1, H, W)), as models and scripts often save them.
-pub fn read_npy_disparity(path: impl AsRef<Path>) -> Result<DisparityMap> {
+/// Reads a 2-D float array as a disparity map (see [`super::read_map`] for
+/// the other kinds); leading axes of size 1 are allowed ((1, H, W),
+/// (1, 1, H, W)), as models and scripts often save them.
+pub fn read_npy_map(path: impl AsRef<Path>) -> Result<FloatMap> {
     let path = path.as_ref();
     let (shape, data) = read_npy_f32(path)?;
     let (lead, hw) = shape.split_at(shape.len().saturating_sub(2));
     if hw.len() != 2 || lead.iter().any(|&d| d != 1) {
         return Err(Error::format(
             path,
-            format!("expected a (H, W) disparity array, found shape {shape:?}"),
+            format!("expected a (H, W) float map, found shape {shape:?}"),
         ));
     }
-    DisparityMap::new(hw[1], hw[0], data).map_err(|e| Error::format(path, e.to_string()))
+    FloatMap::disparity(Size::new(hw[0], hw[1]), data)
+        .map_err(|e| Error::format(path, e.to_string()))
 }
 
 /// An npyz reader over the data, with the shape and storage order.
@@ -316,9 +318,12 @@ mod tests {
     fn f32_round_trip() {
         let dir = TempDir::new("npy-rt");
         let path = dir.join("d.npy");
-        let map =
-            DisparityMap::new(3, 2, vec![1.0, f32::INFINITY, -2.5, 0.0, f32::NAN, 6.0]).unwrap();
-        write_disparity_npy(&path, &map).unwrap();
+        let map = FloatMap::disparity(
+            Size::new(2, 3),
+            vec![1.0, f32::INFINITY, -2.5, 0.0, f32::NAN, 6.0],
+        )
+        .unwrap();
+        write_npy_map(&path, &map).unwrap();
         let (shape, data) = read_npy_f32(&path).unwrap();
         assert_eq!(shape, vec![2, 3]);
         assert!(map
@@ -326,7 +331,7 @@ mod tests {
             .iter()
             .zip(&data)
             .all(|(a, b)| a.to_bits() == b.to_bits()));
-        assert_eq!(read_npy_disparity(&path).unwrap().width, 3);
+        assert_eq!(read_npy_map(&path).unwrap().size.width, 3);
         // The header must say float32, C order, as numpy expects.
         let bytes = std::fs::read(&path).unwrap();
         let text = String::from_utf8_lossy(&bytes[10..]);
@@ -497,12 +502,12 @@ mod tests {
         let dir = TempDir::new("npy-disp");
         let path = dir.join("a.npy");
         write_npy_f32(&path, &[1, 1, 2, 3], &[0.0; 6]).unwrap();
-        let map = read_npy_disparity(&path).unwrap();
-        assert_eq!((map.width, map.height), (3, 2));
+        let map = read_npy_map(&path).unwrap();
+        assert_eq!(map.size, Size::new(2, 3));
         write_npy_f32(&path, &[2, 2, 3], &[0.0; 12]).unwrap();
-        assert!(read_npy_disparity(&path).is_err());
+        assert!(read_npy_map(&path).is_err());
         write_npy_f32(&path, &[6], &[0.0; 6]).unwrap();
-        assert!(read_npy_disparity(&path).is_err());
+        assert!(read_npy_map(&path).is_err());
     }
 
     #[test]

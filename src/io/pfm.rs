@@ -10,21 +10,22 @@
 
 use std::path::Path;
 
-use super::{write_all, write_atomic, DisparityMap};
+use super::{write_all, write_atomic, FloatMap, Size};
 use crate::error::{Error, Result};
 
 /// The header must end within this many bytes; real headers are ~20 bytes.
 const MAX_HEADER_LEN: usize = 256;
 
-/// Reads a PFM file; colour (`PF`) files give their first channel.
-pub fn read_pfm(path: impl AsRef<Path>) -> Result<DisparityMap> {
+/// Reads a PFM file as a disparity map (see [`super::read_map`] for the
+/// other kinds); colour (`PF`) files give their first channel.
+pub fn read_pfm(path: impl AsRef<Path>) -> Result<FloatMap> {
     let path = path.as_ref();
     let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     decode_pfm(&bytes, path)
 }
 
 /// Decodes PFM bytes; `path` only names the source in errors.
-pub fn decode_pfm(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
+pub fn decode_pfm(bytes: &[u8], path: &Path) -> Result<FloatMap> {
     let header = parse_header(bytes)
         .map_err(|m| Error::format(path, format!("not a valid PFM file: {m}")))?;
     let data = &bytes[header.data_offset..];
@@ -43,21 +44,18 @@ pub fn decode_pfm(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
             }
         }));
     }
-    DisparityMap::new(w, h, out).map_err(|e| Error::format(path, e.to_string()))
+    FloatMap::disparity(Size::new(h, w), out).map_err(|e| Error::format(path, e.to_string()))
 }
 
 /// Writes a one-channel little-endian PFM (scale -1.0), rows bottom to top.
-pub fn write_pfm(path: impl AsRef<Path>, map: &DisparityMap) -> Result<()> {
+pub fn write_pfm(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
     let path = path.as_ref();
     map.validate()?;
+    let Size { height, width } = map.size;
     write_atomic(path, |w| {
-        write_all(
-            w,
-            format!("Pf\n{} {}\n-1.0\n", map.width, map.height).as_bytes(),
-            path,
-        )?;
-        let mut row_bytes = Vec::with_capacity(map.width * 4);
-        for y in (0..map.height).rev() {
+        write_all(w, format!("Pf\n{width} {height}\n-1.0\n").as_bytes(), path)?;
+        let mut row_bytes = Vec::with_capacity(width * 4);
+        for y in (0..height).rev() {
             row_bytes.clear();
             row_bytes.extend(map.row(y).iter().flat_map(|v| v.to_le_bytes()));
             write_all(w, &row_bytes, path)?;
@@ -169,7 +167,7 @@ mod tests {
     use super::super::testutil::{fuzz_iters, Rng, TempDir};
     use super::*;
 
-    fn decode(bytes: &[u8]) -> Result<DisparityMap> {
+    fn decode(bytes: &[u8]) -> Result<FloatMap> {
         decode_pfm(bytes, Path::new("test.pfm"))
     }
 
@@ -194,7 +192,7 @@ mod tests {
     fn rows_are_stored_bottom_to_top() {
         for le in [true, false] {
             let map = decode(&hand_made(le)).unwrap();
-            assert_eq!((map.width, map.height), (2, 2));
+            assert_eq!(map.size, Size::new(2, 2));
             assert_eq!(map.data, vec![1.0, 2.0, 3.0, 4.0], "little_endian={le}");
         }
     }
@@ -203,7 +201,7 @@ mod tests {
     fn writer_produces_the_hand_made_bytes() {
         let dir = TempDir::new("pfm-bytes");
         let path = dir.join("a.pfm");
-        let map = DisparityMap::new(2, 2, vec![1.0, 2.0, 3.0, 4.0]).unwrap();
+        let map = FloatMap::disparity(Size::new(2, 2), vec![1.0, 2.0, 3.0, 4.0]).unwrap();
         write_pfm(&path, &map).unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), hand_made(true));
     }
@@ -213,10 +211,10 @@ mod tests {
         let dir = TempDir::new("pfm-rt");
         let path = dir.join("b.pfm");
         let data = vec![0.5, f32::INFINITY, -3.25, 1e-30, f32::NAN, 7.0];
-        let map = DisparityMap::new(3, 2, data.clone()).unwrap();
+        let map = FloatMap::disparity(Size::new(2, 3), data.clone()).unwrap();
         write_pfm(&path, &map).unwrap();
         let back = read_pfm(&path).unwrap();
-        assert_eq!((back.width, back.height), (3, 2));
+        assert_eq!(back.size, Size::new(2, 3));
         for (a, b) in data.iter().zip(&back.data) {
             assert!(a.to_bits() == b.to_bits(), "{a} vs {b}");
         }
@@ -320,7 +318,7 @@ mod tests {
                 }
             };
             if let Ok(map) = decode(&bytes) {
-                assert_eq!(map.data.len(), map.width * map.height);
+                assert_eq!(Some(map.data.len()), map.size.pixels());
             }
         }
         // Generous bound, scaled for longer runs by hand; catches pathological slow paths.
@@ -333,7 +331,7 @@ mod tests {
         let data = crate::testing::data_dir();
         let path = crate::testing::fixture(data, "middlebury/Motorcycle/disp0GT.pfm").unwrap();
         let map = read_pfm(&path).unwrap();
-        assert_eq!((map.width, map.height), (741, 500));
+        assert_eq!(map.size, Size::new(500, 741));
         let inf = map.data.iter().filter(|v| v.is_infinite()).count();
         let frac = inf as f64 / map.data.len() as f64;
         assert!((0.06..0.085).contains(&frac), "inf fraction {frac}");

@@ -2,6 +2,7 @@
 //! into a [`StereoImage`] by the same rules as image files.
 
 use super::image::{to_planar, StereoImage};
+use super::Size;
 use crate::error::{Error, Result};
 
 /// A pixel sample type, and how it maps to the network's 0..255 range: 8-bit
@@ -50,29 +51,28 @@ impl StereoImage {
     /// pixel: 1 (gray, replicated), 3 (colour) or 4 (colour + alpha, dropped).
     /// Float samples must lie in 0..=255.
     pub fn from_interleaved<T: Sample>(
-        height: usize,
-        width: usize,
+        size: Size,
         channels: usize,
         order: ChannelOrder,
         samples: &[T],
     ) -> Result<StereoImage> {
-        if height == 0 || width == 0 {
-            return Err(Error::input(format!(
-                "the image is empty: {height}x{width} pixels"
-            )));
+        if size.is_empty() {
+            return Err(Error::input(format!("the image is empty: {size} pixels")));
         }
         if !matches!(channels, 1 | 3 | 4) {
             return Err(Error::input(format!(
                 "an image has 1 (gray), 3 (colour) or 4 (colour + alpha) channels, got {channels}"
             )));
         }
-        let n = height
-            .checked_mul(width)
+        let n = size
+            .pixels()
             .filter(|n| n.checked_mul(channels) == Some(samples.len()))
             .ok_or_else(|| {
                 Error::input(format!(
-                    "a {height}x{width} image of {channels} channels needs {} samples, got {}",
-                    height.saturating_mul(width).saturating_mul(channels),
+                    "a {size} image of {channels} channels needs {} samples, got {}",
+                    size.height
+                        .saturating_mul(size.width)
+                        .saturating_mul(channels),
                     samples.len()
                 ))
             })?;
@@ -86,11 +86,7 @@ impl StereoImage {
             let (red, rest) = data.split_at_mut(n);
             red.swap_with_slice(&mut rest[n..]);
         }
-        Ok(StereoImage {
-            width,
-            height,
-            data,
-        })
+        Ok(StereoImage { size, data })
     }
 }
 
@@ -102,19 +98,23 @@ mod tests {
     fn the_sample_rules_of_image_files() {
         // Two pixels of 16-bit RGBA: alpha dropped, levels divided by 257.
         let rgba: [u16; 8] = [257, 514, 65535, 9, 0, 257, 0, 9];
-        let img = StereoImage::from_interleaved(1, 2, 4, ChannelOrder::Rgb, &rgba).unwrap();
+        let img =
+            StereoImage::from_interleaved(Size::new(1, 2), 4, ChannelOrder::Rgb, &rgba).unwrap();
         assert_eq!(img.data, vec![1.0, 0.0, 2.0, 1.0, 255.0, 0.0]);
         // Gray is replicated to three planes.
-        let gray = StereoImage::from_interleaved(2, 1, 1, ChannelOrder::Rgb, &[3u8, 4]).unwrap();
+        let gray = StereoImage::from_interleaved(Size::new(2, 1), 1, ChannelOrder::Rgb, &[3u8, 4])
+            .unwrap();
         assert_eq!(gray.data, vec![3.0, 4.0, 3.0, 4.0, 3.0, 4.0]);
     }
 
     #[test]
     fn bgr_swaps_red_and_blue() {
         let bgr = [1u8, 2, 3, 4, 5, 6];
-        let img = StereoImage::from_interleaved(1, 2, 3, ChannelOrder::Bgr, &bgr).unwrap();
+        let img =
+            StereoImage::from_interleaved(Size::new(1, 2), 3, ChannelOrder::Bgr, &bgr).unwrap();
         let rgb = [3u8, 2, 1, 6, 5, 4];
-        let want = StereoImage::from_interleaved(1, 2, 3, ChannelOrder::Rgb, &rgb).unwrap();
+        let want =
+            StereoImage::from_interleaved(Size::new(1, 2), 3, ChannelOrder::Rgb, &rgb).unwrap();
         assert_eq!(img, want);
     }
 
@@ -122,12 +122,42 @@ mod tests {
     fn bad_shapes_and_levels_are_refused() {
         let order = ChannelOrder::Rgb;
         let say = |r: Result<StereoImage>| r.unwrap_err().to_string();
-        assert!(say(StereoImage::from_interleaved(0, 2, 3, order, &[0u8; 0])).contains("empty"));
-        assert!(say(StereoImage::from_interleaved(1, 1, 2, order, &[0u8; 2])).contains("2"));
-        assert!(say(StereoImage::from_interleaved(2, 2, 3, order, &[0u8; 3])).contains("needs 12"));
+        assert!(say(StereoImage::from_interleaved(
+            Size::new(0, 2),
+            3,
+            order,
+            &[0u8; 0]
+        ))
+        .contains("empty"));
+        assert!(say(StereoImage::from_interleaved(
+            Size::new(1, 1),
+            2,
+            order,
+            &[0u8; 2]
+        ))
+        .contains("2"));
+        assert!(say(StereoImage::from_interleaved(
+            Size::new(2, 2),
+            3,
+            order,
+            &[0u8; 3]
+        ))
+        .contains("needs 12"));
         let nan = [0.0, f32::NAN, 0.0];
-        assert!(say(StereoImage::from_interleaved(1, 1, 3, order, &nan)).contains("sample 1"));
+        assert!(say(StereoImage::from_interleaved(
+            Size::new(1, 1),
+            3,
+            order,
+            &nan
+        ))
+        .contains("sample 1"));
         let over = [0.0, 0.0, 256.0];
-        assert!(say(StereoImage::from_interleaved(1, 1, 3, order, &over)).contains("sample 2"));
+        assert!(say(StereoImage::from_interleaved(
+            Size::new(1, 1),
+            3,
+            order,
+            &over
+        ))
+        .contains("sample 2"));
     }
 }

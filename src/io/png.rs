@@ -1,8 +1,10 @@
-//! KITTI disparity PNGs: 16-bit grayscale, value = round(disparity * 256),
-//! 0 = no ground truth.
+//! Float maps as grayscale PNGs, each kind in its own scale, 0 = unknown:
+//! KITTI disparities (16-bit, `round(d * 256)`), depths (16-bit whole
+//! millimetres) and 8-bit maps (confidence, masks).
 //!
-//! Reading returns NaN for the 0 (invalid) pixels, so the validity of a pixel
-//! is simply "finite" everywhere in this crate (as the metrics treat it).
+//! Reading a KITTI PNG returns NaN for the 0 (invalid) pixels, so the
+//! validity of a pixel is simply "finite" everywhere in this crate (as the
+//! metrics treat it).
 
 use std::io::Cursor;
 use std::path::Path;
@@ -10,7 +12,7 @@ use std::path::Path;
 use ::image::codecs::png::PngEncoder;
 use ::image::{DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageReader};
 
-use super::{write_atomic, DisparityMap};
+use super::{write_atomic, FloatMap, MapKind, Size};
 use crate::error::{Error, Result};
 
 /// The KITTI encoding of one disparity: 0 for unknown (non-finite or <= 0),
@@ -24,14 +26,40 @@ pub fn kitti_value(d: f32) -> u16 {
 }
 
 /// Writes `map` as a KITTI 16-bit disparity PNG.
-pub fn write_kitti_png(path: impl AsRef<Path>, map: &DisparityMap) -> Result<()> {
+pub fn write_kitti_png(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
     write_png16(path, map, kitti_value)
+}
+
+/// Writes a depth map as a 16-bit PNG in whole millimetres, 0 = invalid;
+/// depths that round to more than 65535 mm cannot be stored and are 0 too.
+/// The map's kind must be [`MapKind::Depth`], which gives the unit.
+pub fn write_depth_png(path: impl AsRef<Path>, depth: &FloatMap) -> Result<()> {
+    let MapKind::Depth {
+        millimetres_per_unit,
+    } = depth.kind
+    else {
+        return Err(Error::input(format!(
+            "a {} map is not written as a depth PNG",
+            depth.kind.name()
+        )));
+    };
+    write_png16(path, depth, |z| millimetres(z, millimetres_per_unit))
+}
+
+/// A depth in whole millimetres, 0 where it is unknown or does not fit.
+fn millimetres(z: f32, millimetres_per_unit: f64) -> u16 {
+    let mm = (z as f64 * millimetres_per_unit).round();
+    if mm.is_finite() && (1.0..=65535.0).contains(&mm) {
+        mm as u16
+    } else {
+        0
+    }
 }
 
 /// Writes `map` as a 16-bit grayscale PNG of `value(pixel)`.
 pub fn write_png16(
     path: impl AsRef<Path>,
-    map: &DisparityMap,
+    map: &FloatMap,
     value: impl Fn(f32) -> u16,
 ) -> Result<()> {
     // PngEncoder takes 16-bit samples as native-endian bytes.
@@ -44,18 +72,14 @@ pub fn write_png16(
 }
 
 /// Writes `map` as an 8-bit grayscale PNG of `value(pixel)`.
-pub fn write_png8(
-    path: impl AsRef<Path>,
-    map: &DisparityMap,
-    value: impl Fn(f32) -> u8,
-) -> Result<()> {
+pub fn write_png8(path: impl AsRef<Path>, map: &FloatMap, value: impl Fn(f32) -> u8) -> Result<()> {
     let bytes: Vec<u8> = map.data.iter().map(|&d| value(d)).collect();
     write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L8)
 }
 
 fn write_gray_png(
     path: &Path,
-    map: &DisparityMap,
+    map: &FloatMap,
     bytes: &[u8],
     color: ExtendedColorType,
 ) -> Result<()> {
@@ -69,33 +93,30 @@ fn write_gray_png(
 }
 
 /// Reads a KITTI disparity PNG; invalid (0) pixels become NaN.
-pub fn read_kitti_png(path: impl AsRef<Path>) -> Result<DisparityMap> {
+pub fn read_kitti_png(path: impl AsRef<Path>) -> Result<FloatMap> {
     let path = path.as_ref();
     let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
     decode_kitti_png(&bytes, path)
 }
 
 /// Decodes KITTI PNG bytes; `path` only names the source in errors.
-pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
+pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<FloatMap> {
     let bad = |m: String| Error::format(path, m);
     let mut reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
     // The header is read under the image module's limits (sides, ICC
-    // profiles); the output size is checked below (check_decoded_size).
+    // profiles), and the map's working set is checked as an image's is.
     reader.limits(super::image::header_limits());
-    if reader.format().is_none() {
+    let Some(format) = reader.format() else {
         return Err(bad(
             "not an image (expected a 16-bit grayscale KITTI disparity PNG)".into(),
         ));
-    }
+    };
     let mut decoder = reader
         .into_decoder()
         .map_err(|e| bad(format!("cannot read image header: {e}")))?;
     let (w, h) = decoder.dimensions();
-    if w == 0 || h == 0 {
-        return Err(bad(format!("image has zero size {w}x{h}")));
-    }
     let color = decoder.color_type();
     if color != ::image::ColorType::L16 {
         return Err(bad(format!(
@@ -103,7 +124,13 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
              (an 8-bit or colour image is not a disparity map)"
         )));
     }
-    super::image::check_decoded_size(&decoder).map_err(bad)?;
+    let size = Size::new(h as usize, w as usize);
+    let header = super::ImageHeader {
+        size,
+        color,
+        format,
+    };
+    header.check().map_err(bad)?;
     let limits = super::image::decode_limits(decoder.total_bytes());
     decoder
         .set_limits(limits)
@@ -118,7 +145,7 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<DisparityMap> {
         .into_iter()
         .map(|v| if v == 0 { f32::NAN } else { v as f32 / 256.0 })
         .collect();
-    DisparityMap::new(w as usize, h as usize, data).map_err(|e| bad(e.to_string()))
+    FloatMap::disparity(size, data).map_err(|e| bad(e.to_string()))
 }
 
 #[cfg(test)]
@@ -127,7 +154,7 @@ mod tests {
     use super::*;
     use crate::testing::crc32;
 
-    fn decode(bytes: &[u8]) -> Result<DisparityMap> {
+    fn decode(bytes: &[u8]) -> Result<FloatMap> {
         decode_kitti_png(bytes, Path::new("disp.png"))
     }
 
@@ -174,15 +201,32 @@ mod tests {
         let path = dir.join("000000_10.png");
         let one_step = 100.0 + 1.0 / 256.0;
         let data = vec![12.5, 0.0, f32::NAN, one_step, 255.99, -1.0];
-        let map = DisparityMap::new(3, 2, data).unwrap();
+        let map = FloatMap::disparity(Size::new(2, 3), data).unwrap();
         write_kitti_png(&path, &map).unwrap();
         let back = read_kitti_png(&path).unwrap();
-        assert_eq!((back.width, back.height), (3, 2));
+        assert_eq!(back.size, Size::new(2, 3));
         assert_eq!(back.data[0], 12.5);
         assert!(back.data[1].is_nan() && back.data[2].is_nan() && back.data[5].is_nan());
         assert_eq!(back.data[3], one_step);
         assert_eq!(back.data[4], (255.99f64 * 256.0).round() as f32 / 256.0);
         assert_eq!(dir.entries(), vec!["000000_10.png".to_string()]);
+    }
+
+    #[test]
+    fn millimetre_values() {
+        assert_eq!(millimetres(1000.4, 1.0), 1000);
+        assert_eq!(millimetres(f32::INFINITY, 1.0), 0);
+        assert_eq!(millimetres(70000.0, 1.0), 0); // too far for 16 bits
+        assert_eq!(millimetres(1.5, 1000.0), 1500); // metres, as KITTI
+    }
+
+    #[test]
+    fn depth_png_needs_a_depth_map() {
+        let dir = TempDir::new("depth-png");
+        let disparity = FloatMap::disparity(Size::new(1, 1), vec![2.0]).unwrap();
+        let err = write_depth_png(dir.join("z.png"), &disparity).unwrap_err();
+        assert!(err.to_string().contains("disparity map is not"), "{err}");
+        assert!(dir.entries().is_empty());
     }
 
     #[test]
@@ -259,7 +303,7 @@ mod tests {
                 bytes = rng.bytes(n);
             }
             if let Ok(map) = decode(&bytes) {
-                assert_eq!(map.data.len(), map.width * map.height);
+                assert_eq!(Some(map.data.len()), map.size.pixels());
             }
         }
         // Generous bound, scaled for longer runs by hand; catches pathological slow paths.
