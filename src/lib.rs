@@ -5,7 +5,7 @@
 //! ```
 //! # fn main() -> mcstereo::Result<()> {
 //! use candle_core::Device;
-//! use mcstereo::io::{load_image, DisparityMap};
+//! use mcstereo::io::{load_image, FloatMap, MapKind, Size};
 //! use mcstereo::MCStereo;
 //!
 //! # use mcstereo::testing::{fixture, parity_dir};
@@ -20,8 +20,8 @@
 //! let right = load_image(&right_png)?.to_tensor(&device)?;
 //! // Any size: padded to a multiple of 32 inside, cropped back.
 //! let disparity = model.disparity(&left, &right, 4)?; // (1, H, W), pixels
-//! let map = DisparityMap::from_tensor(&disparity)?;
-//! assert_eq!((map.width, map.height), (160, 96));
+//! let map = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
+//! assert_eq!(map.size, Size::new(96, 160));
 //! # Ok(())
 //! # }
 //! ```
