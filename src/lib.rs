@@ -3,27 +3,33 @@
 //! are and computes what the original computes.
 //!
 //! ```
-//! # fn main() -> mcstereo::Result<()> {
 //! use candle_core::Device;
-//! use mcstereo::io::{load_image, FloatMap, MapKind, Size};
+//! use mcstereo::io::{load_image, write_map, FloatMap, MapKind};
 //! use mcstereo::MCStereo;
 //!
-//! # use mcstereo::testing::{fixture, parity_dir};
-//! # let checkpoint = fixture(parity_dir(), "case-a/checkpoint.pth")?;
-//! # let checkpoint = checkpoint.to_str().unwrap();
-//! # let left_png = fixture(parity_dir(), "case-b/left.png")?;
-//! # let right_png = fixture(parity_dir(), "case-b/right.png")?;
-//! let device = Device::Cpu;
-//! // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
-//! let model = MCStereo::from_pretrained(checkpoint, &device)?;
-//! let left = load_image(&left_png)?.to_tensor(&device)?;
-//! let right = load_image(&right_png)?.to_tensor(&device)?;
-//! // Any size: padded to a multiple of 32 inside, cropped back.
-//! let disparity = model.disparity(&left, &right, 4)?; // (1, H, W), pixels
-//! let map = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
-//! assert_eq!(map.size, Size::new(96, 160));
-//! # Ok(())
-//! # }
+//! fn main() -> mcstereo::Result<()> {
+//!     let (weights, left, right, out) = ("sceneflow.pth", "im0.png", "im1.png", "disparity.pfm");
+//! #   use mcstereo::testing::{fixture, parity_dir};
+//! #   let weights = fixture(parity_dir(), "case-a/checkpoint.pth")?;
+//! #   let weights = weights.to_str().expect("the fixture path is UTF-8");
+//! #   let left = fixture(parity_dir(), "case-b/left.png")?;
+//! #   let right = fixture(parity_dir(), "case-b/right.png")?;
+//! #   let out = std::env::temp_dir().join(format!("mcstereo-doctest-{}.pfm", std::process::id()));
+//! #   let out = out.as_path();
+//!     let device = Device::Cpu;
+//!     // A released .pth, a .safetensors, or a folder written by `mcstereo convert`.
+//!     let model = MCStereo::builder().device(&device).threads(2).load(weights)?;
+//!     let left = load_image(left)?.to_tensor(&device)?; // (1, 3, H, W), 0..255
+//!     let right = load_image(right)?.to_tensor(&device)?;
+//!     // Any size: padded to a multiple of 32 inside, cropped back.
+//!     let disparity = model.disparity(&left, &right, 32)?; // (1, H, W), pixels
+//!     let map = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
+//!     write_map(out, &map)?; // .npy, .pfm or KITTI .png, from the extension
+//! #   assert_eq!(map.size, mcstereo::io::Size::new(96, 160));
+//! #   assert_eq!(mcstereo::io::read_disparity(out)?.data, map.data);
+//! #   std::fs::remove_file(out).expect("the doctest's output exists");
+//!     Ok(())
+//! }
 //! ```
 
 #![deny(unsafe_op_in_unsafe_fn)]
@@ -40,9 +46,13 @@ pub mod io;
 pub mod kernels;
 pub mod model;
 pub mod predict;
+// Fixture paths, NaN-safe comparisons, a seeded RNG and CRC32 for `mcstereo
+// verify`, the tests and the fuzz targets: shared, but not part of the API.
+#[doc(hidden)]
 pub mod testing;
 pub mod verify;
 
+pub use checkpoint::builder::Builder;
 pub use error::{Error, Result};
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

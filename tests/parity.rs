@@ -2,7 +2,9 @@
 //! `mcstereo::verify` (teacher forcing: each stage gets the dumped inputs, so the
 //! walk and its pass rules exist once, shared with `mcstereo verify`), then free
 //! running end to end. Every test runs once per kernel tier this CPU has
-//! (`common::for_each_tier`), and each tier must keep every top-k pick.
+//! (`common::for_each_tier`, on a model built for that tier), checks that each
+//! tiered kernel ran on that tier and no other, and each tier must keep every
+//! top-k pick.
 
 mod common;
 
@@ -145,13 +147,17 @@ fn batch_of_two(model: &MCStereo) {
 /// "Precision") less a margin for rounding differences between machines.
 #[test]
 fn f32_features_stay_close() {
+    let _alone = common::exclusive();
     let path = common::fixture_path("case-a", "checkpoint.pth");
     let cfg = mcstereo::Config {
         feature_precision: mcstereo::Precision::F32,
         ..mcstereo::Config::default()
     };
-    let model = mcstereo::MCStereo::load(&path, &cfg, &candle_core::Device::Cpu).unwrap();
-    assert_eq!(model.fnet.dtype(), candle_core::DType::F32);
+    let model = mcstereo::MCStereo::builder()
+        .config(cfg.clone())
+        .load(&path)
+        .unwrap();
+    assert_eq!(model.feature_dtype(), candle_core::DType::F32);
     for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
         let (left, right) = (load(case, "image_left"), load(case, "image_right"));
         let disp = model.run(&left, &right, iters, None).unwrap();

@@ -6,7 +6,9 @@ use std::time::Instant;
 use super::stdout::outln;
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
-use mcstereo::{Config, MCStereo, Precision};
+use candle_nn::VarBuilder;
+use mcstereo::model::clock::StageTimes;
+use mcstereo::{MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -37,6 +39,14 @@ pub struct Args {
     /// Print one JSON line instead of text.
     #[arg(long)]
     json: bool,
+    /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
+    #[arg(long, default_value = "cpu", value_parser = super::parse_device)]
+    device: super::DeviceArg,
+    /// Also time each stage (fnet, cnet, volume, lookup, update_block_N,
+    /// refine, upsample, other) over --repeats more runs of the first thread
+    /// count, encoders one after the other; medians and shares of the total.
+    #[arg(long)]
+    stages: bool,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
@@ -46,15 +56,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     for &n in &args.threads {
         super::check_threads(Some(n))?;
     }
-    let device = Device::Cpu;
+    let device = args.device.open()?;
+    let builder = |threads| super::builder(threads, args.precision).device(&device);
     let start = Instant::now();
-    let model = load(&args, &device)?;
+    let (source, model) = load(&args, builder(None), &device)?;
     let load_s = start.elapsed().as_secs_f64();
     let models = match args.threads.as_slice() {
         [] => vec![model],
         counts => counts
             .iter()
-            .map(|&n| super::with_threads(model.clone(), Some(n)))
+            .map(|&n| source.load(builder(Some(n))))
             .collect::<Result<_>>()?,
     };
     let image = |seed: f64| -> Result<Tensor> {
@@ -62,8 +73,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
         Ok((t + seed)?.clamp(0f32, 255f32)?)
     };
     let (left, right) = (image(0.0)?, image(3.0)?);
+    // A GPU runs ahead of the host: a time counts only the finished work.
     let times = time_rounds(&models, args.repeats, |model| {
-        model.disparity(&left, &right, args.iters).map(drop)
+        model.disparity(&left, &right, args.iters)?;
+        Ok(device.synchronize()?)
     })?;
     let rss = peak_rss_bytes();
     for (i, model) in models.iter().enumerate() {
@@ -71,21 +84,39 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let time = Summary::of(times[i].clone());
         report(&args, model, &time, speedup, Measured { load_s, rss })?;
     }
+    if args.stages {
+        let runs = (0..args.repeats)
+            .map(|_| models[0].profile(&left, &right, args.iters))
+            .collect::<mcstereo::Result<Vec<_>>>()?;
+        report_stages(&args, &median_stages(&runs))?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 
-fn load(args: &Args, device: &Device) -> Result<MCStereo> {
-    Ok(match (&args.weights, args.random_weights) {
-        (Some(w), false) => MCStereo::from_pretrained_with(w, device, args.precision)?,
-        (None, true) => {
-            let cfg = Config {
-                feature_precision: args.precision.unwrap_or_default(),
-                ..Config::default()
-            };
-            MCStereo::new(&cfg, mcstereo::checkpoint::weights::random(device))?
-        }
+/// Where the benchmarked weights come from: a checkpoint, or random weights
+/// of the released shapes (drawn once, so every thread count runs the same).
+enum Source {
+    Weights(String),
+    Random(VarBuilder<'static>),
+}
+
+impl Source {
+    fn load(&self, builder: mcstereo::Builder) -> Result<MCStereo> {
+        Ok(match self {
+            Source::Weights(w) => builder.load(w)?,
+            Source::Random(vb) => builder.build(vb.clone())?,
+        })
+    }
+}
+
+fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<(Source, MCStereo)> {
+    let source = match (&args.weights, args.random_weights) {
+        (Some(w), false) => Source::Weights(w.clone()),
+        (None, true) => Source::Random(mcstereo::checkpoint::weights::random(device)),
         _ => bail!("give --weights FILE or --random-weights"),
-    })
+    };
+    let model = source.load(builder)?;
+    Ok((source, model))
 }
 
 /// Seconds of each model's runs: one warm-up each, then `rounds` rounds that run
@@ -155,13 +186,13 @@ fn report(
     let Measured { load_s, rss } = measured;
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
-    let isa = mcstereo::kernels::isa::current().name();
+    let isa = model.isa().name();
     let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({
             "height": args.height, "width": args.width, "iters": args.iters,
             "threads": threads, "repeats": args.repeats, "isa": isa, "matmul_isa": matmul_isa,
-            "precision": model.config.feature_precision,
+            "precision": model.config().feature_precision,
             "median_s": time.median, "min_s": time.min, "max_s": time.max, "peak_rss_bytes": rss,
             "load_s": load_s,
         });
@@ -199,6 +230,53 @@ fn report(
             "peak RSS {:.1} MiB (of the whole process)",
             rss as f64 / (1 << 20) as f64
         )?;
+    }
+    Ok(())
+}
+
+/// Per stage, in the order of the first run, the median seconds over `runs`;
+/// last, the median total.
+fn median_stages(runs: &[StageTimes]) -> Vec<(String, f64)> {
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let seconds = |run: &StageTimes, stage: &str| {
+        run.stages
+            .iter()
+            .find(|(name, _)| name == stage)
+            .map_or(0.0, |(_, d)| d.as_secs_f64())
+    };
+    let mut rows: Vec<(String, f64)> = runs[0]
+        .stages
+        .iter()
+        .map(|(stage, _)| {
+            let times = runs.iter().map(|r| seconds(r, stage)).collect();
+            (stage.clone(), median(times))
+        })
+        .collect();
+    let total = median(runs.iter().map(|r| r.total().as_secs_f64()).collect());
+    rows.push(("total".to_owned(), total));
+    rows
+}
+
+fn report_stages(args: &Args, rows: &[(String, f64)]) -> Result<()> {
+    let total = rows.last().map_or(f64::NAN, |(_, s)| *s);
+    if args.json {
+        let stages: serde_json::Map<String, serde_json::Value> = rows
+            .iter()
+            .map(|(name, s)| {
+                (
+                    name.clone(),
+                    serde_json::json!({"s": s, "share": s / total}),
+                )
+            })
+            .collect();
+        return Ok(outln!("{}", serde_json::json!({ "stages": stages }))?);
+    }
+    outln!("stage              seconds   share")?;
+    for (name, s) in rows {
+        outln!("{name:<16} {s:>9.4} {:>6.1} %", 100.0 * s / total)?;
     }
     Ok(())
 }

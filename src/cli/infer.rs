@@ -398,7 +398,7 @@ pub fn load_pair(
             r.size
         );
     }
-    mcstereo::model::memory::check(l.size.height, l.size.width, max_pixels)
+    super::memory::check_fits(l.size.height, l.size.width, max_pixels)
         .with_context(|| format!("{}", left.display()))?;
     Ok((load_image(left)?, load_image(right)?))
 }

@@ -1,8 +1,10 @@
 //! The network, one module per stage of the original: `fnet` ([`features`]),
 //! `cnet` ([`context`]), the cost volume and its pyramid ([`correlation`]), the
 //! multi-peak lookup ([`lookup`]), the update blocks ([`update`]) and the convex
-//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade.
+//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade, with
+//! every tiered kernel on the SIMD tier chosen when the model is built.
 
+pub mod clock;
 pub mod config;
 pub mod context;
 pub mod correlation;
@@ -10,7 +12,6 @@ pub mod features;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
-pub mod ops;
 pub mod padding;
 pub mod update;
 pub mod upsample;
@@ -20,15 +21,16 @@ use std::sync::Arc;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
+use self::clock::{lap, Clock, StageTimes};
 use self::config::{Config, Precision, Stage};
 use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::features::FeatureEncoder;
-use self::lookup::multi_peak_lookup;
 use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
+use crate::kernels::isa::{Isa, IsaError};
 
 /// What the model hands an observer after each iteration (see `MCStereo::run`).
 pub struct IterationTrace<'a> {
@@ -50,12 +52,17 @@ pub type Progress<'p> = dyn FnMut(usize, usize) -> Result<()> + 'p;
 /// The MC-Stereo network. Field names follow the original module names.
 #[derive(Debug, Clone)]
 pub struct MCStereo {
-    pub config: Config,
-    pub fnet: FeatureEncoder,
-    pub cnet: ContextEncoder,
-    pub context_zqr_convs: ContextZqrConvs,
-    pub update_blocks: Vec<UpdateBlock>,
-    /// The model's own thread pool ([`MCStereo::with_threads`]); `None` runs on
+    // Crate-private: the schedule in `config` indexes `update_blocks`, so
+    // neither may change after `new` checked them together.
+    pub(crate) config: Config,
+    pub(crate) fnet: FeatureEncoder,
+    pub(crate) cnet: ContextEncoder,
+    pub(crate) context_zqr_convs: ContextZqrConvs,
+    pub(crate) update_blocks: Vec<UpdateBlock>,
+    device: Device,
+    /// The SIMD tier every tiered kernel of this model runs on.
+    isa: Isa,
+    /// The model's own thread pool (`Builder::threads`); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
 }
@@ -70,7 +77,7 @@ pub struct Prepared {
     pub disp_topk: Tensor,
 }
 
-/// Most threads [`MCStereo::with_threads`] starts per logical CPU: more only
+/// Most threads a model's pool has per logical CPU: more only
 /// cost memory and start-up (100000 threads take a minute to create, then
 /// fail with "Resource temporarily unavailable").
 pub const MAX_THREADS_PER_CPU: usize = 16;
@@ -101,37 +108,43 @@ pub fn check_threads(threads: usize) -> Result<()> {
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`), after checking that `cfg` describes a model this
-    /// code can run (the schedule indexes the blocks).
-    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+    /// code can run (the schedule indexes the blocks) and that this CPU runs
+    /// `isa`, the tier every tiered kernel of the model then uses
+    /// ([`crate::kernels::isa::resolve`] gives the default one).
+    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
-        // A bad MCSTEREO_ISA is a one-line error here rather than a silent fallback.
-        crate::kernels::isa::selected().map_err(|e| Error::input(e.to_string()))?;
+        isa.check()?;
         let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         let update_blocks = cfg
             .update_blocks
             .iter()
             .enumerate()
-            .map(|(i, &block)| UpdateBlock::new(cfg, block, vb.pp(format!("update_block_{i}"))))
+            .map(|(i, &block)| {
+                UpdateBlock::new(cfg, block, isa, vb.pp(format!("update_block_{i}")))
+            })
             .collect::<candle_core::Result<_>>()?;
         Ok(Self {
             config: cfg.clone(),
-            fnet: FeatureEncoder::new(cfg, feature_vb)?,
-            cnet: ContextEncoder::new(cfg, vb.pp("cnet"))?,
-            context_zqr_convs: ContextZqrConvs::new(cfg, vb.pp("context_zqr_convs"))?,
+            fnet: FeatureEncoder::new(cfg, isa, feature_vb)?,
+            cnet: ContextEncoder::new(cfg, isa, vb.pp("cnet"))?,
+            context_zqr_convs: ContextZqrConvs::new(cfg, isa, vb.pp("context_zqr_convs"))?,
             update_blocks,
+            device: vb.device().clone(),
+            isa,
             pool: None,
         })
     }
 
-    /// Runs the model on a pool of `threads` threads of its own: every kernel,
-    /// GEMM and element-wise op of [`MCStereo::run`], [`MCStereo::disparity`] and
-    /// [`MCStereo::prepare`]. Without it the model runs on the caller's rayon
-    /// pool (rayon's global pool: one thread per logical CPU, or
-    /// `RAYON_NUM_THREADS`). No environment variable is read or set here, and
-    /// candle's own element-wise pool stays out of the hot path (see `ops`).
-    /// Refuses 0 and more than [`max_threads`] before starting any.
-    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
+    /// The SIMD tier this model's kernels run on.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Gives the model a pool of `threads` threads of its own (see
+    /// [`crate::checkpoint::builder::Builder::threads`]), refusing 0 and more
+    /// than [`max_threads`] before starting any.
+    pub(crate) fn with_threads(mut self, threads: usize) -> Result<Self> {
         check_threads(threads)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -140,6 +153,21 @@ impl MCStereo {
             .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))?;
         self.pool = Some(Arc::new(pool));
         Ok(self)
+    }
+
+    /// The architecture and schedule the model was built with.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The device the weights are on and the model runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The dtype the feature encoder and the volume run in (see [`Precision`]).
+    pub fn feature_dtype(&self) -> DType {
+        self.fnet.dtype()
     }
 
     /// The number of threads the model runs on.
@@ -163,23 +191,41 @@ impl MCStereo {
     /// The three encoders run concurrently: each has serial stretches (small
     /// ops, the GEMM packing) that the others' work fills.
     pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
-        self.install(|| self.prepare_here(left, right))
+        self.install(|| self.prepare_here(left, right, None))
     }
 
-    fn prepare_here(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
+    /// With a clock the encoders run one after the other, each timed alone.
+    fn prepare_here(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        mut clock: Option<&mut Clock>,
+    ) -> Result<Prepared> {
         let normalise = |x: &Tensor| x.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
+        lap(&mut clock, "other")?;
         let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
-        let (context, (fmap_left, fmap_right)) = rayon::join(
-            || self.context_zqr_convs.split(&self.cnet.forward(&left)?),
-            || rayon::join(|| features(&left), || features(&right)),
-        );
+        let context = || self.context_zqr_convs.split(&self.cnet.forward(&left)?);
+        let (context, (fmap_left, fmap_right)) = match clock.as_mut() {
+            None => rayon::join(context, || {
+                rayon::join(|| features(&left), || features(&right))
+            }),
+            Some(clock) => {
+                let context = context();
+                clock.lap("cnet")?;
+                let fmaps = (features(&left), features(&right));
+                clock.lap("fnet")?;
+                (context, fmaps)
+            }
+        };
         let (net, gates) = context?;
         let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
-        let volume = correlation_volume(&fmap_left, &fmap_right, self.config.volume_depth())?
-            .to_dtype(left.dtype())?;
+        let depth = self.config.volume_depth();
+        let volume =
+            correlation_volume(&fmap_left, &fmap_right, depth, self.isa)?.to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
+        lap(&mut clock, "volume")?;
         let net: [Tensor; 3] = net
             .try_into()
             .map_err(|_| Error::input("the context encoder must give 3 GRU levels"))?;
@@ -209,7 +255,7 @@ impl MCStereo {
                 iters,
                 Hooks {
                     observer,
-                    progress: None,
+                    ..Hooks::default()
                 },
                 false,
             )?
@@ -230,6 +276,7 @@ impl MCStereo {
         let Hooks {
             mut observer,
             mut progress,
+            mut clock,
         } = hooks;
         let Prepared {
             mut net,
@@ -237,7 +284,7 @@ impl MCStereo {
             context,
             pyramid,
             mut disp_topk,
-        } = self.prepare(left, right)?;
+        } = self.install(|| self.prepare_here(left, right, clock.as_deref_mut()))?;
         let mut last = None;
         for index in 0..iters {
             if let Some(progress) = progress.as_mut() {
@@ -249,9 +296,15 @@ impl MCStereo {
                 confidence: confidence && is_last,
             };
             let (next, output) = self.install(|| {
-                self.iterate(
-                    index, &mut net, &gates, &context, &pyramid, &disp_topk, want,
-                )
+                let step = Step {
+                    index,
+                    gates: &gates,
+                    context: &context,
+                    pyramid: &pyramid,
+                    disp_topk: &disp_topk,
+                    want,
+                };
+                self.iterate(step, &mut net, clock.as_deref_mut())
             })?;
             if let Some(output) = output {
                 if let Some(observer) = observer.as_mut() {
@@ -266,27 +319,32 @@ impl MCStereo {
             }
             disp_topk = next;
         }
-        last.ok_or_else(|| Error::input("--iters must be at least 1"))
+        last.ok_or_else(|| Error::input("the iteration count must be at least 1, got 0"))
     }
 
     /// One iteration: lookup, update, refinement; returns the next hypotheses
     /// and, when `want.mask`, the outputs upsampled to the input size. Runs on
     /// the model's pool; the observer is called outside (it need not be `Send`).
-    #[allow(clippy::too_many_arguments)]
     fn iterate(
         &self,
-        index: usize,
+        step: Step,
         net: &mut [Tensor; 3],
-        gates: &[GateContext],
-        context: &Tensor,
-        pyramid: &CostPyramid,
-        disp_topk: &Tensor,
-        want: Want,
+        mut clock: Option<&mut Clock>,
     ) -> Result<(Tensor, Option<Output>)> {
+        let Step {
+            index,
+            gates,
+            context,
+            pyramid,
+            disp_topk,
+            want,
+        } = step;
         let stage = self.config.stage(index);
         let block = &self.update_blocks[stage.update_block];
-        let lookup = multi_peak_lookup(pyramid, disp_topk, stage.radius)?;
+        let lookup = pyramid.lookup(disp_topk, stage.radius)?;
+        lap(&mut clock, "lookup")?;
         let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want.mask)?;
+        lap(&mut clock, &format!("update_block_{}", stage.update_block))?;
         let refined = refine(
             &lookup.local_cost,
             &out.delta_cost,
@@ -294,6 +352,7 @@ impl MCStereo {
             stage.radius,
             stage.peaks_kept,
         )?;
+        lap(&mut clock, "refine")?;
         let Some(mask) = out.mask else {
             return Ok((refined.disp_topk, None));
         };
@@ -306,6 +365,7 @@ impl MCStereo {
             disparity: upsample_disparity(&refined.disparity, &mask, factor)?,
             confidence,
         };
+        lap(&mut clock, "upsample")?;
         Ok((refined.disp_topk, Some(output)))
     }
 
@@ -313,7 +373,9 @@ impl MCStereo {
     /// Images are 0..255 float (B, 3, H, W) of any size; they are padded to a
     /// multiple of 32 by replication and the result is cropped back.
     pub fn disparity(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<Tensor> {
-        Ok(self.padded(left, right, iters, false, None)?.disparity)
+        Ok(self
+            .padded(left, right, iters, false, Hooks::default())?
+            .disparity)
     }
 
     /// [`MCStereo::disparity`] and, from the same forward pass, a per-pixel
@@ -328,7 +390,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
     ) -> Result<(Tensor, Tensor)> {
-        let out = self.padded(left, right, iters, true, None)?;
+        let out = self.padded(left, right, iters, true, Hooks::default())?;
         let confidence = out
             .confidence
             .ok_or_else(|| Error::input("no confidence was computed"))?;
@@ -346,8 +408,32 @@ impl MCStereo {
         confidence: bool,
         progress: &mut Progress,
     ) -> Result<(Tensor, Option<Tensor>)> {
-        let out = self.padded(left, right, iters, confidence, Some(progress))?;
+        let hooks = Hooks {
+            progress: Some(progress),
+            ..Hooks::default()
+        };
+        let out = self.padded(left, right, iters, confidence, hooks)?;
         Ok((out.disparity, out.confidence))
+    }
+
+    /// The disparity of the right image, (B, H, W): right pixel x matches
+    /// left pixel `x + d_R(x)`. Mirrored, the right image is a left view
+    /// whose partner is the mirrored left image, so the model runs on that
+    /// pair unchanged and its output is mirrored back. `progress` is called
+    /// before every iteration.
+    pub fn right_disparity(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        iters: usize,
+        progress: Option<&mut Progress>,
+    ) -> Result<Tensor> {
+        let hooks = Hooks {
+            progress,
+            ..Hooks::default()
+        };
+        let out = self.padded(&mirrored(right)?, &mirrored(left)?, iters, false, hooks)?;
+        mirrored(&out.disparity)
     }
 
     /// Pads, runs, and crops both outputs back to the input size, (B, H, W).
@@ -357,7 +443,7 @@ impl MCStereo {
         right: &Tensor,
         iters: usize,
         confidence: bool,
-        progress: Option<&mut Progress>,
+        hooks: Hooks,
     ) -> Result<Output> {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
@@ -366,10 +452,7 @@ impl MCStereo {
             &padder.pad(left)?,
             &padder.pad(right)?,
             iters,
-            Hooks {
-                observer: None,
-                progress,
-            },
+            hooks,
             confidence,
         )?;
         let crop =
@@ -378,6 +461,23 @@ impl MCStereo {
             disparity: crop(&out.disparity)?,
             confidence: out.confidence.as_ref().map(crop).transpose()?,
         })
+    }
+
+    /// [`MCStereo::disparity`] with every stage timed: `fnet` (both images),
+    /// `cnet` (with the `context_zqr_convs`), `volume` (with its pyramid and
+    /// the initial top-k), then per iteration `lookup`, `update_block_N`,
+    /// `refine`, and `upsample` for the last; `other` is the rest (padding,
+    /// normalising, cropping). The encoders run one after the other here, so
+    /// the total exceeds a plain run's by the overlap they have there.
+    pub fn profile(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<StageTimes> {
+        let mut clock = Clock::start(&self.device)?;
+        let hooks = Hooks {
+            clock: Some(&mut clock),
+            ..Hooks::default()
+        };
+        self.padded(left, right, iters, false, hooks)?;
+        clock.lap("other")?;
+        Ok(clock.times)
     }
 
     /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
@@ -392,10 +492,30 @@ impl MCStereo {
     }
 }
 
+/// A tier that cannot be used is a bad input (`MCSTEREO_ISA`, or a tier asked
+/// for that this CPU lacks).
+impl From<IsaError> for Error {
+    fn from(e: IsaError) -> Self {
+        Error::input(e.to_string())
+    }
+}
+
 /// The callbacks of one run.
+#[derive(Default)]
 struct Hooks<'a, 'o, 'p> {
     observer: Option<&'a mut Observer<'o>>,
     progress: Option<&'a mut Progress<'p>>,
+    clock: Option<&'a mut Clock>,
+}
+
+/// What one iteration reads.
+struct Step<'a> {
+    index: usize,
+    gates: &'a [GateContext],
+    context: &'a Tensor,
+    pyramid: &'a CostPyramid,
+    disp_topk: &'a Tensor,
+    want: Want,
 }
 
 /// What an iteration computes beyond the next hypotheses.
@@ -439,9 +559,19 @@ fn feature_dtype(device: &Device, precision: Precision) -> DType {
     }
 }
 
+/// `x` with its last dimension (the image width) reversed, on its own device.
+fn mirrored(x: &Tensor) -> Result<Tensor> {
+    let width = x.dim(x.rank() - 1)?;
+    let reversed: Vec<u32> = (0..width as u32).rev().collect();
+    let index = Tensor::from_vec(reversed, width, x.device())?;
+    Ok(x.index_select(&index, x.rank() - 1)?)
+}
+
 fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
     if iters == 0 {
-        return Err(Error::input("--iters must be at least 1"));
+        return Err(Error::input(
+            "the iteration count must be at least 1, got 0",
+        ));
     }
     let (l, r) = (left.dims(), right.dims());
     if l.len() != 4 || l[1] != 3 {
@@ -463,6 +593,21 @@ fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mirrored_reverses_every_row_of_every_plane() {
+        let x = Tensor::arange(0f32, 12., &Device::Cpu)
+            .unwrap()
+            .reshape((1, 2, 2, 3))
+            .unwrap();
+        let got: Vec<f32> = mirrored(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(got, [2., 1., 0., 5., 4., 3., 8., 7., 6., 11., 10., 9.]);
+    }
 
     #[test]
     fn thread_counts_outside_1_to_the_cap_are_refused_with_the_cap() {
