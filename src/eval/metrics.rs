@@ -88,7 +88,7 @@ pub struct Metrics {
     pub valid_pixels: u64,
     pub epe: f64,
     /// Percent of scored pixels with error > `THRESHOLDS[i]`; JSON `bad1`..
-    #[serde(flatten, serialize_with = "bad_fields::serialize")]
+    #[serde(flatten, serialize_with = "bad_fields")]
     pub bad: PerThreshold<f64>,
     pub d1_all: f64,
 }
@@ -182,15 +182,8 @@ mod over_fields {
     }
 }
 
-mod bad_fields {
-    use super::*;
-
-    pub fn serialize<S: Serializer>(
-        v: &PerThreshold<f64>,
-        s: S,
-    ) -> std::result::Result<S::Ok, S::Error> {
-        keyed::serialize(v, bad_name, s)
-    }
+fn bad_fields<S: Serializer>(v: &PerThreshold<f64>, s: S) -> std::result::Result<S::Ok, S::Error> {
+    keyed::serialize(v, bad_name, s)
 }
 
 /// Counts the errors of `pred` against `gt` (same size). `mask`, if given,
@@ -267,20 +260,12 @@ struct MetricSums {
 }
 
 impl MetricSums {
-    fn add(&mut self, m: &Metrics) {
-        self.epe += m.epe;
-        for (sum, v) in self.bad.iter_mut().zip(m.bad) {
+    fn add(&mut self, epe: f64, bad: &PerThreshold<f64>, d1_all: f64) {
+        self.epe += epe;
+        for (sum, v) in self.bad.iter_mut().zip(bad) {
             *sum += v;
         }
-        self.d1_all += m.d1_all;
-    }
-
-    fn merge(&mut self, other: &MetricSums) {
-        self.epe += other.epe;
-        for (sum, v) in self.bad.iter_mut().zip(other.bad) {
-            *sum += v;
-        }
-        self.d1_all += other.d1_all;
+        self.d1_all += d1_all;
     }
 
     fn mean(&self, images: u64, valid_pixels: u64) -> Metrics {
@@ -329,7 +314,8 @@ impl DatasetMetrics {
         self.totals.merge(image);
         if image.valid_pixels > 0 {
             self.scored_images += 1;
-            self.sums.add(&image.metrics());
+            let m = image.metrics();
+            self.sums.add(m.epe, &m.bad, m.d1_all);
         }
     }
 
@@ -337,7 +323,8 @@ impl DatasetMetrics {
     pub fn merge(&mut self, other: &DatasetMetrics) {
         self.images += other.images;
         self.scored_images += other.scored_images;
-        self.sums.merge(&other.sums);
+        let o = &other.sums;
+        self.sums.add(o.epe, &o.bad, o.d1_all);
         self.totals.merge(&other.totals);
     }
 
