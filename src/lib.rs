@@ -4,7 +4,7 @@
 //!
 //! ```
 //! use candle_core::Device;
-//! use mcstereo::io::{load_image, write_disparity, DisparityMap};
+//! use mcstereo::io::{load_image, write_map, FloatMap, MapKind};
 //! use mcstereo::MCStereo;
 //!
 //! fn main() -> mcstereo::Result<()> {
@@ -23,9 +23,9 @@
 //!     let right = load_image(right)?.to_tensor(&device)?;
 //!     // Any size: padded to a multiple of 32 inside, cropped back.
 //!     let disparity = model.disparity(&left, &right, 32)?; // (1, H, W), pixels
-//!     let map = DisparityMap::from_tensor(&disparity)?;
-//!     write_disparity(out, &map)?; // .npy, .pfm or KITTI .png, from the extension
-//! #   assert_eq!((map.width, map.height), (160, 96));
+//!     let map = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
+//!     write_map(out, &map)?; // .npy, .pfm or KITTI .png, from the extension
+//! #   assert_eq!(map.size, mcstereo::io::Size::new(96, 160));
 //! #   assert_eq!(mcstereo::io::read_disparity(out)?.data, map.data);
 //! #   std::fs::remove_file(out).expect("the doctest's output exists");
 //!     Ok(())

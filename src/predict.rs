@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::{consistency_mask, invalidate};
-use crate::io::{DisparityMap, StereoImage};
+use crate::io::{FloatMap, MapKind, StereoImage};
 use crate::model::Progress;
 use crate::MCStereo;
 
@@ -40,8 +40,9 @@ impl Request {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
     /// In pixels; with the left-right check, inf where it failed.
-    pub disparity: DisparityMap,
-    pub confidence: Option<DisparityMap>,
+    pub disparity: FloatMap,
+    /// Of kind [`MapKind::Confidence`].
+    pub confidence: Option<FloatMap>,
     /// The left-right check's result, true where consistent.
     pub valid: Option<Vec<bool>>,
 }
@@ -62,16 +63,16 @@ pub fn predict(
     let mut first = |i: usize, _: usize| progress(i, total);
     let (disparity, confidence) =
         model.disparity_with_progress(&l, &r, request.iters, request.confidence, &mut first)?;
-    let mut disparity = DisparityMap::from_tensor(&disparity)?;
+    let mut disparity = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
     let confidence = confidence
-        .map(|c| DisparityMap::from_tensor(&c))
+        .map(|c| FloatMap::from_tensor(MapKind::Confidence, &c))
         .transpose()?;
     let valid = match request.lr_check {
         None => None,
         Some(tolerance) => {
             let mut second = |i: usize, n: usize| progress(n + i, total);
             let right_view = model.right_disparity(&l, &r, request.iters, Some(&mut second))?;
-            let right_view = DisparityMap::from_tensor(&right_view)?;
+            let right_view = FloatMap::from_tensor(MapKind::Disparity, &right_view)?;
             let valid = consistency_mask(&disparity, &right_view, tolerance)?;
             invalidate(&mut disparity, &valid);
             Some(valid)
@@ -86,10 +87,10 @@ pub fn predict(
 
 /// Refuses, before any work, what the run would refuse after it.
 fn check_request(left: &StereoImage, right: &StereoImage, request: &Request) -> Result<()> {
-    if (left.width, left.height) != (right.width, right.height) {
+    if left.size != right.size {
         return Err(Error::input(format!(
-            "the left image is {}x{} but the right one is {}x{}: a stereo pair has one size",
-            left.width, left.height, right.width, right.height
+            "the left image is {} but the right one is {}: a stereo pair has one size",
+            left.size, right.size
         )));
     }
     if request.iters == 0 {

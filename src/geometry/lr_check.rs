@@ -3,30 +3,26 @@
 //! by one camera only) and most mismatches fail the check.
 
 use crate::error::{Error, Result};
-use crate::io::DisparityMap;
+use crate::io::FloatMap;
 
 /// True where left pixel x with disparity d satisfies `|d - d_R(x - d)| <=
 /// max_diff`, `d_R` read by linear interpolation between the two nearest
 /// right pixels. A match outside the right image, or a non-finite value, is
 /// inconsistent.
-pub fn consistency_mask(
-    left: &DisparityMap,
-    right: &DisparityMap,
-    max_diff: f32,
-) -> Result<Vec<bool>> {
+pub fn consistency_mask(left: &FloatMap, right: &FloatMap, max_diff: f32) -> Result<Vec<bool>> {
     if !(max_diff.is_finite() && max_diff >= 0.0) {
         return Err(Error::input(format!(
             "the left-right tolerance must be a finite number of pixels >= 0, got {max_diff}"
         )));
     }
-    if (left.width, left.height) != (right.width, right.height) {
+    if left.size != right.size {
         return Err(Error::input(format!(
-            "left disparity is {}x{} but right disparity is {}x{}",
-            left.width, left.height, right.width, right.height
+            "left disparity is {} but right disparity is {}",
+            left.size, right.size
         )));
     }
     let mut mask = Vec::with_capacity(left.data.len());
-    for y in 0..left.height {
+    for y in 0..left.size.height {
         let right_row = right.row(y);
         for (x, &d) in left.row(y).iter().enumerate() {
             let back = interpolate(right_row, x as f32 - d);
@@ -54,7 +50,7 @@ fn interpolate(row: &[f32], x: f32) -> Option<f32> {
 
 /// `map` with the pixels where `valid` is false set to `inf` (the Middlebury
 /// "unknown"; the KITTI PNG writer turns it into 0).
-pub fn invalidate(map: &mut DisparityMap, valid: &[bool]) {
+pub fn invalidate(map: &mut FloatMap, valid: &[bool]) {
     for (d, &ok) in map.data.iter_mut().zip(valid) {
         if !ok {
             *d = f32::INFINITY;
@@ -65,9 +61,10 @@ pub fn invalidate(map: &mut DisparityMap, valid: &[bool]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Size;
 
-    fn row(values: &[f32]) -> DisparityMap {
-        DisparityMap::new(values.len(), 1, values.to_vec()).unwrap()
+    fn row(values: &[f32]) -> FloatMap {
+        FloatMap::disparity(Size::new(1, values.len()), values.to_vec()).unwrap()
     }
 
     #[test]
