@@ -124,7 +124,7 @@ fn describe(kind: &fs::FileType) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::testutil::TempDir;
+    use crate::testing::TempDir;
 
     #[test]
     fn reads_small_files() {

@@ -5,9 +5,13 @@
 //!   loudly when a file is missing (a missing fixture is a failure, never a skip).
 //! - Comparisons that cannot pass on NaN: [`max_abs_diff`] and [`rel_l2`] return
 //!   NaN when either side holds one, and `NaN <= tol` is false.
-//! - Deterministic inputs: [`Rng`] and [`crc32`] for generated test files.
+//! - Deterministic inputs: [`Rng`] and [`crc32`] for generated test files,
+//!   [`fuzz_iters`] for longer generated-input runs by hand.
+//! - Scratch folders: [`TempDir`], the one helper of the unit and the
+//!   integration tests.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use candle_core::{DType, Tensor};
 
@@ -219,4 +223,70 @@ mod tests {
         let e = fixture(PathBuf::from("/nonexistent"), "x.npy").unwrap_err();
         assert!(e.to_string().contains("/nonexistent/x.npy"), "{e}");
     }
+}
+
+/// A fresh, empty scratch folder, removed on drop unless the thread is
+/// panicking (a failed test leaves its files for a look).
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// `mcstereo-TAG-PID-N` under the system temp dir.
+    pub fn new(tag: &str) -> Self {
+        Self::new_in(&std::env::temp_dir(), tag)
+    }
+
+    /// `mcstereo-TAG-PID-N` under `base`.
+    pub fn new_in(base: &Path, tag: &str) -> Self {
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let dir = base.join(format!("mcstereo-{tag}-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        TempDir(dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// Names in the folder, sorted, to check that no temp file was left behind.
+    pub fn entries(&self) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(&self.0)
+            .unwrap_or_else(|e| panic!("{}: {e}", self.0.display()))
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// Iterations of a generated-input loop: `default`, or `MCSTEREO_FUZZ_ITERS`
+/// for a longer run by hand.
+pub fn fuzz_iters(default: usize) -> usize {
+    std::env::var("MCSTEREO_FUZZ_ITERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }

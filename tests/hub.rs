@@ -9,7 +9,7 @@ mod common;
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -17,6 +17,7 @@ use std::thread::JoinHandle;
 use candle_core::Device;
 use common::fixture_path;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
+use mcstereo::testing::TempDir;
 use mcstereo::{Config, MCStereo};
 
 const REPO: &str = "mcstereo-test/random-weights";
@@ -121,12 +122,11 @@ fn converted_files(dir: &Path) -> HashMap<String, Vec<u8>> {
         .collect()
 }
 
-fn scratch(tag: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("hub-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn scratch(tag: &str) -> TempDir {
+    TempDir::new_in(
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+        &format!("hub-{tag}"),
+    )
 }
 
 /// The model's fnet output on a small image, to tell two loads apart.
@@ -150,7 +150,7 @@ fn hub_download_then_cache_then_offline() {
     let mut hub = Hub::serve(files.clone());
     let home = scratch("home");
     std::env::set_var("HF_ENDPOINT", format!("http://{}", hub.addr));
-    std::env::set_var("HF_HOME", &home);
+    std::env::set_var("HF_HOME", home.path());
     std::env::remove_var("HF_HUB_OFFLINE");
 
     let downloaded = MCStereo::from_pretrained(REPO, &Device::Cpu)
@@ -178,7 +178,8 @@ fn hub_download_then_cache_then_offline() {
         .unwrap_or_else(|e| panic!("with the server stopped, the cache must serve: {e}"));
     assert_eq!(fingerprint(&cached), fingerprint(&downloaded));
 
-    std::env::set_var("HF_HOME", scratch("empty-home"));
+    let empty_home = scratch("empty-home");
+    std::env::set_var("HF_HOME", empty_home.path());
     std::env::set_var("HF_HUB_OFFLINE", "1");
     let e = MCStereo::from_pretrained(REPO, &Device::Cpu).expect_err("empty cache, offline");
     let message = e.to_string();

@@ -40,7 +40,7 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 }
 
 /// A folder with the case-b pair as left.png / right.png.
-fn workspace(tag: &str) -> PathBuf {
+fn workspace(tag: &str) -> mcstereo::testing::TempDir {
     let dir = scratch(tag);
     for side in ["left", "right"] {
         let src = fixture_path("case-b", &format!("{side}.png"));

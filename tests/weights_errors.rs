@@ -17,6 +17,7 @@ use candle_core::{DType, Device, Tensor};
 use common::pickle::{crafted_pickle, write_pth, write_stored_zip, Crafted, Pickle};
 use mcstereo::checkpoint::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, validate, StateDict};
+use mcstereo::testing::TempDir;
 use mcstereo::testing::{crc32, Rng};
 use mcstereo::{Config, Error, MCStereo};
 use zip::{CompressionMethod, ZipArchive};
@@ -51,35 +52,10 @@ fn scratch_root() -> &'static Path {
     })
 }
 
-/// A fresh, empty folder that lives as long as the program.
-fn fresh_dir(tag: &str) -> PathBuf {
-    let dir = scratch_root().join(tag);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    dir
-}
-
 /// A fresh, empty folder for one test, removed when the test passes (kept for
 /// a look when it fails).
-struct Scratch(PathBuf);
-
-impl std::ops::Deref for Scratch {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-fn scratch(tag: &str) -> Scratch {
-    Scratch(fresh_dir(tag))
+fn scratch(tag: &str) -> TempDir {
+    TempDir::new_in(scratch_root(), tag)
 }
 
 /// The real checkpoint's state dict (keys without `module.`), read once.
@@ -121,9 +97,10 @@ fn real_pickle() -> (&'static str, &'static [u8]) {
 
 /// A folder holding the real weights as model.safetensors (made by `convert`).
 fn model_folder() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    // In a static, the folder lives as long as the program.
+    static DIR: OnceLock<TempDir> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = fresh_dir("model");
+        let dir = scratch("model");
         mcstereo::checkpoint::convert::convert(&checkpoint(), &dir, &Config::default())
             .unwrap_or_else(|e| panic!("convert must accept the real checkpoint: {e}"));
         dir
@@ -131,7 +108,7 @@ fn model_folder() -> &'static Path {
 }
 
 /// A model folder with the real weights (hard-linked) and `config` as config.json.
-fn folder_with_config(tag: &str, config: &str) -> Scratch {
+fn folder_with_config(tag: &str, config: &str) -> TempDir {
     let dir = scratch(tag);
     let weights = model_folder().join(WEIGHTS_FILE);
     if std::fs::hard_link(&weights, dir.join(WEIGHTS_FILE)).is_err() {

@@ -180,7 +180,7 @@ fn subfolders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::testutil::TempDir;
+    use crate::testing::TempDir;
 
     fn middlebury_root() -> PathBuf {
         crate::testing::fixture(crate::testing::data_dir(), "middlebury").unwrap()

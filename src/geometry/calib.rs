@@ -320,7 +320,7 @@ fn numbers(text: &str, key: &str, path: &Path) -> Result<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::testutil::TempDir;
+    use crate::testing::TempDir;
 
     fn read(text: &str) -> Result<Calibration> {
         let dir = TempDir::new("calib");

@@ -149,9 +149,9 @@ pub fn write_colormap_png(
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::TempDir;
     use super::super::Size;
     use super::*;
+    use crate::testing::TempDir;
 
     #[test]
     fn turbo_endpoints_and_middle() {

@@ -130,9 +130,9 @@ pub fn read_disparity(path: impl AsRef<Path>) -> Result<FloatMap> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::TempDir;
     use super::super::Size;
     use super::*;
+    use crate::testing::TempDir;
 
     fn map(kind: MapKind, data: &[f32]) -> FloatMap {
         FloatMap::new(kind, Size::new(2, 3), data.to_vec()).unwrap()

@@ -28,8 +28,8 @@ pub fn read_nocc_mask(path: impl AsRef<Path>, size: Size) -> Result<Vec<bool>> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::TempDir;
     use super::*;
+    use crate::testing::TempDir;
 
     #[test]
     fn nocc_mask_reading() {

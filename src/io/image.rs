@@ -387,8 +387,8 @@ fn last_scan_is_ended(bytes: &[u8]) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::TempDir;
     use super::*;
+    use crate::testing::TempDir;
     use ::image::{ImageBuffer, Luma, LumaA, Rgb, Rgba};
 
     #[test]
@@ -556,9 +556,9 @@ mod tests {
             .unwrap();
         bases.push(std::fs::read(&good).unwrap());
         bases.push(b"P6\n2 2\n255\n0123456789ab".to_vec());
-        let mut rng = super::super::testutil::Rng::new(99);
+        let mut rng = crate::testing::Rng::new(99);
         let path = dir.join("fuzz.img");
-        for i in 0..super::super::testutil::fuzz_iters(600) {
+        for i in 0..crate::testing::fuzz_iters(600) {
             std::fs::write(&path, rng.mutate(&bases[i % bases.len()])).unwrap();
             if let Ok(img) = load_image(&path) {
                 assert_eq!(Some(img.data.len() / 3), img.size.pixels());
@@ -715,7 +715,7 @@ mod tests {
 
     /// An image of noise, so that every cut lands in entropy-coded data.
     fn noise(width: u32, height: u32) -> DynamicImage {
-        let mut rng = super::super::testutil::Rng::new(7);
+        let mut rng = crate::testing::Rng::new(7);
         let bytes = rng.mutate(&vec![0u8; (3 * width * height) as usize]);
         let mut img = ImageBuffer::from_fn(width, height, |x, y| {
             Rgb([(x * 7 + y * 3) as u8, (x * y) as u8, (x ^ y) as u8])

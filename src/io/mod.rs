@@ -152,66 +152,9 @@ pub(crate) fn write_all(w: &mut impl Write, bytes: &[u8], path: &Path) -> Result
 }
 
 #[cfg(test)]
-pub(crate) mod testutil {
-    //! Helpers shared by the io and eval tests: scratch folders and a
-    //! deterministic pseudo-random byte source (no extra crates needed).
-
-    use std::path::{Path, PathBuf};
-    use std::sync::atomic::{AtomicU64, Ordering};
-
-    static DIR_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-    /// A scratch folder under the system temp dir, removed on drop.
-    pub struct TempDir(PathBuf);
-
-    impl TempDir {
-        pub fn new(tag: &str) -> Self {
-            let n = DIR_COUNTER.fetch_add(1, Ordering::Relaxed);
-            let dir =
-                std::env::temp_dir().join(format!("mcstereo-{tag}-{}-{n}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&dir);
-            std::fs::create_dir_all(&dir).expect("create scratch dir");
-            TempDir(dir)
-        }
-        pub fn path(&self) -> &Path {
-            &self.0
-        }
-        pub fn join(&self, name: &str) -> PathBuf {
-            self.0.join(name)
-        }
-        /// Names in the folder, to check that no temp file was left behind.
-        pub fn entries(&self) -> Vec<String> {
-            let mut names: Vec<String> = std::fs::read_dir(&self.0)
-                .expect("read scratch dir")
-                .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-                .collect();
-            names.sort();
-            names
-        }
-    }
-
-    impl Drop for TempDir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-
-    /// Iterations of a generated-input loop: `default`, or
-    /// `MCSTEREO_FUZZ_ITERS` for a longer run by hand.
-    pub fn fuzz_iters(default: usize) -> usize {
-        std::env::var("MCSTEREO_FUZZ_ITERS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(default)
-    }
-
-    pub use crate::testing::Rng;
-}
-
-#[cfg(test)]
 mod tests {
-    use super::testutil::TempDir;
     use super::*;
+    use crate::testing::TempDir;
 
     #[test]
     fn write_atomic_replaces_file_and_leaves_no_temp() {

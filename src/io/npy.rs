@@ -288,8 +288,8 @@ fn to_c_order<T: Copy>(shape: &[usize], values: Vec<T>, order: Order) -> Vec<T> 
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::{fuzz_iters, Rng, TempDir};
     use super::*;
+    use crate::testing::{fuzz_iters, Rng, TempDir};
 
     /// A v1.0 file built by hand, as numpy lays it out (header padded to 64).
     fn hand_made(descr: &str, fortran: bool, shape: &str, data: &[u8]) -> Vec<u8> {

@@ -164,8 +164,8 @@ fn check_data_len(h: &Header, found: usize) -> std::result::Result<(), String> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::{fuzz_iters, Rng, TempDir};
     use super::*;
+    use crate::testing::{fuzz_iters, Rng, TempDir};
 
     fn decode(bytes: &[u8]) -> Result<FloatMap> {
         decode_pfm(bytes, Path::new("test.pfm"))

@@ -150,9 +150,9 @@ pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<FloatMap> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testutil::{fuzz_iters, Rng, TempDir};
     use super::*;
     use crate::testing::crc32;
+    use crate::testing::{fuzz_iters, Rng, TempDir};
 
     fn decode(bytes: &[u8]) -> Result<FloatMap> {
         decode_kitti_png(bytes, Path::new("disp.png"))

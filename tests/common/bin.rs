@@ -1,6 +1,6 @@
 //! Running the `mcstereo` binary as a user does, and judging how it failed.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 pub fn mcstereo(args: &[&str]) -> Output {
@@ -10,12 +10,9 @@ pub fn mcstereo(args: &[&str]) -> Output {
         .expect("run mcstereo")
 }
 
-/// An empty scratch folder for one test.
-pub fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mcstereo-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// An empty scratch folder for one test, removed when the test passes.
+pub fn scratch(tag: &str) -> mcstereo::testing::TempDir {
+    mcstereo::testing::TempDir::new(&format!("cli-{tag}"))
 }
 
 pub fn s(p: &Path) -> &str {
