@@ -194,7 +194,7 @@ mod tests {
         let dir = TempDir::new("map-format");
         let disparity = map(MapKind::Disparity, &[0.5, 1.0, 2.25, 3.0, 64.5, 100.0]);
         for format in MapFormat::ALL {
-            let path = dir.join(&format!("d.{}", format.extension().to_ascii_uppercase()));
+            let path = dir.join(format!("d.{}", format.extension().to_ascii_uppercase()));
             write_map(&path, &disparity).unwrap();
             assert_eq!(read_disparity(&path).unwrap(), disparity, "{format:?}");
         }
@@ -210,7 +210,7 @@ mod tests {
         };
         for kind in [MapKind::Disparity, depth, MapKind::Confidence] {
             for ext in ["npy", "pfm"] {
-                let path = dir.join(&format!("m.{ext}"));
+                let path = dir.join(format!("m.{ext}"));
                 write_map(&path, &map(kind, &data)).unwrap();
                 assert_eq!(read_map(&path, kind).unwrap(), map(kind, &data), "{ext}");
             }

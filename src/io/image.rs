@@ -741,7 +741,7 @@ mod tests {
             assert_eq!(whole.size, Size::new(64, 96));
             let bytes = std::fs::read(&path).unwrap();
             for keep in [bytes.len() / 3, bytes.len() * 2 / 3] {
-                let cut = dir.join(&format!("cut-{keep}-{name}"));
+                let cut = dir.join(format!("cut-{keep}-{name}"));
                 std::fs::write(&cut, &bytes[..keep]).unwrap();
                 let e = load_image(&cut)
                     .map(|_| ())
