@@ -105,10 +105,16 @@ impl Dump {
         let path = self.dir.join(format!("{name}.npy"));
         match read_npy_f32(&path) {
             Ok((shape, data)) => Ok(Tensor::from_vec(data, shape, &self.device)?),
-            Err(_) => {
-                let (shape, data) = read_npy_i64(&path)?;
-                Ok(Tensor::from_vec(data, shape, &self.device)?.to_dtype(DType::F32)?)
-            }
+            Err(f32_error) => match read_npy_i64(&path) {
+                Ok((shape, data)) => {
+                    Ok(Tensor::from_vec(data, shape, &self.device)?.to_dtype(DType::F32)?)
+                }
+                // Both reasons: the array may be a broken float32 one.
+                Err(i64_error) => Err(Error::format(
+                    &path,
+                    format!("neither a float32 array ({f32_error}) nor an int64 one ({i64_error})"),
+                )),
+            },
         }
     }
 

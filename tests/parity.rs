@@ -143,7 +143,7 @@ fn batch_of_two(model: &MCStereo) {
 
 /// Float32 features (`Precision::F32`, the fast mode) run and stay close to the
 /// original, though not as close as the default float64 path: near-tied top-k
-/// picks can go the other way. The bounds are what was measured (see README,
+/// picks can go the other way. The bounds are what was measured (see docs/parity.md,
 /// "Precision") less a margin for rounding differences between machines.
 #[test]
 fn f32_features_stay_close() {

@@ -475,8 +475,9 @@ fn long_output_names_fit_their_temporaries() {
 }
 
 /// Starts a batch of `n` pairs, sends `signal` once the first output is
-/// written, and returns how it ended with the output folder.
-fn interrupted_batch(tag: &str, signal: &str) -> (Output, PathBuf) {
+/// written, and returns how it ended with the workspace, whose `out` folder
+/// holds the outputs (the workspace is removed when dropped).
+fn interrupted_batch(tag: &str, signal: &str) -> (Output, mcstereo::testing::TempDir) {
     let dir = workspace(tag);
     let l = dir.join("left.png");
     for side in ["l", "r"] {
@@ -523,7 +524,7 @@ fn interrupted_batch(tag: &str, signal: &str) -> (Output, PathBuf) {
         .status()
         .unwrap();
     assert!(status.success());
-    (child.wait_with_output().unwrap(), out)
+    (child.wait_with_output().unwrap(), dir)
 }
 
 fn assert_only_complete_outputs(out: &Path) {
@@ -553,9 +554,9 @@ fn assert_only_complete_outputs(out: &Path) {
 #[test]
 fn sigint_and_sigterm_leave_only_complete_pairs() {
     for (signal, code) in [("-INT", 130), ("-TERM", 143)] {
-        let (output, out) = interrupted_batch(&format!("plan-signal{code}"), signal);
+        let (output, dir) = interrupted_batch(&format!("plan-signal{code}"), signal);
         assert_eq!(output.status.code(), Some(code), "{signal}");
-        assert_only_complete_outputs(&out);
+        assert_only_complete_outputs(&dir.join("out"));
     }
 }
 

@@ -7,7 +7,7 @@
 //! (3 runs, `MALLOC_ARENA_MAX=1`), against PyTorch's 1670 MiB. The model
 //! allocates per tensor, not per element, so the shared arena's lock is rarely
 //! contended. Library users get the same with `MALLOC_ARENA_MAX=1` in the
-//! environment (see README, "Speed").
+//! environment (see docs/performance.md, "Memory").
 
 /// Asks glibc for a single arena; must run before any other thread starts.
 /// A no-op where the C library is not glibc, and when `MALLOC_ARENA_MAX` is

@@ -30,10 +30,10 @@ pub struct UpdateBlockConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
-    /// Keeps every top-k pick of the parity cases (see README, "Float64 features").
+    /// Keeps every top-k pick of the parity cases (see docs/parity.md, "Float64 features").
     #[default]
     F64,
-    /// Faster; a few near-tied picks can go the other way (see README).
+    /// Faster; a few near-tied picks can go the other way (see docs/parity.md, "Precision").
     F32,
 }
 

@@ -4,7 +4,7 @@
 use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
-/// the weights and the runtime. Measured with `mcstereo bench` (see README.md).
+/// the weights and the runtime. Measured with `mcstereo bench` (see docs/performance.md, "Memory").
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
 
