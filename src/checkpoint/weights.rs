@@ -217,30 +217,13 @@ pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<VarBuilder<'st
 }
 
 /// A VarBuilder of random weights with the model's shapes, for benchmarks:
-/// small normal weights, unit norm scales, variances of 1. Each tensor is
-/// drawn once, so every model built from this VarBuilder (or a clone of it)
-/// has the same weights and runs the same picks.
+/// small normal weights, unit norm scales, variances of 1.
 pub fn random(device: &Device) -> VarBuilder<'static> {
-    let backend: Box<dyn SimpleBackend> = Box::new(RandomInit::default());
+    let backend: Box<dyn SimpleBackend> = Box::new(RandomInit);
     VarBuilder::from_backend(backend, DType::F32, device.clone())
 }
 
-#[derive(Default)]
-struct RandomInit {
-    drawn: std::sync::Mutex<HashMap<String, Tensor>>,
-}
-
-impl RandomInit {
-    fn draw(name: &str, s: Shape, dev: &Device) -> candle_core::Result<Tensor> {
-        let is_scale =
-            name.ends_with("running_var") || name.ends_with("gamma") || is_norm_weight(name);
-        if is_scale {
-            return Tensor::ones(s, DType::F32, dev);
-        }
-        let fan_in = s.dims().iter().skip(1).product::<usize>().max(1);
-        Tensor::randn(0f32, (1.0 / fan_in as f64).sqrt() as f32, s, dev)
-    }
-}
+struct RandomInit;
 
 impl SimpleBackend for RandomInit {
     fn get(
@@ -251,16 +234,13 @@ impl SimpleBackend for RandomInit {
         dtype: DType,
         dev: &Device,
     ) -> candle_core::Result<Tensor> {
-        let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
-        let tensor = match drawn.get(name) {
-            Some(t) if t.dims() == s.dims() => t.clone(),
-            _ => {
-                let t = Self::draw(name, s, dev)?;
-                drawn.insert(name.to_owned(), t.clone());
-                t
-            }
-        };
-        tensor.to_dtype(dtype)
+        let is_scale =
+            name.ends_with("running_var") || name.ends_with("gamma") || is_norm_weight(name);
+        if is_scale {
+            return Tensor::ones(s, dtype, dev);
+        }
+        let fan_in = s.dims().iter().skip(1).product::<usize>().max(1);
+        Tensor::randn(0f32, (1.0 / fan_in as f64).sqrt() as f32, s, dev)?.to_dtype(dtype)
     }
 
     fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {

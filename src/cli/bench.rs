@@ -4,9 +4,8 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use super::stdout::outln;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
-use candle_nn::VarBuilder;
 use mcstereo::model::clock::StageTimes;
 use mcstereo::{MCStereo, Precision};
 
@@ -57,15 +56,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
         super::check_threads(Some(n))?;
     }
     let device = args.device.open()?;
-    let builder = |threads| super::builder(threads, args.precision).device(&device);
     let start = Instant::now();
-    let (source, model) = load(&args, builder(None), &device)?;
+    let builder = super::builder(None, args.precision).device(&device);
+    let model = load(&args, builder, &device)?;
     let load_s = start.elapsed().as_secs_f64();
+    // Copies on their own pools share the weights: the peak RSS is one model's.
     let models = match args.threads.as_slice() {
         [] => vec![model],
         counts => counts
             .iter()
-            .map(|&n| source.load(builder(Some(n))))
+            .map(|&n| Ok(model.clone().with_threads(n).context("--threads")?))
             .collect::<Result<_>>()?,
     };
     let image = |seed: f64| -> Result<Tensor> {
@@ -93,30 +93,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Where the benchmarked weights come from: a checkpoint, or random weights
-/// of the released shapes (drawn once, so every thread count runs the same).
-enum Source {
-    Weights(String),
-    Random(VarBuilder<'static>),
-}
-
-impl Source {
-    fn load(&self, builder: mcstereo::Builder) -> Result<MCStereo> {
-        Ok(match self {
-            Source::Weights(w) => builder.load(w)?,
-            Source::Random(vb) => builder.build(vb.clone())?,
-        })
-    }
-}
-
-fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<(Source, MCStereo)> {
-    let source = match (&args.weights, args.random_weights) {
-        (Some(w), false) => Source::Weights(w.clone()),
-        (None, true) => Source::Random(mcstereo::checkpoint::weights::random(device)),
+fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<MCStereo> {
+    Ok(match (&args.weights, args.random_weights) {
+        (Some(w), false) => builder.load(w)?,
+        (None, true) => builder.build(mcstereo::checkpoint::weights::random(device))?,
         _ => bail!("give --weights FILE or --random-weights"),
-    };
-    let model = source.load(builder)?;
-    Ok((source, model))
+    })
 }
 
 /// Seconds of each model's runs: one warm-up each, then `rounds` rounds that run

@@ -141,10 +141,12 @@ impl MCStereo {
         self.isa
     }
 
-    /// Gives the model a pool of `threads` threads of its own (see
-    /// [`crate::checkpoint::builder::Builder::threads`]), refusing 0 and more
-    /// than [`max_threads`] before starting any.
-    pub(crate) fn with_threads(mut self, threads: usize) -> Result<Self> {
+    /// This model on a pool of `threads` threads of its own (see
+    /// [`crate::checkpoint::builder::Builder::threads`]), sharing its weights:
+    /// for running one set of weights at several thread counts, as
+    /// `mcstereo bench --threads 1,2` does. Refuses 0 and more than
+    /// [`max_threads`] before starting any.
+    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
         check_threads(threads)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
