@@ -65,7 +65,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         [] => vec![model],
         counts => counts
             .iter()
-            .map(|&n| Ok(model.clone().with_threads(n).context("--threads")?))
+            .map(|&n| model.clone().with_threads(n).context("--threads"))
             .collect::<Result<_>>()?,
     };
     let image = |seed: f64| -> Result<Tensor> {
