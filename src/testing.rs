@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use candle_core::{DType, Tensor};
+use candle_core::{DType, Device, Shape, Tensor};
 
 use crate::error::{Error, Result};
 
@@ -289,4 +289,21 @@ pub fn fuzz_iters(default: usize) -> usize {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// Every value of `t` as f64, in row-major order.
+pub fn values(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64)
+        .and_then(|t| t.flatten_all())
+        .and_then(|t| t.to_vec1())
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A CPU tensor of `shape` and `dtype` with values from `rng.uniform(scale)`.
+pub fn random_tensor(rng: &mut Rng, shape: impl Into<Shape>, scale: f32, dtype: DType) -> Tensor {
+    let shape = shape.into();
+    let values = rng.uniform_vec(shape.elem_count(), scale);
+    Tensor::from_vec(values, shape, &Device::Cpu)
+        .and_then(|t| t.to_dtype(dtype))
+        .unwrap_or_else(|e| panic!("{e}"))
 }

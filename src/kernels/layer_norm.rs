@@ -186,27 +186,10 @@ fn sum<T: Float>(xs: &[T]) -> T {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::{DType, Device, Tensor};
+    use candle_core::DType;
 
     use super::{layer_norm, layer_norm_reference};
-    use crate::testing::Rng;
-
-    fn values(t: &Tensor) -> Vec<f64> {
-        t.to_dtype(DType::F64)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    }
-
-    fn random(rng: &mut Rng, shape: &[usize], dtype: DType) -> Tensor {
-        let n = shape.iter().product();
-        Tensor::from_vec(rng.uniform_vec(n, 2.0), shape, &Device::Cpu)
-            .unwrap()
-            .to_dtype(dtype)
-            .unwrap()
-    }
+    use crate::testing::{random_tensor, values, Rng};
 
     /// Both layouts, both variances, both float types, and a strided input,
     /// bit for bit against the candle ops.
@@ -225,8 +208,11 @@ mod tests {
                 } else {
                     shape[1]
                 };
-                let x = random(&mut rng, &shape, dtype);
-                let (w, b) = (random(&mut rng, &[c], dtype), random(&mut rng, &[c], dtype));
+                let x = random_tensor(&mut rng, shape.as_slice(), 2.0, dtype);
+                let (w, b) = (
+                    random_tensor(&mut rng, &[c], 2.0, dtype),
+                    random_tensor(&mut rng, &[c], 2.0, dtype),
+                );
                 let strided = match channels_last {
                     true => x.t().unwrap().contiguous().unwrap().t().unwrap(),
                     false => x
@@ -260,10 +246,10 @@ mod tests {
     #[test]
     fn one_channel_goes_to_candle() {
         let mut rng = Rng::new(4);
-        let x = random(&mut rng, &[1, 1, 2, 3], DType::F32);
+        let x = random_tensor(&mut rng, &[1, 1, 2, 3], 2.0, DType::F32);
         let (w, b) = (
-            random(&mut rng, &[1], DType::F32),
-            random(&mut rng, &[1], DType::F32),
+            random_tensor(&mut rng, &[1], 2.0, DType::F32),
+            random_tensor(&mut rng, &[1], 2.0, DType::F32),
         );
         let got = layer_norm(&x, &w, &b, 1e-6, false, false).unwrap();
         let want = layer_norm_reference(&x, &w, &b, 1e-6, false, false).unwrap();

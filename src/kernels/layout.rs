@@ -88,24 +88,7 @@ fn channels_last_typed<T: Float>(x: &Tensor) -> Result<Tensor> {
 mod tests {
     use candle_core::{DType, Device, Tensor};
 
-    use crate::testing::Rng;
-
-    fn values(t: &Tensor) -> Vec<f64> {
-        t.to_dtype(DType::F64)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    }
-
-    fn random(rng: &mut Rng, shape: (usize, usize, usize, usize), dtype: DType) -> Tensor {
-        let n = shape.0 * shape.1 * shape.2 * shape.3;
-        Tensor::from_vec(rng.uniform_vec(n, 2.0), shape, &Device::Cpu)
-            .unwrap()
-            .to_dtype(dtype)
-            .unwrap()
-    }
+    use crate::testing::{random_tensor, values, Rng};
 
     /// The parallel copy gives exactly candle's concatenation, for a batch of
     /// two, three inputs, one of them strided (a channel slice of a batch),
@@ -115,11 +98,11 @@ mod tests {
         let dev = Device::Cpu;
         let mut rng = Rng::new(1);
         for dtype in [DType::F32, DType::F64] {
-            let a = random(&mut rng, (2, 3, 4, 5), dtype);
-            let wide = random(&mut rng, (2, 6, 4, 5), dtype);
+            let a = random_tensor(&mut rng, (2, 3, 4, 5), 2.0, dtype);
+            let wide = random_tensor(&mut rng, (2, 6, 4, 5), 2.0, dtype);
             let strided = wide.narrow(1, 2, 2).unwrap();
             assert!(!strided.is_contiguous());
-            let c = random(&mut rng, (2, 1, 4, 5), dtype);
+            let c = random_tensor(&mut rng, (2, 1, 4, 5), 2.0, dtype);
             let ts = [&a, &strided, &c];
             let got = super::cat_channels(&ts).unwrap();
             assert_eq!(got.dims(), [2, 6, 4, 5]);
@@ -145,13 +128,13 @@ mod tests {
                 (3, 1, 5, 3),
                 (2, 70, 1, 300),
             ] {
-                let x = random(&mut rng, shape, dtype);
+                let x = random_tensor(&mut rng, shape, 2.0, dtype);
                 let want = super::channels_last_reference(&x).unwrap();
                 let got = super::channels_last(&x).unwrap();
                 assert_eq!(got.dims(), want.dims());
                 assert_eq!(values(&got), values(&want), "{dtype:?} {:?}", x.dims());
             }
-            let x = random(&mut rng, (2, 5, 9, 4), dtype)
+            let x = random_tensor(&mut rng, (2, 5, 9, 4), 2.0, dtype)
                 .transpose(2, 3)
                 .unwrap();
             assert!(!x.is_contiguous());

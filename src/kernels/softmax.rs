@@ -118,27 +118,10 @@ fn expectation_typed<T: Float>(
 
 #[cfg(test)]
 mod tests {
-    use candle_core::{DType, Device, Tensor};
+    use candle_core::DType;
 
     use super::*;
-    use crate::testing::Rng;
-
-    fn values(t: &Tensor) -> Vec<f64> {
-        t.to_dtype(DType::F64)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    }
-
-    fn random(rng: &mut Rng, shape: (usize, usize, usize, usize), dtype: DType) -> Tensor {
-        let n = shape.0 * shape.1 * shape.2 * shape.3;
-        Tensor::from_vec(rng.uniform_vec(n, 8.0), shape, &Device::Cpu)
-            .unwrap()
-            .to_dtype(dtype)
-            .unwrap()
-    }
+    use crate::testing::{random_tensor, values, Rng};
 
     /// Contiguous and strided inputs of both float types, one channel and many.
     #[test]
@@ -146,7 +129,7 @@ mod tests {
         let mut rng = Rng::new(5);
         for dtype in [DType::F32, DType::F64] {
             for shape in [(1, 1, 3, 4), (2, 9, 5, 7), (1, 48, 6, 33)] {
-                let x = random(&mut rng, shape, dtype);
+                let x = random_tensor(&mut rng, shape, 8.0, dtype);
                 let strided = x
                     .transpose(2, 3)
                     .unwrap()
@@ -160,7 +143,7 @@ mod tests {
                     let got = softmax_channels(input).unwrap();
                     assert_eq!(values(&got), values(&want), "softmax {dtype:?} {shape:?}");
                 }
-                let samples = random(&mut rng, shape, dtype);
+                let samples = random_tensor(&mut rng, shape, 8.0, dtype);
                 let want = expectation_reference(&want, &samples).unwrap();
                 let got = expectation(&softmax_channels(&strided).unwrap(), &samples).unwrap();
                 assert_eq!(got.dims(), [shape.0, 1, shape.2, shape.3]);

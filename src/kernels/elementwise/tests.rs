@@ -4,24 +4,7 @@
 use candle_core::{DType, Device, Tensor};
 
 use super::*;
-use crate::testing::Rng;
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
-}
-
-fn random(rng: &mut Rng, shape: &[usize], dtype: DType) -> Tensor {
-    let n = shape.iter().product();
-    Tensor::from_vec(rng.uniform_vec(n, 3.0), shape, &Device::Cpu)
-        .unwrap()
-        .to_dtype(dtype)
-        .unwrap()
-}
+use crate::testing::{random_tensor, values, Rng};
 
 /// The same values as `x` (rank 2 or more) in a strided layout.
 fn strided(x: &Tensor) -> Tensor {
@@ -42,7 +25,7 @@ const DTYPES: [DType; 2] = [DType::F32, DType::F64];
 fn unary_ops_are_candles() {
     let mut rng = Rng::new(11);
     for dtype in DTYPES {
-        let x = random(&mut rng, &[2, 3, 5, 7], dtype);
+        let x = random_tensor(&mut rng, &[2, 3, 5, 7], 3.0, dtype);
         for input in [x.clone(), strided(&x)] {
             same(relu(&input).unwrap(), x.relu().unwrap(), "relu");
             same(tanh(&input).unwrap(), x.tanh().unwrap(), "tanh");
@@ -59,8 +42,8 @@ fn add_and_add_relu_are_candles() {
     let mut rng = Rng::new(12);
     for dtype in DTYPES {
         let (a, b) = (
-            random(&mut rng, &[2, 4, 3, 9], dtype),
-            random(&mut rng, &[2, 4, 3, 9], dtype),
+            random_tensor(&mut rng, &[2, 4, 3, 9], 3.0, dtype),
+            random_tensor(&mut rng, &[2, 4, 3, 9], 3.0, dtype),
         );
         let want = (&a + &b).unwrap();
         for (x, y) in [
@@ -72,7 +55,7 @@ fn add_and_add_relu_are_candles() {
             same(add_relu(&x, &y).unwrap(), want.relu().unwrap(), "add_relu");
         }
         // Other shapes go to candle's `a + b`, which refuses them.
-        let row = random(&mut rng, &[9], dtype);
+        let row = random_tensor(&mut rng, &[9], 3.0, dtype);
         assert!(add(&a, &row).is_err() && add_relu(&a, &row).is_err());
     }
 }
@@ -81,8 +64,8 @@ fn add_and_add_relu_are_candles() {
 fn in_place_ops_are_candles() {
     let mut rng = Rng::new(13);
     for dtype in DTYPES {
-        let x = random(&mut rng, &[70, 9], dtype);
-        let bias = random(&mut rng, &[9], dtype);
+        let x = random_tensor(&mut rng, &[70, 9], 3.0, dtype);
+        let bias = random_tensor(&mut rng, &[9], 3.0, dtype);
         for input in [x.copy().unwrap(), strided(&x)] {
             for isa in Isa::available() {
                 for gelu in [false, true] {
@@ -106,8 +89,11 @@ fn in_place_ops_are_candles() {
 fn channel_affine_and_bias_are_candles() {
     let mut rng = Rng::new(14);
     for dtype in DTYPES {
-        let x = random(&mut rng, &[2, 5, 4, 6], dtype);
-        let (scale, shift) = (random(&mut rng, &[5], dtype), random(&mut rng, &[5], dtype));
+        let x = random_tensor(&mut rng, &[2, 5, 4, 6], 3.0, dtype);
+        let (scale, shift) = (
+            random_tensor(&mut rng, &[5], 3.0, dtype),
+            random_tensor(&mut rng, &[5], 3.0, dtype),
+        );
         for input in [x.clone(), strided(&x)] {
             for relu in [false, true] {
                 same(
@@ -130,9 +116,12 @@ fn layer_scale_residual_is_candles() {
     let mut rng = Rng::new(15);
     for dtype in DTYPES {
         let (b, c, h, w) = (2, 6, 3, 5);
-        let x = random(&mut rng, &[b, c, h, w], dtype);
-        let y = random(&mut rng, &[b * h * w, c], dtype);
-        let (bias, gamma) = (random(&mut rng, &[c], dtype), random(&mut rng, &[c], dtype));
+        let x = random_tensor(&mut rng, &[b, c, h, w], 3.0, dtype);
+        let y = random_tensor(&mut rng, &[b * h * w, c], 3.0, dtype);
+        let (bias, gamma) = (
+            random_tensor(&mut rng, &[c], 3.0, dtype),
+            random_tensor(&mut rng, &[c], 3.0, dtype),
+        );
         let want = layer_scale_residual_reference(&y, &bias, &gamma, &x).unwrap();
         for (yi, xi) in [(y.clone(), x.clone()), (strided(&y), strided(&x))] {
             let got = layer_scale_residual(&yi, &bias, &gamma, &xi).unwrap();
@@ -149,8 +138,8 @@ fn layer_scale_residual_is_candles() {
 fn plane_offsets_is_candles() {
     let mut rng = Rng::new(16);
     for dtype in DTYPES {
-        let x = random(&mut rng, &[2, 3, 4, 5], dtype);
-        let offsets = random(&mut rng, &[7], dtype);
+        let x = random_tensor(&mut rng, &[2, 3, 4, 5], 3.0, dtype);
+        let offsets = random_tensor(&mut rng, &[7], 3.0, dtype);
         let want = plane_offsets_reference(&x, &offsets).unwrap();
         assert_eq!(want.dims(), [2, 3, 7, 4, 5]);
         for input in [x.clone(), strided(&x)] {
