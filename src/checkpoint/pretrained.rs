@@ -65,8 +65,11 @@ fn looks_like_hub_id(source: &str) -> bool {
                 && p.chars()
                     .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
         })
-        && !source.ends_with(".pth")
-        && !source.ends_with(".safetensors")
+        && Path::new(source)
+            .extension()
+            .and_then(|e| e.to_str())
+            .and_then(super::weights::WeightFormat::from_extension)
+            .is_none()
 }
 
 #[cfg(feature = "hub")]
@@ -133,6 +136,9 @@ mod tests {
         assert!(!looks_like_hub_id("weights/sceneflow.pth"));
         assert!(!looks_like_hub_id("a/b/c"));
         assert!(!looks_like_hub_id("model.safetensors"));
+        // Every weights extension, in any case, is a file; other dots are not.
+        assert!(!looks_like_hub_id("weights/kitti.CKPT"));
+        assert!(looks_like_hub_id("someone/mc-stereo-v1.5"));
     }
 
     #[test]
