@@ -2,10 +2,12 @@
 """Times `model.disparity` from Python against `mcstereo bench` on the same
 checkpoint, sizes, iterations and threads, and reports the ratio: the Python
 call should cost what the binary costs (the conversions are a copy or two).
+Each of --repeats rounds runs every tool once (order reversed every other
+round) and the ratios are medians of the per-round ratios.
 With --torch-repo it also times the original PyTorch model in this same
 process, on the same images and threads. Also prints the import time, the
-load time of the checkpoint and the size of the installed package. Medians of
---repeats runs after one warm-up each.
+load time of the checkpoint and the size of the installed package. Each tool
+has one warm-up pass first (the binary, one per round: it is a new process).
 
     python bench/python_bench.py --weights ../shared/parity/case-a/checkpoint.pth \\
         --sizes 128x256 384x1248 --threads 1 2 --iters 32 --repeats 3 \\
@@ -60,28 +62,46 @@ def main():
         right = np.clip(left.astype(np.int16) + 3, 0, 255).astype(np.uint8)
         for threads in a.threads:
             model = mcstereo.MCStereo.from_pretrained(a.weights, threads=threads)
-            ours = median_time(a.repeats, lambda: model.disparity(left, right, iters=a.iters))
-            binary = binary_median(a, h, w, threads)
-            row = f"| {size} | {threads} | {ours:.3f} | {binary:.3f} | {ours / binary:.3f} |"
+            tools = {"python": timer(lambda: model.disparity(left, right, iters=a.iters)),
+                     "binary": lambda: binary_time(a, h, w, threads)}
             if original:
-                theirs = original(left, right, threads)
-                row += f" {theirs:.3f} | {ours / theirs:.3f} |"
+                tools["torch"] = original(left, right, threads)
+            times = rounds(tools, a.repeats)
+            median = {name: statistics.median(t) for name, t in times.items()}
+            ratio = lambda other: statistics.median(p / o for p, o in zip(times["python"], times[other]))
+            row = f"| {size} | {threads} | {median['python']:.3f} | {median['binary']:.3f} | {ratio('binary'):.3f} |"
+            if original:
+                row += f" {median['torch']:.3f} | {ratio('torch'):.3f} |"
             print(row)
 
 
-def median_time(repeats, run):
-    """The median of `repeats` timed calls of `run`, after one warm-up call."""
+def timer(run):
+    """`run` timed, after one warm-up call."""
     run()
-    times = []
-    for _ in range(repeats):
+
+    def timed():
         start = time.perf_counter()
         run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        return time.perf_counter() - start
+
+    return timed
+
+
+def rounds(tools, count):
+    """Seconds of each tool in each of `count` rounds; every round runs every
+    tool once, in reverse order every other round, so that a change of load
+    on a shared machine falls on both sides of a ratio."""
+    times = {name: [] for name in tools}
+    for r in range(count):
+        order = list(tools) if r % 2 == 0 else list(tools)[::-1]
+        for name in order:
+            times[name].append(tools[name]())
+    return times
 
 
 def load_original(a):
-    """The original model on --weights; returns a timer of one pair."""
+    """The original model on --weights; returns a function of (left, right,
+    threads) that warms it up on that pair and returns a timer of one pass."""
     import numpy as np
     import torch
 
@@ -90,19 +110,26 @@ def load_original(a):
 
     model = dump_reference.build_model(a.torch_repo, a.weights)
 
-    def timed(left, right, threads):
+    def as_tensor(x):
+        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float()[None]
+
+    def on_pair(left, right, threads):
         torch.set_num_threads(threads)
-        as_tensor = lambda x: torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float()[None]
         l, r = as_tensor(left), as_tensor(right)
-        with torch.no_grad():
-            return median_time(a.repeats, lambda: model(l, r, iters=a.iters, test_mode=True))
 
-    return timed
+        def run():
+            with torch.no_grad():
+                model(l, r, iters=a.iters, test_mode=True)
+
+        return timer(run)
+
+    return on_pair
 
 
-def binary_median(a, h, w, threads):
+def binary_time(a, h, w, threads):
+    """One timed pass of `mcstereo bench` (after its own warm-up pass)."""
     args = [a.binary, "bench", "--weights", a.weights, "--height", str(h), "--width", str(w),
-            "--iters", str(a.iters), "--threads", str(threads), "--repeats", str(a.repeats), "--json"]
+            "--iters", str(a.iters), "--threads", str(threads), "--repeats", "1", "--json"]
     done = subprocess.run(args, capture_output=True, text=True, env=dict(os.environ))
     if done.returncode != 0:
         sys.exit(f"{' '.join(args)} failed: {done.stderr}")
