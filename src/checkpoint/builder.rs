@@ -70,8 +70,9 @@ impl Builder {
         self
     }
 
-    /// Runs the model on a pool of `threads` threads of its own: every kernel,
-    /// GEMM and element-wise op of a forward pass. Without it the model runs
+    /// Loads and runs the model on a pool of `threads` threads of its own:
+    /// the weight transforms, and every kernel, GEMM and element-wise op of a
+    /// forward pass. Without it the model loads and runs
     /// on the caller's rayon pool (rayon's global pool: one thread per logical
     /// CPU, or `RAYON_NUM_THREADS`). No environment variable is read or set.
     /// The count must be between 1 and [`crate::model::max_threads`].
@@ -140,10 +141,9 @@ impl Builder {
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
-        let model = MCStereo::new(cfg, self.tier()?, vb)?;
         match self.threads {
-            Some(threads) => model.with_threads(threads),
-            None => Ok(model),
+            Some(threads) => MCStereo::new_on_threads(cfg, self.tier()?, vb, threads),
+            None => MCStereo::new(cfg, self.tier()?, vb),
         }
     }
 

@@ -9,8 +9,10 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+use candle_core::safetensors::Load;
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::{SimpleBackend, VarBuilder};
+use rayon::prelude::*;
 
 pub use super::schema::expected_tensors;
 use crate::error::{Error, Result};
@@ -104,9 +106,15 @@ fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)
     // tensors are copied out). The one hazard is another process truncating
     // the file while it is mapped (SIGBUS), as with candle's own loader.
     let bytes = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, device)
-        .map_err(|e| Error::weights(path, format!("not a valid safetensors file: {e}")))?;
-    Ok(tensors.into_iter().collect())
+    let invalid = |e: &dyn std::fmt::Display| {
+        Error::weights(path, format!("not a valid safetensors file: {e}"))
+    };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| invalid(&e))?;
+    // Copied out in parallel: the copy into fresh pages is most of the read.
+    st.tensors()
+        .into_par_iter()
+        .map(|(name, view)| Ok((name, view.load(device).map_err(|e| invalid(&e))?)))
+        .collect()
 }
 
 /// The safetensors crate's own cap on the header length.

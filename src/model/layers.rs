@@ -220,7 +220,12 @@ pub struct Linear {
 
 impl Linear {
     pub fn new(c_in: usize, c_out: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
-        let weight_t = vb.get((c_out, c_in), "weight")?.t()?.contiguous()?;
+        // The transpose as a (1, out, in, 1) image made channels-last: candle
+        // copies a transposed matrix one element at a time, which was a tenth
+        // of the load time.
+        let weight = vb.get((c_out, c_in), "weight")?;
+        let weight_t = kernels::channels_last(&weight.reshape((1, c_out, c_in, 1))?)?
+            .reshape((c_in, c_out))?;
         let bias = vb.get(c_out, "bias")?;
         Ok(Self {
             weight_t,

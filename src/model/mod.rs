@@ -20,6 +20,7 @@ use std::sync::Arc;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
 use self::clock::{lap, Clock, StageTimes};
 use self::config::{Config, Precision, Stage};
@@ -105,6 +106,17 @@ pub fn check_threads(threads: usize) -> Result<()> {
     Ok(())
 }
 
+/// A pool of `threads` threads named after the crate; refuses 0 and more
+/// than [`max_threads`] before starting any.
+fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    check_threads(threads)?;
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("mcstereo-{i}"))
+        .build()
+        .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))
+}
+
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`), after checking that `cfg` describes a model this
@@ -116,20 +128,29 @@ impl MCStereo {
         isa.check()?;
         let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
-        let update_blocks = cfg
-            .update_blocks
-            .iter()
-            .enumerate()
-            .map(|(i, &block)| {
-                UpdateBlock::new(cfg, block, isa, vb.pp(format!("update_block_{i}")))
-            })
-            .collect::<candle_core::Result<_>>()?;
+        // Built concurrently: loading is mostly copying and transforming
+        // weights, layer by layer, with serial stretches in each.
+        let update_blocks = || -> candle_core::Result<Vec<UpdateBlock>> {
+            let blocks = cfg.update_blocks.par_iter().enumerate();
+            blocks
+                .map(|(i, &block)| {
+                    UpdateBlock::new(cfg, block, isa, vb.pp(format!("update_block_{i}")))
+                })
+                .collect()
+        };
+        let encoders = || {
+            rayon::join(
+                || FeatureEncoder::new(cfg, isa, feature_vb),
+                || ContextEncoder::new(cfg, isa, vb.pp("cnet")),
+            )
+        };
+        let ((fnet, cnet), update_blocks) = rayon::join(encoders, update_blocks);
         Ok(Self {
             config: cfg.clone(),
-            fnet: FeatureEncoder::new(cfg, isa, feature_vb)?,
-            cnet: ContextEncoder::new(cfg, isa, vb.pp("cnet"))?,
+            fnet: fnet?,
+            cnet: cnet?,
             context_zqr_convs: ContextZqrConvs::new(cfg, isa, vb.pp("context_zqr_convs"))?,
-            update_blocks,
+            update_blocks: update_blocks?,
             device: vb.device().clone(),
             isa,
             pool: None,
@@ -147,14 +168,22 @@ impl MCStereo {
     /// `mcstereo bench --threads 1,2` does. Refuses 0 and more than
     /// [`max_threads`] before starting any.
     pub fn with_threads(mut self, threads: usize) -> Result<Self> {
-        check_threads(threads)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("mcstereo-{i}"))
-            .build()
-            .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))?;
-        self.pool = Some(Arc::new(pool));
+        self.pool = Some(Arc::new(thread_pool(threads)?));
         Ok(self)
+    }
+
+    /// [`MCStereo::new`] on a pool of `threads` threads of its own, which
+    /// both builds the model and runs it.
+    pub(crate) fn new_on_threads(
+        cfg: &Config,
+        isa: Isa,
+        vb: VarBuilder,
+        threads: usize,
+    ) -> Result<Self> {
+        let pool = thread_pool(threads)?;
+        let mut model = pool.install(|| Self::new(cfg, isa, vb))?;
+        model.pool = Some(Arc::new(pool));
+        Ok(model)
     }
 
     /// The architecture and schedule the model was built with.

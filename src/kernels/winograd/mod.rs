@@ -112,6 +112,64 @@ pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> 
     }
 }
 
+/// `G g G^T` of one 3x3 filter (row-major), with Winograd's
+/// `G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1]`, in f64 and rounded once
+/// to f32, so that the weights carry no error of their own into the
+/// products. The terms with a zero coefficient are left out: adding a zero
+/// changes nothing but the sign of an exact zero.
+fn transform_filter(g: &[f32]) -> [f32; 16] {
+    // `G v` for a column or row `v` of three values.
+    let apply = |v: [f64; 3]| {
+        let half = v.map(|x| 0.5 * x);
+        [
+            v[0],
+            half[0] + half[1] + half[2],
+            half[0] - half[1] + half[2],
+            v[2],
+        ]
+    };
+    let at = |i: usize| g[i] as f64;
+    // G g: one column of g at a time.
+    let cols: [[f64; 4]; 3] = std::array::from_fn(|j| apply([at(j), at(3 + j), at(6 + j)]));
+    // (G g) G^T: one row of G g at a time.
+    let mut u = [0f32; 16];
+    for i in 0..4 {
+        let row = apply([cols[0][i], cols[1][i], cols[2][i]]);
+        for j in 0..4 {
+            u[i * 4 + j] = row[j] as f32;
+        }
+    }
+    u
+}
+
+/// The filters `g` (Cout, Cin, 3, 3) transformed into `U`'s layout
+/// `[16][cout_panels][cin][MR]`, zero past `cout`. This is most of a model's
+/// load time (its 3x3 convolutions hold 80 % of the weights), so the panels
+/// are shared among the pool's threads, each writing its own 16 runs of `U`.
+fn transformed_filters(g: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    let panels = cout.div_ceil(MR);
+    let panel_len = cin * MR;
+    let mut u = vec![0f32; 16 * panels * panel_len];
+    let mut runs: Vec<Vec<&mut [f32]>> = (0..panels).map(|_| Vec::with_capacity(16)).collect();
+    for plane in u.chunks_mut(panels * panel_len) {
+        for (panel, run) in runs.iter_mut().zip(plane.chunks_mut(panel_len)) {
+            panel.push(run);
+        }
+    }
+    runs.into_par_iter().enumerate().for_each(|(cp, mut run)| {
+        for r in 0..MR.min(cout - cp * MR) {
+            let co = cp * MR + r;
+            for ci in 0..cin {
+                let k = (co * cin + ci) * 9;
+                for (xi, v) in transform_filter(&g[k..k + 9]).into_iter().enumerate() {
+                    run[xi][ci * MR + r] = v;
+                }
+            }
+        }
+    });
+    u
+}
+
 impl Conv3x3 {
     /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
     /// kept for every call (an error if the CPU lacks it).
@@ -140,36 +198,8 @@ impl Conv3x3 {
                 Some(b.flatten_all()?.to_vec1::<f32>()?)
             }
         };
-        let g = weight.flatten_all()?.to_vec1::<f32>()?;
         let cout_panels = cout.div_ceil(MR);
-        let mut u = vec![0f32; 16 * cout_panels * cin * MR];
-        const GM: [[f64; 3]; 4] = [
-            [1.0, 0.0, 0.0],
-            [0.5, 0.5, 0.5],
-            [0.5, -0.5, 0.5],
-            [0.0, 0.0, 1.0],
-        ];
-        for co in 0..cout {
-            let (cp, r) = (co / MR, co % MR);
-            for ci in 0..cin {
-                let k = &g[(co * cin + ci) * 9..(co * cin + ci) * 9 + 9];
-                // tmp = G g  (4x3)
-                let mut tmp = [[0f64; 3]; 4];
-                for (i, row) in tmp.iter_mut().enumerate() {
-                    for (j, t) in row.iter_mut().enumerate() {
-                        *t = (0..3).map(|l| GM[i][l] * k[l * 3 + j] as f64).sum();
-                    }
-                }
-                // U = tmp G^T (4x4)
-                for i in 0..4 {
-                    for j in 0..4 {
-                        let val: f64 = (0..3).map(|l| tmp[i][l] * GM[j][l]).sum();
-                        let xi = i * 4 + j;
-                        u[((xi * cout_panels + cp) * cin + ci) * MR + r] = val as f32;
-                    }
-                }
-            }
-        }
+        let u = with_cpu_slices([weight], "Conv3x3", |[g]| transformed_filters(g, cout, cin))?;
         Ok(Self {
             cin,
             cout,
