@@ -12,8 +12,8 @@ const CHUNK: usize = 64 * 1024;
 ///
 /// glibc's `calloc` clears a block it recycles from its heap on the calling
 /// thread, so every output buffer of an iteration began with a serial
-/// `memset`: about 2.5 % of a 2-thread run's samples (`perf record` at
-/// 128x256), each one a stretch where the other core waits.
+/// `memset`, a stretch where the other cores wait (see docs/kernels.md,
+/// the serial stretches).
 pub(crate) fn zeroed<T: WithDType>(n: usize) -> Vec<T> {
     filled(n, CHUNK, |_, _| {})
 }

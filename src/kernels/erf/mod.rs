@@ -209,8 +209,9 @@ fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
     let mut at = [0u16; BLOCK];
     for block in xs.chunks_mut(BLOCK) {
         // A vectorised count first, so that blocks without a tail value skip
-        // the scalar gather below: 11 % (f64) and 20 % (f32) faster over 1M
-        // such values on AVX2, 2-3 % slower where most blocks have one.
+        // the scalar gather below: a gain where tail values are rare (the
+        // usual case), a small loss where most blocks have one (see
+        // docs/kernels.md, GELU).
         let tails = block
             .iter()
             .filter(|&&x| needs_tail(x * T::FRAC_1_SQRT_2))

@@ -124,9 +124,8 @@ impl Half {
 /// Channels ahead of the one being transformed whose pixels are asked for. Each
 /// channel's rows lie in other pages than the last one's, where the hardware
 /// prefetchers lose the stream: without this, `perf annotate` put a quarter of
-/// the transform's samples on the first load of each channel. On the Zen 3 EPYC
-/// it took the transform from 8.2 % to 4.4 % of a 1-thread 128x256 run's samples,
-/// and the run 6-10 % less time (both builds at once, one per core, then swapped).
+/// the transform's samples on the first load of each channel (the gain is in
+/// docs/performance.md).
 const PREFETCH_AHEAD: usize = 4;
 
 /// Asks for the cache lines of `data` to be brought into L1.
