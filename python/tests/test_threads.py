@@ -2,6 +2,7 @@
 model serves several threads, progress arrives, and Ctrl-C stops it."""
 
 import _thread
+import signal
 import threading
 
 import numpy as np
@@ -68,7 +69,17 @@ def test_an_exception_in_the_callback_stops_the_run(model):
         model.disparity(*pair(), iters=5, callback=fail)
 
 
-def test_ctrl_c_stops_within_one_iteration(model):
+@pytest.fixture
+def python_sigint_handler():
+    """Python's own SIGINT handler for the test. A shell starts background
+    jobs with SIGINT ignored, and Python then keeps it ignored, so a CI run
+    launched with `&` would see no Ctrl-C at all."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_stops_within_one_iteration(model, python_sigint_handler):
     seen = []
 
     def interrupt_at_two(i, n):
