@@ -1,13 +1,14 @@
-//! The convolutions that are not 3x3 stride-1 f32 (those are Winograd's): the
-//! ConvNeXt stems and downsamples, fnet's f64 `conv1` and cnet's stride-2
+//! The convolutions that are not 3x3 stride-1 (those are Winograd's, in f32
+//! and f64): the ConvNeXt stems and downsamples and cnet's stride-2
 //! convolutions.
 //!
 //! candle's CPU conv2d first copies the input to NHWC on one thread, then
 //! builds each im2col tile element by element, one tap row after another per
 //! pixel: building the tiles took longer than the GEMMs that use them, and the
-//! NHWC copy of fnet's `conv1` input sat at the memory peak. This version builds the same tiles straight from the NCHW rows and
-//! multiplies them by the same GEMM (candle's, with the same shapes), so it
-//! gives candle's bits.
+//! NHWC copy of fnet's `conv1` input (then an im2col convolution) sat at the
+//! memory peak. This version builds the same tiles straight from the NCHW
+//! rows and multiplies them by the same GEMM (candle's, with the same
+//! shapes), so it gives candle's bits.
 
 use std::mem::MaybeUninit;
 

@@ -11,7 +11,8 @@
 //! `depthwise_conv2d`, `instance_norm`, `correlation_volume`, `matmul` and the
 //! element-wise, layout, norm and softmax ops also take f64 CPU tensors (the
 //! feature encoder and the volume run in f64 on the CPU), when all their
-//! inputs share it.
+//! inputs share it; `Conv3x3F64` is the f64 twin of `Conv3x3`, tested against
+//! candle's conv2d.
 //!
 //! The kernels with code per SIMD tier (`Conv3x3`, `Gru`,
 //! `depthwise_conv2d`, `correlation_volume`, `gelu_erf`) take the tier as a
@@ -60,6 +61,7 @@ mod simd_math;
 mod softmax;
 mod topk;
 pub mod winograd;
+mod winograd_f64;
 
 pub use conv::{conv2d, conv2d_reference, Im2colConv};
 pub use convex::{convex_upsample, convex_upsample_reference};
@@ -86,6 +88,7 @@ pub use softmax::{
     expectation, expectation_reference, softmax_channels, softmax_channels_reference,
 };
 pub use topk::{topk_channels, topk_channels_reference};
+pub use winograd_f64::Conv3x3F64;
 
 pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
 pub(crate) use erf::{gelu_fn, Fdlibm};

@@ -23,6 +23,9 @@ enum ConvKernel {
     /// network's work, with weights transformed once. The raw weights are not
     /// kept: they would add 9/16 of the transformed ones to the model's memory.
     Winograd(Arc<Conv3x3>),
+    /// The same convolutions in f64 (`fnet`'s `conv1`), by the larger
+    /// tiles that f64's error budget allows.
+    WinogradF64(Arc<kernels::Conv3x3F64>),
     /// Every other convolution.
     Im2col {
         conv: kernels::Im2colConv,
@@ -58,15 +61,18 @@ impl Conv2d {
         isa: Isa,
     ) -> Result<Self> {
         let (out_channels, _, k, _) = weight.dims4()?;
-        let fast =
-            k == 3 && stride == 1 && padding == 1 && route(&[&weight], Takes::F32) == Route::F32;
-        let kernel = if fast {
-            ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref(), isa)?))
-        } else {
-            ConvKernel::Im2col {
+        let same3x3 = k == 3 && stride == 1 && padding == 1;
+        let kernel = match route(&[&weight], Takes::F32OrF64) {
+            Route::F32 if same3x3 => {
+                ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref(), isa)?))
+            }
+            Route::F64 if same3x3 => {
+                ConvKernel::WinogradF64(Arc::new(kernels::Conv3x3F64::new(&weight, bias.as_ref())?))
+            }
+            _ => ConvKernel::Im2col {
                 conv: kernels::Im2colConv::new(weight, stride, padding)?,
                 bias,
-            }
+            },
         };
         Ok(Self {
             out_channels,
@@ -114,6 +120,7 @@ impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         match &self.kernel {
             ConvKernel::Winograd(conv) => conv.forward(x),
+            ConvKernel::WinogradF64(conv) => conv.forward(x),
             ConvKernel::Im2col { conv, bias } => {
                 let y = conv.forward(x)?;
                 match bias {

@@ -1,0 +1,408 @@
+//! Winograd F(4x4, 3x3) for the 3x3 / stride 1 / zero-padding 1 convolutions
+//! in f64 on the CPU: `fnet`'s `conv1`, 17.7 G multiply-adds per image at
+//! 384x1248 as an im2col GEMM, the largest single layer of the exact path.
+//!
+//! The output is cut into 4x4 tiles, each computed from a 6x6 input patch
+//! (Lavin and Gray's interpolation points 0, ±1, ±2, ∞):
+//!
+//! ```text
+//!   B^T = [4  0 -5  0  1  0]   G = [ 1/4     0     0 ]   A^T = [1  1  1  1  1  0]
+//!         [0 -4 -4  1  1  0]       [-1/6  -1/6  -1/6 ]         [0  1 -1  2 -2  0]
+//!         [0  4 -4 -1  1  0]       [-1/6   1/6  -1/6 ]         [0  1  1  4  4  0]
+//!         [0 -2 -1  2  1  0]       [ 1/24  1/12  1/6 ]         [0  1 -1  8 -8  1]
+//!         [0  2 -1 -2  1  0]       [ 1/24 -1/12  1/6 ]
+//!         [0  4  0 -5  0  1]       [ 0     0     1   ]
+//! ```
+//!
+//! A tile is `Y = A^T [ sum_ci (G g G^T) ⊙ (B^T d B) ] A`: for each of the 36
+//! positions of the transformed domain, one GEMM `M = U (Cout x Cin) · V (Cin x
+//! tiles)`, 36 products per 16 outputs instead of 144, a quarter of the
+//! multiply-adds. The f32 Winograd (`winograd`) stays at F(2x2, 3x3) because
+//! larger tiles raise its error 4-7x; in f64 the same growth leaves the
+//! largest error near 2e-14 of the largest output (256 channels, against
+//! candle's f64 direct convolution), six orders of magnitude below the float32
+//! rounding of the original that the f64 path is there to follow. The GEMMs are the `gemm` crate's, one per
+//! position and block of tile rows, blocks in parallel.
+
+use candle_core::{bail, DType, Device, Result, Tensor};
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+use super::{with_cpu_slices, zeroed, SendPtr};
+
+/// Output tile side.
+const TILE: usize = 4;
+/// Input patch side (TILE + 2), and the transformed domain's side.
+const PATCH: usize = 6;
+/// Positions of the transformed domain.
+const POSITIONS: usize = PATCH * PATCH;
+/// Tile rows per block: a block's transformed input and products take
+/// 2 * 36 * 256 * (2 * 312) * 8 bytes = 23 MiB for `conv1` at 384x1248, per
+/// worker.
+const TILE_ROWS_PER_BLOCK: usize = 2;
+
+/// `F.conv2d(x, weight, bias, padding=1)` for a 3x3 weight, in f64, with the
+/// weights transformed once.
+#[derive(Debug)]
+pub struct Conv3x3F64 {
+    /// `G g G^T` for every (out, in) filter: (36, Cout, Cin), row-major.
+    transformed: Vec<f64>,
+    bias: Option<Vec<f64>>,
+    c_in: usize,
+    c_out: usize,
+}
+
+impl Conv3x3F64 {
+    /// `weight` (Cout, Cin, 3, 3) and `bias` (Cout), any float dtype, on any device.
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> Result<Self> {
+        let (c_out, c_in, kh, kw) = weight.dims4()?;
+        if (kh, kw) != (3, 3) {
+            bail!(
+                "Conv3x3F64: weight must be (Cout, Cin, 3, 3), got {:?}",
+                weight.dims()
+            );
+        }
+        let g = weight
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        let mut transformed = vec![0.0; POSITIONS * c_out * c_in];
+        for (filter, taps) in g.chunks_exact(9).enumerate() {
+            let u = filter_transform(taps.try_into().expect("9 taps"));
+            for (p, &value) in u.iter().enumerate() {
+                transformed[p * c_out * c_in + filter] = value;
+            }
+        }
+        let bias = match bias {
+            Some(b) if b.dims() == [c_out] => Some(b.to_dtype(DType::F64)?.to_vec1::<f64>()?),
+            Some(b) => bail!("Conv3x3F64: bias must be ({c_out}), got {:?}", b.dims()),
+            None => None,
+        };
+        Ok(Self {
+            transformed,
+            bias,
+            c_in,
+            c_out,
+        })
+    }
+
+    /// `x` (B, Cin, H, W), f64 on the CPU.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, h, w) = x.dims4()?;
+        if c_in != self.c_in || x.dtype() != DType::F64 || !x.device().is_cpu() {
+            bail!(
+                "Conv3x3F64: input must be f64 (B, {}, H, W) on the CPU, got {:?} {:?}",
+                self.c_in,
+                x.dtype(),
+                x.dims()
+            );
+        }
+        let mut out = zeroed::<f64>(b * self.c_out * h * w);
+        if !out.is_empty() {
+            let dst = SendPtr(out.as_mut_ptr());
+            with_cpu_slices::<f64, 1, _>([x], "Conv3x3F64", |[data]| {
+                self.run_blocks(data, dst, (b, h, w))
+            })?;
+        }
+        Tensor::from_vec(out, (b, self.c_out, h, w), &Device::Cpu)
+    }
+
+    /// Every block of tile rows of every image, in parallel, into `dst`, a
+    /// (B, Cout, H, W) buffer.
+    fn run_blocks(&self, x: &[f64], dst: SendPtr<f64>, (b, h, w): (usize, usize, usize)) {
+        let tile_rows = h.div_ceil(TILE);
+        let blocks_per_image = tile_rows.div_ceil(TILE_ROWS_PER_BLOCK);
+        let plane = h * w;
+        (0..b * blocks_per_image).into_par_iter().for_each_init(
+            Scratch::default,
+            |scratch, job| {
+                let (image, block) = (job / blocks_per_image, job % blocks_per_image);
+                let rows =
+                    block * TILE_ROWS_PER_BLOCK..((block + 1) * TILE_ROWS_PER_BLOCK).min(tile_rows);
+                let input = &x[image * self.c_in * plane..(image + 1) * self.c_in * plane];
+                let block = Block { rows, h, w };
+                // SAFETY: `dst` holds B * Cout * H * W elements, and this
+                // image's planes start at `image * Cout * H * W`. The block
+                // writes only output rows `4 * rows`, which no other block
+                // of this image writes, and nothing reads `dst` meanwhile.
+                let out = unsafe { dst.ptr().add(image * self.c_out * plane) };
+                self.run_block(input, SendPtr(out), &block, scratch);
+            },
+        );
+    }
+
+    fn run_block(&self, input: &[f64], out: SendPtr<f64>, block: &Block, scratch: &mut Scratch) {
+        let tiles = block.tiles();
+        scratch.resize(POSITIONS * self.c_in.max(self.c_out) * tiles);
+        let (v, m) = (&mut scratch.v, &mut scratch.m);
+        input_transform(
+            input,
+            self.c_in,
+            block,
+            &mut v[..POSITIONS * self.c_in * tiles],
+        );
+        for p in 0..POSITIONS {
+            let u = &self.transformed[p * self.c_out * self.c_in..(p + 1) * self.c_out * self.c_in];
+            let vp = &v[p * self.c_in * tiles..(p + 1) * self.c_in * tiles];
+            let mp = &mut m[p * self.c_out * tiles..(p + 1) * self.c_out * tiles];
+            gemm_rows(u, vp, mp, (self.c_out, self.c_in, tiles));
+        }
+        output_transform(
+            &m[..POSITIONS * self.c_out * tiles],
+            self.c_out,
+            self.bias.as_deref(),
+            block,
+            out,
+        );
+    }
+}
+
+/// One worker's transformed inputs `v` and products `m`, (36, C, tiles) each.
+#[derive(Default)]
+struct Scratch {
+    v: Vec<f64>,
+    m: Vec<f64>,
+}
+
+impl Scratch {
+    fn resize(&mut self, len: usize) {
+        if self.v.len() < len {
+            self.v.resize(len, 0.0);
+            self.m.resize(len, 0.0);
+        }
+    }
+}
+
+/// The tile rows `rows` of an H x W image.
+struct Block {
+    rows: std::ops::Range<usize>,
+    h: usize,
+    w: usize,
+}
+
+impl Block {
+    fn tile_cols(&self) -> usize {
+        self.w.div_ceil(TILE)
+    }
+
+    fn tiles(&self) -> usize {
+        self.rows.len() * self.tile_cols()
+    }
+}
+
+/// `dst (m x n) = a (m x k) · b (k x n)`, all row-major, on this thread.
+fn gemm_rows(a: &[f64], b: &[f64], dst: &mut [f64], (m, k, n): (usize, usize, usize)) {
+    assert!(a.len() == m * k && b.len() == k * n && dst.len() == m * n);
+    // SAFETY: the slices hold m * k, k * n and m * n elements (asserted), laid
+    // out row-major with the strides given; with `read_dst` false gemm writes
+    // every element of `dst` and reads none.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        )
+    }
+}
+
+/// `G g G^T` of a 3x3 filter, row-major 6x6.
+fn filter_transform(g: [f64; 9]) -> [f64; POSITIONS] {
+    let g_col = |col: [f64; 3]| -> [f64; PATCH] {
+        let [a, b, c] = col;
+        [
+            a / 4.0,
+            -(a + b + c) / 6.0,
+            -(a - b + c) / 6.0,
+            a / 24.0 + b / 12.0 + c / 6.0,
+            a / 24.0 - b / 12.0 + c / 6.0,
+            c,
+        ]
+    };
+    // G g: each column of g, transformed; then (G g) G^T: each row of that.
+    let columns: [[f64; PATCH]; 3] = std::array::from_fn(|j| g_col([g[j], g[3 + j], g[6 + j]]));
+    let mut u = [0.0; POSITIONS];
+    for i in 0..PATCH {
+        let row = g_col([columns[0][i], columns[1][i], columns[2][i]]);
+        u[i * PATCH..(i + 1) * PATCH].copy_from_slice(&row);
+    }
+    u
+}
+
+/// `B^T d` of six values.
+#[inline(always)]
+fn input_1d(d: [f64; PATCH]) -> [f64; PATCH] {
+    [
+        4.0 * d[0] - 5.0 * d[2] + d[4],
+        -4.0 * d[1] - 4.0 * d[2] + d[3] + d[4],
+        4.0 * d[1] - 4.0 * d[2] - d[3] + d[4],
+        -2.0 * d[1] - d[2] + 2.0 * d[3] + d[4],
+        2.0 * d[1] - d[2] - 2.0 * d[3] + d[4],
+        4.0 * d[1] - 5.0 * d[3] + d[5],
+    ]
+}
+
+/// `A^T m` of six values.
+#[inline(always)]
+fn output_1d(m: [f64; PATCH]) -> [f64; TILE] {
+    [
+        m[0] + m[1] + m[2] + m[3] + m[4],
+        m[1] - m[2] + 2.0 * (m[3] - m[4]),
+        m[1] + m[2] + 4.0 * (m[3] + m[4]),
+        m[1] - m[2] + 8.0 * (m[3] - m[4]) + m[5],
+    ]
+}
+
+/// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles).
+fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
+    let (h, w, cols) = (block.h, block.w, block.tile_cols());
+    let tiles = block.tiles();
+    for ci in 0..c_in {
+        let plane = &input[ci * h * w..(ci + 1) * h * w];
+        // Zero padding: the patch value at image (y, x), 0 outside.
+        let at = |y: isize, x: isize| {
+            if y < 0 || x < 0 || y >= h as isize || x >= w as isize {
+                0.0
+            } else {
+                plane[y as usize * w + x as usize]
+            }
+        };
+        for (t, (ty, tx)) in block
+            .rows
+            .clone()
+            .flat_map(|ty| (0..cols).map(move |tx| (ty, tx)))
+            .enumerate()
+        {
+            let (y0, x0) = ((ty * TILE) as isize - 1, (tx * TILE) as isize - 1);
+            // B^T d: each column of the patch; then (B^T d) B: each row.
+            let columns: [[f64; PATCH]; PATCH] = std::array::from_fn(|j| {
+                input_1d(std::array::from_fn(|i| {
+                    at(y0 + i as isize, x0 + j as isize)
+                }))
+            });
+            for i in 0..PATCH {
+                let row = input_1d(std::array::from_fn(|j| columns[j][i]));
+                for (j, &value) in row.iter().enumerate() {
+                    v[((i * PATCH + j) * c_in + ci) * tiles + t] = value;
+                }
+            }
+        }
+    }
+}
+
+/// `A^T m A` of every tile's products `m` (36, Cout, tiles), plus the bias,
+/// into the block's output rows of `out`, (Cout, H, W).
+fn output_transform(
+    m: &[f64],
+    c_out: usize,
+    bias: Option<&[f64]>,
+    block: &Block,
+    out: SendPtr<f64>,
+) {
+    let (h, w, cols) = (block.h, block.w, block.tile_cols());
+    let tiles = block.tiles();
+    for co in 0..c_out {
+        let b = bias.map_or(0.0, |b| b[co]);
+        for (t, (ty, tx)) in block
+            .rows
+            .clone()
+            .flat_map(|ty| (0..cols).map(move |tx| (ty, tx)))
+            .enumerate()
+        {
+            let value = |p: usize| m[(p * c_out + co) * tiles + t];
+            let columns: [[f64; TILE]; PATCH] =
+                std::array::from_fn(|j| output_1d(std::array::from_fn(|i| value(i * PATCH + j))));
+            let (y0, x0) = (ty * TILE, tx * TILE);
+            for (i, y) in (y0..(y0 + TILE).min(h)).enumerate() {
+                let row = output_1d(std::array::from_fn(|j| columns[j][i]));
+                for (x, &value) in (x0..(x0 + TILE).min(w)).zip(&row) {
+                    // SAFETY: (co, y, x) lies in this block's output rows of
+                    // the (Cout, H, W) planes `out` points to (see `run_blocks`).
+                    unsafe { *out.ptr().add((co * h + y) * w + x) = value + b };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Result, Tensor};
+
+    use super::Conv3x3F64;
+    use crate::kernels::test_util::max_abs_diff;
+
+    /// Against candle's f64 conv2d, at sizes that leave partial tiles and
+    /// blocks, `conv1`'s channels among them, with and without bias, on one
+    /// and two threads. The bound is on the largest error over the largest
+    /// output: 2.2e-14 at 256 channels, 32x64, when this was written.
+    #[test]
+    fn matches_a_direct_convolution() -> Result<()> {
+        let dev = Device::Cpu;
+        let cases = [
+            (1, 3, 5, 1, 1),
+            (1, 256, 256, 12, 20),
+            (2, 8, 4, 9, 14),
+            (1, 16, 24, 20, 33),
+            (1, 5, 7, 4, 4),
+        ];
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for &(b, c_in, c_out, h, w) in &cases {
+                let x = Tensor::randn(0f64, 1.0, (b, c_in, h, w), &dev)?;
+                let weight = Tensor::randn(0f64, 1.0, (c_out, c_in, 3, 3), &dev)?;
+                let bias = Tensor::randn(0f64, 1.0, c_out, &dev)?;
+                for bias in [None, Some(&bias)] {
+                    let conv = Conv3x3F64::new(&weight, bias)?;
+                    let ours = pool.install(|| conv.forward(&x))?;
+                    let mut want = x.conv2d(&weight, 1, 1, 1, 1)?;
+                    if let Some(bias) = bias {
+                        want = want.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
+                    }
+                    let scale = want.abs()?.max_all()?.to_scalar::<f64>()?;
+                    let err = max_abs_diff(&ours, &want)? / scale;
+                    assert!(
+                        err < 1e-13,
+                        "{:?}: relative error {err:e}",
+                        (b, c_in, c_out, h, w)
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn refuses_other_inputs() -> Result<()> {
+        let dev = Device::Cpu;
+        let conv = Conv3x3F64::new(&Tensor::zeros((2, 3, 3, 3), DType::F64, &dev)?, None)?;
+        assert!(conv
+            .forward(&Tensor::zeros((1, 3, 4, 4), DType::F32, &dev)?)
+            .is_err());
+        assert!(conv
+            .forward(&Tensor::zeros((1, 4, 4, 4), DType::F64, &dev)?)
+            .is_err());
+        assert!(Conv3x3F64::new(&Tensor::zeros((2, 3, 2, 2), DType::F64, &dev)?, None).is_err());
+        let empty = conv.forward(&Tensor::zeros((1, 3, 0, 4), DType::F64, &dev)?)?;
+        assert_eq!(empty.dims(), [1, 2, 0, 4]);
+        Ok(())
+    }
+}
