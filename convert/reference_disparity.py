@@ -4,7 +4,12 @@
 (H, W) .npy: the reference to hold `mcstereo infer --output X.npy` against.
 
     python convert/reference_disparity.py --repo MC-Stereo/ --checkpoint ckpt.pth \
-        --left im0.png --right im1.png --out ref.npy [--iters 32] [--crop TOP LEFT H W]
+        --left im0.png --right im1.png --out ref.npy [--iters 32] [--crop TOP LEFT H W] [--float64]
+
+--float64 runs the whole original in float64 (weights, inputs, and the casts
+it writes as `.float()`): where its float32 and float64 outputs agree, a crop
+has no near-tie that float32 rounding decides, and is fair for judging our
+precisions against it.
 
 Requirements as for convert/dump_reference.py."""
 import argparse
@@ -15,6 +20,13 @@ import torch
 import dump_reference
 
 
+def in_float64(model):
+    """The model, every tensor it creates and its own `.float()` casts in float64."""
+    model.double()
+    torch.set_default_dtype(torch.float64)
+    torch.Tensor.float = lambda self, *args, **kwargs: self.to(torch.float64)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     for name in ("--repo", "--checkpoint", "--left", "--right", "--out"):
@@ -22,14 +34,17 @@ def main():
     p.add_argument("--iters", type=int, default=32)
     p.add_argument("--crop", type=int, nargs=4, metavar=("TOP", "LEFT", "H", "W"))
     p.add_argument("--threads", type=int)
+    p.add_argument("--float64", action="store_true", help="run the original in float64")
     a = p.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
     torch.topk = dump_reference.stable_topk
     model = dump_reference.build_model(a.repo, a.checkpoint)
+    if a.float64:
+        in_float64(model)
     from core.utils.utils import InputPadder
-    left = dump_reference.load_image(a.left, a.crop)
-    right = dump_reference.load_image(a.right, a.crop)
+    left = dump_reference.load_image(a.left, a.crop).to(torch.get_default_dtype())
+    right = dump_reference.load_image(a.right, a.crop).to(torch.get_default_dtype())
     padder = InputPadder(left.shape, divis_by=32)
     left, right = padder.pad(left, right)
     with torch.no_grad():

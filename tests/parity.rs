@@ -141,37 +141,41 @@ fn batch_of_two(model: &MCStereo) {
     }
 }
 
-/// Float32 features (`Precision::F32`, the fast mode) run and stay close to the
+/// Float32 features (`Precision::F32`, the fast mode, and `Precision::Mixed`,
+/// which forms the volume from them in float64) run and stay close to the
 /// original, though not as close as the default float64 path: near-tied top-k
-/// picks can go the other way. The bounds are what was measured (see docs/parity.md,
-/// "Precision") less a margin for rounding differences between machines.
+/// picks can go the other way. The bounds are what was measured for F32 (see
+/// docs/parity.md, "Precision") less a margin for rounding differences between
+/// machines; Mixed gave 100 % on both cases where it was measured (AVX2).
 #[test]
 fn f32_features_stay_close() {
     let _alone = common::exclusive();
     let path = common::fixture_path("case-a", "checkpoint.pth");
-    let cfg = mcstereo::Config {
-        feature_precision: mcstereo::Precision::F32,
-        ..mcstereo::Config::default()
-    };
-    let model = mcstereo::MCStereo::builder()
-        .config(cfg.clone())
-        .load(&path)
-        .unwrap();
-    assert_eq!(model.feature_dtype(), candle_core::DType::F32);
-    for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
-        let (left, right) = (load(case, "image_left"), load(case, "image_right"));
-        let disp = model.run(&left, &right, iters, None).unwrap();
-        let (max, median, within) = diff_stats(&disp, &load(case, "disparity"), 0.01);
-        println!(
-            "f32 {case}: max diff {max:.3e} px, median {median:.3e} px, {:.4}% within 0.01 px",
-            within * 100.0
-        );
-        assert!(
-            within >= bound,
-            "f32 {case}: only {:.4}% within 0.01 px (bound {:.2}%)",
-            within * 100.0,
-            bound * 100.0
-        );
+    for precision in [mcstereo::Precision::F32, mcstereo::Precision::Mixed] {
+        let cfg = mcstereo::Config {
+            feature_precision: precision,
+            ..mcstereo::Config::default()
+        };
+        let model = mcstereo::MCStereo::builder()
+            .config(cfg.clone())
+            .load(&path)
+            .unwrap();
+        assert_eq!(model.feature_dtype(), candle_core::DType::F32);
+        for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
+            let (left, right) = (load(case, "image_left"), load(case, "image_right"));
+            let disp = model.run(&left, &right, iters, None).unwrap();
+            let (max, median, within) = diff_stats(&disp, &load(case, "disparity"), 0.01);
+            println!(
+                "{precision:?} {case}: max diff {max:.3e} px, median {median:.3e} px, {:.4}% within 0.01 px",
+                within * 100.0
+            );
+            assert!(
+                within >= bound,
+                "{precision:?} {case}: only {:.4}% within 0.01 px (bound {:.2}%)",
+                within * 100.0,
+                bound * 100.0
+            );
+        }
     }
 }
 

@@ -31,7 +31,7 @@ class MCStereo:
     def from_pretrained(
         source: _Path,
         threads: Optional[int] = None,
-        precision: Optional[Literal["f64", "f32"]] = None,
+        precision: Optional[Literal["f64", "f32", "mixed"]] = None,
     ) -> MCStereo: ...
     def disparity(
         self,
@@ -56,7 +56,7 @@ class MCStereo:
     @property
     def threads(self) -> int: ...
     @property
-    def precision(self) -> Literal["f64", "f32"]: ...
+    def precision(self) -> Literal["f64", "f32", "mixed"]: ...
     @property
     def isa(self) -> str: ...
 

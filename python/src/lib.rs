@@ -68,7 +68,8 @@ impl Model {
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
     /// precision: "f64" (default: keeps every top-K pick of the original) or
-    /// "f32" (faster; near-tied picks can flip).
+    /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
+    /// volume).
     #[staticmethod]
     #[pyo3(signature = (source, threads=None, precision=None))]
     fn from_pretrained(
@@ -163,12 +164,13 @@ impl Model {
         self.inner.threads()
     }
 
-    /// "f64" or "f32": the precision of the feature encoder and the volume.
+    /// "f64", "f32" or "mixed": the precision of the feature encoder and the volume.
     #[getter]
     fn precision(&self) -> &'static str {
         match self.inner.config().feature_precision {
             Precision::F64 => "f64",
             Precision::F32 => "f32",
+            Precision::Mixed => "mixed",
         }
     }
 

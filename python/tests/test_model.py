@@ -92,9 +92,10 @@ def test_repr_names_the_settings(model):
         assert part in text, text
 
 
-def test_threads_and_precision(checkpoint):
-    m = mcstereo.MCStereo.from_pretrained(str(checkpoint), threads=1, precision="f32")
-    assert (m.threads, m.precision) == (1, "f32")
+@pytest.mark.parametrize("precision", ["f32", "mixed"])
+def test_threads_and_precision(checkpoint, precision):
+    m = mcstereo.MCStereo.from_pretrained(str(checkpoint), threads=1, precision=precision)
+    assert (m.threads, m.precision) == (1, precision)
 
 
 GOOD = np.zeros((32, 48, 3), np.uint8)

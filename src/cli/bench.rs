@@ -29,8 +29,8 @@ pub struct Args {
     /// ratios, so that a load change on a shared machine hits both sides of a ratio.
     #[arg(long, value_delimiter = ',')]
     threads: Vec<usize>,
-    /// Feature precision, f64 (default) or f32.
-    #[arg(long, value_name = "f32|f64")]
+    /// Feature precision, f64 (default), f32 or mixed.
+    #[arg(long, value_name = "f64|f32|mixed")]
     precision: Option<Precision>,
     /// Timed runs (rounds, with a list of thread counts) after one warm-up run.
     #[arg(long, default_value_t = 3)]

@@ -35,6 +35,9 @@ pub enum Precision {
     F64,
     /// Faster; a few near-tied picks can go the other way (see docs/parity.md, "Precision").
     F32,
+    /// `fnet` in f32, the volume formed from its output in f64: most of
+    /// `F32`'s speed, with the costs the picks compare summed in f64.
+    Mixed,
 }
 
 impl std::str::FromStr for Precision {
@@ -44,8 +47,9 @@ impl std::str::FromStr for Precision {
         match s {
             "f64" => Ok(Precision::F64),
             "f32" => Ok(Precision::F32),
+            "mixed" => Ok(Precision::Mixed),
             _ => Err(Error::input(format!(
-                "precision must be f32 or f64, got '{s}'"
+                "precision must be f64, f32 or mixed, got '{s}'"
             ))),
         }
     }
@@ -332,6 +336,19 @@ mod tests {
         assert_eq!(cfg.feature_precision, Precision::F64);
         assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
         assert!("f16".parse::<Precision>().is_err());
+    }
+
+    /// The names config.json, the CLI and Python use are the same three.
+    #[test]
+    fn precisions_parse_and_serialise_by_one_name() {
+        for (name, precision) in [
+            ("f64", Precision::F64),
+            ("f32", Precision::F32),
+            ("mixed", Precision::Mixed),
+        ] {
+            assert_eq!(name.parse::<Precision>().unwrap(), precision);
+            assert_eq!(serde_json::to_value(precision).unwrap(), name);
+        }
     }
 
     #[test]

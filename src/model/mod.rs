@@ -126,7 +126,7 @@ impl MCStereo {
     pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
         isa.check()?;
-        let feature_dtype = feature_dtype(vb.device(), cfg.feature_precision);
+        let (feature_dtype, _) = precision_dtypes(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         // Built concurrently: loading is mostly copying and transforming
         // weights, layer by layer, with serial stretches in each.
@@ -196,7 +196,7 @@ impl MCStereo {
         &self.device
     }
 
-    /// The dtype the feature encoder and the volume run in (see [`Precision`]).
+    /// The dtype the feature encoder runs in (see [`Precision`]).
     pub fn feature_dtype(&self) -> DType {
         self.fnet.dtype()
     }
@@ -253,6 +253,8 @@ impl MCStereo {
         let (net, gates) = context?;
         let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
         let depth = self.config.volume_depth();
+        let (_, sums) = precision_dtypes(&self.device, self.config.feature_precision);
+        let (fmap_left, fmap_right) = (fmap_left.to_dtype(sums)?, fmap_right.to_dtype(sums)?);
         let volume =
             correlation_volume(&fmap_left, &fmap_right, depth, self.isa)?.to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
@@ -576,19 +578,20 @@ fn upsample_confidence(conf: &Tensor, mask: &Tensor, factor: usize) -> candle_co
     upsample_disparity(&(conf / factor as f64)?, mask, factor)?.clamp(0f32, 1f32)
 }
 
-/// The precision of `fnet` and the volume. The initial top-k and every later
-/// pick compare costs that can differ by less than 1e-7: float32 features send a
-/// few of those picks the other way from the original's, and the flip spreads
-/// (0.5 % of case-a's pixels off by up to 1.8 px). Float64 features agree with the
-/// original's float32 ones better than our own float32 ones do (relative L2 6.3e-7
-/// against 8.3e-7) and keep every pick of the parity cases. Other devices keep
-/// float32, where float64 is slow or missing; `Precision::F32` asks for float32
-/// on the CPU too (faster, a few picks differ).
-fn feature_dtype(device: &Device, precision: Precision) -> DType {
-    if device.is_cpu() && precision == Precision::F64 {
-        DType::F64
-    } else {
-        DType::F32
+/// The dtypes of `fnet` and of the volume, in that order. The initial top-k
+/// and every later pick compare costs that can differ by less than 1e-7:
+/// float32 features send a few of those picks the other way from the
+/// original's, and the flip spreads (0.5 % of case-a's pixels off by up to 1.8
+/// px). Float64 features agree with the original's float32 ones better than
+/// our own float32 ones do (relative L2 6.3e-7 against 8.3e-7) and keep every
+/// pick of the parity cases. `Precision::Mixed` keeps only the volume's sums
+/// in float64. Other devices keep float32, where float64 is slow or missing.
+fn precision_dtypes(device: &Device, precision: Precision) -> (DType, DType) {
+    match precision {
+        _ if !device.is_cpu() => (DType::F32, DType::F32),
+        Precision::F64 => (DType::F64, DType::F64),
+        Precision::F32 => (DType::F32, DType::F32),
+        Precision::Mixed => (DType::F32, DType::F64),
     }
 }
 
