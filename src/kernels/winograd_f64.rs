@@ -268,38 +268,46 @@ fn output_1d(m: [f64; PATCH]) -> [f64; TILE] {
     ]
 }
 
+/// `B^T d B` of a 6x6 patch whose value at (row, col) is `d(row, col)`.
+#[inline(always)]
+fn patch_transform(d: impl Fn(usize, usize) -> f64) -> [[f64; PATCH]; PATCH] {
+    // B^T d: each column of the patch; then (B^T d) B: each row.
+    let columns: [[f64; PATCH]; PATCH] =
+        std::array::from_fn(|j| input_1d(std::array::from_fn(|i| d(i, j))));
+    std::array::from_fn(|i| input_1d(std::array::from_fn(|j| columns[j][i])))
+}
+
 /// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles).
 fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
     let (h, w, cols) = (block.h, block.w, block.tile_cols());
     let tiles = block.tiles();
     for ci in 0..c_in {
         let plane = &input[ci * h * w..(ci + 1) * h * w];
-        // Zero padding: the patch value at image (y, x), 0 outside.
-        let at = |y: isize, x: isize| {
-            if y < 0 || x < 0 || y >= h as isize || x >= w as isize {
-                0.0
-            } else {
-                plane[y as usize * w + x as usize]
-            }
-        };
         for (t, (ty, tx)) in block
             .rows
             .clone()
             .flat_map(|ty| (0..cols).map(move |tx| (ty, tx)))
             .enumerate()
         {
-            let (y0, x0) = ((ty * TILE) as isize - 1, (tx * TILE) as isize - 1);
-            // B^T d: each column of the patch; then (B^T d) B: each row.
-            let columns: [[f64; PATCH]; PATCH] = std::array::from_fn(|j| {
-                input_1d(std::array::from_fn(|i| {
-                    at(y0 + i as isize, x0 + j as isize)
-                }))
-            });
-            for i in 0..PATCH {
-                let row = input_1d(std::array::from_fn(|j| columns[j][i]));
-                for (j, &value) in row.iter().enumerate() {
-                    v[((i * PATCH + j) * c_in + ci) * tiles + t] = value;
-                }
+            // The patch starts one pixel up and left of its tile.
+            let (y0, x0) = (ty * TILE, tx * TILE);
+            let inside = y0 >= 1 && x0 >= 1 && y0 + PATCH - 1 <= h && x0 + PATCH - 1 <= w;
+            let u = if inside {
+                let origin = (y0 - 1) * w + x0 - 1;
+                patch_transform(|i, j| plane[origin + i * w + j])
+            } else {
+                // Zero padding outside the image.
+                patch_transform(|i, j| {
+                    let (y, x) = ((y0 + i).wrapping_sub(1), (x0 + j).wrapping_sub(1));
+                    if y < h && x < w {
+                        plane[y * w + x]
+                    } else {
+                        0.0
+                    }
+                })
+            };
+            for (p, &value) in u.iter().flatten().enumerate() {
+                v[(p * c_in + ci) * tiles + t] = value;
             }
         }
     }
