@@ -37,8 +37,8 @@ const PATCH: usize = 6;
 /// Positions of the transformed domain.
 const POSITIONS: usize = PATCH * PATCH;
 /// Tile rows per block: a block's transformed input and products take
-/// 2 * 36 * 256 * (2 * 312) * 8 bytes = 23 MiB for `conv1` at 384x1248, per
-/// worker.
+/// 2 * 36 * 256 * 156 * 8 bytes = 22 MiB per worker for `conv1` at 384x1248
+/// (156 tiles: two rows of 78).
 const TILE_ROWS_PER_BLOCK: usize = 2;
 
 /// `F.conv2d(x, weight, bias, padding=1)` for a 3x3 weight, in f64, with the
