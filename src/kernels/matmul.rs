@@ -47,36 +47,57 @@ fn gemm_typed<T: WithDType>(
     };
     let mut dst = Vec::<T>::with_capacity(m * n);
     with_cpu_slices::<T, 2, _>([lhs, rhs], "matmul", |[a, b]| {
-        // SAFETY: `a` holds m * k and `b` k * n elements, row-major (checked
-        // contiguous with these dims), and `dst` has room for m * n. With
-        // `read_dst` false gemm writes every element of `dst` and reads none.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                dst.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                a.as_ptr(),
-                1,
-                k as isize,
-                b.as_ptr(),
-                1,
-                n as isize,
-                T::zero(),
-                T::one(),
-                false,
-                false,
-                false,
-                parallelism,
-            )
-        }
+        // SAFETY: `dst` has room for m * n elements and is its own buffer.
+        unsafe { gemm_into(a, b, dst.as_mut_ptr(), (m, k, n), parallelism) }
     })?;
     // SAFETY: gemm wrote all m * n elements (see above).
     unsafe { dst.set_len(m * n) };
     Tensor::from_vec(dst, (m, n), &Device::Cpu)
+}
+
+/// `dst = a · b` for row-major `a` (m x k) and `b` (k x n), through gemm with
+/// the arguments candle's CPU matmul passes it, so the bits are candle's.
+///
+/// # Safety
+/// `dst` must be valid for writes of m * n elements (row-major, stride n) and
+/// overlap neither input. With `read_dst` false gemm writes every one of them
+/// and reads none, so they need not be initialised.
+pub(crate) unsafe fn gemm_into<T: WithDType>(
+    a: &[T],
+    b: &[T],
+    dst: *mut T,
+    (m, k, n): (usize, usize, usize),
+    parallelism: Parallelism,
+) {
+    assert!(
+        a.len() == m * k && b.len() == k * n,
+        "gemm_into: input sizes"
+    );
+    // SAFETY: `a` and `b` hold m * k and k * n elements (asserted), row-major
+    // with the strides given; the caller vouches for `dst`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            T::zero(),
+            T::one(),
+            false,
+            false,
+            false,
+            parallelism,
+        )
+    }
 }
 
 #[cfg(test)]

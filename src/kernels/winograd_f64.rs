@@ -21,13 +21,15 @@
 //! larger tiles raise its error 4-7x; in f64 the same growth leaves the
 //! largest error near 2e-14 of the largest output (256 channels, against
 //! candle's f64 direct convolution), six orders of magnitude below the float32
-//! rounding of the original that the f64 path is there to follow. The GEMMs are the `gemm` crate's, one per
-//! position and block of tile rows, blocks in parallel.
+//! rounding of the original that the f64 path is there to follow. The GEMMs
+//! are the `gemm` crate's, one per position and block of tile rows, blocks in
+//! parallel.
 
 use candle_core::{bail, DType, Device, Result, Tensor};
 use gemm::Parallelism;
 use rayon::prelude::*;
 
+use super::matmul::gemm_into;
 use super::{with_cpu_slices, zeroed, SendPtr};
 
 /// Output tile side.
@@ -145,7 +147,16 @@ impl Conv3x3F64 {
             let u = &self.transformed[p * self.c_out * self.c_in..(p + 1) * self.c_out * self.c_in];
             let vp = &v[p * self.c_in * tiles..(p + 1) * self.c_in * tiles];
             let mp = &mut m[p * self.c_out * tiles..(p + 1) * self.c_out * tiles];
-            gemm_rows(u, vp, mp, (self.c_out, self.c_in, tiles));
+            // SAFETY: `mp` holds the Cout * tiles products, its own slice.
+            unsafe {
+                gemm_into(
+                    u,
+                    vp,
+                    mp.as_mut_ptr(),
+                    (self.c_out, self.c_in, tiles),
+                    Parallelism::None,
+                )
+            };
         }
         output_transform(
             &m[..POSITIONS * self.c_out * tiles],
@@ -188,36 +199,14 @@ impl Block {
     fn tiles(&self) -> usize {
         self.rows.len() * self.tile_cols()
     }
-}
 
-/// `dst (m x n) = a (m x k) · b (k x n)`, all row-major, on this thread.
-fn gemm_rows(a: &[f64], b: &[f64], dst: &mut [f64], (m, k, n): (usize, usize, usize)) {
-    assert!(a.len() == m * k && b.len() == k * n && dst.len() == m * n);
-    // SAFETY: the slices hold m * k, k * n and m * n elements (asserted), laid
-    // out row-major with the strides given; with `read_dst` false gemm writes
-    // every element of `dst` and reads none.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            1,
-            k as isize,
-            b.as_ptr(),
-            1,
-            n as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::None,
-        )
+    /// (tile row, tile column) of each tile, in the order of its column in
+    /// `v` and `m`.
+    fn tile_positions(&self) -> impl Iterator<Item = (usize, usize)> {
+        let cols = self.tile_cols();
+        self.rows
+            .clone()
+            .flat_map(move |ty| (0..cols).map(move |tx| (ty, tx)))
     }
 }
 
@@ -279,16 +268,11 @@ fn patch_transform(d: impl Fn(usize, usize) -> f64) -> [[f64; PATCH]; PATCH] {
 
 /// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles).
 fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
-    let (h, w, cols) = (block.h, block.w, block.tile_cols());
+    let (h, w) = (block.h, block.w);
     let tiles = block.tiles();
     for ci in 0..c_in {
         let plane = &input[ci * h * w..(ci + 1) * h * w];
-        for (t, (ty, tx)) in block
-            .rows
-            .clone()
-            .flat_map(|ty| (0..cols).map(move |tx| (ty, tx)))
-            .enumerate()
-        {
+        for (t, (ty, tx)) in block.tile_positions().enumerate() {
             // The patch starts one pixel up and left of its tile.
             let (y0, x0) = (ty * TILE, tx * TILE);
             let inside = y0 >= 1 && x0 >= 1 && y0 + PATCH - 1 <= h && x0 + PATCH - 1 <= w;
@@ -322,16 +306,11 @@ fn output_transform(
     block: &Block,
     out: SendPtr<f64>,
 ) {
-    let (h, w, cols) = (block.h, block.w, block.tile_cols());
+    let (h, w) = (block.h, block.w);
     let tiles = block.tiles();
     for co in 0..c_out {
         let b = bias.map_or(0.0, |b| b[co]);
-        for (t, (ty, tx)) in block
-            .rows
-            .clone()
-            .flat_map(|ty| (0..cols).map(move |tx| (ty, tx)))
-            .enumerate()
-        {
+        for (t, (ty, tx)) in block.tile_positions().enumerate() {
             let value = |p: usize| m[(p * c_out + co) * tiles + t];
             let columns: [[f64; TILE]; PATCH] =
                 std::array::from_fn(|j| output_1d(std::array::from_fn(|i| value(i * PATCH + j))));
