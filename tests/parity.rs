@@ -146,7 +146,8 @@ fn batch_of_two(model: &MCStereo) {
 /// original, though not as close as the default float64 path: near-tied top-k
 /// picks can go the other way. The bounds are what was measured for F32 (see
 /// docs/parity.md, "Precision") less a margin for rounding differences between
-/// machines; Mixed gave 100 % on both cases where it was measured (AVX2).
+/// machines; Mixed gave 100 % on both cases where it was measured (EPYCs with
+/// AVX2 and with AVX-512).
 #[test]
 fn f32_features_stay_close() {
     let _alone = common::exclusive();
