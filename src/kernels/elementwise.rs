@@ -331,21 +331,41 @@ fn layer_scale_residual_typed<T: Float>(
 ) -> Result<Tensor> {
     let (_, c, h, w) = x.dims4()?;
     let plane = h * w;
+    // A task writes the planes of a group of channels that share a cache line
+    // of each row of `y`, so each line is read once. One plane per task read
+    // each line once per channel, from memory at 384x1248, where the rows are
+    // 30 MiB (f64); that pass was 4 % of a 1-thread encoder run.
+    const PIXELS_PER_TILE: usize = 256;
+    let group = gcd(c, 64 / std::mem::size_of::<T>());
     let inputs = [bias, gamma, y, x];
     with_cpu_slices(
         inputs,
         "layer_scale_residual",
         |[bs, gs, ys, xs]: [&[T]; 4]| {
-            // One output plane (image, channel) per task.
-            build(x.shape().clone(), plane, |at, out| {
-                let (img, ch) = (at / (c * plane), (at / plane) % c);
-                let rows = &ys[img * plane * c..];
-                for (p, o) in out.iter_mut().enumerate() {
-                    *o = (rows[p * c + ch] + bs[ch]) * gs[ch] + xs[at + p];
+            build(x.shape().clone(), group * plane, |at, out| {
+                let (img, ch0) = (at / (c * plane), (at / plane) % c);
+                let rows = &ys[img * plane * c..(img + 1) * plane * c];
+                // A tile's lines of `y` stay in cache while the group's planes read them.
+                for p0 in (0..plane).step_by(PIXELS_PER_TILE) {
+                    let tile = p0..(p0 + PIXELS_PER_TILE).min(plane);
+                    for (g, ch) in (ch0..ch0 + group).enumerate() {
+                        let (o, x) = (&mut out[g * plane..], &xs[at + g * plane..]);
+                        for p in tile.clone() {
+                            o[p] = (rows[p * c + ch] + bs[ch]) * gs[ch] + x[p];
+                        }
+                    }
                 }
             })
         },
     )?
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
 }
 
 /// `x.unsqueeze(2) + offsets` for `x` (B, K, H, W) and `offsets` (J): each

@@ -114,8 +114,11 @@ fn channel_affine_and_bias_are_candles() {
 #[test]
 fn layer_scale_residual_is_candles() {
     let mut rng = Rng::new(15);
-    for dtype in DTYPES {
-        let (b, c, h, w) = (2, 6, 3, 5);
+    // 6 channels take tasks of 2 planes, 24 of 8, and 48 of 8 (f64) or 16 (f32).
+    for (dtype, (b, c, h, w)) in DTYPES
+        .into_iter()
+        .flat_map(|d| [(2, 6, 3, 5), (2, 24, 4, 7), (1, 48, 2, 3)].map(|s| (d, s)))
+    {
         let x = random_tensor(&mut rng, &[b, c, h, w], 3.0, dtype);
         let y = random_tensor(&mut rng, &[b * h * w, c], 3.0, dtype);
         let (bias, gamma) = (
