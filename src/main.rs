@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    cli::malloc::single_arena();
+    cli::malloc::tune();
     cli::notes::install();
     if let Err(e) = cli::exit_cleanly_on_signals() {
         eprintln!("error: {e:#}");

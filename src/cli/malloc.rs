@@ -1,4 +1,5 @@
-//! One glibc malloc arena for the whole process.
+//! glibc malloc settings for the whole process: one arena, and large blocks
+//! kept on the heap for reuse.
 //!
 //! glibc gives each thread that allocates its own arena, and every arena keeps
 //! the memory freed into it. With the three encoders running at once on 2
@@ -6,22 +7,49 @@
 //! 1 --threads 2` at 830-882 MiB (5 runs); with one arena it was 739-750 MiB
 //! (3 runs, `MALLOC_ARENA_MAX=1`), against PyTorch's 1670 MiB. The model
 //! allocates per tensor, not per element, so the shared arena's lock is rarely
-//! contended. Library users get the same with `MALLOC_ARENA_MAX=1` in the
-//! environment (see docs/performance.md, "Memory").
+//! contended.
+//!
+//! glibc also maps each large block (its threshold grows to at most 32 MiB)
+//! afresh and hands it back on free, and trims the heap's free top, so the
+//! layers' outputs of 10-60 MiB kept costing page faults, each a 4 KiB page
+//! the kernel zeroes. With every block on the heap and no trimming, a 1-thread
+//! `bench --height 384 --width 1248 --iters 1 --repeats 2` took 150 thousand
+//! minor faults instead of 1.47 million, `fnet` 8-11 % less time, and a peak
+//! RSS of 611 MiB instead of 626 (docs/performance.md, "Page faults").
+//!
+//! Library users get the same with `MALLOC_ARENA_MAX=1` and
+//! `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=1073741824:glibc.malloc.trim_threshold=4294967296`
+//! in the environment.
 
-/// Asks glibc for a single arena; must run before any other thread starts.
-/// A no-op where the C library is not glibc, and when `MALLOC_ARENA_MAX` is
-/// set (the user's choice stands).
-pub fn single_arena() {
+/// Sets the malloc tunables above; must run before any other thread starts. A
+/// no-op where the C library is not glibc; each setting is left alone when the
+/// user's environment sets it (`MALLOC_ARENA_MAX`, `GLIBC_TUNABLES`,
+/// `MALLOC_MMAP_THRESHOLD_`, `MALLOC_TRIM_THRESHOLD_`).
+pub fn tune() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
-        // glibc's malloc.h: `#define M_ARENA_MAX -8`.
+    {
+        // glibc's malloc.h.
+        const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
+        const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
         const M_ARENA_MAX: std::ffi::c_int = -8;
         extern "C" {
             fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
         }
-        // SAFETY: mallopt only sets a malloc tunable; no other thread exists yet.
-        // A refusal (return value 0) leaves glibc's default, which is harmless.
-        unsafe { mallopt(M_ARENA_MAX, 1) };
+        // SAFETY: mallopt only sets a malloc tunable; no other thread exists
+        // yet. A refusal (return value 0) leaves glibc's default.
+        let set = |param, value| unsafe { mallopt(param, value) } == 1;
+        let unset = |name: &str| std::env::var_os(name).is_none();
+        let tunables = unset("GLIBC_TUNABLES");
+        if tunables && unset("MALLOC_ARENA_MAX") {
+            set(M_ARENA_MAX, 1);
+        }
+        // The trim threshold only after the mmap threshold took: setting it
+        // alone also freezes the mmap threshold at its initial 128 KiB, and
+        // every block above that is mapped afresh (with `GLIBC_TUNABLES`, a
+        // 1-run bench of the size above: 2.9 million faults, 12.5 s against 8.3).
+        let both = tunables && unset("MALLOC_MMAP_THRESHOLD_") && unset("MALLOC_TRIM_THRESHOLD_");
+        if both && set(M_MMAP_THRESHOLD, 1 << 30) {
+            set(M_TRIM_THRESHOLD, i32::MAX);
+        }
     }
 }
