@@ -15,7 +15,8 @@
 //! the kernel zeroes. With every block on the heap and no trimming, a 1-thread
 //! `bench --height 384 --width 1248 --iters 1 --repeats 2` took 150 thousand
 //! minor faults instead of 1.47 million, `fnet` 8-11 % less time, and a peak
-//! RSS of 611 MiB instead of 626 (docs/performance.md, "Page faults").
+//! RSS of 596 MiB instead of 611 (docs/performance.md, "KITTI size with one
+//! checkpoint for all tools").
 //!
 //! Library users get the same with `MALLOC_ARENA_MAX=1` and
 //! `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=1073741824:glibc.malloc.trim_threshold=4294967296`
