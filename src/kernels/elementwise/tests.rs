@@ -114,11 +114,10 @@ fn channel_affine_and_bias_are_candles() {
 #[test]
 fn layer_scale_residual_is_candles() {
     let mut rng = Rng::new(15);
-    // 6 channels take tasks of 2 planes, 24 of 8, and 48 of 8 (f64) or 16 (f32).
-    for (dtype, (b, c, h, w)) in DTYPES
-        .into_iter()
-        .flat_map(|d| [(2, 6, 3, 5), (2, 24, 4, 7), (1, 48, 2, 3)].map(|s| (d, s)))
-    {
+    // 6 channels take tasks of 2 planes, 24 of 8, and 48 of 8 (f64) or 16 (f32);
+    // 20x30 pixels make three tiles, the last one short.
+    let shapes = [(2, 6, 3, 5), (2, 24, 4, 7), (1, 48, 2, 3), (2, 16, 20, 30)];
+    for (dtype, (b, c, h, w)) in DTYPES.into_iter().flat_map(|d| shapes.map(|s| (d, s))) {
         let x = random_tensor(&mut rng, &[b, c, h, w], 3.0, dtype);
         let y = random_tensor(&mut rng, &[b * h * w, c], 3.0, dtype);
         let (bias, gamma) = (
