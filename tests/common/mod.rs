@@ -84,9 +84,11 @@ pub fn test_device() -> Device {
         .clone()
 }
 
-/// Runs `f` once per kernel tier this CPU has, on a model built for that tier,
-/// and prints the tier. Then checks that every tiered kernel ran during `f`, and
-/// only on that tier: a kernel that ignored the model's tier fails here.
+/// Runs `f` once per kernel tier this CPU has, up to the `MCSTEREO_ISA` cap
+/// when it is set (a model is never built wider than the cap), on a model built
+/// for that tier, and prints the tier. Then checks that every tiered kernel ran
+/// during `f`, and only on that tier: a kernel that ignored the model's tier
+/// fails here.
 pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
     let _alone = exclusive();
     if !test_device().is_cpu() {
@@ -94,7 +96,11 @@ pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
         println!("== device {:?}, no kernel tiers", test_device());
         return f(model_on(Isa::Portable));
     }
-    for isa in Isa::available() {
+    let cap = isa::selected().unwrap_or_else(|e| panic!("{e}"));
+    for isa in Isa::available()
+        .into_iter()
+        .filter(|&i| i.narrower(cap) == i)
+    {
         println!("== kernel tier {isa}");
         let model = model_on(isa);
         assert_eq!(model.isa(), isa);
