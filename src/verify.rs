@@ -213,7 +213,8 @@ fn iterations(
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));
         let mut net = [load_net(0)?, load_net(1)?, load_net(2)?];
         let block = &model.update_blocks[stage.update_block];
-        let out = block.forward(&mut net, &gates, &corr, &disp_topk, &context, true)?;
+        let block_gates = block.gates(&gates, &context)?;
+        let out = block.forward(&mut net, &block_gates, &corr, &disp_topk, true)?;
         for (l, h) in net.iter().enumerate() {
             rows.push(compare(
                 it(i, &format!("net{l}")),

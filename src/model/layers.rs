@@ -1,6 +1,7 @@
 //! Building blocks shared by the encoders and the update blocks. Those that
 //! run a tiered kernel get the model's tier in their constructor and keep it.
 
+use std::ops::Range;
 use std::sync::Arc;
 
 use candle_core::{Module, Result, Tensor, D};
@@ -94,26 +95,50 @@ impl Conv2d {
         isa: Isa,
         vbs: &[VarBuilder],
     ) -> Result<Self> {
-        let weights = vbs
-            .iter()
-            .map(|vb| vb.get((c_out, c_in, 3, 3), "weight"))
-            .collect::<Result<Vec<_>>>()?;
-        let biases = vbs
-            .iter()
-            .map(|vb| vb.get(c_out, "bias"))
-            .collect::<Result<Vec<_>>>()?;
-        Self::from_parts(
-            Tensor::cat(&weights, 0)?,
-            Some(Tensor::cat(&biases, 0)?),
-            1,
-            1,
-            isa,
-        )
+        let (weight, bias) = stacked_parts(c_in, c_out, vbs)?;
+        Self::from_parts(weight, Some(bias), 1, 1, isa)
+    }
+
+    /// [`Conv2d::stacked_same3x3`] cut in two along the input channels: the
+    /// convolution over every input channel outside `apart`, with the bias,
+    /// and the one over the channels of `apart` alone, without. Their sum is
+    /// the whole convolution; a caller whose `apart` channels never change
+    /// computes the second once.
+    pub fn stacked_same3x3_split(
+        c_in: usize,
+        c_out: usize,
+        apart: Range<usize>,
+        isa: Isa,
+        vbs: &[VarBuilder],
+    ) -> Result<(Self, Self)> {
+        let (weight, bias) = stacked_parts(c_in, c_out, vbs)?;
+        let before = weight.narrow(1, 0, apart.start)?;
+        let after = weight.narrow(1, apart.end, c_in - apart.end)?;
+        let rest = Tensor::cat(&[&before, &after], 1)?;
+        let apart = weight.narrow(1, apart.start, apart.len())?.contiguous()?;
+        Ok((
+            Self::from_parts(rest, Some(bias), 1, 1, isa)?,
+            Self::from_parts(apart, None, 1, 1, isa)?,
+        ))
     }
 
     pub fn out_channels(&self) -> usize {
         self.out_channels
     }
+}
+
+/// The weights (n c_out, c_in, 3, 3) and biases (n c_out) of the `n` "same"
+/// 3x3 convolutions of `vbs`, stacked along the output channels.
+fn stacked_parts(c_in: usize, c_out: usize, vbs: &[VarBuilder]) -> Result<(Tensor, Tensor)> {
+    let weights = vbs
+        .iter()
+        .map(|vb| vb.get((c_out, c_in, 3, 3), "weight"))
+        .collect::<Result<Vec<_>>>()?;
+    let biases = vbs
+        .iter()
+        .map(|vb| vb.get(c_out, "bias"))
+        .collect::<Result<Vec<_>>>()?;
+    Ok((Tensor::cat(&weights, 0)?, Tensor::cat(&biases, 0)?))
 }
 
 impl Module for Conv2d {

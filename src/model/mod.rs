@@ -319,6 +319,7 @@ impl MCStereo {
             pyramid,
             mut disp_topk,
         } = self.install(|| self.prepare_here(left, right, clock.as_deref_mut()))?;
+        let mut block_gates = BlockGates::new(&gates, &context);
         let mut last = None;
         for index in 0..iters {
             if let Some(progress) = progress.as_mut() {
@@ -332,8 +333,7 @@ impl MCStereo {
             let (next, output) = self.install(|| {
                 let step = Step {
                     index,
-                    gates: &gates,
-                    context: &context,
+                    gates: &mut block_gates,
                     pyramid: &pyramid,
                     disp_topk: &disp_topk,
                     want,
@@ -368,7 +368,6 @@ impl MCStereo {
         let Step {
             index,
             gates,
-            context,
             pyramid,
             disp_topk,
             want,
@@ -377,7 +376,8 @@ impl MCStereo {
         let block = &self.update_blocks[stage.update_block];
         let lookup = pyramid.lookup(disp_topk, stage.radius)?;
         lap(&mut clock, "lookup")?;
-        let out = block.forward(net, gates, &lookup.corr, disp_topk, context, want.mask)?;
+        let gates = gates.of(stage.update_block, block)?;
+        let out = block.forward(net, gates, &lookup.corr, disp_topk, want.mask)?;
         lap(&mut clock, &format!("update_block_{}", stage.update_block))?;
         let refined = refine(
             &lookup.local_cost,
@@ -543,11 +543,36 @@ struct Hooks<'a, 'o, 'p> {
     clock: Option<&'a mut Clock>,
 }
 
-/// What one iteration reads.
-struct Step<'a> {
-    index: usize,
-    gates: &'a [GateContext],
+/// The gate biases of the update block in use ([`UpdateBlock::gates`]), made
+/// when its stage begins; one block's at a time, as the stages run in turn.
+struct BlockGates<'a> {
+    levels: &'a [GateContext],
     context: &'a Tensor,
+    made: Option<(usize, Vec<GateContext>)>,
+}
+
+impl<'a> BlockGates<'a> {
+    fn new(levels: &'a [GateContext], context: &'a Tensor) -> Self {
+        Self {
+            levels,
+            context,
+            made: None,
+        }
+    }
+
+    /// The gate biases of `block`, the update block of index `index`.
+    fn of(&mut self, index: usize, block: &UpdateBlock) -> Result<&[GateContext]> {
+        if self.made.as_ref().is_none_or(|(made, _)| *made != index) {
+            self.made = Some((index, block.gates(self.levels, self.context)?));
+        }
+        Ok(self.made.as_ref().map_or(&[], |(_, gates)| gates))
+    }
+}
+
+/// What one iteration reads.
+struct Step<'a, 'g> {
+    index: usize,
+    gates: &'a mut BlockGates<'g>,
     pyramid: &'a CostPyramid,
     disp_topk: &'a Tensor,
     want: Want,

@@ -1,6 +1,8 @@
 //! `update_block_{0,1,2}`: the motion encoder, the three ConvGRUs and the two
 //! heads; and the refinement of the local cost that follows each update.
 
+use std::ops::Range;
+
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
@@ -16,8 +18,19 @@ pub struct ConvGru {
     /// `convz` and `convr` stacked: both read the same `[h, x]`.
     convzr: Conv2d,
     convq: Conv2d,
+    /// gru08's: the gates' convolutions over the input channels that hold
+    /// the same values at every iteration (the context), which `convzr` and
+    /// `convq` then leave out.
+    constant: Option<ConstantInput>,
     /// The element-wise gate passes, on the model's tier.
     math: kernels::Gru,
+}
+
+/// `convzr` and `convq` over a GRU's constant input channels alone.
+#[derive(Debug, Clone)]
+struct ConstantInput {
+    zr: Conv2d,
+    q: Conv2d,
 }
 
 impl ConvGru {
@@ -27,7 +40,51 @@ impl ConvGru {
         Ok(Self {
             convzr: Conv2d::stacked_same3x3(c_in, hidden, isa, &zr)?,
             convq: Conv2d::same3x3(c_in, hidden, isa, vb.pp("convq"))?,
+            constant: None,
             math: kernels::Gru::for_tier(isa)?,
+        })
+    }
+
+    /// A GRU whose input channels `constant` (counted in `[h, x]`) never
+    /// change: [`ConvGru::forward`] takes `x` without them, and
+    /// [`ConvGru::fold_constant`] puts their share of the gates into the gate
+    /// biases once.
+    pub fn with_constant_input(
+        hidden: usize,
+        input: usize,
+        constant: Range<usize>,
+        isa: Isa,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let c_in = hidden + input;
+        let (zr, q) = ([vb.pp("convz"), vb.pp("convr")], [vb.pp("convq")]);
+        let split = |vbs: &[VarBuilder]| {
+            Conv2d::stacked_same3x3_split(c_in, hidden, constant.clone(), isa, vbs)
+        };
+        let ((convzr, zr), (convq, q)) = (split(&zr)?, split(&q)?);
+        Ok(Self {
+            convzr,
+            convq,
+            constant: Some(ConstantInput { zr, q }),
+            math: kernels::Gru::for_tier(isa)?,
+        })
+    }
+
+    /// The gate biases plus the gates' convolutions of the constant input
+    /// (`values`, the channels of `constant`): what the gates must add to
+    /// the convolutions of the other inputs. `gates` itself for a GRU without
+    /// a constant input.
+    pub fn fold_constant(&self, gates: &GateContext, values: &Tensor) -> Result<GateContext> {
+        let Some(constant) = &self.constant else {
+            return Ok(gates.clone());
+        };
+        let hidden = gates.cz.dim(1)?;
+        let zr = constant.zr.forward(values)?;
+        let share = |from| zr.narrow(1, from, hidden)?.contiguous();
+        Ok(GateContext {
+            cz: kernels::add(&gates.cz, &share(0)?)?,
+            cr: kernels::add(&gates.cr, &share(hidden)?)?,
+            cq: kernels::add(&gates.cq, &constant.q.forward(values)?)?,
         })
     }
 
@@ -68,8 +125,10 @@ impl MotionEncoder {
         })
     }
 
-    /// `cat(relu(conv(cat(c, d))), disp_topk, context)`: 256 channels.
-    pub fn forward(&self, disp_topk: &Tensor, corr: &Tensor, context: &Tensor) -> Result<Tensor> {
+    /// `cat(relu(conv(cat(c, d))), disp_topk)`: 128 channels. The original
+    /// appends the context too; gru08 holds its share of the gates in the
+    /// block's gate biases instead ([`UpdateBlock::gates`]).
+    pub fn forward(&self, disp_topk: &Tensor, corr: &Tensor) -> Result<Tensor> {
         let c = kernels::relu(
             &self
                 .convc2
@@ -81,7 +140,7 @@ impl MotionEncoder {
                 .forward(&kernels::relu(&self.convd1.forward(disp_topk)?)?)?,
         )?;
         let out = kernels::relu(&self.conv.forward(&kernels::cat_channels(&[&c, &d])?)?)?;
-        kernels::cat_channels(&[&out, disp_topk, context])
+        kernels::cat_channels(&[&out, disp_topk])
     }
 }
 
@@ -131,13 +190,16 @@ impl UpdateBlock {
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
         let motion = 128 + h0; // encoder features and hypotheses (128), then the context (h0)
+                               // gru08 reads [h, encoder features and hypotheses, context, coarse]:
+                               // the context's channels hold the same values at every iteration.
+        let context = h0 + 128..h0 + motion;
         let mask_channels = 9 * cfg.factor() * cfg.factor();
         let cost = vb.pp("local_cost_head");
         let mask = vb.pp("mask");
         Ok(Self {
             block,
             encoder: MotionEncoder::new(corr_channels, block.peaks, isa, vb.pp("encoder"))?,
-            gru08: ConvGru::new(h0, motion + h1, isa, vb.pp("gru08"))?,
+            gru08: ConvGru::with_constant_input(h0, motion + h1, context, isa, vb.pp("gru08"))?,
             gru16: ConvGru::new(h1, h0 + h2, isa, vb.pp("gru16"))?,
             gru32: ConvGru::new(h2, h1, isa, vb.pp("gru32"))?,
             local_cost_head: Head::new(
@@ -151,22 +213,35 @@ impl UpdateBlock {
         })
     }
 
+    /// This block's gate biases per level: `levels` with, at 1/4, gru08's
+    /// gates of the constant `context` added (made once per run, where the
+    /// original convolves the context again at every iteration).
+    pub fn gates(&self, levels: &[GateContext], context: &Tensor) -> Result<Vec<GateContext>> {
+        let Some((first, coarser)) = levels.split_first() else {
+            candle_core::bail!("the update block needs the gate biases of 3 levels, got none");
+        };
+        let first = self.gru08.fold_constant(first, context)?;
+        Ok(std::iter::once(first)
+            .chain(coarser.iter().cloned())
+            .collect())
+    }
+
     /// Updates `net` (1/4, 1/8, 1/16) coarse to fine, then predicts the cost change
-    /// and, if `want_mask`, the upsampling mask.
+    /// and, if `want_mask`, the upsampling mask. `gates` come from
+    /// [`UpdateBlock::gates`] of this block.
     pub fn forward(
         &self,
         net: &mut [Tensor; 3],
         gates: &[GateContext],
         corr: &Tensor,
         disp_topk: &Tensor,
-        context: &Tensor,
         want_mask: bool,
     ) -> Result<UpdateOutput> {
         let [net08, net16, net32] = net;
         // The motion encoder does not read the hidden states: it runs beside the
         // two coarse GRUs, filling each other's serial stretches.
         let (motion, coarse) = rayon::join(
-            || self.encoder.forward(disp_topk, corr, context),
+            || self.encoder.forward(disp_topk, corr),
             || -> Result<()> {
                 *net32 = self.gru32.forward(net32, &gates[2], &[&pool2x(net16)?])?;
                 let coarse = interp(net32, net16)?;
@@ -268,9 +343,49 @@ fn window_samples(disp_topk: &Tensor, radius: usize) -> Result<Tensor> {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::{Device, Tensor};
+    use std::collections::HashMap;
+
+    use candle_core::{DType, Device, Tensor};
 
     use super::*;
+    use crate::testing::{max_abs_diff, Rng};
+
+    /// gru08 with its constant input folded into the gate biases computes
+    /// the GRU of the whole input: the split weights take the right channels.
+    #[test]
+    fn a_folded_constant_input_gives_the_whole_gru() {
+        let dev = Device::Cpu;
+        let (hidden, input, shape) = (8, 24, (1, 8, 5, 7));
+        let mut rng = Rng::new(7);
+        let mut random = |dims: &[usize], scale: f32| {
+            let n = dims.iter().product();
+            Tensor::from_vec(rng.uniform_vec(n, scale), dims, &dev).unwrap()
+        };
+        let mut params = HashMap::new();
+        for conv in ["convz", "convr", "convq"] {
+            let weight = random(&[hidden, hidden + input, 3, 3], 0.2);
+            params.insert(format!("{conv}.weight"), weight);
+            params.insert(format!("{conv}.bias"), random(&[hidden], 0.5));
+        }
+        let vb = VarBuilder::from_tensors(params, DType::F32, &dev);
+        let dims = [shape.0, shape.1, shape.2, shape.3];
+        let [h, a, constant, b] = [(); 4].map(|_| random(&dims, 1.0));
+        let gates = GateContext {
+            cz: random(&dims, 1.0),
+            cr: random(&dims, 1.0),
+            cq: random(&dims, 1.0),
+        };
+        let isa = Isa::Portable;
+        let whole = ConvGru::new(hidden, input, isa, vb.clone()).unwrap();
+        let expected = whole.forward(&h, &gates, &[&a, &constant, &b]).unwrap();
+        // [h, a, constant, b]: the constant input is channels 16..24.
+        let split = ConvGru::with_constant_input(hidden, input, 16..24, isa, vb).unwrap();
+        let folded = split.fold_constant(&gates, &constant).unwrap();
+        let got = split.forward(&h, &folded, &[&a, &b]).unwrap();
+        assert_eq!(got.dims(), expected.dims());
+        let diff = max_abs_diff(&got, &expected).unwrap();
+        assert!(diff < 1e-5, "max abs diff {diff}");
+    }
 
     #[test]
     fn confidence_is_the_mass_near_the_expected_disparity() {
