@@ -189,9 +189,10 @@ impl UpdateBlock {
         let [h0, h1, h2] = cfg.hidden_dims;
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
-        let motion = 128 + h0; // encoder features and hypotheses (128), then the context (h0)
-                               // gru08 reads [h, encoder features and hypotheses, context, coarse]:
-                               // the context's channels hold the same values at every iteration.
+        // Encoder features and hypotheses (128), then the context (h0).
+        let motion = 128 + h0;
+        // gru08 reads [h, encoder features and hypotheses, context, coarse]:
+        // the context's channels hold the same values at every iteration.
         let context = h0 + 128..h0 + motion;
         let mask_channels = 9 * cfg.factor() * cfg.factor();
         let cost = vb.pp("local_cost_head");
