@@ -85,7 +85,7 @@ def conv_winograd(x, w, m, points, dtype):
     a_t, g, b_t = transforms(m, 3, points)
     check_1d(a_t, g, b_t, m, 3)
     n = m + 2
-    c, h, wd = x.shape
+    _, h, wd = x.shape
     tiles_y, tiles_x = (h - 2) // m, (wd - 2) // m
     u = np.einsum("ij,kcjl,ml->kcim", g, w, g).astype(dtype)
     a_t, b_t, x = a_t.astype(dtype), b_t.astype(dtype), x.astype(dtype)
