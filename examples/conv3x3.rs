@@ -2,6 +2,7 @@
 //!
 //!     MCSTEREO_ISA=avx2 cargo run --release --example conv3x3 [-- THREADS[,THREADS..] [RUNS]]
 //! The Winograd kernel runs on the tier `MCSTEREO_ISA` names (default: the widest the CPU has).
+//! Each shape runs with both output tiles (`tile`: 2 for F(2x2, 3x3), 4 for F(4x4, 3x3)).
 //! Default threads "1,2", 10 timed runs (after warm-up); prints the median time and the
 //! "effective" GFLOP/s of a direct convolution (2 * Cout * Cin * 9 * H * W per conv) for both,
 //! plus the Winograd GFLOP/s of the fastest run ("best") and its relative L2 error against
@@ -11,7 +12,7 @@
 
 use candle_core::{Device, Tensor};
 use mcstereo::kernels::isa;
-use mcstereo::kernels::winograd::{conv3x3_reference, Conv3x3};
+use mcstereo::kernels::winograd::{conv3x3_reference, Conv3x3, Tile};
 use std::time::Instant;
 
 /// Reference and Winograd (median, min) milliseconds, and the relative L2 error.
@@ -62,11 +63,12 @@ fn main() -> candle_core::Result<()> {
             .expect("rayon pool");
         println!("threads = {nt}");
         println!(
-            "{:>5} {:>5} {:>4} {:>4} | {:>10} {:>8} | {:>10} {:>8} {:>8} | {:>7} {:>9}",
+            "{:>5} {:>5} {:>4} {:>4} {:>4} | {:>10} {:>8} | {:>10} {:>8} {:>8} | {:>7} {:>9}",
             "Cin",
             "Cout",
             "H",
             "W",
+            "tile",
             "conv2d ms",
             "GFLOP/s",
             "wino ms",
@@ -80,35 +82,38 @@ fn main() -> candle_core::Result<()> {
             let wt =
                 (Tensor::randn(0f32, 1.0, (cout, cin, 3, 3), &dev)? / (9.0 * cin as f64).sqrt())?;
             let b = Tensor::randn(0f32, 0.1, cout, &dev)?;
-            let conv = Conv3x3::new(&wt, Some(&b), tier)?;
             let flop = 2.0 * (cout * cin * 9 * h * w) as f64;
-            let (t_ref, t_win, err) = pool.install(|| -> candle_core::Result<Measured> {
-                let t_ref = time_ms(runs, || {
-                    conv3x3_reference(&x, &wt, Some(&b)).unwrap();
-                });
-                let t_win = time_ms(runs, || {
-                    conv.forward(&x).unwrap();
-                });
-                let r = conv3x3_reference(&x, &wt, Some(&b))?;
-                let y = conv.forward(&x)?;
-                let num = (&y - &r)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                let den = r.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                Ok((t_ref, t_win, (num / den).sqrt()))
-            })?;
-            println!(
-                "{:>5} {:>5} {:>4} {:>4} | {:>10.3} {:>8.1} | {:>10.3} {:>8.1} {:>8.1} | {:>6.2}x {:>9.2e}",
-                cin,
-                cout,
-                h,
-                w,
-                t_ref.0,
-                flop / t_ref.0 / 1e6,
-                t_win.0,
-                flop / t_win.0 / 1e6,
-                flop / t_win.1 / 1e6,
-                t_ref.0 / t_win.0,
-                err
-            );
+            for tile in Tile::ALL {
+                let conv = Conv3x3::new(&wt, Some(&b), tier, tile)?;
+                let (t_ref, t_win, err) = pool.install(|| -> candle_core::Result<Measured> {
+                    let t_ref = time_ms(runs, || {
+                        conv3x3_reference(&x, &wt, Some(&b)).unwrap();
+                    });
+                    let t_win = time_ms(runs, || {
+                        conv.forward(&x).unwrap();
+                    });
+                    let r = conv3x3_reference(&x, &wt, Some(&b))?;
+                    let y = conv.forward(&x)?;
+                    let num = (&y - &r)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+                    let den = r.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+                    Ok((t_ref, t_win, (num / den).sqrt()))
+                })?;
+                println!(
+                    "{:>5} {:>5} {:>4} {:>4} {:>4} | {:>10.3} {:>8.1} | {:>10.3} {:>8.1} {:>8.1} | {:>6.2}x {:>9.2e}",
+                    cin,
+                    cout,
+                    h,
+                    w,
+                    tile.side(),
+                    t_ref.0,
+                    flop / t_ref.0 / 1e6,
+                    t_win.0,
+                    flop / t_win.0 / 1e6,
+                    flop / t_win.1 / 1e6,
+                    t_ref.0 / t_win.0,
+                    err
+                );
+            }
         }
     }
     Ok(())

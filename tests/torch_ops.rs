@@ -7,7 +7,7 @@
 use candle_core::{DType, Device, Tensor};
 use mcstereo::kernels;
 use mcstereo::kernels::isa::Isa;
-use mcstereo::kernels::winograd::Conv3x3;
+use mcstereo::kernels::winograd::{Conv3x3, Tile};
 use tch::{Kind, Tensor as TchTensor};
 
 type Result<T> = anyhow::Result<T>;
@@ -229,15 +229,18 @@ fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
             1,
         );
         for isa in Isa::available() {
-            let conv = Conv3x3::new(&weight, Some(&bias), isa)?;
-            // Winograd F(2x2, 3x3) rounds differently from a direct convolution:
-            // measured 3.1e-7 relative here on every tier, 6.7e-7 on the model's layers.
-            assert_rel_close(
-                &format!("winograd {isa} {c_in}->{c_out}"),
-                &conv.forward(&x)?,
-                &want,
-                2e-6,
-            )?;
+            // Winograd rounds differently from a direct convolution: measured
+            // 3.1e-7 relative here on every tier with F(2x2, 3x3), 6.7e-7 on the
+            // model's layers; F(4x4, 3x3) about 6x as much.
+            for (tile, bound) in [(Tile::F2x2, 2e-6), (Tile::F4x4, 1e-5)] {
+                let conv = Conv3x3::new(&weight, Some(&bias), isa, tile)?;
+                assert_rel_close(
+                    &format!("winograd {isa} {tile:?} {c_in}->{c_out}"),
+                    &conv.forward(&x)?,
+                    &want,
+                    bound,
+                )?;
+            }
         }
     }
     Ok(())

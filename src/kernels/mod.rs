@@ -46,6 +46,7 @@ mod deconv;
 mod dwconv;
 mod elementwise;
 mod erf;
+mod f43;
 mod float;
 mod gather;
 #[cfg(test)]

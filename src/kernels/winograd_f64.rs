@@ -2,23 +2,14 @@
 //! in f64 on the CPU: `fnet`'s `conv1`, 17.7 G multiply-adds per image at
 //! 384x1248 as an im2col GEMM, the largest single layer of the exact path.
 //!
-//! The output is cut into 4x4 tiles, each computed from a 6x6 input patch
-//! (Lavin and Gray's interpolation points 0, ±1, ±2, ∞):
-//!
-//! ```text
-//!   B^T = [4  0 -5  0  1  0]   G = [ 1/4     0     0 ]   A^T = [1  1  1  1  1  0]
-//!         [0 -4 -4  1  1  0]       [-1/6  -1/6  -1/6 ]         [0  1 -1  2 -2  0]
-//!         [0  4 -4 -1  1  0]       [-1/6   1/6  -1/6 ]         [0  1  1  4  4  0]
-//!         [0 -2 -1  2  1  0]       [ 1/24  1/12  1/6 ]         [0  1 -1  8 -8  1]
-//!         [0  2 -1 -2  1  0]       [ 1/24 -1/12  1/6 ]
-//!         [0  4  0 -5  0  1]       [ 0     0     1   ]
-//! ```
+//! The output is cut into 4x4 tiles, each computed from a 6x6 input patch,
+//! with the transforms of [`super::f43`].
 //!
 //! A tile is `Y = A^T [ sum_ci (G g G^T) ⊙ (B^T d B) ] A`: for each of the 36
 //! positions of the transformed domain, one GEMM `M = U (Cout x Cin) · V (Cin x
 //! tiles)`, 36 products per 16 outputs instead of 144, a quarter of the
-//! multiply-adds. The f32 Winograd (`winograd`) stays at F(2x2, 3x3) because
-//! larger tiles raise its error 4-7x; in f64 the same growth leaves the
+//! multiply-adds. In f32 (`winograd`) this tile has 11x a direct
+//! convolution's rounding error; in f64 the same growth leaves the
 //! largest error near 2e-14 of the largest output (256 channels, against
 //! candle's f64 direct convolution), six orders of magnitude below the float32
 //! rounding of the original that the f64 path is there to follow. The GEMMs
@@ -29,15 +20,10 @@ use candle_core::{bail, DType, Device, Result, Tensor};
 use gemm::Parallelism;
 use rayon::prelude::*;
 
+use super::f43::{filter_transform, patch_transform, tile_transform, PATCH, POSITIONS, TILE};
 use super::matmul::gemm_into;
 use super::{with_cpu_slices, zeroed, SendPtr};
 
-/// Output tile side.
-const TILE: usize = 4;
-/// Input patch side (TILE + 2), and the transformed domain's side.
-const PATCH: usize = 6;
-/// Positions of the transformed domain.
-const POSITIONS: usize = PATCH * PATCH;
 /// Tile rows per block: a block's transformed input and products take
 /// 2 * 36 * 256 * 156 * 8 bytes = 22 MiB per worker for `conv1` at 384x1248
 /// (156 tiles: two rows of 78).
@@ -210,62 +196,6 @@ impl Block {
     }
 }
 
-/// `G g G^T` of a 3x3 filter, row-major 6x6.
-fn filter_transform(g: [f64; 9]) -> [f64; POSITIONS] {
-    let g_col = |col: [f64; 3]| -> [f64; PATCH] {
-        let [a, b, c] = col;
-        [
-            a / 4.0,
-            -(a + b + c) / 6.0,
-            -(a - b + c) / 6.0,
-            a / 24.0 + b / 12.0 + c / 6.0,
-            a / 24.0 - b / 12.0 + c / 6.0,
-            c,
-        ]
-    };
-    // G g: each column of g, transformed; then (G g) G^T: each row of that.
-    let columns: [[f64; PATCH]; 3] = std::array::from_fn(|j| g_col([g[j], g[3 + j], g[6 + j]]));
-    let mut u = [0.0; POSITIONS];
-    for i in 0..PATCH {
-        let row = g_col([columns[0][i], columns[1][i], columns[2][i]]);
-        u[i * PATCH..(i + 1) * PATCH].copy_from_slice(&row);
-    }
-    u
-}
-
-/// `B^T d` of six values.
-#[inline(always)]
-fn input_1d(d: [f64; PATCH]) -> [f64; PATCH] {
-    [
-        4.0 * d[0] - 5.0 * d[2] + d[4],
-        -4.0 * d[1] - 4.0 * d[2] + d[3] + d[4],
-        4.0 * d[1] - 4.0 * d[2] - d[3] + d[4],
-        -2.0 * d[1] - d[2] + 2.0 * d[3] + d[4],
-        2.0 * d[1] - d[2] - 2.0 * d[3] + d[4],
-        4.0 * d[1] - 5.0 * d[3] + d[5],
-    ]
-}
-
-/// `A^T m` of six values.
-#[inline(always)]
-fn output_1d(m: [f64; PATCH]) -> [f64; TILE] {
-    [
-        m[0] + m[1] + m[2] + m[3] + m[4],
-        m[1] - m[2] + 2.0 * (m[3] - m[4]),
-        m[1] + m[2] + 4.0 * (m[3] + m[4]),
-        m[1] - m[2] + 8.0 * (m[3] - m[4]) + m[5],
-    ]
-}
-
-/// `B^T d B` of a 6x6 patch whose value at (row, col) is `d(row, col)`.
-#[inline(always)]
-fn patch_transform(d: impl Fn(usize, usize) -> f64) -> [[f64; PATCH]; PATCH] {
-    // B^T d: each column of the patch; then (B^T d) B: each row.
-    let columns: [[f64; PATCH]; PATCH] =
-        std::array::from_fn(|j| input_1d(std::array::from_fn(|i| d(i, j))));
-    std::array::from_fn(|i| input_1d(std::array::from_fn(|j| columns[j][i])))
-}
-
 /// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles).
 fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
     let (h, w) = (block.h, block.w);
@@ -276,22 +206,21 @@ fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
             // The patch starts one pixel up and left of its tile.
             let (y0, x0) = (ty * TILE, tx * TILE);
             let inside = y0 >= 1 && x0 >= 1 && y0 + PATCH - 1 <= h && x0 + PATCH - 1 <= w;
-            let u = if inside {
+            let mut put = |p: usize, value: f64| v[(p * c_in + ci) * tiles + t] = value;
+            if inside {
                 let origin = (y0 - 1) * w + x0 - 1;
-                patch_transform(|i, j| plane[origin + i * w + j])
+                patch_transform(|i, j| plane[origin + i * w + j], &mut put);
             } else {
                 // Zero padding outside the image.
-                patch_transform(|i, j| {
+                let at = |i: usize, j: usize| {
                     let (y, x) = ((y0 + i).wrapping_sub(1), (x0 + j).wrapping_sub(1));
                     if y < h && x < w {
                         plane[y * w + x]
                     } else {
                         0.0
                     }
-                })
-            };
-            for (p, &value) in u.iter().flatten().enumerate() {
-                v[(p * c_in + ci) * tiles + t] = value;
+                };
+                patch_transform(at, &mut put);
             }
         }
     }
@@ -311,18 +240,16 @@ fn output_transform(
     for co in 0..c_out {
         let b = bias.map_or(0.0, |b| b[co]);
         for (t, (ty, tx)) in block.tile_positions().enumerate() {
-            let value = |p: usize| m[(p * c_out + co) * tiles + t];
-            let columns: [[f64; TILE]; PATCH] =
-                std::array::from_fn(|j| output_1d(std::array::from_fn(|i| value(i * PATCH + j))));
             let (y0, x0) = (ty * TILE, tx * TILE);
-            for (i, y) in (y0..(y0 + TILE).min(h)).enumerate() {
-                let row = output_1d(std::array::from_fn(|j| columns[j][i]));
-                for (x, &value) in (x0..(x0 + TILE).min(w)).zip(&row) {
+            let at = |i: usize, j: usize| m[((i * PATCH + j) * c_out + co) * tiles + t];
+            tile_transform(at, |i, j, value| {
+                let (y, x) = (y0 + i, x0 + j);
+                if y < h && x < w {
                     // SAFETY: (co, y, x) lies in this block's output rows of
                     // the (Cout, H, W) planes `out` points to (see `run_blocks`).
                     unsafe { *out.ptr().add((co * h + y) * w + x) = value + b };
                 }
-            }
+            });
         }
     }
 }

@@ -8,8 +8,14 @@ use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use crate::kernels::isa::Isa;
-use crate::kernels::winograd::Conv3x3;
+use crate::kernels::winograd::{Conv3x3, Tile};
 use crate::kernels::{self, route, Route, Takes};
+
+/// The output tile of the f32 Winograd convolutions. F(4x4, 3x3) does 36
+/// products per 16 outputs against F(2x2)'s 16 per 4, for about 6x F(2x2)'s
+/// rounding error; every parity case keeps its picks with it (docs/performance.md,
+/// "Larger Winograd tiles").
+const WINOGRAD_TILE: Tile = Tile::F4x4;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.
 #[derive(Debug, Clone)]
@@ -22,7 +28,7 @@ pub struct Conv2d {
 enum ConvKernel {
     /// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the
     /// network's work, with weights transformed once. The raw weights are not
-    /// kept: they would add 9/16 of the transformed ones to the model's memory.
+    /// kept: they would add 9/36 of the transformed ones to the model's memory.
     Winograd(Arc<Conv3x3>),
     /// The same convolutions in f64 (`fnet`'s `conv1`), by the larger
     /// tiles that f64's error budget allows.
@@ -64,9 +70,12 @@ impl Conv2d {
         let (out_channels, _, k, _) = weight.dims4()?;
         let same3x3 = k == 3 && stride == 1 && padding == 1;
         let kernel = match route(&[&weight], Takes::F32OrF64) {
-            Route::F32 if same3x3 => {
-                ConvKernel::Winograd(Arc::new(Conv3x3::new(&weight, bias.as_ref(), isa)?))
-            }
+            Route::F32 if same3x3 => ConvKernel::Winograd(Arc::new(Conv3x3::new(
+                &weight,
+                bias.as_ref(),
+                isa,
+                WINOGRAD_TILE,
+            )?)),
             Route::F64 if same3x3 => {
                 ConvKernel::WinogradF64(Arc::new(kernels::Conv3x3F64::new(&weight, bias.as_ref())?))
             }

@@ -12,7 +12,9 @@
 //! 32-tile panels ran faster than 48 or 64 on every shape of
 //! `cargo run --release --example conv3x3` on a Zen 3 EPYC.
 
-use super::{lane_runs, panel_slot, Geometry, Tier, LANES, MR};
+use super::{
+    lane_runs, panel_slot, prefetch, transforms, Geometry, Tier, LANES, MR, PREFETCH_AHEAD,
+};
 use crate::kernels::isa::Isa;
 use std::arch::x86_64::*;
 
@@ -20,8 +22,11 @@ pub(super) static TIER: Tier = Tier {
     isa: Isa::Avx2,
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2),
-    input: input_transform,
-    output: output_transform,
+    f2x2: super::Transforms {
+        input: input_transform,
+        output: output_transform,
+    },
+    f4x4: super::transforms::f4x4_transforms!(PANEL, windows, "avx2,fma"),
 };
 
 /// f32 per register.
@@ -121,26 +126,6 @@ impl Half {
     }
 }
 
-/// Channels ahead of the one being transformed whose pixels are asked for. Each
-/// channel's rows lie in other pages than the last one's, where the hardware
-/// prefetchers lose the stream: without this, `perf annotate` put a quarter of
-/// the transform's samples on the first load of each channel (the gain is in
-/// docs/performance.md).
-const PREFETCH_AHEAD: usize = 4;
-
-/// Asks for the cache lines of `data` to be brought into L1.
-#[inline(always)]
-fn prefetch(data: &[f32]) {
-    let (start, end) = (
-        data.as_ptr() as usize,
-        data.as_ptr() as usize + 4 * data.len(),
-    );
-    for line in (start & !63..end).step_by(64) {
-        // SAFETY: a prefetch only hints at the cache; it reads nothing and cannot fault.
-        unsafe { _mm_prefetch::<_MM_HINT_T0>(line as *const i8) };
-    }
-}
-
 /// See `super::InputTransform` and `transforms::input` (same arithmetic): each 16-tile
 /// chunk as two halves of 8 lanes, each row's four loads masked to the image.
 ///
@@ -216,6 +201,40 @@ unsafe fn input_transform(
             }
         }
     }
+}
+
+/// `transforms::windows` by shuffles: per 8 tiles, the four columns of their
+/// 32 pixels transposed in registers (the plain loops compiled to one scalar move
+/// per value, 22 % of the transform by `perf annotate`).
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[inline(always)]
+unsafe fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
+    // SAFETY: every load reads 8 of the 66 values of `seg` (at most up to value 63),
+    // every store writes 8 of the 16 lanes of a row of `out`; AVX2 as the caller guarantees.
+    unsafe {
+        // [l0 l2 l4 l6 l1 l3 l5 l7] back to [l0 .. l7].
+        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+        for half in 0..LANES / W {
+            // Tiles 8 half .. 8 half + 8: pixels 4l .. 4l + 4 each.
+            let p = seg.as_ptr().add(4 * W * half);
+            let [a, b, c, d] = [0, 1, 2, 3].map(|i| _mm256_loadu_ps(p.add(W * i)));
+            let (t0, t1) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
+            let (t2, t3) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
+            let columns = [
+                _mm256_shuffle_ps::<0x44>(t0, t2),
+                _mm256_shuffle_ps::<0xEE>(t0, t2),
+                _mm256_shuffle_ps::<0x44>(t1, t3),
+                _mm256_shuffle_ps::<0xEE>(t1, t3),
+            ];
+            for (k, column) in columns.into_iter().enumerate() {
+                let dst = out[k].as_mut_ptr().add(W * half);
+                _mm256_storeu_ps(dst, _mm256_permutevar8x32_ps(column, order));
+            }
+        }
+    }
+    transforms::shifted_windows(seg, out);
 }
 
 /// One 8-lane store of an output row: plain where all 8 pixels belong to the

@@ -1,4 +1,5 @@
-//! Winograd F(2x2, 3x3) convolution for 3x3 / stride 1 / zero-padding 1 convolutions on the CPU.
+//! Winograd F(2x2, 3x3) and F(4x4, 3x3) convolution for 3x3 / stride 1 / zero-padding 1
+//! convolutions on the CPU.
 //!
 //! The output is cut into 2x2 tiles; each tile needs a 4x4 input patch. With the transforms
 //!
@@ -14,13 +15,18 @@
 //! (Cin x tiles)`. That is 16 multiplies per 2x2 outputs instead of 36 (2.25x fewer), and all
 //! transform coefficients are 0, ±1 or ±1/2, so the rounding error stays near that of a direct
 //! convolution: 6.7e-7 relative L2 against an f64 direct convolution at Cin 512, Cout 128, 32x64
-//! (candle's conv2d: 4.0e-7). Larger tiles were measured and rejected for this model, which is
-//! sensitive to small errors: F(3x3, 3x3) gives 2.4e-6 and F(4x4, 3x3) 2.9e-6 to 4.5e-6 (the
-//! error depends on the interpolation points) on the same data.
+//! (candle's conv2d: 4.0e-7).
+//!
+//! [`Tile::F4x4`] is F(4x4, 3x3) with the transforms of `kernels::f43`: 36 products per 16
+//! outputs (1.78x fewer again), for 4.4e-6 on the same data (11x the direct convolution's).
+//! The model runs it (`model::layers`): every parity case keeps every pick with it, on
+//! every tier and precision (docs/performance.md, "Larger Winograd tiles"). Its input
+//! transform gathers each tile's 6x6 patch (by shuffles on AVX2, `windows`) and
+//! transforms 8 tiles at a time in plain Rust, compiled for each tier.
 //!
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
-//! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the 16
-//! products are done by a register-blocked micro-kernel (8 output channels x one panel of
+//! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the
+//! products (one per position) are done by a register-blocked micro-kernel (8 output channels x one panel of
 //! tiles per call, the tier's width: 48 tiles for AVX-512, NEON and portable, 32 for AVX2),
 //! and the output transform adds the bias and writes straight into the output buffer.
 //! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
@@ -44,6 +50,7 @@ mod portable;
 mod tests;
 mod transforms;
 
+use super::f43;
 use super::isa::{self, Isa};
 use super::{with_cpu_slices, SendPtr};
 use candle_core::{bail, DType, Device, Result, Tensor};
@@ -76,12 +83,39 @@ const MR: usize = 8;
 /// Tiles per SIMD vector.
 const LANES: usize = 16;
 
-/// A 3x3, stride 1, padding 1 convolution with pre-transformed (Winograd F(2x2,3x3)) weights.
+/// The output tile of a Winograd convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tile {
+    /// F(2x2, 3x3): 16 products per 4 outputs.
+    F2x2,
+    /// F(4x4, 3x3) (the transforms of `kernels::f43`): 36 products per 16 outputs.
+    F4x4,
+}
+
+impl Tile {
+    pub const ALL: [Tile; 2] = [Tile::F2x2, Tile::F4x4];
+
+    /// Output pixels per tile side.
+    pub fn side(self) -> usize {
+        match self {
+            Tile::F2x2 => 2,
+            Tile::F4x4 => f43::TILE,
+        }
+    }
+
+    /// Positions of the transformed domain: one matrix product each.
+    fn positions(self) -> usize {
+        (self.side() + 2).pow(2)
+    }
+}
+
+/// A 3x3, stride 1, padding 1 convolution with pre-transformed (Winograd) weights.
 pub struct Conv3x3 {
     cin: usize,
     cout: usize,
     cout_panels: usize,
-    /// Transformed filters, `[16][cout_panels][cin][MR]` (rows past `cout` are zero).
+    tile: Tile,
+    /// Transformed filters, `[positions][cout_panels][cin][MR]` (rows past `cout` are zero).
     u: Vec<f32>,
     bias: Option<Vec<f32>>,
     /// Tiles per block; 0 picks a size from the problem shape.
@@ -95,6 +129,7 @@ impl std::fmt::Debug for Conv3x3 {
             .field("cin", &self.cin)
             .field("cout", &self.cout)
             .field("bias", &self.bias.is_some())
+            .field("tile", &self.tile)
             .field("isa", &self.tier.isa)
             .finish()
     }
@@ -142,15 +177,50 @@ fn transform_filter(g: &[f32]) -> [f32; 16] {
     u
 }
 
-/// The filters `g` (Cout, Cin, 3, 3) transformed into `U`'s layout
-/// `[16][cout_panels][cin][MR]`, zero past `cout`. This is most of a model's
+/// `G g G^T` of one 3x3 filter (row-major) for F(4x4, 3x3), rounded once to
+/// f32. `G` is `G' / 24` with the integer `G'` below: `G' g G'^T` in f64 and
+/// one multiply by 1/576, because the divisions of `f43::filter_transform`
+/// took 0.53 s of the case-a folder's load against 0.40 s this way.
+fn transform_filter_4x4(g: &[f32]) -> [f32; f43::POSITIONS] {
+    // G' v for a column or row `v` of three values.
+    let apply = |[a, b, c]: [f64; 3]| {
+        let (even, odd) = (a + c, b);
+        [
+            6.0 * a,
+            -4.0 * (even + odd),
+            -4.0 * (even - odd),
+            a + 2.0 * b + 4.0 * c,
+            a - 2.0 * b + 4.0 * c,
+            24.0 * c,
+        ]
+    };
+    let at = |i: usize| g[i] as f64;
+    let cols: [[f64; f43::PATCH]; 3] =
+        std::array::from_fn(|j| apply([at(j), at(3 + j), at(6 + j)]));
+    let mut u = [0f32; f43::POSITIONS];
+    for i in 0..f43::PATCH {
+        let row = apply([cols[0][i], cols[1][i], cols[2][i]]);
+        for j in 0..f43::PATCH {
+            u[i * f43::PATCH + j] = (row[j] * (1.0 / 576.0)) as f32;
+        }
+    }
+    u
+}
+
+/// The filters `g` (Cout, Cin, 3, 3) transformed by `transform` into `U`'s layout
+/// `[P][cout_panels][cin][MR]`, zero past `cout`. This is most of a model's
 /// load time (its 3x3 convolutions hold 80 % of the weights), so the panels
-/// are shared among the pool's threads, each writing its own 16 runs of `U`.
-fn transformed_filters(g: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+/// are shared among the pool's threads, each writing its own P runs of `U`.
+fn transformed_filters<const P: usize>(
+    g: &[f32],
+    cout: usize,
+    cin: usize,
+    transform: fn(&[f32]) -> [f32; P],
+) -> Vec<f32> {
     let panels = cout.div_ceil(MR);
     let panel_len = cin * MR;
-    let mut u = vec![0f32; 16 * panels * panel_len];
-    let mut runs: Vec<Vec<&mut [f32]>> = (0..panels).map(|_| Vec::with_capacity(16)).collect();
+    let mut u = vec![0f32; P * panels * panel_len];
+    let mut runs: Vec<Vec<&mut [f32]>> = (0..panels).map(|_| Vec::with_capacity(P)).collect();
     for plane in u.chunks_mut(panels * panel_len) {
         for (panel, run) in runs.iter_mut().zip(plane.chunks_mut(panel_len)) {
             panel.push(run);
@@ -161,7 +231,7 @@ fn transformed_filters(g: &[f32], cout: usize, cin: usize) -> Vec<f32> {
             let co = cp * MR + r;
             for ci in 0..cin {
                 let k = (co * cin + ci) * 9;
-                for (xi, v) in transform_filter(&g[k..k + 9]).into_iter().enumerate() {
+                for (xi, v) in transform(&g[k..k + 9]).into_iter().enumerate() {
                     run[xi][ci * MR + r] = v;
                 }
             }
@@ -172,8 +242,8 @@ fn transformed_filters(g: &[f32], cout: usize, cin: usize) -> Vec<f32> {
 
 impl Conv3x3 {
     /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
-    /// kept for every call (an error if the CPU lacks it).
-    pub fn new(weight: &Tensor, bias: Option<&Tensor>, isa: Isa) -> Result<Self> {
+    /// kept for every call (an error if the CPU lacks it), with output tiles of `tile`.
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>, isa: Isa, tile: Tile) -> Result<Self> {
         isa.check()?;
         let dims = weight.dims();
         if dims.len() != 4 || dims[2] != 3 || dims[3] != 3 {
@@ -199,11 +269,15 @@ impl Conv3x3 {
             }
         };
         let cout_panels = cout.div_ceil(MR);
-        let u = with_cpu_slices([weight], "Conv3x3", |[g]| transformed_filters(g, cout, cin))?;
+        let u = with_cpu_slices([weight], "Conv3x3", |[g]| match tile {
+            Tile::F2x2 => transformed_filters(g, cout, cin, transform_filter),
+            Tile::F4x4 => transformed_filters(g, cout, cin, transform_filter_4x4),
+        })?;
         Ok(Self {
             cin,
             cout,
             cout_panels,
+            tile,
             u,
             bias: bias_v,
             tiles_per_block: 0,
@@ -211,7 +285,7 @@ impl Conv3x3 {
         })
     }
 
-    /// Overrides the number of 2x2 tiles per work block (rounded up to a multiple of 16;
+    /// Overrides the number of tiles per work block (rounded up to a multiple of 16;
     /// 0 = automatic). Only for tuning.
     pub fn with_tiles_per_block(mut self, tiles: usize) -> Self {
         self.tiles_per_block = tiles;
@@ -221,6 +295,11 @@ impl Conv3x3 {
     /// The tier this convolution runs on.
     pub fn isa(&self) -> Isa {
         self.tier.isa
+    }
+
+    /// The output tile of its Winograd transforms.
+    pub fn tile(&self) -> Tile {
+        self.tile
     }
 
     pub fn in_channels(&self) -> usize {
@@ -278,7 +357,7 @@ impl Conv3x3 {
     /// reads or writes during the call.
     unsafe fn run_blocks(&self, data: &[f32], out: *mut f32, b: usize, h: usize, w: usize) {
         let (cin, cout) = (self.cin, self.cout);
-        let geo = Geometry::new(h, w);
+        let geo = Geometry::new(h, w, self.tile.side());
         let blocks = self.blocks(geo.tiles_y * geo.tiles_x, b);
         let nblk = blocks.len();
         let out_ptr = SendPtr(out);
@@ -319,10 +398,10 @@ impl Conv3x3 {
 
     /// Tiles per block within one thread's share of `share` tiles.
     fn block_size(&self, share: usize) -> usize {
-        // Keep a block's transformed input V (16 * cin * tiles floats) around 1 MiB, the L2
-        // of one core, and give each thread a few blocks to trade if one is held up.
+        // Keep a block's transformed input V (positions * cin * tiles floats) around 1 MiB,
+        // the L2 of one core, and give each thread a few blocks to trade if one is held up.
         const BLOCKS_PER_SHARE: usize = 3;
-        let target = (16384 / self.cin).clamp(32, 192);
+        let target = (262144 / (self.tile.positions() * self.cin)).clamp(32, 192);
         let nblk = share
             .div_ceil(target)
             .max(BLOCKS_PER_SHARE)
@@ -356,8 +435,9 @@ impl Conv3x3 {
     ) {
         let (cin, cout) = (self.cin, self.cout);
         let tpad = tn.div_ceil(LANES) * LANES;
-        let v_len = 16 * xi_stride(cin, tpad);
-        let m_len = 16 * xi_stride(cout, tpad);
+        let positions = self.tile.positions();
+        let v_len = positions * xi_stride(cin, tpad);
+        let m_len = positions * xi_stride(cout, tpad);
         let need = v_len + m_len + 16;
         if scratch.len() < need {
             scratch.resize(need, 0.0);
@@ -369,9 +449,10 @@ impl Conv3x3 {
         // SAFETY: the tier was checked against the CPU when it was chosen; `x` holds the
         // image and `v`, `m` the sizes the transforms need (above); `out` is the caller's.
         unsafe {
-            (self.tier.input)(x, geo, t0, tn, tpad, cin, v);
+            let transforms = self.tier.transforms(self.tile);
+            (transforms.input)(x, geo, t0, tn, tpad, cin, v);
             self.gemms(tpad, v, m);
-            (self.tier.output)(m, out, geo, t0, tn, tpad, cout, self.bias.as_deref());
+            (transforms.output)(m, out, geo, t0, tn, tpad, cout, self.bias.as_deref());
         }
     }
     /// M[xi][co][t] = sum_c U[xi][co][c] V[xi][c][t].
@@ -382,7 +463,7 @@ impl Conv3x3 {
         let (cin, cout, cps) = (self.cin, self.cout, self.cout_panels);
         let (kernels, panel) = (&self.tier.kernels, self.tier.panel);
         let npanels = tpad.div_ceil(panel);
-        for xi in 0..16 {
+        for xi in 0..self.tile.positions() {
             for p in 0..npanels {
                 let slot = panel_slot(p * panel, panel, tpad, cin);
                 let width = slot.width;
@@ -451,17 +532,41 @@ fn lane_runs(
     (runs, nruns)
 }
 
+/// Channels ahead of the one being transformed whose pixels are asked for. Each
+/// channel's rows lie in other pages than the last one's, where the hardware
+/// prefetchers lose the stream: without this, `perf annotate` put a quarter of
+/// the transform's samples on the first load of each channel (the gain is in
+/// docs/performance.md).
+const PREFETCH_AHEAD: usize = 4;
+
+/// Asks for the cache lines of `data` to be brought into L1 (a no-op but on x86_64).
+#[inline(always)]
+fn prefetch(data: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let start = data.as_ptr() as usize;
+        for line in (start & !63..start + 4 * data.len()).step_by(64) {
+            // SAFETY: a prefetch only hints at the cache; it reads nothing and cannot fault.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(line as *const i8) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = data;
+}
+
 /// The offsets within one channel plane of the pixels that the input transform of
 /// tiles `t0 .. t0 + tn` reads (with their halo), as one span: the rows between the
 /// first tile and the last are read whole anyway.
 #[cfg(target_arch = "x86_64")]
 fn input_span(geo: &Geometry, t0: usize, tn: usize) -> Range<usize> {
+    let side = geo.side as isize;
     let pixel = |tile: usize, dy: isize, dx: isize| {
         let (ty, tx) = (tile / geo.tiles_x, tile % geo.tiles_x);
-        let (y, x) = (2 * ty as isize + dy, 2 * tx as isize + dx);
+        let (y, x) = (side * ty as isize + dy, side * tx as isize + dx);
         (y * geo.w as isize + x).clamp(0, (geo.h * geo.w) as isize) as usize
     };
-    pixel(t0, -1, -1)..pixel(t0 + tn - 1, 2, 3)
+    pixel(t0, -1, -1)..pixel(t0 + tn - 1, side, side + 1)
 }
 
 /// Where block tile `tq` sits in one of V's 16 matrices (`rows` = cin rows): V is
@@ -497,17 +602,20 @@ fn xi_stride(rows: usize, tpad: usize) -> usize {
 struct Geometry {
     h: usize,
     w: usize,
+    /// Output pixels per tile side.
+    side: usize,
     tiles_y: usize,
     tiles_x: usize,
 }
 
 impl Geometry {
-    fn new(h: usize, w: usize) -> Self {
+    fn new(h: usize, w: usize, side: usize) -> Self {
         Self {
             h,
             w,
-            tiles_y: h.div_ceil(2),
-            tiles_x: w.div_ceil(2),
+            side,
+            tiles_y: h.div_ceil(side),
+            tiles_x: w.div_ceil(side),
         }
     }
 }
@@ -531,6 +639,12 @@ type InputTransform = unsafe fn(&[f32], &Geometry, usize, usize, usize, usize, &
 type OutputTransform =
     unsafe fn(&[f32], *mut f32, &Geometry, usize, usize, usize, usize, Option<&[f32]>);
 
+/// The input and output transforms of one tile size.
+struct Transforms {
+    input: InputTransform,
+    output: OutputTransform,
+}
+
 /// One tier's functions. Safety: call them only when the CPU runs `isa`.
 struct Tier {
     isa: Isa,
@@ -538,11 +652,18 @@ struct Tier {
     /// panels of this width, and `kernels` has one kernel per `NV <= panel / LANES`.
     panel: usize,
     kernels: KernelTable,
-    input: InputTransform,
-    output: OutputTransform,
+    f2x2: Transforms,
+    f4x4: Transforms,
 }
 
 impl Tier {
+    fn transforms(&self, tile: Tile) -> &Transforms {
+        match tile {
+            Tile::F2x2 => &self.f2x2,
+            Tile::F4x4 => &self.f4x4,
+        }
+    }
+
     /// The functions of `isa`; tiers this build has no code for (another architecture's)
     /// fall back to `portable`, which [`Isa::is_supported`] never lets happen.
     fn of(isa: Isa) -> &'static Tier {

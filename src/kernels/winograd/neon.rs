@@ -15,8 +15,11 @@ pub(super) static TIER: Tier = Tier {
     isa: Isa::Neon,
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2, 3),
-    input: input_transform,
-    output: output_transform,
+    f2x2: super::Transforms {
+        input: input_transform,
+        output: output_transform,
+    },
+    f4x4: super::transforms::f4x4_transforms!(PANEL),
 };
 
 /// f32 per register.

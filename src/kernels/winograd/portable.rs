@@ -12,8 +12,11 @@ pub(super) static TIER: Tier = Tier {
     isa: Isa::Portable,
     panel: PANEL,
     kernels: kernel_table!(kernel; 1, 2, 3),
-    input: input_transform,
-    output: output_transform,
+    f2x2: super::Transforms {
+        input: input_transform,
+        output: output_transform,
+    },
+    f4x4: super::transforms::f4x4_transforms!(PANEL),
 };
 
 /// See `super::InputTransform`.

@@ -21,27 +21,30 @@ fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, is
     )
     .unwrap();
     let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
-    for with_bias in [false, true] {
-        let bias = with_bias.then_some(&bias);
-        let conv = Conv3x3::new(&wt, bias, isa).unwrap();
-        let y = conv.forward(&x).unwrap();
-        assert_eq!(y.dims(), &[b, cout, h, w]);
-        let r = conv3x3_reference(&x, &wt, bias).unwrap();
-        let max_abs = max_abs_diff(&y, &r).unwrap();
-        let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let r: Vec<f64> = r
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap()
-            .iter()
-            .map(|&v| v as f64)
-            .collect();
-        let e = rel_l2(&y, &r);
-        assert!(
-            e < 1e-5 && max_abs < 1e-4,
-            "{isa}: b={b} cin={cin} cout={cout} h={h} w={w} bias={with_bias}: rel_l2={e:e} max_abs={max_abs:e}"
-        );
+    for tile in Tile::ALL {
+        for with_bias in [false, true] {
+            let bias = with_bias.then_some(&bias);
+            let conv = Conv3x3::new(&wt, bias, isa, tile).unwrap();
+            let y = conv.forward(&x).unwrap();
+            assert_eq!(y.dims(), &[b, cout, h, w]);
+            let r = conv3x3_reference(&x, &wt, bias).unwrap();
+            let max_abs = max_abs_diff(&y, &r).unwrap();
+            let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let r: Vec<f64> = r
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|&v| v as f64)
+                .collect();
+            let e = rel_l2(&y, &r);
+            assert!(
+                e < 1e-5 && max_abs < 1e-4,
+                "{isa} {tile:?}: b={b} cin={cin} cout={cout} h={h} w={w} bias={with_bias}: \
+                 rel_l2={e:e} max_abs={max_abs:e}"
+            );
+        }
     }
 }
 
@@ -75,21 +78,29 @@ fn shapes_match(isa: Isa) {
 
 /// The SIMD tiers do the same operations in the same order (one FMA per product), so they
 /// must agree bit for bit; the portable tier rounds products separately. Each tier's bits are
-/// checked against a committed CRC-32 of its class's output (made on an x86_64 CPU with
-/// AVX-512, AVX2 and portable, where both SIMD tiers agreed; `MCSTEREO_GOLDEN_PRINT=1`
-/// prints them), so a CPU with a single SIMD tier, as NEON under qemu, still proves it gives
+/// checked against a committed CRC-32 of its class's output (F(2x2)'s made on an x86_64 CPU
+/// with AVX-512, AVX2 and portable, where both SIMD tiers agreed; F(4x4)'s on one with AVX2
+/// and portable, its transforms being the same plain Rust on every tier; the test prints
+/// them), so a CPU with a single SIMD tier, as NEON under qemu, still proves it gives
 /// the others' bits, and a change to the arithmetic fails on any CPU.
 #[test]
 fn simd_tiers_give_the_same_bits() {
-    const SIMD: u32 = 0x1371_3738;
-    const PORTABLE: u32 = 0x4833_E0EE;
-    let wrong: Vec<String> = Isa::available()
+    // (tile, SIMD tiers' digest, portable digest)
+    const DIGESTS: [(Tile, u32, u32); 2] = [
+        (Tile::F2x2, 0x1371_3738, 0x4833_E0EE),
+        (Tile::F4x4, 0xC260_05A0, 0x3A73_9EAC),
+    ];
+    let wrong: Vec<String> = DIGESTS
         .into_iter()
-        .filter_map(|isa| {
-            let want = if isa == Isa::Portable { PORTABLE } else { SIMD };
-            let got = three_shapes_digest(isa);
-            println!("winograd simd_tiers_give_the_same_bits: tier {isa}, digest {got:#010X}");
-            (got != want).then(|| format!("{isa}: {got:#010X}, committed {want:#010X}"))
+        .flat_map(|(tile, simd, portable)| {
+            Isa::available().into_iter().filter_map(move |isa| {
+                let want = if isa == Isa::Portable { portable } else { simd };
+                let got = three_shapes_digest(isa, tile);
+                println!(
+                    "winograd simd_tiers_give_the_same_bits: tier {isa}, {tile:?}, digest {got:#010X}"
+                );
+                (got != want).then(|| format!("{isa} {tile:?}: {got:#010X}, committed {want:#010X}"))
+            })
         })
         .collect();
     assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
@@ -97,7 +108,7 @@ fn simd_tiers_give_the_same_bits() {
 
 /// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
 /// ragged tiles, panels and channel blocks.
-fn three_shapes_digest(isa: Isa) -> u32 {
+fn three_shapes_digest(isa: Isa, tile: Tile) -> u32 {
     let mut rng = Rng::new(12345);
     let dev = Device::Cpu;
     let mut bytes = Vec::new();
@@ -111,7 +122,7 @@ fn three_shapes_digest(isa: Isa) -> u32 {
         )
         .unwrap();
         let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
-        let conv = Conv3x3::new(&wt, Some(&bias), isa).unwrap();
+        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
         let y = conv.forward(&x).unwrap().flatten_all().unwrap();
         bytes.extend(
             y.to_vec1::<f32>()
@@ -126,11 +137,14 @@ fn three_shapes_digest(isa: Isa) -> u32 {
 #[test]
 fn tier_is_chosen_at_construction() {
     let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu).unwrap();
-    for isa in Isa::available() {
-        assert_eq!(Conv3x3::new(&wt, None, isa).unwrap().isa(), isa);
-    }
-    for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-        assert!(Conv3x3::new(&wt, None, isa).is_err());
+    for tile in Tile::ALL {
+        for isa in Isa::available() {
+            let conv = Conv3x3::new(&wt, None, isa, tile).unwrap();
+            assert_eq!((conv.isa(), conv.tile()), (isa, tile));
+        }
+        for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
+            assert!(Conv3x3::new(&wt, None, isa, tile).is_err());
+        }
     }
 }
 
@@ -149,20 +163,22 @@ fn each_tier_has_a_kernel_per_panel_width() {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn input_span_holds_every_pixel_a_block_reads() {
-    for (h, w) in [(1, 1), (2, 2), (7, 33), (32, 64), (33, 7)] {
-        let geo = Geometry::new(h, w);
-        let tiles = geo.tiles_y * geo.tiles_x;
-        for t0 in 0..tiles {
-            for tn in 1..=(tiles - t0).min(40) {
-                let span = input_span(&geo, t0, tn);
-                assert!(span.end <= h * w, "{h}x{w} tiles {t0}+{tn}: {span:?}");
-                for t in t0..t0 + tn {
-                    let (ty, tx) = (t / geo.tiles_x, t % geo.tiles_x);
-                    let rows = (2 * ty).saturating_sub(1)..(2 * ty + 3).min(h);
-                    let cols = (2 * tx).saturating_sub(1)..(2 * tx + 3).min(w);
-                    for y in rows {
-                        for x in cols.clone() {
-                            assert!(span.contains(&(y * w + x)), "{h}x{w} tiles {t0}+{tn}");
+    for side in [2, 4] {
+        for (h, w) in [(1, 1), (2, 2), (7, 33), (32, 64), (33, 7)] {
+            let geo = Geometry::new(h, w, side);
+            let tiles = geo.tiles_y * geo.tiles_x;
+            for t0 in 0..tiles {
+                for tn in 1..=(tiles - t0).min(40) {
+                    let span = input_span(&geo, t0, tn);
+                    assert!(span.end <= h * w, "{h}x{w} tiles {t0}+{tn}: {span:?}");
+                    for t in t0..t0 + tn {
+                        let (ty, tx) = (t / geo.tiles_x, t % geo.tiles_x);
+                        let rows = (side * ty).saturating_sub(1)..(side * ty + side + 1).min(h);
+                        let cols = (side * tx).saturating_sub(1)..(side * tx + side + 1).min(w);
+                        for y in rows {
+                            for x in cols.clone() {
+                                assert!(span.contains(&(y * w + x)), "{h}x{w} tiles {t0}+{tn}");
+                            }
                         }
                     }
                 }
@@ -190,9 +206,15 @@ fn block_sizes_and_threads() {
         .to_vec1::<f32>()
         .unwrap();
     let r: Vec<f64> = r.iter().map(|&v| v as f64).collect();
-    for (isa, tpb) in tiers_and(&[0, 1, 16, 17, 32, 48, 50, 64, 96, 200, 1000]) {
-        println!("winograd block_sizes_and_threads: tier {isa}, {tpb} tiles per block");
-        let conv = Conv3x3::new(&wt, None, isa)
+    let sizes = [0, 1, 16, 17, 32, 48, 50, 64, 96, 200, 1000];
+    let cases = Tile::ALL.map(|tile| {
+        tiers_and(&sizes)
+            .into_iter()
+            .map(move |(isa, tpb)| (isa, tile, tpb))
+    });
+    for (isa, tile, tpb) in cases.into_iter().flatten() {
+        println!("winograd block_sizes_and_threads: tier {isa}, {tile:?}, {tpb} tiles per block");
+        let conv = Conv3x3::new(&wt, None, isa, tile)
             .unwrap()
             .with_tiles_per_block(tpb);
         for threads in [1, 2, 3] {
@@ -208,7 +230,10 @@ fn block_sizes_and_threads() {
                 .to_vec1::<f32>()
                 .unwrap();
             let e = rel_l2(&y, &r);
-            assert!(e < 1e-5, "{isa}: tpb={tpb} threads={threads}: {e:e}");
+            assert!(
+                e < 1e-5,
+                "{isa} {tile:?}: tpb={tpb} threads={threads}: {e:e}"
+            );
         }
     }
 }
@@ -231,12 +256,12 @@ fn non_contiguous_input() {
         .unwrap();
     let wt = Tensor::from_vec(rng.uniform_vec(6 * 9 * 9, 0.2), (6, 9, 3, 3), &dev).unwrap();
     let r = conv3x3_reference(&x, &wt, None).unwrap();
-    for isa in Isa::available() {
-        println!("winograd non_contiguous_input: tier {isa}");
-        let conv = Conv3x3::new(&wt, None, isa).unwrap();
+    for (isa, tile) in tiers_and(&Tile::ALL) {
+        println!("winograd non_contiguous_input: tier {isa}, {tile:?}");
+        let conv = Conv3x3::new(&wt, None, isa, tile).unwrap();
         let y = conv.forward(&x).unwrap();
         let d = max_abs_diff(&y, &r).unwrap();
-        assert!(d < 1e-5, "{isa}: max diff {d:e}");
+        assert!(d < 1e-5, "{isa} {tile:?}: max diff {d:e}");
     }
 }
 
@@ -247,23 +272,32 @@ fn errors_instead_of_panics() {
     assert!(Conv3x3::new(
         &Tensor::zeros((4, 3, 3), DType::F32, &dev).unwrap(),
         None,
-        Isa::Portable
+        Isa::Portable,
+        Tile::F2x2
     )
     .is_err());
     assert!(Conv3x3::new(
         &Tensor::zeros((4, 3, 5, 5), DType::F32, &dev).unwrap(),
         None,
-        Isa::Portable
+        Isa::Portable,
+        Tile::F2x2
     )
     .is_err());
-    assert!(Conv3x3::new(&wt.to_dtype(DType::F64).unwrap(), None, Isa::Portable).is_err());
+    assert!(Conv3x3::new(
+        &wt.to_dtype(DType::F64).unwrap(),
+        None,
+        Isa::Portable,
+        Tile::F4x4
+    )
+    .is_err());
     assert!(Conv3x3::new(
         &wt,
         Some(&Tensor::zeros(5, DType::F32, &dev).unwrap()),
-        Isa::Portable
+        Isa::Portable,
+        Tile::F2x2
     )
     .is_err());
-    let conv = Conv3x3::new(&wt, None, Isa::best()).unwrap();
+    let conv = Conv3x3::new(&wt, None, Isa::best(), Tile::F4x4).unwrap();
     assert!(conv
         .forward(&Tensor::zeros((1, 4, 5, 5), DType::F32, &dev).unwrap())
         .is_err());
@@ -326,20 +360,22 @@ fn accuracy_vs_f64_direct() {
         .to_vec1::<f32>()
         .unwrap();
     let e_c = rel_l2(&r, &exact);
-    for isa in Isa::available() {
-        let y = Conv3x3::new(&wt, Some(&bt), isa)
-            .unwrap()
-            .forward(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
-        let e_w = rel_l2(&y, &exact);
-        println!(
-            "{isa}: rel L2 vs f64 direct: winograd F(2x2,3x3) {e_w:.3e}, candle conv2d {e_c:.3e}"
-        );
-        assert!(e_w < 2e-6, "{isa}: winograd rel L2 {e_w:e}");
+    // The bounds: about 1.5x what each gave when written (F(2x2) 8.0e-7 on
+    // AVX2, F(4x4) 4.4e-6; the direct convolution's is 4.0e-7).
+    for (tile, bound) in [(Tile::F2x2, 2e-6), (Tile::F4x4, 6e-6)] {
+        for isa in Isa::available() {
+            let y = Conv3x3::new(&wt, Some(&bt), isa, tile)
+                .unwrap()
+                .forward(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let e_w = rel_l2(&y, &exact);
+            println!("{isa}: rel L2 vs f64 direct: {tile:?} {e_w:.3e}, candle conv2d {e_c:.3e}");
+            assert!(e_w < bound, "{isa} {tile:?}: winograd rel L2 {e_w:e}");
+        }
     }
 }
 
@@ -347,7 +383,7 @@ fn accuracy_vs_f64_direct() {
 fn each_thread_gets_an_equal_share_of_tiles() {
     // The tile counts of the model's levels at 128x256 and 384x1248, and ragged ones.
     let wt = Tensor::zeros((8, 128, 3, 3), DType::F32, &Device::Cpu).unwrap();
-    let conv = Conv3x3::new(&wt, None, Isa::best()).unwrap();
+    let conv = Conv3x3::new(&wt, None, Isa::best(), Tile::F2x2).unwrap();
     let two_threads = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()

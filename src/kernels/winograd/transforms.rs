@@ -7,7 +7,12 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, panel_slot, xi_stride, Geometry, LANES};
+use super::{chunk_runs, panel_slot, prefetch, xi_stride, Geometry, LANES, PREFETCH_AHEAD};
+use crate::kernels::f43::{self, Arith, Lanes};
+
+/// Lanes per step of the F(4x4, 3x3) transforms: one AVX2 register (a whole
+/// chunk of 16 at once spilled and was copied with `memmove`).
+const GROUP: usize = 8;
 
 /// See [`super::InputTransform`], for a tier of `panel` tiles per panel; lanes past `tn`
 /// are written as zeros.
@@ -151,5 +156,229 @@ pub(super) unsafe fn output(
                 }
             }
         }
+    }
+}
+
+/// F(4x4, 3x3)'s `B^T d B` (see [`f43`]) into `V`, as [`input`] for F(2x2, 3x3): each
+/// 16-tile chunk's 6x6 patches gathered lane by lane, then transformed `GROUP` lanes at
+/// a time; lanes past `tn` are written as zeros. Channel by channel, each row segment
+/// asked for `PREFETCH_AHEAD` channels ahead, as in the AVX2 tier's F(2x2) transform.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn input_4x4(
+    x: &[f32],
+    geo: &Geometry,
+    t0: usize,
+    tn: usize,
+    tpad: usize,
+    cin: usize,
+    v: &mut [f32],
+    panel: usize,
+    windows: impl Fn(&Segment, &mut Windows),
+) {
+    let (h, w) = (geo.h, geo.w);
+    let plane = h * w;
+    let xi_stride = xi_stride(cin, tpad);
+    let chunks: Vec<_> = (0..tpad / LANES)
+        .map(|q| {
+            (
+                panel_slot(q * LANES, panel, tpad, cin),
+                chunk_runs(geo, t0, tn, q * LANES),
+            )
+        })
+        .collect();
+    // The 6x6 patch of each lane, [row][column][lane]: one for the chunks whose lanes are
+    // all tiles, one for a last chunk with lanes past `tn`, which stay zero. Every other
+    // value is written for every channel (zeros outside the image).
+    let mut patches = [[[[0f32; LANES]; f43::PATCH]; f43::PATCH]; 2];
+    for c in 0..cin {
+        let xc = &x[c * plane..(c + 1) * plane];
+        // The same pixels `PREFETCH_AHEAD` channels on, a row segment at a time.
+        let ahead = x.get((c + PREFETCH_AHEAD) * plane..).unwrap_or(&[]);
+        for (q, (slot, (runs, nruns))) in chunks.iter().enumerate() {
+            let d = &mut patches[usize::from(tn < (q + 1) * LANES)];
+            for run in &runs[..*nruns] {
+                let ix0 = (f43::TILE * run.tx) as isize - 1;
+                let lo = (-ix0).max(0) as usize;
+                let hi = ((f43::TILE * run.len + 2) as isize).min(w as isize - ix0) as usize;
+                for (r, dr) in d.iter_mut().enumerate() {
+                    // Input columns ix0 .. ix0 + 66 of row 4ty - 1 + r, zero outside: the
+                    // row itself where they all lie inside, else a zero-padded copy.
+                    let mut padded: Segment = [0f32; f43::TILE * LANES + 2];
+                    let iy = (f43::TILE * run.ty + r) as isize - 1;
+                    let mut seg = &padded;
+                    if iy >= 0 && iy < h as isize {
+                        let start = iy as usize * w + (ix0 + lo as isize) as usize;
+                        let pixels = start..start + hi - lo;
+                        prefetch(ahead.get(pixels.clone()).unwrap_or(&[]));
+                        match xc.get(start..start + padded.len()) {
+                            Some(inside) if lo == 0 && hi == padded.len() => {
+                                seg = inside.try_into().expect("a segment's length");
+                            }
+                            _ => {
+                                padded[lo..hi].copy_from_slice(&xc[pixels]);
+                                seg = &padded;
+                            }
+                        }
+                    }
+                    if run.len == LANES {
+                        windows(seg, dr);
+                    } else {
+                        let mut part: Windows = [[0f32; LANES]; f43::PATCH];
+                        windows(seg, &mut part);
+                        for (dk, pk) in dr.iter_mut().zip(&part) {
+                            dk[run.lane..run.lane + run.len].copy_from_slice(&pk[..run.len]);
+                        }
+                    }
+                }
+            }
+            let off = slot.start + c * slot.width + slot.column;
+            for g in (0..LANES).step_by(GROUP) {
+                let at = |i: usize, j: usize| Lanes::<GROUP>::load(&d[i][j][g..]);
+                f43::patch_transform(at, |xi, value| {
+                    value.store(&mut v[off + xi * xi_stride + g..]);
+                });
+            }
+        }
+    }
+}
+
+/// F(4x4, 3x3)'s `A^T M A` plus the bias, as [`output`] for F(2x2, 3x3).
+///
+/// # Safety
+/// `out` must be valid for writes at the pixels of tiles `t0 .. t0 + tn` of a
+/// (cout, h, w) image; `m` holds `36 * xi_stride(cout, tpad)` values.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) unsafe fn output_4x4(
+    m: &[f32],
+    out: *mut f32,
+    geo: &Geometry,
+    t0: usize,
+    tn: usize,
+    tpad: usize,
+    cout: usize,
+    bias: Option<&[f32]>,
+) {
+    let (h, w) = (geo.h, geo.w);
+    let plane = h * w;
+    let xi_stride = xi_stride(cout, tpad);
+    for q in 0..tn.div_ceil(LANES) {
+        let tq = q * LANES;
+        let (runs, nruns) = chunk_runs(geo, t0, tn, tq);
+        for co in 0..cout {
+            let bias = Lanes::<GROUP>::splat(bias.map_or(0.0, |b| b[co]));
+            let base = co * tpad + tq;
+            // The 4x4 pixels of every lane's tile.
+            let mut y = [[[0f32; LANES]; f43::TILE]; f43::TILE];
+            for g in (0..LANES).step_by(GROUP) {
+                let at = |i: usize, j: usize| {
+                    Lanes::<GROUP>::load(&m[base + (i * f43::PATCH + j) * xi_stride + g..])
+                };
+                f43::tile_transform(at, |a, b, value| (value + bias).store(&mut y[a][b][g..]));
+            }
+            // SAFETY: the caller guarantees `out` covers channel `co` of the image.
+            let oc = unsafe { out.add(co * plane) };
+            for run in &runs[..nruns] {
+                for (a, row) in y.iter().enumerate() {
+                    let oy = f43::TILE * run.ty + a;
+                    if oy >= h {
+                        continue;
+                    }
+                    for l in run.lane..run.lane + run.len {
+                        let ox = f43::TILE * (run.tx + l - run.lane);
+                        for (b, value) in row.iter().enumerate().take(w.saturating_sub(ox)) {
+                            // SAFETY: (oy, ox + b) is a pixel of these tiles, inside the image.
+                            unsafe { *oc.add(oy * w + ox + b) = value[l] };
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The F(4x4, 3x3) [`super::Transforms`] of a tier with `$panel` tiles per panel:
+/// [`input_4x4`] and [`output_4x4`] compiled for the target features `$features`
+/// (none: the build target's baseline), so that their lane loops use the tier's vectors,
+/// with the tier's [`windows`] (`$windows`, an `unsafe fn` whose contract the features
+/// meet; none: the plain one).
+macro_rules! f4x4_transforms {
+    ($panel:expr) => {
+        super::transforms::f4x4_transforms!($panel, super::transforms::windows)
+    };
+    ($panel:expr, $windows:path $(, $features:literal)?) => {{
+        /// See `super::InputTransform`.
+        ///
+        /// # Safety
+        /// The CPU must have the tier's features; sizes are bounds-checked.
+        $(#[target_feature(enable = $features)])?
+        unsafe fn input(
+            x: &[f32],
+            geo: &super::Geometry,
+            t0: usize,
+            tn: usize,
+            tpad: usize,
+            cin: usize,
+            v: &mut [f32],
+        ) {
+            #[allow(unused_unsafe)]
+            let windows = |seg: &super::transforms::Segment, out: &mut _| {
+                // SAFETY: the caller guarantees the features `$windows` needs.
+                unsafe { $windows(seg, out) }
+            };
+            super::transforms::input_4x4(x, geo, t0, tn, tpad, cin, v, $panel, windows)
+        }
+
+        /// See `super::OutputTransform`.
+        ///
+        /// # Safety
+        /// The CPU must have the tier's features; otherwise as `transforms::output_4x4`.
+        #[allow(clippy::too_many_arguments)]
+        $(#[target_feature(enable = $features)])?
+        unsafe fn output(
+            m: &[f32],
+            out: *mut f32,
+            geo: &super::Geometry,
+            t0: usize,
+            tn: usize,
+            tpad: usize,
+            cout: usize,
+            bias: Option<&[f32]>,
+        ) {
+            // SAFETY: the caller's guarantees are those of `transforms::output_4x4`.
+            unsafe { super::transforms::output_4x4(m, out, geo, t0, tn, tpad, cout, bias) }
+        }
+
+        super::Transforms { input, output }
+    }};
+}
+pub(super) use f4x4_transforms;
+
+/// The input columns `4 tx - 1 ..` of one row under the `LANES` tiles of a chunk
+/// (zero outside the image).
+pub(super) type Segment = [f32; f43::TILE * LANES + 2];
+/// A segment's 6-pixel windows by column and tile: `[k][l] = seg[4l + k]`.
+pub(super) type Windows = [[f32; LANES]; f43::PATCH];
+
+/// The [`Windows`] of `seg`, for the tiers without a de-interleave of their own.
+#[inline(always)]
+pub(super) fn windows(seg: &Segment, out: &mut Windows) {
+    for l in 0..LANES {
+        for k in 0..f43::TILE {
+            out[k][l] = seg[f43::TILE * l + k];
+        }
+    }
+    shifted_windows(seg, out);
+}
+
+/// Columns 4 and 5 of the windows from columns 0 and 1: they are those of the next tile.
+#[inline(always)]
+pub(super) fn shifted_windows(seg: &Segment, out: &mut Windows) {
+    for k in 0..2 {
+        for l in 0..LANES - 1 {
+            out[f43::TILE + k][l] = out[k][l + 1];
+        }
+        out[f43::TILE + k][LANES - 1] = seg[f43::TILE * LANES + k];
     }
 }

@@ -1,0 +1,205 @@
+//! The 1-D transforms of Winograd F(4, 3) with Lavin and Gray's interpolation
+//! points 0, ±1, ±2, ∞, shared by the f64 (`winograd_f64`) and the f32
+//! (`winograd`) F(4x4, 3x3) convolutions:
+//!
+//! ```text
+//!   B^T = [4  0 -5  0  1  0]   G = [ 1/4     0     0 ]   A^T = [1  1  1  1  1  0]
+//!         [0 -4 -4  1  1  0]       [-1/6  -1/6  -1/6 ]         [0  1 -1  2 -2  0]
+//!         [0  4 -4 -1  1  0]       [-1/6   1/6  -1/6 ]         [0  1  1  4  4  0]
+//!         [0 -2 -1  2  1  0]       [ 1/24  1/12  1/6 ]         [0  1 -1  8 -8  1]
+//!         [0  2 -1 -2  1  0]       [ 1/24 -1/12  1/6 ]
+//!         [0  4  0 -5  0  1]       [ 0     0     1   ]
+//! ```
+//!
+//! The input and output transforms are generic over [`Arith`], so that the f32
+//! kernel runs them on a whole vector of tiles at once ([`Lanes`]) with the
+//! same operations, in the same order, as on one value: Rust never contracts a
+//! multiply and an add into an FMA, so every tier gets the same bits.
+
+// The transposes index two arrays with one subscript.
+#![allow(clippy::needless_range_loop)]
+
+use std::ops::{Add, Mul, Sub};
+
+/// Output tile side.
+pub(crate) const TILE: usize = 4;
+/// Input patch side (TILE + 2), and the transformed domain's side.
+pub(crate) const PATCH: usize = 6;
+/// Positions of the transformed domain.
+pub(crate) const POSITIONS: usize = PATCH * PATCH;
+
+/// The arithmetic the transforms need: a float, or a vector of them.
+pub(crate) trait Arith:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
+{
+    /// The constant `c` (every coefficient is exact in f32).
+    fn splat(c: f32) -> Self;
+}
+
+impl Arith for f64 {
+    #[inline(always)]
+    fn splat(c: f32) -> Self {
+        c as f64
+    }
+}
+
+impl Arith for f32 {
+    #[inline(always)]
+    fn splat(c: f32) -> Self {
+        c
+    }
+}
+
+/// `B^T d` of six values.
+#[inline(always)]
+pub(crate) fn input_1d<T: Arith>(d: [T; PATCH]) -> [T; PATCH] {
+    let c = T::splat;
+    [
+        c(4.0) * d[0] - c(5.0) * d[2] + d[4],
+        c(-4.0) * d[1] - c(4.0) * d[2] + d[3] + d[4],
+        c(4.0) * d[1] - c(4.0) * d[2] - d[3] + d[4],
+        c(-2.0) * d[1] - d[2] + c(2.0) * d[3] + d[4],
+        c(2.0) * d[1] - d[2] - c(2.0) * d[3] + d[4],
+        c(4.0) * d[1] - c(5.0) * d[3] + d[5],
+    ]
+}
+
+/// `A^T m` of six values.
+#[inline(always)]
+pub(crate) fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
+    let c = T::splat;
+    [
+        m[0] + m[1] + m[2] + m[3] + m[4],
+        m[1] - m[2] + c(2.0) * (m[3] - m[4]),
+        m[1] + m[2] + c(4.0) * (m[3] + m[4]),
+        m[1] - m[2] + c(8.0) * (m[3] - m[4]) + m[5],
+    ]
+}
+
+/// `B^T d B` of a 6x6 patch whose value at (row, col) is `d(row, col)`:
+/// `put(position, value)` for each of the 36 positions, row-major. Loops and
+/// callbacks rather than returned arrays, because a returned array of vectors
+/// was copied with `memmove` (15 % of a run, by `perf`).
+#[inline(always)]
+pub(crate) fn patch_transform<T: Arith>(
+    d: impl Fn(usize, usize) -> T,
+    mut put: impl FnMut(usize, T),
+) {
+    // B^T d: each column of the patch; then (B^T d) B: each row.
+    let mut rows = [[T::splat(0.0); PATCH]; PATCH];
+    for j in 0..PATCH {
+        let column = input_1d([d(0, j), d(1, j), d(2, j), d(3, j), d(4, j), d(5, j)]);
+        for i in 0..PATCH {
+            rows[i][j] = column[i];
+        }
+    }
+    for (i, row) in rows.iter().enumerate() {
+        for (j, value) in input_1d(*row).into_iter().enumerate() {
+            put(i * PATCH + j, value);
+        }
+    }
+}
+
+/// `A^T m A` of the 6x6 products whose value at position (i, j) is `m(i, j)`:
+/// `put(row, col, value)` for each pixel of the 4x4 output tile.
+#[inline(always)]
+pub(crate) fn tile_transform<T: Arith>(
+    m: impl Fn(usize, usize) -> T,
+    mut put: impl FnMut(usize, usize, T),
+) {
+    // A^T m: each column; then (A^T m) A: each row.
+    let mut rows = [[T::splat(0.0); PATCH]; TILE];
+    for j in 0..PATCH {
+        let column = output_1d([m(0, j), m(1, j), m(2, j), m(3, j), m(4, j), m(5, j)]);
+        for i in 0..TILE {
+            rows[i][j] = column[i];
+        }
+    }
+    for (i, row) in rows.iter().enumerate() {
+        for (j, value) in output_1d(*row).into_iter().enumerate() {
+            put(i, j, value);
+        }
+    }
+}
+
+/// `G g G^T` of a 3x3 filter (row-major), row-major 6x6, in f64.
+pub(crate) fn filter_transform(g: [f64; 9]) -> [f64; POSITIONS] {
+    let g_col = |col: [f64; 3]| -> [f64; PATCH] {
+        let [a, b, c] = col;
+        [
+            a / 4.0,
+            -(a + b + c) / 6.0,
+            -(a - b + c) / 6.0,
+            a / 24.0 + b / 12.0 + c / 6.0,
+            a / 24.0 - b / 12.0 + c / 6.0,
+            c,
+        ]
+    };
+    // G g: each column of g, transformed; then (G g) G^T: each row of that.
+    let columns: [[f64; PATCH]; 3] = std::array::from_fn(|j| g_col([g[j], g[3 + j], g[6 + j]]));
+    let mut u = [0.0; POSITIONS];
+    for i in 0..PATCH {
+        let row = g_col([columns[0][i], columns[1][i], columns[2][i]]);
+        u[i * PATCH..(i + 1) * PATCH].copy_from_slice(&row);
+    }
+    u
+}
+
+/// `N` f32 side by side, one per tile: the transforms' arithmetic lane by lane.
+#[derive(Clone, Copy)]
+pub(crate) struct Lanes<const N: usize>(pub [f32; N]);
+
+impl<const N: usize> Lanes<N> {
+    /// The first `N` values of `from`.
+    #[inline(always)]
+    pub(crate) fn load(from: &[f32]) -> Self {
+        let mut lanes = [0f32; N];
+        lanes.copy_from_slice(&from[..N]);
+        Lanes(lanes)
+    }
+
+    /// Writes the lanes to the first `N` values of `to`.
+    #[inline(always)]
+    pub(crate) fn store(self, to: &mut [f32]) {
+        to[..N].copy_from_slice(&self.0);
+    }
+
+    #[inline(always)]
+    fn zip(mut self, other: Self, f: impl Fn(f32, f32) -> f32) -> Self {
+        for (a, b) in self.0.iter_mut().zip(other.0) {
+            *a = f(*a, b);
+        }
+        self
+    }
+}
+
+impl<const N: usize> Add for Lanes<N> {
+    type Output = Self;
+    #[inline(always)]
+    fn add(self, other: Self) -> Self {
+        self.zip(other, |a, b| a + b)
+    }
+}
+
+impl<const N: usize> Sub for Lanes<N> {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(self, other: Self) -> Self {
+        self.zip(other, |a, b| a - b)
+    }
+}
+
+impl<const N: usize> Mul for Lanes<N> {
+    type Output = Self;
+    #[inline(always)]
+    fn mul(self, other: Self) -> Self {
+        self.zip(other, |a, b| a * b)
+    }
+}
+
+impl<const N: usize> Arith for Lanes<N> {
+    #[inline(always)]
+    fn splat(c: f32) -> Self {
+        Lanes([c; N])
+    }
+}
