@@ -231,7 +231,7 @@ fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
         for isa in Isa::available() {
             // Winograd rounds differently from a direct convolution: measured
             // 3.1e-7 relative here on every tier with F(2x2, 3x3), 6.7e-7 on the
-            // model's layers; F(4x4, 3x3) about 6x as much.
+            // model's layers; F(4x4, 3x3) about 5x as much (examples/conv3x3.rs).
             for (tile, bound) in [(Tile::F2x2, 2e-6), (Tile::F4x4, 1e-5)] {
                 let conv = Conv3x3::new(&weight, Some(&bias), isa, tile)?;
                 assert_rel_close(

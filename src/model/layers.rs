@@ -12,7 +12,7 @@ use crate::kernels::winograd::{Conv3x3, Tile};
 use crate::kernels::{self, route, Route, Takes};
 
 /// The output tile of the f32 Winograd convolutions. F(4x4, 3x3) does 36
-/// products per 16 outputs against F(2x2)'s 16 per 4, for about 6x F(2x2)'s
+/// products per 16 outputs against F(2x2)'s 16 per 4, for about 5x F(2x2)'s
 /// rounding error; every parity case keeps its picks with it (docs/performance.md,
 /// "Larger Winograd tiles").
 const WINOGRAD_TILE: Tile = Tile::F4x4;
