@@ -76,28 +76,39 @@ pub(crate) fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
     ]
 }
 
+/// A 1-D transform `one_d` (six values to `N`) applied to each column of the
+/// 6x6 `x(row, col)`, then to each row of the result: `put(i, j, value)` for
+/// each of the N x N values. Loops and callbacks rather than returned arrays,
+/// because a returned array of vectors was copied with `memmove` (15 % of a
+/// run, by `perf`).
+#[inline(always)]
+fn separable<T: Arith, const N: usize>(
+    one_d: impl Fn([T; PATCH]) -> [T; N],
+    x: impl Fn(usize, usize) -> T,
+    mut put: impl FnMut(usize, usize, T),
+) {
+    let mut rows = [[T::splat(0.0); PATCH]; N];
+    for j in 0..PATCH {
+        let column = one_d([x(0, j), x(1, j), x(2, j), x(3, j), x(4, j), x(5, j)]);
+        for i in 0..N {
+            rows[i][j] = column[i];
+        }
+    }
+    for (i, row) in rows.iter().enumerate() {
+        for (j, value) in one_d(*row).into_iter().enumerate() {
+            put(i, j, value);
+        }
+    }
+}
+
 /// `B^T d B` of a 6x6 patch whose value at (row, col) is `d(row, col)`:
-/// `put(position, value)` for each of the 36 positions, row-major. Loops and
-/// callbacks rather than returned arrays, because a returned array of vectors
-/// was copied with `memmove` (15 % of a run, by `perf`).
+/// `put(position, value)` for each of the 36 positions, row-major.
 #[inline(always)]
 pub(crate) fn patch_transform<T: Arith>(
     d: impl Fn(usize, usize) -> T,
     mut put: impl FnMut(usize, T),
 ) {
-    // B^T d: each column of the patch; then (B^T d) B: each row.
-    let mut rows = [[T::splat(0.0); PATCH]; PATCH];
-    for j in 0..PATCH {
-        let column = input_1d([d(0, j), d(1, j), d(2, j), d(3, j), d(4, j), d(5, j)]);
-        for i in 0..PATCH {
-            rows[i][j] = column[i];
-        }
-    }
-    for (i, row) in rows.iter().enumerate() {
-        for (j, value) in input_1d(*row).into_iter().enumerate() {
-            put(i * PATCH + j, value);
-        }
-    }
+    separable(input_1d, d, |i, j, value| put(i * PATCH + j, value));
 }
 
 /// `A^T m A` of the 6x6 products whose value at position (i, j) is `m(i, j)`:
@@ -105,21 +116,9 @@ pub(crate) fn patch_transform<T: Arith>(
 #[inline(always)]
 pub(crate) fn tile_transform<T: Arith>(
     m: impl Fn(usize, usize) -> T,
-    mut put: impl FnMut(usize, usize, T),
+    put: impl FnMut(usize, usize, T),
 ) {
-    // A^T m: each column; then (A^T m) A: each row.
-    let mut rows = [[T::splat(0.0); PATCH]; TILE];
-    for j in 0..PATCH {
-        let column = output_1d([m(0, j), m(1, j), m(2, j), m(3, j), m(4, j), m(5, j)]);
-        for i in 0..TILE {
-            rows[i][j] = column[i];
-        }
-    }
-    for (i, row) in rows.iter().enumerate() {
-        for (j, value) in output_1d(*row).into_iter().enumerate() {
-            put(i, j, value);
-        }
-    }
+    separable(output_1d, m, put);
 }
 
 /// `G g G^T` of a 3x3 filter (row-major), row-major 6x6, in f64.

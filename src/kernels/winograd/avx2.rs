@@ -26,7 +26,15 @@ pub(super) static TIER: Tier = Tier {
         input: input_transform,
         output: output_transform,
     },
-    f4x4: super::transforms::f4x4_transforms!(PANEL, windows, "avx2,fma"),
+    f4x4: transforms::plain_transforms!(
+        transforms::input_4x4,
+        transforms::output_4x4,
+        PANEL,
+        // SAFETY: expanded inside functions compiled for AVX2, which the callers of a
+        // tier's transforms guarantee.
+        |seg: &transforms::Segment, out: &mut transforms::Windows| unsafe { windows(seg, out) };
+        "avx2,fma"
+    ),
 };
 
 /// f32 per register.

@@ -18,7 +18,13 @@ pub(super) static TIER: Tier = Tier {
         input: input_transform,
         output: output_transform,
     },
-    f4x4: super::transforms::f4x4_transforms!(PANEL, super::transforms::windows, "avx512f"),
+    f4x4: super::transforms::plain_transforms!(
+        super::transforms::input_4x4,
+        super::transforms::output_4x4,
+        PANEL,
+        super::transforms::windows;
+        "avx512f"
+    ),
 };
 
 const PREFETCH: bool = true;

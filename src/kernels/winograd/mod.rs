@@ -569,7 +569,7 @@ fn input_span(geo: &Geometry, t0: usize, tn: usize) -> Range<usize> {
     pixel(t0, -1, -1)..pixel(t0 + tn - 1, side, side + 1)
 }
 
-/// Where block tile `tq` sits in one of V's 16 matrices (`rows` = cin rows): V is
+/// Where block tile `tq` sits in one of V's matrices, one per position (`rows` = cin rows): V is
 /// stored panel by panel, panel `p` holding tiles `p * panel ..` as a `rows` x
 /// `width` matrix (the last panel may be narrower) that starts at `rows * panel * p`.
 #[derive(Clone, Copy)]
@@ -592,9 +592,9 @@ fn panel_slot(tq: usize, panel: usize, tpad: usize, rows: usize) -> PanelSlot {
     }
 }
 
-/// Distance between the 16 matrices of V (rows = cin) or M (rows = cout) of a block: rounded
-/// up to 4 KiB plus one cache line, so that the 16 streams of a transform do not alias in the
-/// caches.
+/// Distance between the matrices (one per position) of V (rows = cin) or M (rows = cout) of a
+/// block: rounded up to 4 KiB plus one cache line, so that the streams of a transform do not
+/// alias in the caches.
 fn xi_stride(rows: usize, tpad: usize) -> usize {
     (rows * tpad).div_ceil(1024) * 1024 + 16
 }
@@ -631,11 +631,11 @@ type Kernel = unsafe fn(usize, *const f32, *const f32, *mut f32, usize);
 /// for every NV up to the tier's panel.
 type KernelTable = [&'static [Kernel]; MR];
 /// `(x, geo, t0, tn, tpad, cin, v)`: V for tiles `t0 .. t0 + tn` of the (cin, h, w) image
-/// `x` (see `transforms::input`). Safety: `x` holds cin * h * w values, `v` 16 *
+/// `x` (see `transforms::input`). Safety: `x` holds cin * h * w values, `v` positions *
 /// xi_stride(cin, tpad).
 type InputTransform = unsafe fn(&[f32], &Geometry, usize, usize, usize, usize, &mut [f32]);
 /// `(m, out, geo, t0, tn, tpad, cout, bias)`: Y = A^T M A plus bias into the (cout, h, w)
-/// image at `out`. Safety: as `transforms::output`.
+/// image at `out`. Safety: as `transforms::output` (`output_4x4` for F(4x4)).
 type OutputTransform =
     unsafe fn(&[f32], *mut f32, &Geometry, usize, usize, usize, usize, Option<&[f32]>);
 

@@ -7,7 +7,7 @@
 //! aarch64 baseline, so the plain transforms of `transforms` already compile
 //! to it.
 
-use super::{transforms, Geometry, Tier, LANES, MR};
+use super::{transforms, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 use std::arch::aarch64::*;
 
@@ -15,11 +15,13 @@ pub(super) static TIER: Tier = Tier {
     isa: Isa::Neon,
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2, 3),
-    f2x2: super::Transforms {
-        input: input_transform,
-        output: output_transform,
-    },
-    f4x4: super::transforms::f4x4_transforms!(PANEL),
+    f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL),
+    f4x4: transforms::plain_transforms!(
+        transforms::input_4x4,
+        transforms::output_4x4,
+        PANEL,
+        transforms::windows
+    ),
 };
 
 /// f32 per register.
@@ -28,41 +30,6 @@ const W: usize = 4;
 const PANEL: usize = 48;
 /// Registers of one block.
 const BC: usize = 3;
-
-/// See `super::InputTransform`.
-///
-/// # Safety
-/// None beyond the sizes the slices carry (bounds-checked); `unsafe` for the table's type.
-unsafe fn input_transform(
-    x: &[f32],
-    geo: &Geometry,
-    t0: usize,
-    tn: usize,
-    tpad: usize,
-    cin: usize,
-    v: &mut [f32],
-) {
-    transforms::input(x, geo, t0, tn, tpad, cin, v, PANEL)
-}
-
-/// See `super::OutputTransform`.
-///
-/// # Safety
-/// As `transforms::output`.
-#[allow(clippy::too_many_arguments)]
-unsafe fn output_transform(
-    m: &[f32],
-    out: *mut f32,
-    geo: &Geometry,
-    t0: usize,
-    tn: usize,
-    tpad: usize,
-    cout: usize,
-    bias: Option<&[f32]>,
-) {
-    // SAFETY: the caller's guarantees are those of `transforms::output`.
-    unsafe { transforms::output(m, out, geo, t0, tn, tpad, cout, bias) }
-}
 
 /// `c[r][0..4*C] = sum_k u[k*MR + r] * v[k*vs + ..]` for r < R.
 type Block = unsafe fn(usize, *const f32, *const f32, usize, *mut f32, usize);

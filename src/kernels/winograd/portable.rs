@@ -2,7 +2,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{kernel_table, transforms, Geometry, Tier, LANES, MR};
+use super::{kernel_table, transforms, Tier, LANES, MR};
 use crate::kernels::isa::Isa;
 
 /// Tiles per full panel.
@@ -12,47 +12,14 @@ pub(super) static TIER: Tier = Tier {
     isa: Isa::Portable,
     panel: PANEL,
     kernels: kernel_table!(kernel; 1, 2, 3),
-    f2x2: super::Transforms {
-        input: input_transform,
-        output: output_transform,
-    },
-    f4x4: super::transforms::f4x4_transforms!(PANEL),
+    f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL),
+    f4x4: transforms::plain_transforms!(
+        transforms::input_4x4,
+        transforms::output_4x4,
+        PANEL,
+        transforms::windows
+    ),
 };
-
-/// See `super::InputTransform`.
-///
-/// # Safety
-/// None beyond the sizes the slices carry (bounds-checked); `unsafe` for the table's type.
-unsafe fn input_transform(
-    x: &[f32],
-    geo: &Geometry,
-    t0: usize,
-    tn: usize,
-    tpad: usize,
-    cin: usize,
-    v: &mut [f32],
-) {
-    transforms::input(x, geo, t0, tn, tpad, cin, v, PANEL)
-}
-
-/// See `super::OutputTransform`.
-///
-/// # Safety
-/// As `transforms::output`.
-#[allow(clippy::too_many_arguments)]
-unsafe fn output_transform(
-    m: &[f32],
-    out: *mut f32,
-    geo: &Geometry,
-    t0: usize,
-    tn: usize,
-    tpad: usize,
-    cout: usize,
-    bias: Option<&[f32]>,
-) {
-    // SAFETY: the caller's guarantees are those of `transforms::output`.
-    unsafe { transforms::output(m, out, geo, t0, tn, tpad, cout, bias) }
-}
 
 /// R x NV*16 accumulators; the compiler vectorizes the lane loops. Multiply and add are
 /// two roundings here (no FMA in the baseline), unlike the SIMD tiers.

@@ -1,5 +1,5 @@
-//! The input and output transforms in plain Rust, for the tiers without
-//! hand-written ones. They are `#[inline(always)]` so that each tier's
+//! The input and output transforms in plain Rust: F(2x2, 3x3)'s for the tiers
+//! without hand-written ones, F(4x4, 3x3)'s for all. They are `#[inline(always)]` so that each tier's
 //! `#[target_feature]` wrapper compiles them for its own vector width; Rust
 //! never contracts a multiply and an add into an FMA, so every compilation
 //! gives the same bits as the hand-written AVX-512 transforms (additions and
@@ -7,7 +7,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, panel_slot, prefetch, xi_stride, Geometry, LANES, PREFETCH_AHEAD};
+use super::{chunk_runs, panel_slot, prefetch, xi_stride, Geometry, Run, LANES, PREFETCH_AHEAD};
 use crate::kernels::f43::{self, Arith, Lanes};
 
 /// Lanes per step of the F(4x4, 3x3) transforms: one AVX2 register (a whole
@@ -126,33 +126,45 @@ pub(super) unsafe fn output(
                     s[1][j][l] = m1[l] - m2[l] - m3[l];
                 }
             }
-            let mut y = [[0f32; LANES]; 4];
-            for a in 0..2 {
+            // The 2x2 pixels of every lane's tile.
+            let mut y = [[[0f32; LANES]; 2]; 2];
+            for (a, ya) in y.iter_mut().enumerate() {
                 for l in 0..LANES {
-                    y[2 * a][l] = s[a][0][l] + s[a][1][l] + s[a][2][l] + bias;
-                    y[2 * a + 1][l] = s[a][1][l] - s[a][2][l] - s[a][3][l] + bias;
+                    ya[0][l] = s[a][0][l] + s[a][1][l] + s[a][2][l] + bias;
+                    ya[1][l] = s[a][1][l] - s[a][2][l] - s[a][3][l] + bias;
                 }
             }
-            // SAFETY: the caller guarantees `out` covers channel `co` of the image.
-            let oc = unsafe { out.add(co * plane) };
-            for run in &runs[..nruns] {
-                for a in 0..2 {
-                    let oy = 2 * run.ty + a;
-                    if oy >= h {
-                        continue;
-                    }
-                    for l in run.lane..run.lane + run.len {
-                        let ox = 2 * (run.tx + l - run.lane);
-                        // SAFETY: (oy, ox) and (oy, ox + 1) when it exists are pixels of
-                        // these tiles, inside the image.
-                        unsafe {
-                            let p = oc.add(oy * w + ox);
-                            *p = y[2 * a][l];
-                            if ox + 1 < w {
-                                *p.add(1) = y[2 * a + 1][l];
-                            }
-                        }
-                    }
+            // SAFETY: the caller guarantees `out` covers channel `co` of the image,
+            // whose pixels of these tiles `write_tiles` writes.
+            unsafe { write_tiles(out.add(co * plane), geo, &runs[..nruns], &y) };
+        }
+    }
+}
+
+/// Writes the `S` x `S` pixels `y[row][col][lane]` of each lane's tile in `runs` to the
+/// (h, w) channel plane at `oc`, all but those outside the image.
+///
+/// # Safety
+/// `oc` must be valid for writes at the pixels of these tiles inside the plane.
+#[inline(always)]
+unsafe fn write_tiles<const S: usize>(
+    oc: *mut f32,
+    geo: &Geometry,
+    runs: &[Run],
+    y: &[[[f32; LANES]; S]; S],
+) {
+    let (h, w) = (geo.h, geo.w);
+    for run in runs {
+        for (a, row) in y.iter().enumerate() {
+            let oy = S * run.ty + a;
+            if oy >= h {
+                continue;
+            }
+            for l in run.lane..run.lane + run.len {
+                let ox = S * (run.tx + l - run.lane);
+                for (b, value) in row.iter().enumerate().take(w.saturating_sub(ox)) {
+                    // SAFETY: (oy, ox + b) is a pixel of these tiles, inside the image.
+                    unsafe { *oc.add(oy * w + ox + b) = value[l] };
                 }
             }
         }
@@ -277,37 +289,20 @@ pub(super) unsafe fn output_4x4(
                 };
                 f43::tile_transform(at, |a, b, value| (value + bias).store(&mut y[a][b][g..]));
             }
-            // SAFETY: the caller guarantees `out` covers channel `co` of the image.
-            let oc = unsafe { out.add(co * plane) };
-            for run in &runs[..nruns] {
-                for (a, row) in y.iter().enumerate() {
-                    let oy = f43::TILE * run.ty + a;
-                    if oy >= h {
-                        continue;
-                    }
-                    for l in run.lane..run.lane + run.len {
-                        let ox = f43::TILE * (run.tx + l - run.lane);
-                        for (b, value) in row.iter().enumerate().take(w.saturating_sub(ox)) {
-                            // SAFETY: (oy, ox + b) is a pixel of these tiles, inside the image.
-                            unsafe { *oc.add(oy * w + ox + b) = value[l] };
-                        }
-                    }
-                }
-            }
+            // SAFETY: the caller guarantees `out` covers channel `co` of the image,
+            // whose pixels of these tiles `write_tiles` writes.
+            unsafe { write_tiles(out.add(co * plane), geo, &runs[..nruns], &y) };
         }
     }
 }
 
-/// The F(4x4, 3x3) [`super::Transforms`] of a tier with `$panel` tiles per panel:
-/// [`input_4x4`] and [`output_4x4`] compiled for the target features `$features`
-/// (none: the build target's baseline), so that their lane loops use the tier's vectors,
-/// with the tier's [`windows`] (`$windows`, an `unsafe fn` whose contract the features
-/// meet; none: the plain one).
-macro_rules! f4x4_transforms {
-    ($panel:expr) => {
-        super::transforms::f4x4_transforms!($panel, super::transforms::windows)
-    };
-    ($panel:expr, $windows:path $(, $features:literal)?) => {{
+/// The [`super::Transforms`] of the plain `$input` and `$output` of this module for a
+/// tier with `$panel` tiles per panel, compiled for the target features `$features`
+/// (none: the build target's baseline) so that their lane loops use the tier's vectors.
+/// `$input` gets `$windows` after the panel where given (F(4x4): the tier's
+/// [`windows`]).
+macro_rules! plain_transforms {
+    ($input:path, $output:path, $panel:expr $(, $windows:expr)? $(; $features:literal)?) => {{
         /// See `super::InputTransform`.
         ///
         /// # Safety
@@ -322,18 +317,13 @@ macro_rules! f4x4_transforms {
             cin: usize,
             v: &mut [f32],
         ) {
-            #[allow(unused_unsafe)]
-            let windows = |seg: &super::transforms::Segment, out: &mut _| {
-                // SAFETY: the caller guarantees the features `$windows` needs.
-                unsafe { $windows(seg, out) }
-            };
-            super::transforms::input_4x4(x, geo, t0, tn, tpad, cin, v, $panel, windows)
+            $input(x, geo, t0, tn, tpad, cin, v, $panel $(, $windows)?)
         }
 
         /// See `super::OutputTransform`.
         ///
         /// # Safety
-        /// The CPU must have the tier's features; otherwise as `transforms::output_4x4`.
+        /// The CPU must have the tier's features; otherwise as `$output`.
         #[allow(clippy::too_many_arguments)]
         $(#[target_feature(enable = $features)])?
         unsafe fn output(
@@ -346,14 +336,14 @@ macro_rules! f4x4_transforms {
             cout: usize,
             bias: Option<&[f32]>,
         ) {
-            // SAFETY: the caller's guarantees are those of `transforms::output_4x4`.
-            unsafe { super::transforms::output_4x4(m, out, geo, t0, tn, tpad, cout, bias) }
+            // SAFETY: the caller's guarantees are those of `$output`.
+            unsafe { $output(m, out, geo, t0, tn, tpad, cout, bias) }
         }
 
         super::Transforms { input, output }
     }};
 }
-pub(super) use f4x4_transforms;
+pub(super) use plain_transforms;
 
 /// The input columns `4 tx - 1 ..` of one row under the `LANES` tiles of a chunk
 /// (zero outside the image).
