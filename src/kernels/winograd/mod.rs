@@ -555,18 +555,17 @@ fn prefetch(data: &[f32]) {
     let _ = data;
 }
 
-/// The offsets within one channel plane of the pixels that the input transform of
+/// The offsets within one channel plane of the pixels that the F(2x2) input transform of
 /// tiles `t0 .. t0 + tn` reads (with their halo), as one span: the rows between the
 /// first tile and the last are read whole anyway.
 #[cfg(target_arch = "x86_64")]
 fn input_span(geo: &Geometry, t0: usize, tn: usize) -> Range<usize> {
-    let side = geo.side as isize;
     let pixel = |tile: usize, dy: isize, dx: isize| {
         let (ty, tx) = (tile / geo.tiles_x, tile % geo.tiles_x);
-        let (y, x) = (side * ty as isize + dy, side * tx as isize + dx);
+        let (y, x) = (2 * ty as isize + dy, 2 * tx as isize + dx);
         (y * geo.w as isize + x).clamp(0, (geo.h * geo.w) as isize) as usize
     };
-    pixel(t0, -1, -1)..pixel(t0 + tn - 1, side, side + 1)
+    pixel(t0, -1, -1)..pixel(t0 + tn - 1, 2, 3)
 }
 
 /// Where block tile `tq` sits in one of V's matrices, one per position (`rows` = cin rows): V is
@@ -602,8 +601,6 @@ fn xi_stride(rows: usize, tpad: usize) -> usize {
 struct Geometry {
     h: usize,
     w: usize,
-    /// Output pixels per tile side.
-    side: usize,
     tiles_y: usize,
     tiles_x: usize,
 }
@@ -613,7 +610,6 @@ impl Geometry {
         Self {
             h,
             w,
-            side,
             tiles_y: h.div_ceil(side),
             tiles_x: w.div_ceil(side),
         }

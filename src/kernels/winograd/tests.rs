@@ -163,22 +163,20 @@ fn each_tier_has_a_kernel_per_panel_width() {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn input_span_holds_every_pixel_a_block_reads() {
-    for side in [2, 4] {
-        for (h, w) in [(1, 1), (2, 2), (7, 33), (32, 64), (33, 7)] {
-            let geo = Geometry::new(h, w, side);
-            let tiles = geo.tiles_y * geo.tiles_x;
-            for t0 in 0..tiles {
-                for tn in 1..=(tiles - t0).min(40) {
-                    let span = input_span(&geo, t0, tn);
-                    assert!(span.end <= h * w, "{h}x{w} tiles {t0}+{tn}: {span:?}");
-                    for t in t0..t0 + tn {
-                        let (ty, tx) = (t / geo.tiles_x, t % geo.tiles_x);
-                        let rows = (side * ty).saturating_sub(1)..(side * ty + side + 1).min(h);
-                        let cols = (side * tx).saturating_sub(1)..(side * tx + side + 1).min(w);
-                        for y in rows {
-                            for x in cols.clone() {
-                                assert!(span.contains(&(y * w + x)), "{h}x{w} tiles {t0}+{tn}");
-                            }
+    for (h, w) in [(1, 1), (2, 2), (7, 33), (32, 64), (33, 7)] {
+        let geo = Geometry::new(h, w, 2);
+        let tiles = geo.tiles_y * geo.tiles_x;
+        for t0 in 0..tiles {
+            for tn in 1..=(tiles - t0).min(40) {
+                let span = input_span(&geo, t0, tn);
+                assert!(span.end <= h * w, "{h}x{w} tiles {t0}+{tn}: {span:?}");
+                for t in t0..t0 + tn {
+                    let (ty, tx) = (t / geo.tiles_x, t % geo.tiles_x);
+                    let rows = (2 * ty).saturating_sub(1)..(2 * ty + 3).min(h);
+                    let cols = (2 * tx).saturating_sub(1)..(2 * tx + 3).min(w);
+                    for y in rows {
+                        for x in cols.clone() {
+                            assert!(span.contains(&(y * w + x)), "{h}x{w} tiles {t0}+{tn}");
                         }
                     }
                 }
