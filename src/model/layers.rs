@@ -27,8 +27,8 @@ pub struct Conv2d {
 #[derive(Debug, Clone)]
 enum ConvKernel {
     /// 3x3 stride-1 "same" convolutions in f32 on the CPU, most of the
-    /// network's work, with weights transformed once. The raw weights are not
-    /// kept: they would add 9/36 of the transformed ones to the model's memory.
+    /// network's work, with weights transformed on their first call (the
+    /// raw ones are let go then).
     Winograd(Arc<Conv3x3>),
     /// The same convolutions in f64 (`fnet`'s `conv1`), by the larger
     /// tiles that f64's error budget allows.

@@ -128,8 +128,9 @@ impl MCStereo {
         isa.check()?;
         let (feature_dtype, _) = precision_dtypes(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
-        // Built concurrently: loading is mostly copying and transforming
-        // weights, layer by layer, with serial stretches in each.
+        // Built concurrently: loading is mostly copying weights, layer by
+        // layer, with serial stretches in each (the Winograd filters are
+        // transformed on their first call).
         let update_blocks = || -> candle_core::Result<Vec<UpdateBlock>> {
             let blocks = cfg.update_blocks.par_iter().enumerate();
             blocks
@@ -219,13 +220,15 @@ impl MCStereo {
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
     /// (B, 3, H, W) with H and W multiples of 32.
-    /// The three encoders run concurrently: each has serial stretches (small
-    /// ops, the GEMM packing) that the others' work fills.
     pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
         self.install(|| self.prepare_here(left, right, None))
     }
 
-    /// With a clock the encoders run one after the other, each timed alone.
+    /// [`MCStereo::prepare`], timing its stages on `clock`. The encoders run
+    /// one after the other, each on all threads: side by side (until
+    /// 2026-12-22) they held their activations at once, 130-170 MiB more
+    /// peak memory at 384x1248 on two threads, for no time gained
+    /// (docs/performance.md, "Memory").
     fn prepare_here(
         &self,
         left: &Tensor,
@@ -236,22 +239,11 @@ impl MCStereo {
         let normalise = |x: &Tensor| x.to_device(&self.device)?.affine(2.0 / 255.0, -1.0);
         let (left, right) = (normalise(left)?, normalise(right)?);
         lap(&mut clock, "other")?;
+        let (net, gates) = self.context_zqr_convs.split(&self.cnet.forward(&left)?)?;
+        lap(&mut clock, "cnet")?;
         let features = |x: &Tensor| self.fnet.forward(&x.to_dtype(self.fnet.dtype())?);
-        let context = || self.context_zqr_convs.split(&self.cnet.forward(&left)?);
-        let (context, (fmap_left, fmap_right)) = match clock.as_mut() {
-            None => rayon::join(context, || {
-                rayon::join(|| features(&left), || features(&right))
-            }),
-            Some(clock) => {
-                let context = context();
-                clock.lap("cnet")?;
-                let fmaps = (features(&left), features(&right));
-                clock.lap("fnet")?;
-                (context, fmaps)
-            }
-        };
-        let (net, gates) = context?;
-        let (fmap_left, fmap_right) = (fmap_left?, fmap_right?);
+        let (fmap_left, fmap_right) = (features(&left)?, features(&right)?);
+        lap(&mut clock, "fnet")?;
         let depth = self.config.volume_depth();
         let (_, sums) = precision_dtypes(&self.device, self.config.feature_precision);
         let (fmap_left, fmap_right) = (fmap_left.to_dtype(sums)?, fmap_right.to_dtype(sums)?);

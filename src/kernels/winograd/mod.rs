@@ -33,8 +33,8 @@
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
 //! FMA per product in the same order, so they give the same bits. The filter transform `U` is
-//! computed once in [`Conv3x3::new`] (in f64, rounded once to f32) and stored pre-packed for
-//! the kernel, on the tier given to [`Conv3x3::new`], which every call then uses.
+//! computed once, on the first call (`filters`: in f64, rounded once to f32), and stored
+//! pre-packed for the kernel; every call runs on the tier given to [`Conv3x3::new`].
 
 // The transforms index several arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
@@ -43,6 +43,7 @@
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+mod filters;
 #[cfg(target_arch = "aarch64")]
 mod neon;
 mod portable;
@@ -50,6 +51,7 @@ mod portable;
 mod tests;
 mod transforms;
 
+use self::filters::Filters;
 use super::f43;
 use super::isa::{self, Isa};
 use super::{with_cpu_slices, SendPtr};
@@ -115,8 +117,7 @@ pub struct Conv3x3 {
     cout: usize,
     cout_panels: usize,
     tile: Tile,
-    /// Transformed filters, `[positions][cout_panels][cin][MR]` (rows past `cout` are zero).
-    u: Vec<f32>,
+    filters: Filters,
     bias: Option<Vec<f32>>,
     /// Tiles per block; 0 picks a size from the problem shape.
     tiles_per_block: usize,
@@ -147,99 +148,6 @@ pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> 
     }
 }
 
-/// `G g G^T` of one 3x3 filter (row-major), with Winograd's
-/// `G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1]`, in f64 and rounded once
-/// to f32, so that the weights carry no error of their own into the
-/// products. The terms with a zero coefficient are left out: adding a zero
-/// changes nothing but the sign of an exact zero.
-fn transform_filter(g: &[f32]) -> [f32; 16] {
-    // `G v` for a column or row `v` of three values.
-    let apply = |v: [f64; 3]| {
-        let half = v.map(|x| 0.5 * x);
-        [
-            v[0],
-            half[0] + half[1] + half[2],
-            half[0] - half[1] + half[2],
-            v[2],
-        ]
-    };
-    let at = |i: usize| g[i] as f64;
-    // G g: one column of g at a time.
-    let cols: [[f64; 4]; 3] = std::array::from_fn(|j| apply([at(j), at(3 + j), at(6 + j)]));
-    // (G g) G^T: one row of G g at a time.
-    let mut u = [0f32; 16];
-    for i in 0..4 {
-        let row = apply([cols[0][i], cols[1][i], cols[2][i]]);
-        for j in 0..4 {
-            u[i * 4 + j] = row[j] as f32;
-        }
-    }
-    u
-}
-
-/// `G g G^T` of one 3x3 filter (row-major) for F(4x4, 3x3), rounded once to
-/// f32. `G` is `G' / 24` with the integer `G'` below: `G' g G'^T` in f64 and
-/// one multiply by 1/576, because the divisions of `f43::filter_transform`
-/// took 0.53 s of the case-a folder's load against 0.40 s this way.
-fn transform_filter_4x4(g: &[f32]) -> [f32; f43::POSITIONS] {
-    // G' v for a column or row `v` of three values.
-    let apply = |[a, b, c]: [f64; 3]| {
-        let (even, odd) = (a + c, b);
-        [
-            6.0 * a,
-            -4.0 * (even + odd),
-            -4.0 * (even - odd),
-            a + 2.0 * b + 4.0 * c,
-            a - 2.0 * b + 4.0 * c,
-            24.0 * c,
-        ]
-    };
-    let at = |i: usize| g[i] as f64;
-    let cols: [[f64; f43::PATCH]; 3] =
-        std::array::from_fn(|j| apply([at(j), at(3 + j), at(6 + j)]));
-    let mut u = [0f32; f43::POSITIONS];
-    for i in 0..f43::PATCH {
-        let row = apply([cols[0][i], cols[1][i], cols[2][i]]);
-        for j in 0..f43::PATCH {
-            u[i * f43::PATCH + j] = (row[j] * (1.0 / 576.0)) as f32;
-        }
-    }
-    u
-}
-
-/// The filters `g` (Cout, Cin, 3, 3) transformed by `transform` into `U`'s layout
-/// `[P][cout_panels][cin][MR]`, zero past `cout`. This is most of a model's
-/// load time (its 3x3 convolutions hold 80 % of the weights), so the panels
-/// are shared among the pool's threads, each writing its own P runs of `U`.
-fn transformed_filters<const P: usize>(
-    g: &[f32],
-    cout: usize,
-    cin: usize,
-    transform: fn(&[f32]) -> [f32; P],
-) -> Vec<f32> {
-    let panels = cout.div_ceil(MR);
-    let panel_len = cin * MR;
-    let mut u = vec![0f32; P * panels * panel_len];
-    let mut runs: Vec<Vec<&mut [f32]>> = (0..panels).map(|_| Vec::with_capacity(P)).collect();
-    for plane in u.chunks_mut(panels * panel_len) {
-        for (panel, run) in runs.iter_mut().zip(plane.chunks_mut(panel_len)) {
-            panel.push(run);
-        }
-    }
-    runs.into_par_iter().enumerate().for_each(|(cp, mut run)| {
-        for r in 0..MR.min(cout - cp * MR) {
-            let co = cp * MR + r;
-            for ci in 0..cin {
-                let k = (co * cin + ci) * 9;
-                for (xi, v) in transform(&g[k..k + 9]).into_iter().enumerate() {
-                    run[xi][ci * MR + r] = v;
-                }
-            }
-        }
-    });
-    u
-}
-
 impl Conv3x3 {
     /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
     /// kept for every call (an error if the CPU lacks it), with output tiles of `tile`.
@@ -268,17 +176,15 @@ impl Conv3x3 {
                 Some(b.flatten_all()?.to_vec1::<f32>()?)
             }
         };
-        let cout_panels = cout.div_ceil(MR);
-        let u = with_cpu_slices([weight], "Conv3x3", |[g]| match tile {
-            Tile::F2x2 => transformed_filters(g, cout, cin, transform_filter),
-            Tile::F4x4 => transformed_filters(g, cout, cin, transform_filter_4x4),
-        })?;
+        if !weight.device().is_cpu() {
+            bail!("Conv3x3: weight must be on the CPU");
+        }
         Ok(Self {
             cin,
             cout,
-            cout_panels,
+            cout_panels: cout.div_ceil(MR),
             tile,
-            u,
+            filters: Filters::new(&weight.contiguous()?, tile),
             bias: bias_v,
             tiles_per_block: 0,
             tier: Tier::of(isa),
@@ -310,6 +216,13 @@ impl Conv3x3 {
         self.cout
     }
 
+    /// Whether a call has transformed the filters yet. Until then the
+    /// convolution holds its raw weights: a quarter of the F(4x4) transformed
+    /// ones, 9/16 of the F(2x2) ones.
+    pub fn is_transformed(&self) -> bool {
+        self.filters.is_transformed()
+    }
+
     /// x: (B, Cin, H, W) f32. Returns (B, Cout, H, W) (stride 1, zero padding 1, bias added).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims();
@@ -333,6 +246,7 @@ impl Conv3x3 {
         if b == 0 || h == 0 || w == 0 {
             return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
         }
+        let u = self.filters.transformed()?;
         isa::record(isa::Kernel::Winograd, self.tier.isa);
         let x = x.contiguous()?;
         // Not zeroed first: the blocks write every output element (below).
@@ -341,7 +255,7 @@ impl Conv3x3 {
         let dst = out.spare_capacity_mut()[..n].as_mut_ptr().cast::<f32>();
         with_cpu_slices::<f32, 1, _>([&x], "Conv3x3", |[data]| {
             // SAFETY: `dst` has room for the (B, Cout, H, W) output.
-            unsafe { self.run_blocks(data, dst, b, h, w) }
+            unsafe { self.run_blocks(u, data, dst, b, h, w) }
         })?;
         // SAFETY: the capacity is `n`; the blocks cover every tile of every image,
         // and each tile's output transform writes its pixels inside the image in
@@ -350,12 +264,21 @@ impl Conv3x3 {
         Tensor::from_vec(out, (b, cout, h, w), &Device::Cpu)
     }
 
-    /// All blocks of all images, in parallel. `data`: (B, Cin, H, W), `out`: (B, Cout, H, W).
+    /// All blocks of all images, in parallel, with the transformed filters `u`.
+    /// `data`: (B, Cin, H, W), `out`: (B, Cout, H, W).
     ///
     /// # Safety
     /// `out` must be valid for writes of B * Cout * H * W floats that nothing else
     /// reads or writes during the call.
-    unsafe fn run_blocks(&self, data: &[f32], out: *mut f32, b: usize, h: usize, w: usize) {
+    unsafe fn run_blocks(
+        &self,
+        u: &[f32],
+        data: &[f32],
+        out: *mut f32,
+        b: usize,
+        h: usize,
+        w: usize,
+    ) {
         let (cin, cout) = (self.cin, self.cout);
         let geo = Geometry::new(h, w, self.tile.side());
         let blocks = self.blocks(geo.tiles_y * geo.tiles_x, b);
@@ -368,10 +291,10 @@ impl Conv3x3 {
             let xb = &data[bi * in_plane..(bi + 1) * in_plane];
             SCRATCH.with(|s| {
                 let mut s = s.borrow_mut();
-                let (t0, tn) = (tiles.start, tiles.len());
                 // SAFETY: blocks write disjoint output pixels of image `bi`, inside `out`.
                 unsafe {
-                    self.process_block(xb, out_ptr.ptr().add(bi * out_plane), &geo, t0, tn, &mut s)
+                    let out = out_ptr.ptr().add(bi * out_plane);
+                    self.process_block(u, xb, out, &geo, tiles, &mut s)
                 }
             });
         });
@@ -419,21 +342,22 @@ impl Conv3x3 {
         }
     }
 
-    /// One block of `tn` tiles starting at tile `t0` of one image.
+    /// One block of `tiles` of one image, with the transformed filters `u`.
     ///
     /// # Safety
     /// `out` must point at a (Cout, H, W) buffer that no other thread writes at the pixels of
     /// these tiles.
     unsafe fn process_block(
         &self,
+        u: &[f32],
         x: &[f32],
         out: *mut f32,
         geo: &Geometry,
-        t0: usize,
-        tn: usize,
+        tiles: &Range<usize>,
         scratch: &mut Vec<f32>,
     ) {
         let (cin, cout) = (self.cin, self.cout);
+        let (t0, tn) = (tiles.start, tiles.len());
         let tpad = tn.div_ceil(LANES) * LANES;
         let positions = self.tile.positions();
         let v_len = positions * xi_stride(cin, tpad);
@@ -451,15 +375,16 @@ impl Conv3x3 {
         unsafe {
             let transforms = self.tier.transforms(self.tile);
             (transforms.input)(x, geo, t0, tn, tpad, cin, v);
-            self.gemms(tpad, v, m);
+            self.gemms(u, tpad, v, m);
             (transforms.output)(m, out, geo, t0, tn, tpad, cout, self.bias.as_deref());
         }
     }
     /// M[xi][co][t] = sum_c U[xi][co][c] V[xi][c][t].
     ///
     /// # Safety
-    /// The CPU must run `self.tier` (checked when the tier was chosen).
-    unsafe fn gemms(&self, tpad: usize, v: &[f32], m: &mut [f32]) {
+    /// The CPU must run `self.tier` (checked when the tier was chosen), and
+    /// `u` must be this convolution's transformed filters.
+    unsafe fn gemms(&self, u: &[f32], tpad: usize, v: &[f32], m: &mut [f32]) {
         let (cin, cout, cps) = (self.cin, self.cout, self.cout_panels);
         let (kernels, panel) = (&self.tier.kernels, self.tier.panel);
         let npanels = tpad.div_ceil(panel);
@@ -471,7 +396,7 @@ impl Conv3x3 {
                 let vp = &v[xi * xi_stride(cin, tpad) + slot.start..][..cin * width];
                 for cp in 0..cps {
                     let rows = MR.min(cout - cp * MR);
-                    let up = &self.u[(xi * cps + cp) * cin * MR..][..cin * MR];
+                    let up = &u[(xi * cps + cp) * cin * MR..][..cin * MR];
                     let c_off = xi * xi_stride(cout, tpad) + cp * MR * tpad + p * panel;
                     let cm = &mut m[c_off..c_off + (rows - 1) * tpad + width];
                     // SAFETY: `up` holds cin x MR, `vp` cin x width, `cm` rows x width at stride

@@ -420,3 +420,76 @@ fn each_thread_gets_an_equal_share_of_tiles() {
         }
     }
 }
+
+/// A convolution's input, weights and bias of random values.
+fn random_problem(rng: &mut Rng, cin: usize, cout: usize, h: usize, w: usize) -> [Tensor; 3] {
+    let dev = Device::Cpu;
+    [
+        Tensor::from_vec(rng.uniform_vec(cin * h * w, 1.0), (1, cin, h, w), &dev).unwrap(),
+        Tensor::from_vec(
+            rng.uniform_vec(cout * cin * 9, 0.2),
+            (cout, cin, 3, 3),
+            &dev,
+        )
+        .unwrap(),
+        Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap(),
+    ]
+}
+
+fn output_bits(conv: &Conv3x3, x: &Tensor) -> Vec<u32> {
+    let y = conv.forward(x).unwrap().flatten_all().unwrap();
+    y.to_vec1::<f32>()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+/// Making a convolution transforms nothing (a model's update blocks that a
+/// schedule never reaches then never hold transformed filters); its first
+/// call does, and later calls give that call's bits.
+#[test]
+fn filters_are_transformed_on_the_first_call() {
+    let [x, wt, bias] = random_problem(&mut Rng::new(77), 20, 12, 9, 13);
+    for (isa, tile) in tiers_and(&Tile::ALL) {
+        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
+        assert!(
+            !conv.is_transformed(),
+            "{isa} {tile:?}: transformed when made"
+        );
+        let first = output_bits(&conv, &x);
+        assert!(
+            conv.is_transformed(),
+            "{isa} {tile:?}: not transformed by a call"
+        );
+        assert!(
+            first == output_bits(&conv, &x),
+            "{isa} {tile:?}: calls differ"
+        );
+    }
+}
+
+/// First calls that race, from every task of a pool and from tasks the pool
+/// takes up while a transform waits on it (as `fnet` on both images of a
+/// pair), neither deadlock nor give other bits than a lone first call.
+#[test]
+fn racing_first_calls_give_a_lone_calls_bits() {
+    let [x, wt, bias] = random_problem(&mut Rng::new(78), 96, 64, 8, 8);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for (isa, tile) in tiers_and(&Tile::ALL) {
+        let lone = output_bits(&Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap(), &x);
+        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
+        let raced: Vec<Vec<u32>> = pool.install(|| {
+            (0..8)
+                .into_par_iter()
+                .map(|_| output_bits(&conv, &x))
+                .collect()
+        });
+        for (i, bits) in raced.iter().enumerate() {
+            assert!(*bits == lone, "{isa} {tile:?}: racing call {i} differs");
+        }
+    }
+}
