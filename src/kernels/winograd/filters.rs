@@ -39,8 +39,9 @@ impl Filters {
     /// The transformed filters, made now on the first call. No lock is held
     /// while transforming: the transform runs on the pool, whose threads may
     /// take up another first call of the same convolution while they wait
-    /// (`fnet` runs on both images at once), and a held lock would deadlock
-    /// them. Two such calls transform twice; the first to finish is kept.
+    /// (two callers sharing one model, or clones of it), and a held lock
+    /// would deadlock them. Two such calls transform twice; the first to
+    /// finish is kept.
     pub(super) fn transformed(&self) -> Result<&[f32]> {
         if let Some(u) = self.transformed.get() {
             return Ok(u);

@@ -470,8 +470,8 @@ fn filters_are_transformed_on_the_first_call() {
 }
 
 /// First calls that race, from every task of a pool and from tasks the pool
-/// takes up while a transform waits on it (as `fnet` on both images of a
-/// pair), neither deadlock nor give other bits than a lone first call.
+/// takes up while a transform waits on it (as for callers sharing a model),
+/// neither deadlock nor give other bits than a lone first call.
 #[test]
 fn racing_first_calls_give_a_lone_calls_bits() {
     let [x, wt, bias] = random_problem(&mut Rng::new(78), 96, 64, 8, 8);
