@@ -137,9 +137,10 @@ fn transform_filter_4x4(g: &[f32]) -> [f32; f43::POSITIONS] {
 }
 
 /// The filters `g` (Cout, Cin, 3, 3) transformed by `transform` into `U`'s layout
-/// `[P][cout_panels][cin][MR]`, zero past `cout`. This is most of a model's
-/// load time (its 3x3 convolutions hold 80 % of the weights), so the panels
-/// are shared among the pool's threads, each writing its own P runs of `U`.
+/// `[P][cout_panels][cin][MR]`, zero past `cout`. This was most of a model's
+/// load time before it moved to the first call (its 3x3 convolutions hold 80
+/// % of the weights), so the panels are shared among the pool's threads, each
+/// writing its own P runs of `U`.
 fn transformed_filters<const P: usize>(
     g: &[f32],
     cout: usize,

@@ -151,6 +151,7 @@ pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> 
 impl Conv3x3 {
     /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
     /// kept for every call (an error if the CPU lacks it), with output tiles of `tile`.
+    /// The weights are checked now and transformed on the first [`Conv3x3::forward`].
     pub fn new(weight: &Tensor, bias: Option<&Tensor>, isa: Isa, tile: Tile) -> Result<Self> {
         isa.check()?;
         let dims = weight.dims();
