@@ -225,10 +225,10 @@ impl MCStereo {
     }
 
     /// [`MCStereo::prepare`], timing its stages on `clock`. The encoders run
-    /// one after the other, each on all threads: side by side (until
-    /// 2026-12-22) they held their activations at once, 130-170 MiB more
-    /// peak memory at 384x1248 on two threads, for no time gained
-    /// (docs/performance.md, "Memory").
+    /// one after the other, each on all threads: side by side they held
+    /// their activations at once, 140-170 MiB more peak memory at 384x1248
+    /// on two threads, where in turn takes 1-20 % more time
+    /// (docs/performance.md, "Filters on first use, encoders in turn").
     fn prepare_here(
         &self,
         left: &Tensor,

@@ -11,16 +11,8 @@ fn rel_l2(a: &[f32], b: &[f64]) -> f64 {
 }
 
 fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, isa: Isa) {
-    let dev = Device::Cpu;
-    let x = Tensor::from_vec(rng.uniform_vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
     let scale = 1.0 / (9.0 * cin as f32).sqrt();
-    let wt = Tensor::from_vec(
-        rng.uniform_vec(cout * cin * 9, scale),
-        (cout, cin, 3, 3),
-        &dev,
-    )
-    .unwrap();
-    let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
+    let [x, wt, bias] = random_problem(rng, [b, cin, cout, h, w], scale);
     for tile in Tile::ALL {
         for with_bias in [false, true] {
             let bias = with_bias.then_some(&bias);
@@ -46,6 +38,24 @@ fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, is
             );
         }
     }
+}
+
+/// A convolution's input (B, Cin, H, W), weights (Cout, Cin, 3, 3) of up to
+/// `weight_scale` and bias, drawn from `rng` in that order.
+fn random_problem(
+    rng: &mut Rng,
+    [b, cin, cout, h, w]: [usize; 5],
+    weight_scale: f32,
+) -> [Tensor; 3] {
+    let dev = Device::Cpu;
+    let x = rng.uniform_vec(b * cin * h * w, 1.0);
+    let wt = rng.uniform_vec(cout * cin * 9, weight_scale);
+    let bias = rng.uniform_vec(cout, 0.5);
+    [
+        Tensor::from_vec(x, (b, cin, h, w), &dev).unwrap(),
+        Tensor::from_vec(wt, (cout, cin, 3, 3), &dev).unwrap(),
+        Tensor::from_vec(bias, cout, &dev).unwrap(),
+    ]
 }
 
 #[test]
@@ -110,18 +120,9 @@ fn simd_tiers_give_the_same_bits() {
 /// ragged tiles, panels and channel blocks.
 fn three_shapes_digest(isa: Isa, tile: Tile) -> u32 {
     let mut rng = Rng::new(12345);
-    let dev = Device::Cpu;
     let mut bytes = Vec::new();
     for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
-        let x =
-            Tensor::from_vec(rng.uniform_vec(2 * cin * h * w, 1.0), (2, cin, h, w), &dev).unwrap();
-        let wt = Tensor::from_vec(
-            rng.uniform_vec(cout * cin * 9, 0.2),
-            (cout, cin, 3, 3),
-            &dev,
-        )
-        .unwrap();
-        let bias = Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap();
+        let [x, wt, bias] = random_problem(&mut rng, [2, cin, cout, h, w], 0.2);
         let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
         let y = conv.forward(&x).unwrap().flatten_all().unwrap();
         bytes.extend(
@@ -187,16 +188,7 @@ fn input_span_holds_every_pixel_a_block_reads() {
 
 #[test]
 fn block_sizes_and_threads() {
-    let mut rng = Rng::new(777);
-    let dev = Device::Cpu;
-    let (b, cin, cout, h, w) = (2, 20, 27, 19, 45);
-    let x = Tensor::from_vec(rng.uniform_vec(b * cin * h * w, 1.0), (b, cin, h, w), &dev).unwrap();
-    let wt = Tensor::from_vec(
-        rng.uniform_vec(cout * cin * 9, 0.1),
-        (cout, cin, 3, 3),
-        &dev,
-    )
-    .unwrap();
+    let [x, wt, _] = random_problem(&mut Rng::new(777), [2, 20, 27, 19, 45], 0.1);
     let r = conv3x3_reference(&x, &wt, None)
         .unwrap()
         .flatten_all()
@@ -421,21 +413,6 @@ fn each_thread_gets_an_equal_share_of_tiles() {
     }
 }
 
-/// A convolution's input, weights and bias of random values.
-fn random_problem(rng: &mut Rng, cin: usize, cout: usize, h: usize, w: usize) -> [Tensor; 3] {
-    let dev = Device::Cpu;
-    [
-        Tensor::from_vec(rng.uniform_vec(cin * h * w, 1.0), (1, cin, h, w), &dev).unwrap(),
-        Tensor::from_vec(
-            rng.uniform_vec(cout * cin * 9, 0.2),
-            (cout, cin, 3, 3),
-            &dev,
-        )
-        .unwrap(),
-        Tensor::from_vec(rng.uniform_vec(cout, 0.5), cout, &dev).unwrap(),
-    ]
-}
-
 fn output_bits(conv: &Conv3x3, x: &Tensor) -> Vec<u32> {
     let y = conv.forward(x).unwrap().flatten_all().unwrap();
     y.to_vec1::<f32>()
@@ -450,7 +427,7 @@ fn output_bits(conv: &Conv3x3, x: &Tensor) -> Vec<u32> {
 /// call does, and later calls give that call's bits.
 #[test]
 fn filters_are_transformed_on_the_first_call() {
-    let [x, wt, bias] = random_problem(&mut Rng::new(77), 20, 12, 9, 13);
+    let [x, wt, bias] = random_problem(&mut Rng::new(77), [1, 20, 12, 9, 13], 0.2);
     for (isa, tile) in tiers_and(&Tile::ALL) {
         let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
         assert!(
@@ -474,7 +451,7 @@ fn filters_are_transformed_on_the_first_call() {
 /// neither deadlock nor give other bits than a lone first call.
 #[test]
 fn racing_first_calls_give_a_lone_calls_bits() {
-    let [x, wt, bias] = random_problem(&mut Rng::new(78), 96, 64, 8, 8);
+    let [x, wt, bias] = random_problem(&mut Rng::new(78), [1, 96, 64, 8, 8], 0.2);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
