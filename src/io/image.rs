@@ -38,7 +38,7 @@ use zune_core::bytestream::ZCursor;
 use zune_core::colorspace::ColorSpace;
 use zune_core::options::DecoderOptions;
 
-use super::Size;
+use super::{tiff_layout, Size};
 use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
 
@@ -192,6 +192,9 @@ fn open_reader(path: &Path) -> Result<ImageReader<BufReader<File>>> {
     let mut reader = ImageReader::new(BufReader::new(file))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
+    if reader.format().is_none() && tiff_layout::is_bigtiff(path)? {
+        reader.set_format(ImageFormat::Tiff);
+    }
     reader.limits(header_limits());
     Ok(reader)
 }
@@ -214,8 +217,10 @@ fn open_decoder(
     let mut decoder = reader
         .into_decoder()
         .map_err(|e| Error::image(path, format!("cannot read the {format:?} header: {e}")))?;
-    if format == ImageFormat::Png {
-        check_icc_profile(&mut decoder, path)?;
+    match format {
+        ImageFormat::Png => check_icc_profile(&mut decoder, path)?,
+        ImageFormat::Tiff => tiff_layout::check_layout(path)?,
+        _ => {}
     }
     let (width, height) = decoder.dimensions();
     let header = ImageHeader {

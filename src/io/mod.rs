@@ -16,6 +16,7 @@ pub mod pfm;
 pub mod png;
 mod samples;
 mod size;
+mod tiff_layout;
 
 pub use self::image::{is_input_image, load_image, read_image_header, ImageHeader, StereoImage};
 pub use crate::bounded_read::{

@@ -1,0 +1,282 @@
+//! What the image crate's TIFF path needs settled before it is handed a file:
+//! BigTIFF, which its format guess does not recognise though its TIFF decoder
+//! reads it, and the layouts its decoder is known to mishandle.
+
+use std::io::{BufReader, Read};
+use std::path::Path;
+
+use ::tiff::decoder::{ChunkType, Decoder, Limits};
+use ::tiff::tags::{PlanarConfiguration, Tag};
+
+use super::image::MAX_METADATA_BYTES;
+use crate::bounded_read;
+use crate::error::{Error, Result};
+
+/// The first bytes of a BigTIFF file, little- and big-endian (version 43
+/// where classic TIFF has 42).
+const BIGTIFF_MAGIC: [[u8; 4]; 2] = [*b"II\x2b\x00", *b"MM\x00\x2b"];
+
+/// Whether `path` starts with a BigTIFF header.
+pub(crate) fn is_bigtiff(path: &Path) -> Result<bool> {
+    let (file, _) = bounded_read::open_regular_file(path)?;
+    let mut head = [0u8; 4];
+    let read = file
+        .take(4)
+        .read(&mut head)
+        .map_err(|e| Error::io(path, e))?;
+    Ok(read == 4 && BIGTIFF_MAGIC.contains(&head))
+}
+
+/// Refuses, from the first IFD, the TIFF layouts that the decoder panics on
+/// instead of decoding or refusing: tiles with separate colour planes
+/// (image-tiff#403, open in tiff 0.11.3: an assertion on the tile buffer's
+/// length). Strips with separate planes decode.
+pub(crate) fn check_layout(path: &Path) -> Result<()> {
+    let (file, _) = bounded_read::open_regular_file(path)?;
+    let mut limits = Limits::default();
+    limits.ifd_value_size = MAX_METADATA_BYTES as usize;
+    let header_error = |e| Error::image(path, format!("cannot read the Tiff header: {e}"));
+    let mut decoder = Decoder::new(BufReader::new(file))
+        .map_err(header_error)?
+        .with_limits(limits);
+    let planar = decoder
+        .find_tag_unsigned::<u16>(Tag::PlanarConfiguration)
+        .map_err(header_error)?;
+    let separate_planes = planar == Some(PlanarConfiguration::Planar.to_u16());
+    if separate_planes && decoder.get_chunk_type() == ChunkType::Tile {
+        return Err(Error::image(
+            path,
+            "a tiled TIFF with separate colour planes (PlanarConfiguration 2) is not \
+             supported: the TIFF decoder fails on it (image-tiff#403); rewrite it with \
+             contiguous planes or in strips (e.g. `tiffcp -p contig -s IN OUT`)",
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::image::load_image;
+    use crate::testing::TempDir;
+
+    const SIDE: u32 = 24;
+    const TILE: u32 = 16;
+    const SHORT: u16 = 3;
+    const LONG: u16 = 4;
+
+    /// A 24x24 8-bit RGB TIFF, uncompressed, in one strip or in 16x16 tiles
+    /// (the right and bottom ones partly padding), colour planes together (1)
+    /// or separate (2); `big` writes BigTIFF. Pixel (x, y) is (x, y, x + y).
+    struct Layout {
+        tiled: bool,
+        planar: u16,
+        big: bool,
+    }
+
+    fn pixel(x: u32, y: u32, c: u32) -> u8 {
+        [x, y, x + y][c as usize] as u8
+    }
+
+    /// The samples of a `side`-wide square chunk at (x0, y0) for `planes`,
+    /// padding past the image's edge as zeros.
+    fn chunk(x0: u32, y0: u32, side: u32, planes: &[u32]) -> Vec<u8> {
+        let at = |x: u32, y: u32, c: u32| {
+            if x < SIDE && y < SIDE {
+                pixel(x, y, c)
+            } else {
+                0
+            }
+        };
+        (0..side * side)
+            .flat_map(|i| {
+                planes
+                    .iter()
+                    .map(move |&c| at(x0 + i % side, y0 + i / side, c))
+            })
+            .collect()
+    }
+
+    /// The chunks in file order: per plane when planes are separate, then
+    /// tiles row by row.
+    fn chunks(layout: &Layout) -> Vec<Vec<u8>> {
+        let planes: Vec<Vec<u32>> = match layout.planar {
+            2 => vec![vec![0], vec![1], vec![2]],
+            _ => vec![vec![0, 1, 2]],
+        };
+        let origins: Vec<(u32, u32)> = match layout.tiled {
+            true => [0, TILE]
+                .iter()
+                .flat_map(|&y| [(0, y), (TILE, y)])
+                .collect(),
+            false => vec![(0, 0)],
+        };
+        let side = if layout.tiled { TILE } else { SIDE };
+        planes
+            .iter()
+            .flat_map(|p| origins.iter().map(move |&(x, y)| chunk(x, y, side, p)))
+            .collect()
+    }
+
+    fn write_tiff(layout: &Layout) -> Vec<u8> {
+        let (word, header_len) = if layout.big { (8, 16) } else { (4, 8) };
+        let chunks = chunks(layout);
+        let chunk_len = chunks[0].len() as u64;
+        let offsets: Vec<u64> = (0..chunks.len() as u64)
+            .map(|i| header_len + i * chunk_len)
+            .collect();
+        let (offset_tag, count_tag) = if layout.tiled { (324, 325) } else { (273, 279) };
+        let mut entries: Vec<(u16, u16, Vec<u64>)> = vec![
+            (256, SHORT, vec![SIDE.into()]),
+            (257, SHORT, vec![SIDE.into()]),
+            (258, SHORT, vec![8; 3]),
+            (259, SHORT, vec![1]),
+            (262, SHORT, vec![2]),
+            (offset_tag, LONG, offsets),
+            (277, SHORT, vec![3]),
+            (count_tag, LONG, vec![chunk_len; chunks.len()]),
+            (284, SHORT, vec![layout.planar.into()]),
+        ];
+        if layout.tiled {
+            entries.extend([
+                (322, SHORT, vec![TILE.into()]),
+                (323, SHORT, vec![TILE.into()]),
+            ]);
+        } else {
+            entries.push((278, SHORT, vec![SIDE.into()]));
+        }
+        entries.sort_by_key(|e| e.0);
+
+        let mut out = Vec::new();
+        let put =
+            |out: &mut Vec<u8>, v: u64, n: usize| out.extend_from_slice(&v.to_le_bytes()[..n]);
+        if layout.big {
+            out.extend_from_slice(&BIGTIFF_MAGIC[0]);
+            put(&mut out, 8, 2);
+            put(&mut out, 0, 2);
+        } else {
+            out.extend_from_slice(b"II\x2a\x00");
+        }
+        let data_end = header_len + chunk_len * chunks.len() as u64;
+        // Values too long for their entry go between the pixel data and the IFD.
+        let mut extra = Vec::new();
+        let mut fields = Vec::new();
+        for (tag, kind, values) in &entries {
+            let size = if *kind == SHORT { 2 } else { 4 };
+            let mut bytes = Vec::new();
+            values.iter().for_each(|&v| put(&mut bytes, v, size));
+            if bytes.len() > word {
+                let at = data_end + extra.len() as u64;
+                extra.extend_from_slice(&bytes);
+                bytes = at.to_le_bytes()[..word].to_vec();
+            }
+            bytes.resize(word, 0);
+            fields.push((*tag, *kind, values.len() as u64, bytes));
+        }
+        let ifd_at = data_end + extra.len() as u64;
+        put(&mut out, ifd_at, word);
+        chunks.iter().for_each(|c| out.extend_from_slice(c));
+        out.extend_from_slice(&extra);
+        put(
+            &mut out,
+            fields.len() as u64,
+            if layout.big { 8 } else { 2 },
+        );
+        for (tag, kind, count, bytes) in fields {
+            put(&mut out, tag.into(), 2);
+            put(&mut out, kind.into(), 2);
+            put(&mut out, count, word);
+            out.extend_from_slice(&bytes);
+        }
+        put(&mut out, 0, word); // no next IFD
+        out
+    }
+
+    fn load(layout: Layout, name: &str) -> Result<crate::io::image::StereoImage> {
+        let dir = TempDir::new("tiff-layout");
+        let path = dir.join(name);
+        std::fs::write(&path, write_tiff(&layout)).unwrap();
+        load_image(&path)
+    }
+
+    fn assert_pixels(image: &crate::io::image::StereoImage) {
+        for (c, y, x) in [
+            (0, 3, 5),
+            (1, 3, 5),
+            (2, 15, 15),
+            (0, 23, 17),
+            (1, 20, 3),
+            (2, 23, 23),
+        ] {
+            assert_eq!(
+                image.at(c, y, x),
+                f32::from(pixel(x as u32, y as u32, c as u32)),
+                "({c}, {y}, {x})"
+            );
+        }
+    }
+
+    #[test]
+    fn tiles_with_separate_planes_are_refused_naming_the_upstream_bug() {
+        let layout = Layout {
+            tiled: true,
+            planar: 2,
+            big: false,
+        };
+        let err = load(layout, "tiled-planar.tif").unwrap_err().to_string();
+        assert!(
+            err.contains("tiled-planar.tif") && err.contains("image-tiff#403"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn strips_with_separate_planes_and_tiles_with_contiguous_planes_decode() {
+        assert_pixels(
+            &load(
+                Layout {
+                    tiled: false,
+                    planar: 2,
+                    big: false,
+                },
+                "s.tif",
+            )
+            .unwrap(),
+        );
+        assert_pixels(
+            &load(
+                Layout {
+                    tiled: true,
+                    planar: 1,
+                    big: false,
+                },
+                "t.tif",
+            )
+            .unwrap(),
+        );
+    }
+
+    #[test]
+    fn bigtiff_decodes() {
+        let image = load(
+            Layout {
+                tiled: false,
+                planar: 1,
+                big: true,
+            },
+            "big.tif",
+        )
+        .unwrap();
+        assert_pixels(&image);
+        let err = load(
+            Layout {
+                tiled: true,
+                planar: 2,
+                big: true,
+            },
+            "big-tp.tif",
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("image-tiff#403"), "{err}");
+    }
+}
