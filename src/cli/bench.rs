@@ -6,6 +6,7 @@ use std::time::Instant;
 use super::stdout::outln;
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
+use mcstereo::io::image::MAX_IMAGE_SIDE;
 use mcstereo::model::clock::StageTimes;
 use mcstereo::{MCStereo, Precision};
 
@@ -17,12 +18,18 @@ pub struct Args {
     /// Time random weights of the released shapes instead of a checkpoint.
     #[arg(long)]
     random_weights: bool,
+    /// Sides of the random pair, 1 to 32768 (what an input image may have).
     #[arg(long, default_value_t = 128)]
     height: usize,
     #[arg(long, default_value_t = 256)]
     width: usize,
+    /// Refinement iterations, 1 to 1000.
     #[arg(long, default_value_t = 32)]
     iters: usize,
+    /// Refuse a size whose padded pixel count exceeds this, as `infer` does
+    /// (default: what fits in the memory available now).
+    #[arg(long, value_parser = super::parse_count)]
+    max_pixels: Option<usize>,
     /// Worker threads (default: all cores). A list such as `1,2` times each count
     /// in turn within every round (order reversed every other round) and reports
     /// each later count's speed-up over the first as the median of the per-round
@@ -32,7 +39,8 @@ pub struct Args {
     /// Feature precision, f64 (default), f32 or mixed.
     #[arg(long, value_name = "f64|f32|mixed")]
     precision: Option<Precision>,
-    /// Timed runs (rounds, with a list of thread counts) after one warm-up run.
+    /// Timed runs (rounds, with a list of thread counts) after one warm-up
+    /// run, 1 to 1000.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
     /// Print one JSON line instead of text.
@@ -48,13 +56,12 @@ pub struct Args {
     stages: bool,
 }
 
+/// The most timed rounds: hours of runs at the released size, far beyond a
+/// useful median, and a bound on what the timings keep.
+const MAX_REPEATS: usize = 1000;
+
 pub fn run(args: Args) -> Result<ExitCode> {
-    if args.repeats == 0 || args.iters == 0 || args.height == 0 || args.width == 0 {
-        bail!("--repeats, --iters, --height and --width must be at least 1");
-    }
-    for &n in &args.threads {
-        super::check_threads(Some(n))?;
-    }
+    check_numbers(&args)?;
     let device = args.device.open()?;
     let start = Instant::now();
     let builder = super::builder(None, args.precision).device(&device);
@@ -91,6 +98,38 @@ pub fn run(args: Args) -> Result<ExitCode> {
         report_stages(&args, &median_stages(&runs))?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Refuses, before anything is allocated, every number out of its range and
+/// a size that `infer` would refuse for memory.
+fn check_numbers(args: &Args) -> Result<()> {
+    let side = MAX_IMAGE_SIDE as usize;
+    let sides = "an input image's largest side";
+    in_range("--height", args.height, side, sides)?;
+    in_range("--width", args.width, side, sides)?;
+    in_range(
+        "--iters",
+        args.iters,
+        super::MAX_ITERS,
+        "the released models use 32",
+    )?;
+    in_range(
+        "--repeats",
+        args.repeats,
+        MAX_REPEATS,
+        "a median needs far fewer",
+    )?;
+    for &n in &args.threads {
+        super::check_threads(Some(n))?;
+    }
+    super::memory::check_fits(args.height, args.width, args.max_pixels)
+}
+
+fn in_range(flag: &str, value: usize, max: usize, why: &str) -> Result<()> {
+    if !(1..=max).contains(&value) {
+        bail!("{flag} {value} is outside 1..={max} ({why})");
+    }
+    Ok(())
 }
 
 fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<MCStereo> {

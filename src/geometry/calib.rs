@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::io::image::MAX_IMAGE_SIDE;
 use crate::io::Size;
 
 /// Pinhole intrinsics of the rectified left camera and the stereo baseline.
@@ -136,27 +137,39 @@ impl<'a> Fields<'a> {
         Ok(m)
     }
 
-    /// Two whole numbers `width height` from `width_key` (and `height_key`).
+    /// Two whole numbers `width height` from `width_key` (and `height_key`),
+    /// each in 1..=[`MAX_IMAGE_SIDE`]; a refusal names the key and the text
+    /// of the number it is about.
     fn size(&self, width_key: &str, height_key: Option<&str>) -> Result<Option<Size>> {
         let mut parts = Vec::new();
         for key in std::iter::once(width_key).chain(height_key) {
             match self.values.get(key) {
-                Some(v) => parts.extend(numbers(v, key, self.path)?),
+                Some(v) => parts.extend(words(v).map(|t| (key, t))),
                 None => return Ok(None),
             }
         }
-        let whole = |v: f64| (v.fract() == 0.0 && v >= 1.0).then_some(v as usize);
-        match parts[..] {
-            [w, h] => match (whole(w), whole(h)) {
-                (Some(w), Some(h)) => Ok(Some(Size::new(h, w))),
-                _ => Err(Error::format(
-                    self.path,
-                    format!("key '{width_key}': the image size {w} x {h} is not two whole numbers"),
-                )),
-            },
-            _ => Err(Error::format(
+        let [(wk, w), (hk, h)] = parts[..] else {
+            return Err(Error::format(
                 self.path,
                 format!("key '{width_key}': expected the image size as width and height"),
+            ));
+        };
+        Ok(Some(Size::new(
+            self.side(hk, h, "height")?,
+            self.side(wk, w, "width")?,
+        )))
+    }
+
+    /// One side of the image size: a whole number (KITTI writes `1.242000e+03`).
+    fn side(&self, key: &str, text: &str, what: &str) -> Result<usize> {
+        let max = MAX_IMAGE_SIDE as usize;
+        match number(text, key, self.path)? {
+            v if v.fract() == 0.0 && (1.0..=max as f64).contains(&v) => Ok(v as usize),
+            _ => Err(Error::format(
+                self.path,
+                format!(
+                    "key '{key}': the image {what} '{text}' is not a whole number in 1..={max}"
+                ),
             )),
         }
     }
@@ -241,8 +254,11 @@ impl CalibrationFile {
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = crate::io::read_text(path, crate::io::MAX_TEXT_BYTES)?;
-        let format = Format::detect(&text, path)?;
-        let fields = Fields::parse(&text, format, path)?;
+        // Editors on Windows start a UTF-8 file with a byte-order mark, which
+        // would otherwise become part of the first key.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+        let format = Format::detect(text, path)?;
+        let fields = Fields::parse(text, format, path)?;
         let (calibration, image_size) = match format {
             Format::Middlebury => (
                 Calibration::from_middlebury(&fields)?,
@@ -311,10 +327,13 @@ fn number(text: &str, key: &str, path: &Path) -> Result<f64> {
 
 /// Whitespace- or `;`-separated numbers.
 fn numbers(text: &str, key: &str, path: &Path) -> Result<Vec<f64>> {
+    words(text).map(|t| number(t, key, path)).collect()
+}
+
+/// The whitespace- or `;`-separated words of a value.
+fn words(text: &str) -> impl Iterator<Item = &str> {
     text.split(|c: char| c.is_whitespace() || c == ';')
         .filter(|t| !t.is_empty())
-        .map(|t| number(t, key, path))
-        .collect()
 }
 
 #[cfg(test)]
@@ -467,5 +486,40 @@ mod tests {
             file.for_image(Size::new(5, 7), false).unwrap(),
             file.calibration
         );
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_not_part_of_the_first_key() {
+        let c = read(&format!("\u{feff}{MIDDLEBURY}")).unwrap();
+        assert_eq!(c.focal, 3979.911);
+    }
+
+    /// Each side is named under its own key, with the text as written and the range.
+    #[test]
+    fn image_sides_out_of_range_are_refused_as_written() {
+        let size = |width: &str, height: &str| {
+            let text = MIDDLEBURY
+                .replace("width=2964", &format!("width={width}"))
+                .replace("height=1988", &format!("height={height}"));
+            let dir = TempDir::new("calib-size");
+            let path = dir.join("calib.txt");
+            std::fs::write(&path, text).unwrap();
+            CalibrationFile::read(&path).map(|f| f.image_size)
+        };
+        let refusals = [
+            ("2964", "-96", "key 'height': the image height '-96' is not a whole number in 1..=32768"),
+            (
+                "99999999999999999999",
+                "1988",
+                "key 'width': the image width '99999999999999999999' is not a whole number in 1..=32768",
+            ),
+            ("2964.5", "1988", "key 'width': the image width '2964.5'"),
+            ("32769", "1988", "key 'width': the image width '32769'"),
+        ];
+        for (width, height, message) in refusals {
+            let e = size(width, height).unwrap_err().to_string();
+            assert!(e.contains(message), "{width} x {height}: {e}");
+        }
+        assert_eq!(size("32768", "1").unwrap(), Some(Size::new(1, 32768)));
     }
 }

@@ -4,10 +4,16 @@ use super::Calibration;
 use crate::io::{FloatMap, MapKind};
 
 /// The depth of one pixel in the baseline's unit; `None` where the disparity
-/// is not finite or `d + doffs <= 0` (a point at or beyond infinity).
+/// is not finite, `d + doffs <= 0` (a point at or beyond infinity), or the
+/// depth is too large for the f32 maps and points it goes into (a focal
+/// length and baseline of 1e30 each, say).
 pub fn depth(d: f32, calib: &Calibration) -> Option<f64> {
     let denominator = d as f64 + calib.doffs;
-    (d.is_finite() && denominator > 0.0).then(|| calib.focal * calib.baseline / denominator)
+    if !(d.is_finite() && denominator > 0.0) {
+        return None;
+    }
+    let z = calib.focal * calib.baseline / denominator;
+    (z as f32).is_finite().then_some(z)
 }
 
 /// The depth map of a disparity map, `inf` where [`depth`] has none (the same
@@ -54,6 +60,13 @@ mod tests {
         assert_eq!(depth(-2.0, &c), None); // d + doffs = 0
         assert_eq!(depth(-3.0, &c), None);
         assert_eq!(depth(f32::INFINITY, &c), None);
+        let huge = Calibration {
+            focal: 1e30,
+            baseline: 1e30,
+            ..c
+        };
+        assert_eq!(depth(3.0, &huge), None); // 1e60 / 5 overflows f32
+        assert_eq!(depth(3.0, &Calibration { focal: 1e10, ..c }), Some(1e11));
         let disp = FloatMap::disparity(Size::new(1, 3), vec![3.0, f32::NAN, 8.0]).unwrap();
         let z = depth_map(&disp, &c);
         assert_eq!(z.data, [1000.0, f32::INFINITY, 500.0]);

@@ -17,7 +17,8 @@ pub struct Point {
 }
 
 /// The point of every pixel with a depth no farther than `max_depth`:
-/// `Z` from [`depth`], `X = (u - cx) Z / f`, `Y = (v - cy) Z / f`.
+/// `Z` from [`depth`], `X = (u - cx) Z / f`, `Y = (v - cy) Z / f`. A pixel
+/// with no depth, or with a coordinate that is not finite in f32, has no point.
 pub fn point_cloud(
     disparity: &FloatMap,
     image: &StereoImage,
@@ -40,8 +41,12 @@ pub fn point_cloud(
                 (u as f64 - calib.cx) * z / calib.focal,
                 (v as f64 - calib.cy) * z / calib.focal,
             );
+            let position = [x as f32, y as f32, z as f32];
+            if !position.iter().all(|c| c.is_finite()) {
+                continue;
+            }
             points.push(Point {
-                position: [x as f32, y as f32, z as f32],
+                position,
                 color: [0, 1, 2].map(|c| image.at(c, v, u).round().clamp(0.0, 255.0) as u8),
             });
         }
@@ -111,5 +116,27 @@ mod tests {
             ..image
         };
         assert!(point_cloud(&disp, &small, &calib, None).is_err());
+    }
+
+    /// X = (u - cx) Z / f = (u - cx) baseline / (d + doffs) whatever f is:
+    /// with Z = 1e38, u = 0 gives X = 3e38 (in f32), u = 1 gives 4e38 (past it).
+    #[test]
+    fn points_with_a_coordinate_past_f32_are_dropped() {
+        let calib = Calibration {
+            focal: 1.0,
+            cx: -3.0,
+            cy: 0.0,
+            baseline: 1e38,
+            millimetres_per_unit: 1.0,
+            doffs: 0.0,
+        };
+        let disp = FloatMap::disparity(Size::new(1, 2), vec![1.0, 1.0]).unwrap();
+        let image = StereoImage {
+            size: Size::new(1, 2),
+            data: vec![0.0; 6],
+        };
+        let points = point_cloud(&disp, &image, &calib, None).unwrap();
+        let positions: Vec<_> = points.iter().map(|p| p.position).collect();
+        assert_eq!(positions, [[3e38, 0.0, 1e38]]);
     }
 }

@@ -58,6 +58,8 @@ impl std::str::FromStr for Precision {
 /// The range `max_disp` must lie in: at least 4 (one disparity value at
 /// 1/4 resolution), at most 1024 (5x the released 192; the volume grows with it).
 pub const MAX_DISP_RANGE: RangeInclusive<usize> = 4..=1024;
+/// The fewest costs a pyramid level may hold: the lookup interpolates between two.
+const MIN_LEVEL_COSTS: usize = 2;
 /// The range of `peaks`, of each update block's `peaks` and of each
 /// schedule row's `peaks_kept` (the released model uses 1 and 3).
 pub const PEAKS_RANGE: RangeInclusive<usize> = 1..=16;
@@ -83,7 +85,8 @@ pub const FIRST_ITERATION_RANGE: RangeInclusive<usize> = 0..=100_000;
 #[serde(deny_unknown_fields)]
 pub struct Config {
     /// Largest disparity at full resolution; the volume holds `max_disp / 4`
-    /// values. In [`MAX_DISP_RANGE`].
+    /// values. In [`MAX_DISP_RANGE`], and at least 16 with the 2 pyramid
+    /// levels (each must hold 2 costs, see `check_pyramid`).
     pub max_disp: usize,
     /// Number of hypotheses taken from the initial volume (K). In
     /// [`PEAKS_RANGE`] and at most `max_disp / 4`.
@@ -201,6 +204,7 @@ impl Config {
             ));
         }
         self.check_ranges()?;
+        self.check_pyramid()?;
         if self.volume_depth() < self.peaks {
             return bad(format!(
                 "peaks = {} needs 1..={} (max_disp / {})",
@@ -210,6 +214,27 @@ impl Config {
             ));
         }
         self.check_schedule()
+    }
+
+    /// The lookup interpolates between neighbouring costs of every pyramid
+    /// level (`kernels::window_gather` divides by a level's length - 1), so
+    /// each level must hold at least 2 costs; level l holds
+    /// `max_disp / 4 >> l`, and the coarsest one decides.
+    fn check_pyramid(&self) -> Result<()> {
+        let coarsest = self.corr_levels - 1;
+        let costs = self.volume_depth() >> coarsest;
+        if costs >= MIN_LEVEL_COSTS {
+            return Ok(());
+        }
+        let smallest = MIN_LEVEL_COSTS << coarsest << self.n_downsample;
+        Err(Error::input(format!(
+            "invalid config: max_disp = {} is too small: pyramid level {coarsest} holds \
+             max_disp / {} / {} = {costs} costs, and the lookup interpolates between \
+             at least {MIN_LEVEL_COSTS} at every level (max_disp must be at least {smallest})",
+            self.max_disp,
+            self.factor(),
+            1 << coarsest,
+        )))
     }
 
     /// Every number against the range documented on its field.
@@ -349,6 +374,27 @@ mod tests {
             assert_eq!(name.parse::<Precision>().unwrap(), precision);
             assert_eq!(serde_json::to_value(precision).unwrap(), name);
         }
+    }
+
+    /// 16 is the smallest max_disp whose coarsest level holds 2 costs; 15
+    /// holds 1 (15 / 4 / 2), and so do 12 to 14, which pass the range check.
+    #[test]
+    fn max_disp_that_the_pyramid_cannot_hold_is_refused_naming_the_rule() {
+        for max_disp in [12, 15] {
+            let e = validate_with("max_disp", max_disp.into())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(&format!("max_disp = {max_disp} is too small")),
+                "{e}"
+            );
+            assert!(
+                e.contains("level 1 holds max_disp / 4 / 2 = 1 costs"),
+                "{e}"
+            );
+            assert!(e.contains("must be at least 16"), "{e}");
+        }
+        validate_with("max_disp", 16.into()).unwrap();
     }
 
     #[test]
