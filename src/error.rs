@@ -3,30 +3,33 @@
 //! Each message is whole in its `Display` (an I/O error shows the path and the
 //! reason), and no variant repeats it through `source()`, so a printed chain
 //! says each thing once. `Io` keeps the `std::io::Error` in a field for callers
-//! that match on its kind.
+//! that match on its kind. Paths are shown with their control characters
+//! escaped ([`Escaped`]), so a message cannot rewrite the terminal it is shown on.
 
 use std::path::{Path, PathBuf};
+
+use crate::message::Escaped;
 
 /// Everything that can go wrong in `mcstereo`, from reading files to running the model.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A file or folder could not be read or written.
-    #[error("{}: {error}", path.display())]
+    #[error("{}: {error}", Escaped(path.display()))]
     Io {
         path: PathBuf,
         error: std::io::Error,
     },
     /// An input image is missing, unreadable or unusable.
-    #[error("image {}: {message}", path.display())]
+    #[error("image {}: {message}", Escaped(path.display()))]
     Image { path: PathBuf, message: String },
     /// A checkpoint does not hold what the model needs.
-    #[error("weights {}: {message}", path.display())]
+    #[error("weights {}: {message}", Escaped(path.display()))]
     Weights { path: PathBuf, message: String },
     /// A config.json is invalid or disagrees with the weights.
-    #[error("config {}: {message}", path.display())]
+    #[error("config {}: {message}", Escaped(path.display()))]
     Config { path: PathBuf, message: String },
     /// A data file (npy, pfm, png disparity, dataset layout) is malformed.
-    #[error("{}: {message}", path.display())]
+    #[error("{}: {message}", Escaped(path.display()))]
     Format { path: PathBuf, message: String },
     /// An argument or input value is out of range.
     #[error("{0}")]

@@ -44,6 +44,7 @@ pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod kernels;
+pub mod message;
 pub mod model;
 pub mod predict;
 // Fixture paths, NaN-safe comparisons, a seeded RNG and CRC32 for `mcstereo

@@ -16,24 +16,7 @@ fn checkpoint() -> PathBuf {
 
 /// Runs `infer` on case-b's pair (10 iterations, as the dump) into `out`.
 fn infer_case_b(weights: &Path, out: &Path, extra: &[&str]) -> Output {
-    let (l, r) = (
-        fixture_path("case-b", "left.png"),
-        fixture_path("case-b", "right.png"),
-    );
-    let mut args = vec![
-        "infer",
-        "--weights",
-        s(weights),
-        "--left",
-        s(&l),
-        "--right",
-        s(&r),
-        "--iters",
-        "10",
-    ];
-    args.extend_from_slice(&["--output", s(out)]);
-    args.extend_from_slice(extra);
-    mcstereo(&args)
+    common::bin::infer_case_b(weights, out, "10", extra)
 }
 
 #[test]

@@ -16,13 +16,11 @@ use rayon::prelude::*;
 
 pub use super::schema::expected_tensors;
 use crate::error::{Error, Result};
+use crate::message::cut_list;
 use crate::model::config::Config;
 
 /// The tensors of a checkpoint, keyed without the `module.` prefix.
 pub type StateDict = HashMap<String, Tensor>;
-
-/// How many offending keys an error message lists before giving a count.
-const LISTED_KEYS: usize = 10;
 
 /// Reads every tensor of a `.pth` or `.safetensors` file onto `device`.
 pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
@@ -182,7 +180,7 @@ pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<Sta
             path,
             format!(
                 "does not match the MC-Stereo model: {}",
-                problems.join("; ")
+                cut_list(&problems, "; ")
             ),
         ));
     }
@@ -196,14 +194,8 @@ fn push_keys(problems: &mut Vec<String>, what: &str, keys: &[&String]) {
     }
     let mut sorted: Vec<&str> = keys.iter().map(|k| k.as_str()).collect();
     sorted.sort_unstable();
-    let listed = sorted[..sorted.len().min(LISTED_KEYS)].join(", ");
-    let more = sorted.len().saturating_sub(LISTED_KEYS);
-    let tail = if more > 0 {
-        format!(" and {more} more")
-    } else {
-        String::new()
-    };
-    problems.push(format!("{} {what} tensors: {listed}{tail}", keys.len()));
+    let listed = cut_list(&sorted, ", ");
+    problems.push(format!("{} {what} tensors: {listed}", keys.len()));
 }
 
 /// `num_batches_tracked` counters and the `norm3` alias of `downsample.1`.

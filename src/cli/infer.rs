@@ -8,6 +8,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use mcstereo::io::{load_image, read_image_header, Colormap, MapFormat, StereoImage};
+use mcstereo::message::Escaped;
 use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
 
@@ -16,6 +17,7 @@ use super::output::{self, PngStyle};
 use super::plan::Plan;
 use super::shard::{self, Shard};
 use super::stage::Stage;
+use super::stderr::errln;
 use super::{pairs, ModelArgs};
 
 #[derive(Debug, clap::Args)]
@@ -130,12 +132,12 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     if args.output.is_some() {
         let Some(job) = jobs.first() else {
-            eprintln!("skipped: every output exists (--skip-existing)");
+            errln!("skipped: every output exists (--skip-existing)")?;
             return Ok(ExitCode::SUCCESS);
         };
         infer_pair(&args.model.load()?, job, &cx)?;
         let written: Vec<String> = job.outputs().map(|p| p.display().to_string()).collect();
-        eprintln!("wrote {}", written.join(", "));
+        errln!("wrote {}", written.join(", "))?;
         return Ok(ExitCode::SUCCESS);
     }
     run_batch(&jobs, skipped.len(), &cx)
@@ -414,10 +416,10 @@ fn run_batch(jobs: &[Job], skipped: usize, cx: &Run) -> Result<ExitCode> {
                 .expect("valid template"),
         );
         for job in jobs {
-            bar.set_message(job.left.display().to_string());
+            bar.set_message(Escaped(job.left.display()).to_string());
             if let Err(e) = infer_pair(&model, job, cx) {
                 let line = format!("{}: {e:#}", job.left.display());
-                bar.println(format!("error: {line}"));
+                bar.println(format!("error: {}", Escaped(&line)));
                 failures.push(line);
             }
             bar.inc(1);
@@ -428,18 +430,18 @@ fn run_batch(jobs: &[Job], skipped: usize, cx: &Run) -> Result<ExitCode> {
         0 => String::new(),
         n => format!(", {n} skipped (outputs exist)"),
     };
-    eprintln!(
+    errln!(
         "{} of {} pairs written{skipped_note} in {:.1} s",
         jobs.len() - failures.len(),
         jobs.len() + skipped,
         start.elapsed().as_secs_f64()
-    );
+    )?;
     if failures.is_empty() {
         return Ok(ExitCode::SUCCESS);
     }
-    eprintln!("{} failed:", failures.len());
+    errln!("{} failed:", failures.len())?;
     for f in &failures {
-        eprintln!("  {f}");
+        errln!("  {f}")?;
     }
     Ok(ExitCode::FAILURE)
 }

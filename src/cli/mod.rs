@@ -14,6 +14,7 @@ mod plan;
 mod report;
 mod shard;
 mod stage;
+pub mod stderr;
 mod stdout;
 mod verify;
 

@@ -13,7 +13,9 @@ impl Log for StderrNotes {
 
     fn log(&self, record: &Record) {
         if self.enabled(record.metadata()) {
-            eprintln!("note: {}", record.args());
+            // `log` gives no way to return the failure; stderr::lost() keeps
+            // it for main's exit code.
+            let _ = super::stderr::line(format_args!("note: {}", record.args()));
         }
     }
 

@@ -8,10 +8,12 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use mcstereo::eval::sparsification::Sparsification;
 use mcstereo::eval::{bad_name, DatasetMetrics, ErrorCounts, Metrics, THRESHOLDS};
+use mcstereo::message::cut_list;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::stage::Stage;
+use super::stderr::errln;
 use super::stdout::outln;
 
 /// One pair's result, a line of `--json-out`.
@@ -99,7 +101,7 @@ impl Report {
         self.lines.push(serde_json::to_string(&record)?);
         let Some(counts) = &record.counts else {
             let error = record.error.as_deref().unwrap_or("no result");
-            eprintln!("error: {}: {error}", record.name);
+            errln!("error: {}: {error}", record.name)?;
             self.failed.push(record.name);
             return Ok(());
         };
@@ -161,12 +163,12 @@ impl Report {
         if self.failed.is_empty() {
             return Ok(ExitCode::SUCCESS);
         }
-        eprintln!(
+        errln!(
             "{} of {} pairs failed: {}",
             self.failed.len(),
             self.failed.len() + self.total.images() as usize,
-            self.failed.join(", ")
-        );
+            cut_list(&self.failed, ", ")
+        )?;
         Ok(ExitCode::FAILURE)
     }
 }
@@ -240,7 +242,7 @@ pub fn read_shards(files: &[PathBuf]) -> Result<(Vec<PairRecord>, usize, Option<
         bail!(
             "--merge: the shards hold {} results for {listed} pairs (missing pair indices: [{}]); give every shard's file once",
             records.len(),
-            missing.join(", ")
+            cut_list(&missing, ", ")
         );
     }
     Ok((

@@ -19,6 +19,28 @@ pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// The arguments of `infer` on case-b's pair with `weights` into `out`.
+pub fn infer_case_b_args(weights: &Path, out: &Path, iters: &str) -> Vec<String> {
+    let (l, r) = (
+        super::fixture_path("case-b", "left.png"),
+        super::fixture_path("case-b", "right.png"),
+    );
+    let paths = [weights, &l, &r, out].map(|p| s(p).to_owned());
+    let [weights, l, r, out] = paths;
+    ["infer", "--weights", &weights, "--left", &l, "--right", &r]
+        .into_iter()
+        .chain(["--iters", iters, "--output", &out])
+        .map(str::to_owned)
+        .collect()
+}
+
+/// Runs `infer` on case-b's pair into `out`, `extra` appended.
+pub fn infer_case_b(weights: &Path, out: &Path, iters: &str, extra: &[&str]) -> Output {
+    let mut args = infer_case_b_args(weights, out, iters);
+    args.extend(extra.iter().map(|e| e.to_string()));
+    mcstereo(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 pub fn assert_ok(out: &Output) {
     assert!(
         out.status.success(),
