@@ -15,7 +15,10 @@ fn main() -> ExitCode {
     }
     // A usage error prints clap's whole message (what is wrong, the usage,
     // its tips) and exits with 2; only our own errors are cut to one line.
-    let args = cli::Cli::parse();
+    let args = match cli::Cli::try_parse() {
+        Ok(args) => args,
+        Err(e) => return usage_error(e),
+    };
     match cli::run(args) {
         // A message lost on the way is a failure, even in a run that went well.
         Ok(_) if cli::stderr::lost() => ExitCode::FAILURE,
@@ -24,6 +27,22 @@ fn main() -> ExitCode {
         Err(e) if e.is::<cli::StdoutClosed>() => ExitCode::SUCCESS,
         Err(e) => fail(e),
     }
+}
+
+/// clap's message and exit code, the message through [`cli::stderr`] so that
+/// the control characters of what was typed are escaped (without clap's
+/// colours, which are control characters too). Help and version are clap's own.
+fn usage_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+        e.exit();
+    }
+    for line in e.render().to_string().lines() {
+        if cli::stderr::line(format_args!("{line}")).is_err() {
+            break;
+        }
+    }
+    ExitCode::from(u8::try_from(e.exit_code()).unwrap_or(2))
 }
 
 /// Exit 1 after one line: the error and its causes, no backtrace.

@@ -208,17 +208,7 @@ fn eval_on_the_motorcycle_pair_prints_metrics() {
         "missing {}",
         root.display()
     );
-    let o = mcstereo(&[
-        "eval",
-        "--dataset",
-        "middlebury",
-        "--root",
-        s(&root),
-        "--weights",
-        s(&checkpoint()),
-        "--iters",
-        "1",
-    ]);
+    let o = mcstereo(&common::bin::eval_middlebury_args(&root, &checkpoint()));
     assert_ok(&o);
     let stdout = String::from_utf8_lossy(&o.stdout);
     let json = stdout.lines().last().unwrap();

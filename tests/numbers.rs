@@ -7,7 +7,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-use common::bin::{assert_clean_failure, assert_ok, infer_case_b_args, mcstereo, s, scratch};
+use common::bin::{
+    assert_clean_failure, assert_ok, infer_case_b, infer_case_b_args, mcstereo, s, scratch,
+};
 use common::fixture_path;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::io::{write_pfm, FloatMap, Size};
@@ -75,6 +77,23 @@ fn bench_numbers_out_of_range_are_refused_in_one_line() {
         assert_clean_failure(&out, message);
         assert_exit_1(&out, message);
     }
+    // Each count of a --threads list runs its own copy of the model.
+    let counts = vec!["1"; 65].join(",");
+    let out = bench(&["--threads", &counts]);
+    assert_clean_failure(&out, "--threads lists 65 counts, over 64");
+    assert_exit_1(&out, "65 thread counts");
+}
+
+/// A usage error shows what was typed with its control characters escaped
+/// (clap strips escape sequences itself, but left a carriage return, which
+/// lets a value overwrite its own line).
+#[test]
+fn usage_errors_escape_what_was_typed() {
+    let out = bench(&["--height", "1\t\rx"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("invalid value '1\\t\\rx'"), "{stderr}");
+    assert!(!out.stderr.contains(&b'\r'), "{stderr}");
 }
 
 /// `infer`'s check (cli::memory::check_fits) refuses before anything is
@@ -129,10 +148,6 @@ fn model_with_max_disp(dir: &Path, max_disp: usize) -> PathBuf {
     folder
 }
 
-fn infer_case_b(weights: &Path, out: &Path, extra: &[&str]) -> Output {
-    common::bin::infer_case_b(weights, out, "1", extra)
-}
-
 /// 16 is the smallest max_disp whose coarsest pyramid level holds the 2 costs
 /// the lookup interpolates between; 15 (like 12-14, inside 4..=1024) holds 1
 /// and used to fail inside the lookup.
@@ -140,7 +155,7 @@ fn infer_case_b(weights: &Path, out: &Path, extra: &[&str]) -> Output {
 fn the_smallest_max_disp_runs_and_one_less_is_refused_with_the_rule() {
     let dir = scratch("numbers-max-disp");
     let out_file = dir.join("d.npy");
-    let refused = infer_case_b(&model_with_max_disp(&dir, 15), &out_file, &[]);
+    let refused = infer_case_b(&model_with_max_disp(&dir, 15), &out_file, "1", &[]);
     assert_clean_failure(&refused, "max_disp = 15 is too small");
     assert_clean_failure(&refused, "config.json");
     assert_clean_failure(&refused, "max_disp / 4 / 2 = 1 costs");
@@ -148,7 +163,7 @@ fn the_smallest_max_disp_runs_and_one_less_is_refused_with_the_rule() {
     assert_exit_1(&refused, "max_disp 15");
     assert!(!out_file.exists(), "nothing written for a refused config");
 
-    let ran = infer_case_b(&model_with_max_disp(&dir, 16), &out_file, &[]);
+    let ran = infer_case_b(&model_with_max_disp(&dir, 16), &out_file, "1", &[]);
     assert_ok(&ran);
     let (shape, disparity) = mcstereo::io::read_npy_f32(&out_file).unwrap();
     assert_eq!(shape, [96, 160]);
@@ -165,6 +180,7 @@ fn depth_past_f32_is_invalid_and_gives_no_point() {
     let out = infer_case_b(
         &checkpoint(),
         &out_file,
+        "1",
         &["--focal", "1e30", "--baseline", "1e30", "--ply", &ply_arg],
     );
     assert_clean_failure(&out, "--ply: no pixel has a valid depth");
@@ -208,17 +224,7 @@ fn eval_results_that_cannot_be_written_are_not_a_success() {
     let dir = scratch("numbers-eval-stdout");
     let root = tiny_middlebury(&dir);
     let w = checkpoint();
-    let args = [
-        "eval",
-        "--dataset",
-        "middlebury",
-        "--root",
-        s(&root),
-        "--weights",
-        s(&w),
-        "--iters",
-        "1",
-    ];
+    let args = common::bin::eval_middlebury_args(&root, &w);
     let closed = mcstereo_redirected(">&-", &args);
     assert_clean_failure(&closed, "stdout is closed: the results cannot be written");
     assert_exit_1(&closed, "eval >&-");
@@ -273,6 +279,7 @@ fn calib_image_sides_are_named_under_their_key_as_written() {
     let out = infer_case_b(
         &checkpoint(),
         &out_file,
+        "1",
         &["--calib", &calib_arg, "--depth", &depth_arg],
     );
     assert_clean_failure(

@@ -60,6 +60,10 @@ pub struct Args {
 /// useful median, and a bound on what the timings keep.
 const MAX_REPEATS: usize = 1000;
 
+/// The most thread counts in one `--threads` list: each gets its own copy of
+/// the model and its own thread pool.
+const MAX_THREAD_COUNTS: usize = 64;
+
 pub fn run(args: Args) -> Result<ExitCode> {
     check_numbers(&args)?;
     let device = args.device.open()?;
@@ -119,6 +123,12 @@ fn check_numbers(args: &Args) -> Result<()> {
         MAX_REPEATS,
         "a median needs far fewer",
     )?;
+    if args.threads.len() > MAX_THREAD_COUNTS {
+        bail!(
+            "--threads lists {} counts, over {MAX_THREAD_COUNTS} (each runs its own copy of the model)",
+            args.threads.len()
+        );
+    }
     for &n in &args.threads {
         super::check_threads(Some(n))?;
     }

@@ -34,6 +34,23 @@ pub fn infer_case_b_args(weights: &Path, out: &Path, iters: &str) -> Vec<String>
         .collect()
 }
 
+/// The arguments of `eval` of the Middlebury scenes under `root` with
+/// `weights`, one iteration.
+pub fn eval_middlebury_args<'a>(root: &'a Path, weights: &'a Path) -> [&'a str; 9] {
+    let (root, weights) = (s(root), s(weights));
+    [
+        "eval",
+        "--dataset",
+        "middlebury",
+        "--root",
+        root,
+        "--weights",
+        weights,
+        "--iters",
+        "1",
+    ]
+}
+
 /// Runs `infer` on case-b's pair into `out`, `extra` appended.
 pub fn infer_case_b(weights: &Path, out: &Path, iters: &str, extra: &[&str]) -> Output {
     let mut args = infer_case_b_args(weights, out, iters);
