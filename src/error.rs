@@ -3,8 +3,9 @@
 //! Each message is whole in its `Display` (an I/O error shows the path and the
 //! reason), and no variant repeats it through `source()`, so a printed chain
 //! says each thing once. `Io` keeps the `std::io::Error` in a field for callers
-//! that match on its kind. Paths are shown with their control characters
-//! escaped ([`Escaped`]), so a message cannot rewrite the terminal it is shown on.
+//! that match on its kind. Paths and messages (which quote names and values
+//! read from files) are shown with their control characters escaped
+//! ([`Escaped`]), so a message cannot rewrite the terminal it is shown on.
 
 use std::path::{Path, PathBuf};
 
@@ -20,19 +21,19 @@ pub enum Error {
         error: std::io::Error,
     },
     /// An input image is missing, unreadable or unusable.
-    #[error("image {}: {message}", Escaped(path.display()))]
+    #[error("image {}: {}", Escaped(path.display()), Escaped(message))]
     Image { path: PathBuf, message: String },
     /// A checkpoint does not hold what the model needs.
-    #[error("weights {}: {message}", Escaped(path.display()))]
+    #[error("weights {}: {}", Escaped(path.display()), Escaped(message))]
     Weights { path: PathBuf, message: String },
     /// A config.json is invalid or disagrees with the weights.
-    #[error("config {}: {message}", Escaped(path.display()))]
+    #[error("config {}: {}", Escaped(path.display()), Escaped(message))]
     Config { path: PathBuf, message: String },
     /// A data file (npy, pfm, png disparity, dataset layout) is malformed.
-    #[error("{}: {message}", Escaped(path.display()))]
+    #[error("{}: {}", Escaped(path.display()), Escaped(message))]
     Format { path: PathBuf, message: String },
     /// An argument or input value is out of range.
-    #[error("{0}")]
+    #[error("{}", Escaped(.0))]
     Input(String),
     /// A tensor operation failed.
     #[error(transparent)]
@@ -74,5 +75,19 @@ impl Error {
     }
     pub fn input(message: impl Into<String>) -> Self {
         Error::Input(message.into())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A name read from a file, quoted in a message, is escaped too.
+    #[test]
+    fn paths_and_messages_are_shown_with_control_characters_escaped() {
+        let e = Error::format("dir/a\x1b[2J.txt", "key 'b\nc' is given twice");
+        assert_eq!(e.to_string(), "dir/a\\033[2J.txt: key 'b\\nc' is given twice");
+        let e = Error::input("--left x\ry");
+        assert_eq!(e.to_string(), "--left x\\ry");
     }
 }
