@@ -235,6 +235,25 @@ fn eval_results_that_cannot_be_written_are_not_a_success() {
     assert_ok(&mcstereo_redirected(">/dev/null", &args));
 }
 
+/// Refused before the model loads: 1000 timed runs at 512 x 1024 would take
+/// hours before the first result line found stdout closed.
+#[test]
+fn a_closed_stdout_is_refused_before_bench_runs() {
+    let args = [
+        "bench",
+        "--random-weights",
+        "--height",
+        "512",
+        "--width",
+        "1024",
+        "--repeats",
+        "1000",
+    ];
+    let out = mcstereo_redirected(">&-", &args);
+    assert_clean_failure(&out, "stdout is closed: the results cannot be written");
+    assert_exit_1(&out, "bench >&-");
+}
+
 // ---------------------------------------------------------------------------
 // 10: messages
 // ---------------------------------------------------------------------------

@@ -66,6 +66,7 @@ const MAX_THREAD_COUNTS: usize = 64;
 
 pub fn run(args: Args) -> Result<ExitCode> {
     check_numbers(&args)?;
+    super::stdout::ensure_open()?;
     let device = args.device.open()?;
     let start = Instant::now();
     let builder = super::builder(None, args.precision).device(&device);

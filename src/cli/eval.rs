@@ -60,6 +60,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     args.model.check()?;
+    super::stdout::ensure_open()?;
     if !args.merge.is_empty() {
         let mut plan = Plan::default();
         for file in &args.merge {

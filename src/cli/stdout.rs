@@ -27,16 +27,23 @@ impl std::error::Error for Closed {}
 /// Writes one line to stdout, control characters escaped, and flushes it
 /// (so a reader sees it at once).
 pub fn line(args: fmt::Arguments) -> anyhow::Result<()> {
-    static CLOSED_AT_START: OnceLock<bool> = OnceLock::new();
-    if *CLOSED_AT_START.get_or_init(|| closed_at_start(1)) {
-        bail!("stdout is closed: the results cannot be written");
-    }
+    ensure_open()?;
     let mut out = io::stdout().lock();
     let written = writeln!(out, "{}", Escaped(args)).and_then(|()| out.flush());
     match written {
         Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Err(Closed.into()),
         other => other.context("cannot write the results to stdout"),
     }
+}
+
+/// Refuses a stdout closed from the start, before a command spends its time
+/// on results that could not be written.
+pub fn ensure_open() -> anyhow::Result<()> {
+    static CLOSED_AT_START: OnceLock<bool> = OnceLock::new();
+    if *CLOSED_AT_START.get_or_init(|| closed_at_start(1)) {
+        bail!("stdout is closed: the results cannot be written");
+    }
+    Ok(())
 }
 
 /// Whether standard stream `fd` (1 or 2) was closed when the program started.
