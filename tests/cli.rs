@@ -16,24 +16,7 @@ fn checkpoint() -> PathBuf {
 
 /// Runs `infer` on case-b's pair (10 iterations, as the dump) into `out`.
 fn infer_case_b(weights: &Path, out: &Path, extra: &[&str]) -> Output {
-    let (l, r) = (
-        fixture_path("case-b", "left.png"),
-        fixture_path("case-b", "right.png"),
-    );
-    let mut args = vec![
-        "infer",
-        "--weights",
-        s(weights),
-        "--left",
-        s(&l),
-        "--right",
-        s(&r),
-        "--iters",
-        "10",
-    ];
-    args.extend_from_slice(&["--output", s(out)]);
-    args.extend_from_slice(extra);
-    mcstereo(&args)
+    common::bin::infer_case_b(weights, out, "10", extra)
 }
 
 #[test]
@@ -225,17 +208,7 @@ fn eval_on_the_motorcycle_pair_prints_metrics() {
         "missing {}",
         root.display()
     );
-    let o = mcstereo(&[
-        "eval",
-        "--dataset",
-        "middlebury",
-        "--root",
-        s(&root),
-        "--weights",
-        s(&checkpoint()),
-        "--iters",
-        "1",
-    ]);
+    let o = mcstereo(&common::bin::eval_middlebury_args(&root, &checkpoint()));
     assert_ok(&o);
     let stdout = String::from_utf8_lossy(&o.stdout);
     let json = stdout.lines().last().unwrap();
