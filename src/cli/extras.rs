@@ -100,15 +100,15 @@ impl Paths {
         .filter_map(|(flag, p)| Some((flag, p.as_deref()?)))
     }
 
-    /// The same outputs at the paths `f` gives.
-    pub fn map(&self, mut f: impl FnMut(&Path) -> PathBuf) -> Paths {
-        let mut each = |p: &Option<PathBuf>| p.as_deref().map(&mut f);
-        Paths {
-            confidence: each(&self.confidence),
-            mask: each(&self.mask),
-            depth: each(&self.depth),
-            ply: each(&self.ply),
-        }
+    /// The same outputs at the paths `f` gives, or its first error.
+    pub fn try_map(&self, mut f: impl FnMut(&Path) -> Result<PathBuf>) -> Result<Paths> {
+        let mut each = |p: &Option<PathBuf>| p.as_deref().map(&mut f).transpose();
+        Ok(Paths {
+            confidence: each(&self.confidence)?,
+            mask: each(&self.mask)?,
+            depth: each(&self.depth)?,
+            ply: each(&self.ply)?,
+        })
     }
 }
 

@@ -16,7 +16,7 @@ use super::output::{self, PngStyle};
 use super::plan::Plan;
 use super::shard::{self, Shard};
 use super::stage::Stage;
-use super::{pairs, ModelArgs};
+use super::{leftovers, pairs, ModelArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -196,10 +196,33 @@ fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--output-dir {}: cannot create it", dir.display()))?;
     }
+    remove_leftovers(&jobs);
     Ok(shard::select(args.shard, jobs)
         .into_iter()
         .map(|(_, job)| job)
         .collect())
+}
+
+/// Removes what dead runs left in the folders this run writes into (see
+/// [`leftovers`]), before --skip-existing looks at the outputs.
+fn remove_leftovers(jobs: &[Job]) {
+    let mut folders: Vec<&Path> = jobs
+        .iter()
+        .flat_map(Job::outputs)
+        .filter_map(|p| p.parent())
+        .map(|p| {
+            if p.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                p
+            }
+        })
+        .collect();
+    folders.sort();
+    folders.dedup();
+    for folder in folders {
+        leftovers::remove_dead(folder);
+    }
 }
 
 /// The jobs of a batch: each output from the --pairs OUTPUT column or named
@@ -367,17 +390,20 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     };
     let prediction = predict(model, &left, &right, &request, &mut |_, _| Ok(()))?;
     let mut stage = Stage::begin();
-    let output = stage.temp(&job.output);
-    let extras = job.extras.map(|p| stage.temp(p));
-    output::write_disparity(&output, &prediction.disparity, cx.style)?;
-    extras::write(
-        &args.extras,
-        &extras,
-        cx.camera.as_ref(),
-        args.color,
-        &left,
-        &prediction,
-    )?;
+    let output = stage.temp(&job.output)?;
+    let extras = job.extras.try_map(|p| stage.temp(p))?;
+    let written =
+        output::write_disparity(&output, &prediction.disparity, cx.style).and_then(|_| {
+            extras::write(
+                &args.extras,
+                &extras,
+                cx.camera.as_ref(),
+                args.color,
+                &left,
+                &prediction,
+            )
+        });
+    written.map_err(|e| stage.name_output(e))?;
     stage.commit()
 }
 

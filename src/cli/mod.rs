@@ -4,7 +4,9 @@ mod bench;
 mod convert;
 mod eval;
 mod extras;
+mod fault;
 mod infer;
+mod leftovers;
 pub mod malloc;
 mod memory;
 pub mod notes;
@@ -15,6 +17,7 @@ mod report;
 mod shard;
 mod stage;
 mod stdout;
+mod target;
 mod verify;
 
 pub use stage::exit_cleanly_on_signals;

@@ -4,9 +4,12 @@
 //! a user's photo or minutes of computing.
 
 use std::collections::HashMap;
+use std::os::unix::fs::MetadataExt;
 use std::path::{Component, Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+
+use super::target;
 
 /// The inputs and outputs of one run.
 #[derive(Default)]
@@ -14,9 +17,9 @@ pub struct Plan {
     /// (what it is, as the user would name it; path).
     inputs: Vec<(String, PathBuf)>,
     outputs: Vec<Output>,
-    /// A folder the run creates (`--output-dir`), probed through its nearest
-    /// existing ancestor.
-    creates: Option<PathBuf>,
+    /// A folder the run creates (`--output-dir`), as given and resolved; it
+    /// is probed through its nearest existing ancestor.
+    creates: Option<(PathBuf, PathBuf)>,
 }
 
 struct Output {
@@ -56,12 +59,17 @@ impl Plan {
 
     /// The run creates `folder` once the plan is checked.
     pub fn creates(&mut self, folder: &Path) {
-        self.creates = Some(resolve(folder));
+        self.creates = Some((folder.to_path_buf(), resolve(folder)));
     }
 
-    /// Refuses an output that is an input, two outputs on one file, and an
-    /// output folder that cannot be written.
+    /// Refuses an output that is an input, two outputs on one file, an output
+    /// that [`target`] refuses, and an output folder that cannot be written.
     pub fn check(&self) -> Result<()> {
+        if let Some((dir, _)) = &self.creates {
+            if let Some(problem) = target::blocked(dir) {
+                bail!("--output-dir {}: {problem}", dir.display());
+            }
+        }
         let inputs: HashMap<PathBuf, &str> = self
             .inputs
             .iter()
@@ -77,6 +85,7 @@ impl Plan {
                     out.path.display()
                 );
             }
+            target::check_output(&out.flag, &out.path)?;
             by_path.entry(resolved).or_default().push(out);
         }
         let mut collisions: Vec<_> = by_path.iter().filter(|(_, outs)| outs.len() > 1).collect();
@@ -90,37 +99,46 @@ impl Plan {
             .collect();
         folders.sort_by(|a, b| a.0.cmp(&b.0));
         folders.dedup_by(|a, b| a.0 == b.0);
+        let mut uid = None;
         for (folder, out) in folders {
-            self.probe(&folder)
-                .with_context(|| format!("{} {}", out.flag, out.path.display()))?;
+            let probed = self.probe(&folder);
+            uid = Some(probed.with_context(|| format!("{} {}", out.flag, out.path.display()))?);
+        }
+        if let Some(uid) = uid {
+            for out in &self.outputs {
+                target::check_replaceable(&out.flag, &out.path, uid)?;
+            }
         }
         Ok(())
     }
 
     /// Creates and removes a file in `folder` (or, for the folder the run
-    /// creates, in its nearest existing ancestor).
-    fn probe(&self, folder: &Path) -> Result<()> {
+    /// creates, in its nearest existing ancestor), and returns the file's
+    /// owner: the user this run writes as.
+    fn probe(&self, folder: &Path) -> Result<u32> {
         let mut existing = folder;
         if !folder.is_dir() {
             let created = self
                 .creates
-                .as_deref()
-                .is_some_and(|c| folder.starts_with(c));
+                .as_ref()
+                .is_some_and(|(_, c)| folder.starts_with(c));
             if !created {
-                bail!("the folder {} does not exist", folder.display());
+                bail!("{}", target::folder_problem(folder));
             }
             while !existing.is_dir() {
                 existing = existing.parent().unwrap_or(Path::new("/"));
             }
         }
         let probe = existing.join(format!(".mcstereo-probe-{}", std::process::id()));
-        std::fs::OpenOptions::new()
+        let file = std::fs::OpenOptions::new()
             .write(true)
             .create_new(true)
             .open(&probe)
             .with_context(|| format!("cannot write in the folder {}", existing.display()))?;
+        let owner = file.metadata().map(|m| m.uid());
         std::fs::remove_file(&probe)
-            .with_context(|| format!("cannot remove the probe file {}", probe.display()))
+            .with_context(|| format!("cannot remove the probe file {}", probe.display()))?;
+        owner.with_context(|| format!("cannot read the probe file {}", probe.display()))
     }
 }
 

@@ -151,7 +151,7 @@ impl Report {
                 .map(|l| format!("{l}\n"))
                 .collect();
             let mut stage = Stage::begin();
-            let tmp = stage.temp(path);
+            let tmp = stage.temp(path)?;
             mcstereo::io::write_atomic(&tmp, |w| {
                 std::io::Write::write_all(w, text.as_bytes())
                     .map_err(|e| mcstereo::Error::io(path, e))

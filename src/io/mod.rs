@@ -60,7 +60,8 @@ where
     let path = path.as_ref();
     let tmp = temp_path_for(path)?;
     let file = File::create(&tmp).map_err(|e| {
-        let message = format!("cannot create temporary file {}: {e}", tmp.display());
+        // The output, not its hidden temporary, is what the user can act on.
+        let message = format!("cannot create a temporary file beside it: {e}");
         Error::io(path, io::Error::new(e.kind(), message))
     })?;
     // Created: from here on the guard removes it unless the rename succeeds.
