@@ -67,8 +67,8 @@ pub struct Args {
     /// I-th on; the N parts are disjoint and together cover every pair.
     #[arg(long, value_name = "I/N", conflicts_with = "output")]
     shard: Option<Shard>,
-    /// Leave a pair alone when all its outputs exist (they are written
-    /// atomically, so an existing one is complete).
+    /// Leave a pair alone when all its outputs exist (a pair is committed
+    /// whole, its disparity last, so such a pair is complete).
     #[arg(long)]
     skip_existing: bool,
 }
