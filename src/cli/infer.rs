@@ -13,10 +13,10 @@ use mcstereo::MCStereo;
 
 use super::extras::{self, Camera};
 use super::output::{self, PngStyle};
+use super::pair_outputs::{self, PairOutputs};
 use super::plan::Plan;
 use super::shard::{self, Shard};
-use super::stage::Stage;
-use super::{leftovers, pairs, ModelArgs};
+use super::{pairs, ModelArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -76,21 +76,7 @@ pub struct Args {
 struct Job {
     left: PathBuf,
     right: PathBuf,
-    output: PathBuf,
-    extras: extras::Paths,
-}
-
-impl Job {
-    fn outputs(&self) -> impl Iterator<Item = &PathBuf> {
-        std::iter::once(&self.output).chain(self.extras.all())
-    }
-
-    /// Each output with the flag that asked for it.
-    fn flagged_outputs(&self) -> Vec<(&'static str, &Path)> {
-        let mut all = vec![("--output", self.output.as_path())];
-        all.extend(self.extras.flagged());
-        all
-    }
+    outputs: PairOutputs,
 }
 
 /// What a pair needs besides its paths.
@@ -118,7 +104,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let camera = args.extras.check(args.color.is_some())?;
     let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args, camera.as_ref())?
         .into_iter()
-        .partition(|job| !(args.skip_existing && job.outputs().all(|p| p.is_file())));
+        .partition(|job| !(args.skip_existing && job.outputs.complete()));
     let style = PngStyle {
         color: args.color,
         max_disp: args.max_disp,
@@ -134,7 +120,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         };
         infer_pair(&args.model.load()?, job, &cx)?;
-        let written: Vec<String> = job.outputs().map(|p| p.display().to_string()).collect();
+        let written: Vec<String> = job.outputs.all().map(|p| p.display().to_string()).collect();
         eprintln!("wrote {}", written.join(", "));
         return Ok(ExitCode::SUCCESS);
     }
@@ -158,11 +144,14 @@ fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
             // Before the model loads: a FIFO or a device is no image.
             mcstereo::io::check_regular_file(&left)?;
             mcstereo::io::check_regular_file(&right)?;
+            let outputs = PairOutputs {
+                disparity: out.clone(),
+                extras: args.extras.paths(),
+            };
             vec![Job {
                 left,
                 right,
-                output: out.clone(),
-                extras: args.extras.paths(),
+                outputs,
             }]
         }
         (None, dir) => batch_jobs(args, inputs, dir.as_deref())?,
@@ -183,46 +172,21 @@ fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
         plan.creates(dir);
     }
     for job in &jobs {
-        output::map_format("--output", &job.output)?;
         let pair = job.left.display().to_string();
         plan.input(format!("the left image of {pair}"), &job.left);
         plan.input(format!("the right image of {pair}"), &job.right);
-        for (flag, path) in job.flagged_outputs() {
-            plan.output(flag, path, &pair);
-        }
+        job.outputs.plan(&mut plan, &pair)?;
     }
     plan.check()?;
     if let Some(dir) = &args.output_dir {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("--output-dir {}: cannot create it", dir.display()))?;
     }
-    remove_leftovers(&jobs);
+    pair_outputs::remove_leftovers(jobs.iter().map(|j| &j.outputs));
     Ok(shard::select(args.shard, jobs)
         .into_iter()
         .map(|(_, job)| job)
         .collect())
-}
-
-/// Removes what dead runs left in the folders this run writes into (see
-/// [`leftovers`]), before --skip-existing looks at the outputs.
-fn remove_leftovers(jobs: &[Job]) {
-    let mut folders: Vec<&Path> = jobs
-        .iter()
-        .flat_map(Job::outputs)
-        .filter_map(|p| p.parent())
-        .map(|p| {
-            if p.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                p
-            }
-        })
-        .collect();
-    folders.sort();
-    folders.dedup();
-    for folder in folders {
-        leftovers::remove_dead(folder);
-    }
 }
 
 /// The jobs of a batch: each output from the --pairs OUTPUT column or named
@@ -255,7 +219,8 @@ fn batch_jobs(
                 ),
             };
             let extras = args.extras.paths_beside(&output);
-            Ok(Job { left, right, output, extras })
+            let outputs = PairOutputs { disparity: output, extras };
+            Ok(Job { left, right, outputs })
         })
         .collect::<Result<Vec<_>>>()?;
     if args.format.is_some() && !named_by_format {
@@ -270,11 +235,12 @@ fn check_options(args: &Args, jobs: &[Job]) -> Result<()> {
         bail!("--format names the files written into --output-dir; with --output the extension picks the format: drop --format");
     }
     let png = |p: &Option<PathBuf>| p.as_deref().is_some_and(output::is_png);
-    let png_disparity = jobs.iter().any(|j| output::is_png(&j.output));
+    let png_disparity = jobs.iter().any(|j| output::is_png(&j.outputs.disparity));
     let any_png = png_disparity
-        || jobs
-            .iter()
-            .any(|j| png(&j.extras.confidence) || png(&j.extras.depth));
+        || jobs.iter().any(|j| {
+            let extras = &j.outputs.extras;
+            png(&extras.confidence) || png(&extras.depth)
+        });
     if args.color.is_some() && !any_png {
         bail!("--color changes only .png outputs (disparity, --confidence, --depth), and this run writes none: drop --color or write a .png");
     }
@@ -385,26 +351,21 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     let (left, right) = load_pair(&job.left, &job.right, args.max_pixels)?;
     let request = Request {
         iters,
-        confidence: job.extras.confidence.is_some(),
+        confidence: job.outputs.extras.confidence.is_some(),
         lr_check: args.extras.lr_check,
     };
     let prediction = predict(model, &left, &right, &request, &mut |_, _| Ok(()))?;
-    let mut stage = Stage::begin();
-    let output = stage.temp(&job.output)?;
-    let extras = job.extras.try_map(|p| stage.temp(p))?;
-    let written =
-        output::write_disparity(&output, &prediction.disparity, cx.style).and_then(|_| {
-            extras::write(
-                &args.extras,
-                &extras,
-                cx.camera.as_ref(),
-                args.color,
-                &left,
-                &prediction,
-            )
-        });
-    written.map_err(|e| stage.name_output(e))?;
-    stage.commit()
+    job.outputs.write(|staged| {
+        output::write_disparity(&staged.disparity, &prediction.disparity, cx.style)?;
+        extras::write(
+            &args.extras,
+            &staged.extras,
+            cx.camera.as_ref(),
+            args.color,
+            &left,
+            &prediction,
+        )
+    })
 }
 
 /// Loads a pair after checking, from the two headers alone, that it has one

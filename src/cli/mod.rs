@@ -11,6 +11,7 @@ pub mod malloc;
 mod memory;
 pub mod notes;
 mod output;
+mod pair_outputs;
 mod pairs;
 mod plan;
 mod report;
