@@ -15,8 +15,8 @@ use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::process::{Command, Output};
 
-use common::bin::{assert_clean_failure, assert_ok, s, scratch};
-use common::fixture_path;
+use common::bin::{assert_clean_failure, assert_ok, s};
+use common::{case_b_pair, fixture_path};
 
 /// The five outputs of one pair, and the flags that ask for them.
 const NAMES: [&str; 5] = ["o.npy", "c.npy", "m.png", "z.npy", "p.ply"];
@@ -37,16 +37,6 @@ const FIVE: [&str; 15] = [
     "--baseline",
     "3",
 ];
-
-/// A folder with the case-b pair as left.png / right.png.
-fn pair_dir(tag: &str) -> mcstereo::testing::TempDir {
-    let dir = scratch(tag);
-    for side in ["left", "right"] {
-        let src = fixture_path("case-b", &format!("{side}.png"));
-        std::fs::copy(src, dir.join(format!("{side}.png"))).unwrap();
-    }
-    dir
-}
 
 /// `mcstereo infer` in `dir` on its pair, one iteration, `weights`, the
 /// `MCSTEREO_FAULT` value `fault` if any.
@@ -156,7 +146,7 @@ fn hidden(dir: &Path) -> Vec<String> {
 
 #[test]
 fn a_failure_at_every_rename_restores_the_previous_files() {
-    let dir = pair_dir("outputs-rename");
+    let dir = case_b_pair("outputs-rename");
     let fresh = fresh_outputs(&dir);
     let ck = checkpoint();
     // Three outputs with a previous file, two without: 3 moved aside, 5 placed.
@@ -187,7 +177,7 @@ fn a_failure_at_every_rename_restores_the_previous_files() {
 
 #[test]
 fn a_sigkill_at_every_step_leaves_no_mixed_pair_after_a_rerun() {
-    let dir = pair_dir("outputs-kill");
+    let dir = case_b_pair("outputs-kill");
     let fresh = fresh_outputs(&dir);
     let ck = checkpoint();
     // Step 1: all written; then 5 moved aside and 5 placed, one step each.
@@ -218,7 +208,7 @@ fn a_sigkill_at_every_step_leaves_no_mixed_pair_after_a_rerun() {
 
 #[test]
 fn a_run_removes_dead_runs_temporaries_and_keeps_live_ones() {
-    let dir = pair_dir("outputs-leftovers");
+    let dir = case_b_pair("outputs-leftovers");
     let dead = {
         let mut child = Command::new("true").spawn().unwrap();
         child.wait().unwrap();
@@ -258,7 +248,7 @@ fn assert_refused_in_plan(dir: &Path, extra: &[&str], needle: &str) -> String {
 
 #[test]
 fn outputs_the_commit_could_not_place_are_refused_in_the_plan() {
-    let dir = pair_dir("outputs-refused");
+    let dir = case_b_pair("outputs-refused");
     std::fs::create_dir(dir.join("c.npy")).unwrap();
     assert_refused_in_plan(
         &dir,
@@ -299,7 +289,7 @@ fn outputs_the_commit_could_not_place_are_refused_in_the_plan() {
 
 #[test]
 fn another_user_s_file_in_a_sticky_folder_is_refused_in_the_plan() {
-    let dir = pair_dir("outputs-sticky");
+    let dir = case_b_pair("outputs-sticky");
     std::fs::write(dir.join("o_conf.npy"), b"root's").unwrap();
     let root = std::fs::metadata(dir.join("o_conf.npy")).unwrap().uid() == 0;
     assert!(
@@ -326,7 +316,7 @@ fn another_user_s_file_in_a_sticky_folder_is_refused_in_the_plan() {
 
 #[test]
 fn output_path_messages_say_what_is_there() {
-    let dir = pair_dir("outputs-messages");
+    let dir = case_b_pair("outputs-messages");
     assert_refused_in_plan(
         &dir,
         &["--output", "left.png/out.npy"],
@@ -350,7 +340,7 @@ fn output_path_messages_say_what_is_there() {
 /// disk-full path without filling a disk) names the output, leaves nothing.
 #[test]
 fn a_full_disk_names_the_output_not_its_temporary() {
-    let dir = pair_dir("outputs-full");
+    let dir = case_b_pair("outputs-full");
     let before = snapshot(&dir);
     // SIGXFSZ ignored: a write past the limit fails with EFBIG instead.
     let out = Command::new("sh")

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use common::bin::{assert_ok, mcstereo, s, scratch};
+use common::bin::{assert_ok, mcstereo, s};
 use common::fixture_path;
 use sha2::{Digest, Sha256};
 
@@ -41,12 +41,7 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 
 /// A folder with the case-b pair as left.png / right.png.
 fn workspace(tag: &str) -> mcstereo::testing::TempDir {
-    let dir = scratch(tag);
-    for side in ["left", "right"] {
-        let src = fixture_path("case-b", &format!("{side}.png"));
-        std::fs::copy(src, dir.join(format!("{side}.png"))).unwrap();
-    }
-    dir
+    common::case_b_pair(tag)
 }
 
 /// `args` with `{W}` replaced by `weights`.

@@ -155,7 +155,8 @@ impl Report {
             mcstereo::io::write_atomic(&tmp, |w| {
                 std::io::Write::write_all(w, text.as_bytes())
                     .map_err(|e| mcstereo::Error::io(path, e))
-            })?;
+            })
+            .map_err(|e| stage.name_output(e.into()))?;
             stage.commit()?;
         }
         if self.failed.is_empty() {

@@ -21,6 +21,17 @@ pub fn fixture_path(case: &str, name: &str) -> PathBuf {
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// A scratch folder for one test (see [`bin::scratch`]) holding case-b's
+/// pair as left.png / right.png.
+pub fn case_b_pair(tag: &str) -> mcstereo::testing::TempDir {
+    let dir = bin::scratch(tag);
+    for side in ["left", "right"] {
+        let src = fixture_path("case-b", &format!("{side}.png"));
+        std::fs::copy(src, dir.join(format!("{side}.png"))).unwrap();
+    }
+    dir
+}
+
 /// Reads `<case>/<name>.npy` (float32 or int64) as a tensor on the CPU.
 pub fn load(case: &str, name: &str) -> Tensor {
     let path = fixture_path(case, &format!("{name}.npy"));
