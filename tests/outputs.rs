@@ -364,3 +364,51 @@ fn a_full_disk_names_the_output_not_its_temporary() {
     assert!(!stderr.contains(".mcstereo"), "names a temporary: {stderr}");
     assert_eq!(snapshot(&dir), before);
 }
+
+#[test]
+fn a_batch_killed_mid_commit_redoes_only_the_cut_pair() {
+    let dir = case_b_pair("outputs-batch-kill");
+    for side in ["l", "r"] {
+        std::fs::create_dir(dir.join(side)).unwrap();
+        for name in ["a.png", "b.png", "c.png"] {
+            std::fs::copy(dir.join("left.png"), dir.join(side).join(name)).unwrap();
+        }
+    }
+    let run = |extra: &[&str], fault: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_mcstereo"));
+        cmd.current_dir(&dir).env_remove("MCSTEREO_FAULT");
+        cmd.args(["infer", "--weights", s(&checkpoint()), "--iters", "1"]);
+        cmd.args(["--left", "l", "--right", "r", "--output-dir", "out"]);
+        cmd.args(["--confidence", "conf.npy"]).args(extra);
+        if let Some(fault) = fault {
+            cmd.env("MCSTEREO_FAULT", fault);
+        }
+        cmd.output().unwrap()
+    };
+    // Pair a: steps 1-3 (written, 2 placed); pair b: step 4 written, step 5
+    // its confidence placed, its disparity not.
+    let out = run(&[], Some("kill:5"));
+    assert_eq!(out.status.signal(), Some(9), "{out:?}");
+    let outputs = dir.join("out");
+    let exists = |n: &str| outputs.join(n).is_file();
+    assert!(exists("a.npy") && exists("a_conf.npy") && exists("b_conf.npy"));
+    assert!(!exists("b.npy") && !exists("c.npy"));
+    let again = run(&["--skip-existing"], None);
+    assert_ok(&again);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        stderr.contains("2 of 3 pairs written, 1 skipped"),
+        "{stderr}"
+    );
+    let mut names: Vec<String> = snapshot(&outputs).into_keys().collect();
+    names.sort();
+    let want = [
+        "a.npy",
+        "a_conf.npy",
+        "b.npy",
+        "b_conf.npy",
+        "c.npy",
+        "c_conf.npy",
+    ];
+    assert_eq!(names, want, "every pair whole, no temporary");
+}
