@@ -233,14 +233,25 @@ fn a_run_removes_dead_runs_temporaries_and_keeps_live_ones() {
     assert_eq!(hidden(&dir), [live_name, other.to_string()]);
 }
 
-/// Runs `extra` with weights that cannot be loaded, and asserts a refusal
-/// naming `needle` that changed nothing in `dir`: it came from the plan, as
-/// the weights would have failed otherwise.
+/// Runs `infer` on the folder's pair with `extra`; see [`assert_refused`].
 fn assert_refused_in_plan(dir: &Path, extra: &[&str], needle: &str) -> String {
-    let junk = dir.join("junk.pth");
-    std::fs::write(&junk, b"not a checkpoint").unwrap();
+    let pair = ["--left", "left.png", "--right", "right.png"];
+    assert_refused(dir, &[&pair[..], extra].concat(), needle)
+}
+
+/// Runs `infer ARGS` in `dir` with weights that cannot be loaded, and asserts
+/// a refusal naming `needle` that changed nothing in `dir`: it came from the
+/// plan, as the weights would have failed otherwise.
+fn assert_refused(dir: &Path, args: &[&str], needle: &str) -> String {
+    std::fs::write(dir.join("junk.pth"), b"not a checkpoint").unwrap();
     let before = snapshot(dir);
-    let out = infer(dir, &junk, extra, None);
+    let out = Command::new(env!("CARGO_BIN_EXE_mcstereo"))
+        .current_dir(dir)
+        .args(["infer", "--weights", "junk.pth"])
+        .args(args)
+        .env_remove("MCSTEREO_FAULT")
+        .output()
+        .unwrap();
     assert_clean_failure(&out, needle);
     assert_eq!(snapshot(dir), before, "a refused run changed files");
     String::from_utf8_lossy(&out.stderr).into_owned()
@@ -266,25 +277,13 @@ fn outputs_the_commit_could_not_place_are_refused_in_the_plan() {
         let name = format!("{}.png", "x".repeat(247));
         std::fs::copy(dir.join("left.png"), dir.join(side).join(name)).unwrap();
     }
-    let batch = ["--output-dir", "out", "--confidence", "conf.npy"];
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_mcstereo"));
-    let before = snapshot(&dir);
-    let out = cmd
-        .current_dir(&dir)
-        .args([
-            "infer",
-            "--weights",
-            "junk.pth",
-            "--left",
-            "l",
-            "--right",
-            "r",
-        ])
-        .args(batch)
-        .output()
-        .unwrap();
-    assert_clean_failure(&out, "is 256 bytes, over the 255");
-    assert_eq!(snapshot(&dir), before, "nothing written, no --output-dir");
+    let batch = ["--left", "l", "--right", "r", "--output-dir", "out"];
+    let long = [&batch[..], &["--confidence", "conf.npy"]].concat();
+    assert_refused(&dir, &long, "is 256 bytes, over the 255");
+    assert!(!dir.join("out").exists());
+    // A NUL byte in a --pairs OUTPUT column.
+    std::fs::write(dir.join("list.txt"), b"left.png right.png o\0x.npy\n").unwrap();
+    assert_refused(&dir, &["--pairs", "list.txt"], "this path holds a NUL byte");
 }
 
 #[test]
