@@ -121,15 +121,17 @@ impl Stage {
         fault::step();
         let mut done = Vec::new();
         let result = self.renames(&mut done);
-        if result.is_err() {
-            for step in done.iter().rev() {
-                // Best effort: the failed rename is the error worth reporting.
-                let _ = match step {
-                    Done::Aside(from, to) | Done::Placed(from, to) => fs::rename(to, from),
-                };
-            }
+        if result.is_err() && !roll_back(&done) {
+            // The previous files that did not go back wait in the staging
+            // folders, which are kept for the user to rescue them.
+            let kept: Vec<String> = self
+                .folders
+                .drain(..)
+                .map(|(_, s)| s.display().to_string())
+                .collect();
+            let kept = kept.join(", ");
+            return result.with_context(|| format!("rolling back failed too: the previous files are in {kept}; move them back before the next run into this folder removes them"));
         }
-        self.files.clear();
         result
     }
 
@@ -159,6 +161,17 @@ impl Stage {
         let (tmp, _) = &self.files[i];
         tmp.with_file_name(format!("{i}.previous"))
     }
+}
+
+/// Undoes `done` in reverse order; false if a rename back failed.
+fn roll_back(done: &[Done]) -> bool {
+    let undo = |step: &Done| match step {
+        Done::Aside(from, to) | Done::Placed(from, to) => fs::rename(to, from),
+    };
+    done.iter()
+        .rev()
+        .map(undo)
+        .fold(true, |ok, r| ok & r.is_ok())
 }
 
 impl Drop for Stage {
