@@ -153,11 +153,12 @@ impl Report {
                 .map(|l| format!("{l}\n"))
                 .collect();
             let mut stage = Stage::begin();
-            let tmp = stage.temp(path);
+            let tmp = stage.temp(path)?;
             mcstereo::io::write_atomic(&tmp, |w| {
                 std::io::Write::write_all(w, text.as_bytes())
                     .map_err(|e| mcstereo::Error::io(path, e))
-            })?;
+            })
+            .map_err(|e| stage.name_output(e.into()))?;
             stage.commit()?;
         }
         if self.failed.is_empty() {
