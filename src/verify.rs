@@ -97,12 +97,28 @@ impl Dump {
     }
 
     fn has(&self, name: &str) -> bool {
-        self.dir.join(format!("{name}.npy")).is_file()
+        self.path(name).is_file()
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.npy"))
+    }
+
+    /// A tensor error of the model run on this dump's arrays (one of them
+    /// has a shape the model cannot take) names the dump folder.
+    fn blame(&self, e: Error) -> Error {
+        match e {
+            Error::Candle(e) => Error::format(
+                &self.dir,
+                format!("the model cannot run on this dump's arrays: {e}"),
+            ),
+            e => e,
+        }
     }
 
     /// A float32 array, or an int64 one converted to float32.
     pub fn load(&self, name: &str) -> Result<Tensor> {
-        let path = self.dir.join(format!("{name}.npy"));
+        let path = self.path(name);
         match read_npy_f32(&path) {
             Ok((shape, data)) => Ok(Tensor::from_vec(data, shape, &self.device)?),
             Err(f32_error) => match read_npy_i64(&path) {
@@ -130,8 +146,24 @@ fn it(i: usize, name: &str) -> String {
     format!("it{i:02}_{name}")
 }
 
-fn compare(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageError> {
-    let named = |e: Error| Error::input(format!("{stage}: {e}"));
+/// Compares `ours` with the dump's array `name`; an error names its file.
+fn compare(stage: String, ours: &Tensor, dump: &Dump, name: &str) -> Result<StageError> {
+    compare_with(stage, ours, &dump.load(name)?, &dump.path(name))
+}
+
+/// Compares `ours` with `theirs`, read from `file`.
+fn compare_with(stage: String, ours: &Tensor, theirs: &Tensor, file: &Path) -> Result<StageError> {
+    if ours.dims() != theirs.dims() {
+        return Err(Error::format(
+            file,
+            format!(
+                "{stage}: holds shape {:?}, the model gives {:?} (is the dump from another model or image?)",
+                theirs.dims(),
+                ours.dims()
+            ),
+        ));
+    }
+    let named = |e: Error| Error::format(file, format!("{stage}: {e}"));
     Ok(StageError {
         rel_l2: rel_l2(ours, theirs).map_err(named)?,
         max_abs: max_abs_diff(ours, theirs).map_err(named)?,
@@ -141,48 +173,55 @@ fn compare(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageError> 
 }
 
 /// A comparison of picks: passes only when equal.
-fn compare_picks(stage: String, ours: &Tensor, theirs: &Tensor) -> Result<StageError> {
-    let row = compare(stage, ours, theirs)?;
+fn compare_picks(stage: String, ours: &Tensor, dump: &Dump, name: &str) -> Result<StageError> {
+    let row = compare(stage, ours, dump, name)?;
     Ok(StageError { exact: true, ..row })
 }
 
 /// Runs every stage the dump holds and returns its errors, in network order.
 pub fn verify(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
-    let dump = &dump.on(model.device());
+    stages(model, &dump.on(model.device())).map_err(|e| dump.blame(e))
+}
+
+fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
     let mut rows = Vec::new();
     for side in ["left", "right"] {
         let fmap = model.features(&dump.load(&format!("image_{side}"))?)?;
         rows.push(compare(
             format!("fnet {side}"),
             &fmap,
-            &dump.load(&format!("fmap_{side}"))?,
+            dump,
+            &format!("fmap_{side}"),
         )?);
     }
     let image = dump.load("image_left")?.affine(2.0 / 255.0, -1.0)?;
     let outputs = model.cnet.forward(&image)?;
     for (l, level) in outputs.iter().enumerate() {
         for (j, out) in level.iter().enumerate() {
-            rows.push(compare(
-                format!("cnet_{l}_{j}"),
-                out,
-                &dump.load(&format!("cnet_{l}_{j}"))?,
-            )?);
+            let name = format!("cnet_{l}_{j}");
+            rows.push(compare(name.clone(), out, dump, &name)?);
         }
     }
     let depth = model.config.volume_depth();
     let (left, right) = (dump.load("fmap_left")?, dump.load("fmap_right")?);
     let volume = correlation_volume(&left, &right, depth, model.isa())?;
-    let dumped_volume = dump.load("corr_volume")?.squeeze(1)?;
-    rows.push(compare(
+    let volume_file = dump.path("corr_volume");
+    let dumped_volume = dump
+        .load("corr_volume")?
+        .squeeze(1)
+        .map_err(|e| Error::format(&volume_file, e.to_string()))?;
+    rows.push(compare_with(
         "correlation volume".into(),
         &volume,
         &dumped_volume,
+        &volume_file,
     )?);
     let topk = initial_hypotheses(&dumped_volume, model.config.peaks)?;
     rows.push(compare_picks(
         "initial top-k".into(),
         &topk,
-        &dump.load("init_topk_index")?,
+        dump,
+        "init_topk_index",
     )?);
     let load = |l: usize, j: usize| dump.load(&format!("cnet_{l}_{j}"));
     let dumped_cnet = [
@@ -208,8 +247,14 @@ fn iterations(
         let stage = model.config.stage(i);
         let disp_topk = dump.load(&it(i, "in_disp_topk"))?;
         let lookup = pyramid.lookup(&disp_topk, stage.radius)?;
-        let corr = dump.load(&it(i, "in_corr"))?;
-        rows.push(compare(it(i, "lookup"), &lookup.corr, &corr)?);
+        let corr_name = it(i, "in_corr");
+        let corr = dump.load(&corr_name)?;
+        rows.push(compare_with(
+            it(i, "lookup"),
+            &lookup.corr,
+            &corr,
+            &dump.path(&corr_name),
+        )?);
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));
         let mut net = [load_net(0)?, load_net(1)?, load_net(2)?];
         let block = &model.update_blocks[stage.update_block];
@@ -219,16 +264,29 @@ fn iterations(
             rows.push(compare(
                 it(i, &format!("net{l}")),
                 h,
-                &dump.load(&it(i, &format!("out_net{l}")))?,
+                dump,
+                &it(i, &format!("out_net{l}")),
             )?);
         }
-        let delta = dump.load(&it(i, "out_delta_cost"))?;
-        rows.push(compare(it(i, "delta cost"), &out.delta_cost, &delta)?);
-        let mask = dump.load(&it(i, "out_mask"))?;
+        let delta_name = it(i, "out_delta_cost");
+        let delta = dump.load(&delta_name)?;
+        rows.push(compare_with(
+            it(i, "delta cost"),
+            &out.delta_cost,
+            &delta,
+            &dump.path(&delta_name),
+        )?);
+        let mask_name = it(i, "out_mask");
+        let mask = dump.load(&mask_name)?;
         let our_mask = out
             .mask
             .ok_or_else(|| Error::input("the update block returned no mask"))?;
-        rows.push(compare(it(i, "mask"), &our_mask, &mask)?);
+        rows.push(compare_with(
+            it(i, "mask"),
+            &our_mask,
+            &mask,
+            &dump.path(&mask_name),
+        )?);
         let refined = refine(
             &lookup.local_cost,
             &delta,
@@ -237,18 +295,14 @@ fn iterations(
             stage.peaks_kept,
         )?;
         let up = upsample_disparity(&refined.disparity, &mask, model.config.factor())?;
-        rows.push(compare(
-            it(i, "upsampled"),
-            &up,
-            &dump.load(&it(i, "disp_up"))?,
-        )?);
+        rows.push(compare(it(i, "upsampled"), &up, dump, &it(i, "disp_up"))?);
         let next = it(i + 1, "in_disp_topk");
         if dump.has(&next) {
-            let theirs = dump.load(&next)?;
             rows.push(compare_picks(
                 it(i, "next top-k"),
                 &refined.disp_topk,
-                &theirs,
+                dump,
+                &next,
             )?);
         }
     }
@@ -258,7 +312,10 @@ fn iterations(
 /// Runs the model freely from the dumped images for `iters` iterations and
 /// compares every iteration's hypotheses and the output with the dump.
 pub fn end_to_end(model: &MCStereo, dump: &Dump, iters: usize) -> Result<EndToEnd> {
-    let dump = &dump.on(model.device());
+    free_run(model, &dump.on(model.device()), iters).map_err(|e| dump.blame(e))
+}
+
+fn free_run(model: &MCStereo, dump: &Dump, iters: usize) -> Result<EndToEnd> {
     let mut hypotheses_differing = Vec::with_capacity(iters);
     let mut observer = |t: &IterationTrace| -> Result<()> {
         let theirs = dump.load(&it(t.index, "in_disp_topk"))?;

@@ -33,6 +33,7 @@ pub struct Builder {
     precision: Option<Precision>,
     isa: Option<Isa>,
     config: Option<Config>,
+    allow_nonfinite: bool,
 }
 
 impl Default for Builder {
@@ -43,6 +44,7 @@ impl Default for Builder {
             precision: None,
             isa: None,
             config: None,
+            allow_nonfinite: false,
         }
     }
 }
@@ -104,6 +106,14 @@ impl Builder {
         self
     }
 
+    /// Loads weights that hold NaN or infinite values, which are refused by
+    /// default: one such value in an early layer gives wrong disparities
+    /// without any error.
+    pub fn allow_nonfinite(mut self, allow: bool) -> Self {
+        self.allow_nonfinite = allow;
+        self
+    }
+
     /// Loads the weights of `source`: a model folder, a `.pth` or
     /// `.safetensors` file, or a hub id (see [`MCStereo::from_pretrained`]).
     pub fn load(self, source: impl AsRef<Path>) -> Result<MCStereo> {
@@ -136,7 +146,7 @@ impl Builder {
     fn load_file(&self, weights: &Path, cfg: &Config) -> Result<MCStereo> {
         // Before the file: a config that describes no model has no schema to check.
         cfg.validate()?;
-        let vb = super::weights::load(weights, cfg, &self.device)?;
+        let vb = super::weights::load(weights, cfg, &self.device, self.allow_nonfinite)?;
         self.finish(cfg, vb)
     }
 

@@ -9,11 +9,13 @@
 //! other things people call a `.pth` and says what they are.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
+use zip::read::ZipReadOptions;
 
 use super::pickle::{self, PickleErrorKind, TensorRef, Value};
 use crate::error::{Error, Result};
@@ -40,6 +42,11 @@ pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
         Ok(zip) => zip,
         Err(_) => return Err(not_a_zip(path)?),
     };
+    if zip.has_duplicate_names() {
+        return Err(fail(
+            "its zip directory lists an entry name twice; readers disagree on which copy counts (corrupt or tampered?)".into(),
+        ));
+    }
     let prefix = archive_prefix(&zip).map_err(fail)?;
     check_byte_order(&mut zip, &prefix).map_err(fail)?;
     let pkl = format!("{prefix}data.pkl");
@@ -53,14 +60,49 @@ pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
         left: file_size.saturating_mul(MAX_EXPANSION),
         file_size,
     };
-    tensors
-        .into_iter()
-        .map(|(name, t)| {
-            let tensor = load_tensor(&mut zip, &prefix, &name, &t, &mut budget, device)
+    let mut built = Vec::with_capacity(tensors.len());
+    for (key, views) in by_storage(&tensors).map_err(fail)? {
+        let entry = format!("{prefix}data/{key}");
+        let (first, t) = views[0];
+        let bytes = read_storage(&mut zip, &entry, t, &mut budget)
+            .map_err(|m| fail(format!("tensor {first}: {m}")))?;
+        for (name, t) in views {
+            let tensor = build_tensor(&bytes, name, t, &mut budget, device)
                 .map_err(|m| fail(format!("tensor {name}: {m}")))?;
-            Ok((name, tensor))
-        })
-        .collect()
+            built.push((name.clone(), tensor));
+        }
+    }
+    built.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(built)
+}
+
+/// Storage key -> the (name, tensor) of every tensor that views it.
+type Views<'a> = BTreeMap<&'a str, Vec<(&'a String, &'a TensorRef)>>;
+
+/// The tensors grouped by the storage they view, so that each storage is read
+/// and charged once however many tensors view it (torch can save a whole
+/// model as views of one flat storage). Every view must agree on what the
+/// storage is.
+fn by_storage(tensors: &[(String, TensorRef)]) -> std::result::Result<Views<'_>, String> {
+    let mut groups = Views::new();
+    for (name, t) in tensors {
+        let views = groups.entry(t.storage.key.as_str()).or_default();
+        if let Some((first, seen)) = views.first() {
+            let (a, b) = (&seen.storage, &t.storage);
+            if a.kind != b.kind || a.numel != b.numel {
+                return Err(format!(
+                    "tensors {first} and {name} see storage {} differently (torch.{} of {} elements, torch.{} of {})",
+                    a.key,
+                    a.kind.class_name(),
+                    a.numel,
+                    b.kind.class_name(),
+                    b.numel
+                ));
+            }
+        }
+        views.push((name, t));
+    }
+    Ok(groups)
 }
 
 /// The folder every entry sits in (`archive/` for most files; torch names it
@@ -106,8 +148,16 @@ fn check_byte_order(zip: &mut Zip, prefix: &str) -> std::result::Result<(), Stri
 /// Reads a whole entry of at most `limit` bytes. Reading to the end, past
 /// the last byte, is what makes the zip reader check the entry's CRC.
 fn read_entry(zip: &mut Zip, name: &str, limit: u64) -> std::result::Result<Vec<u8>, String> {
+    // The local header must name the entry its central record names, as
+    // Python's zipfile demands: otherwise the two readers see other files.
+    let index = zip
+        .index_for_name(name)
+        .ok_or_else(|| format!("cannot read {name}: not in the archive"))?;
     let entry = zip
-        .by_name(name)
+        .by_index_with_options(
+            index,
+            ZipReadOptions::new().enforce_header_consistency(true),
+        )
         .map_err(|e| format!("cannot read {name}: {e}"))?;
     let size = entry.size();
     if size > limit {
@@ -313,10 +363,37 @@ impl Layout {
     }
 }
 
-/// Checks `t` against the archive, then reads its storage and builds it.
-fn load_tensor(
+/// Reads the storage `entry` that `t` (its first view) describes, charging
+/// its inflated size to the budget before a byte is inflated.
+fn read_storage(
     zip: &mut Zip,
-    prefix: &str,
+    entry: &str,
+    t: &TensorRef,
+    budget: &mut Budget,
+) -> std::result::Result<Vec<u8>, String> {
+    let Some(index) = zip.index_for_name(entry) else {
+        return Err(format!("its storage {entry} is not in the archive"));
+    };
+    let stored = zip
+        .by_index(index)
+        .map_err(|e| format!("cannot read {entry}: {e}"))?
+        .size();
+    // Each view's layout fits `numel` elements; the entry must hold them.
+    let needed = u64::try_from(t.storage.numel)
+        .unwrap_or(u64::MAX)
+        .saturating_mul(t.storage.kind.element_size() as u64);
+    if stored < needed {
+        return Err(format!(
+            "its storage {entry} should hold {needed} bytes but holds {stored} (truncated or corrupt)"
+        ));
+    }
+    budget.spend(stored, &format!("its storage {entry}"))?;
+    read_entry(zip, entry, stored)
+}
+
+/// Checks `t` against its storage's bytes and builds it.
+fn build_tensor(
+    storage: &[u8],
     name: &str,
     t: &TensorRef,
     budget: &mut Budget,
@@ -331,27 +408,8 @@ fn load_tensor(
     })?;
     let layout = Layout::of(t)?;
     let elem = kind.element_size();
-    let entry = format!("{prefix}data/{}", t.storage.key);
-    let Some(index) = zip.index_for_name(&entry) else {
-        return Err(format!("its storage {entry} is not in the archive"));
-    };
-    let stored = zip
-        .by_index(index)
-        .map_err(|e| format!("cannot read {entry}: {e}"))?
-        .size();
-    // The layout fits `numel` elements; the entry must hold them.
-    let needed = u64::try_from(t.storage.numel)
-        .unwrap_or(u64::MAX)
-        .saturating_mul(elem as u64);
-    if stored < needed {
-        return Err(format!(
-            "its storage {entry} should hold {needed} bytes but holds {stored} (truncated or corrupt)"
-        ));
-    }
-    budget.spend(stored, &format!("its storage {entry}"))?;
     budget.spend((layout.numel * elem) as u64, &format!("tensor {name}"))?;
-    let bytes = read_entry(zip, &entry, stored)?;
-    let data = layout.gather(&bytes, elem);
+    let data = layout.gather(storage, elem);
     Tensor::from_raw_buffer(&data, dtype, &layout.dims, device).map_err(|e| e.to_string())
 }
 

@@ -165,17 +165,25 @@ pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<Sta
         .collect();
     unexpected.sort();
     push_keys(&mut problems, "unexpected", &unexpected);
+    let mut wrong = Vec::new();
     for (name, shape) in &expected {
         let Some(t) = tensors.get(name) else { continue };
         if t.dtype() != DType::F32 {
-            problems.push(format!("{name} has dtype {:?}, expected F32", t.dtype()));
+            wrong.push(format!("{name} has dtype {:?}, expected F32", t.dtype()));
         } else if t.shape() != shape {
-            problems.push(format!(
+            wrong.push(format!(
                 "{name} has shape {:?}, expected {:?}",
                 t.dims(),
                 shape.dims()
             ));
         }
+    }
+    if !wrong.is_empty() {
+        problems.push(format!(
+            "{} tensors of the wrong dtype or shape: {}",
+            wrong.len(),
+            listed(&wrong, ", ")
+        ));
     }
     if !problems.is_empty() {
         return Err(Error::weights(
@@ -190,20 +198,28 @@ pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<Sta
     Ok(tensors)
 }
 
-fn push_keys(problems: &mut Vec<String>, what: &str, keys: &[&String]) {
+fn push_keys<S: AsRef<str>>(problems: &mut Vec<String>, what: &str, keys: &[S]) {
     if keys.is_empty() {
         return;
     }
-    let mut sorted: Vec<&str> = keys.iter().map(|k| k.as_str()).collect();
+    let mut sorted: Vec<&str> = keys.iter().map(|k| k.as_ref()).collect();
     sorted.sort_unstable();
-    let listed = sorted[..sorted.len().min(LISTED_KEYS)].join(", ");
-    let more = sorted.len().saturating_sub(LISTED_KEYS);
-    let tail = if more > 0 {
-        format!(" and {more} more")
-    } else {
-        String::new()
-    };
-    problems.push(format!("{} {what} tensors: {listed}{tail}", keys.len()));
+    problems.push(format!(
+        "{} {what} tensors: {}",
+        keys.len(),
+        listed(&sorted, ", ")
+    ));
+}
+
+/// The first [`LISTED_KEYS`] items joined by `separator`, then how many more:
+/// a message stays one readable line however many tensors are wrong.
+pub(crate) fn listed<S: AsRef<str>>(items: &[S], separator: &str) -> String {
+    let shown: Vec<&str> = items.iter().take(LISTED_KEYS).map(|s| s.as_ref()).collect();
+    let more = items.len().saturating_sub(LISTED_KEYS);
+    match more {
+        0 => shown.join(separator),
+        _ => format!("{} and {more} more", shown.join(separator)),
+    }
 }
 
 /// `num_batches_tracked` counters and the `norm3` alias of `downsample.1`.
@@ -219,9 +235,30 @@ fn is_known_extra(key: &str, expected: &BTreeMap<String, Shape>) -> bool {
 }
 
 /// Reads and validates a checkpoint, returning a VarBuilder over its tensors.
-pub fn load(path: &Path, cfg: &Config, device: &Device) -> Result<VarBuilder<'static>> {
-    let tensors = validate(path, read_state_dict(path, device)?, cfg)?;
+/// NaN or infinite weights are refused unless `allow_nonfinite`.
+pub fn load(
+    path: &Path,
+    cfg: &Config,
+    device: &Device,
+    allow_nonfinite: bool,
+) -> Result<VarBuilder<'static>> {
+    let tensors = read_model_tensors(path, cfg, device, allow_nonfinite)?;
     Ok(VarBuilder::from_tensors(tensors, DType::F32, device))
+}
+
+/// The tensors of `path` that the model of `cfg` reads, validated, and checked
+/// to be finite unless `allow_nonfinite`.
+pub fn read_model_tensors(
+    path: &Path,
+    cfg: &Config,
+    device: &Device,
+    allow_nonfinite: bool,
+) -> Result<StateDict> {
+    let tensors = validate(path, read_state_dict(path, device)?, cfg)?;
+    if !allow_nonfinite {
+        super::finite::check_finite(path, &tensors)?;
+    }
+    Ok(tensors)
 }
 
 /// A VarBuilder of random weights with the model's shapes, for benchmarks:

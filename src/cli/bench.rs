@@ -17,6 +17,8 @@ pub struct Args {
     /// Time random weights of the released shapes instead of a checkpoint.
     #[arg(long)]
     random_weights: bool,
+    #[command(flatten)]
+    finite: super::FiniteArg,
     #[arg(long, default_value_t = 128)]
     height: usize,
     #[arg(long, default_value_t = 256)]
@@ -57,7 +59,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     let device = args.device.open()?;
     let start = Instant::now();
-    let builder = super::builder(None, args.precision).device(&device);
+    let builder = super::builder(None, args.precision)
+        .allow_nonfinite(args.finite.allow_nonfinite)
+        .device(&device);
     let model = load(&args, builder, &device)?;
     let load_s = start.elapsed().as_secs_f64();
     // Copies on their own pools share the weights: the peak RSS is one model's.

@@ -11,12 +11,20 @@ use mcstereo::Config;
 pub struct Args {
     /// The checkpoint to convert (.pth or .safetensors).
     input: PathBuf,
-    /// Folder to write model.safetensors and config.json into (created if needed).
+    /// Folder to write model.safetensors and config.json into (created if
+    /// needed, in an existing folder); both files appear or neither does.
     out_dir: PathBuf,
+    #[command(flatten)]
+    finite: super::FiniteArg,
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
-    let s = mcstereo::checkpoint::convert::convert(&args.input, &args.out_dir, &Config::default())?;
+    let s = mcstereo::checkpoint::convert::convert_with(
+        &args.input,
+        &args.out_dir,
+        &Config::default(),
+        args.finite.allow_nonfinite,
+    )?;
     outln!("wrote {} and {}", s.weights.display(), s.config.display())?;
     outln!("tensors:    {}", s.tensors)?;
     outln!("parameters: {}", s.parameters)?;

@@ -79,6 +79,17 @@ pub struct ModelArgs {
     /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
     #[arg(long, default_value = "cpu", value_parser = parse_device)]
     pub device: DeviceArg,
+    #[command(flatten)]
+    pub finite: FiniteArg,
+}
+
+/// `--allow-nonfinite`, on every command that loads weights.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct FiniteArg {
+    /// Accept weights that hold NaN or infinite values instead of refusing
+    /// them (they give wrong disparities without an error).
+    #[arg(long)]
+    pub allow_nonfinite: bool,
 }
 
 /// A `--device` value, opened when the model loads.
@@ -151,6 +162,7 @@ impl ModelArgs {
         self.check()?;
         let device = self.device.open()?;
         Ok(builder(self.threads, self.precision)
+            .allow_nonfinite(self.finite.allow_nonfinite)
             .device(&device)
             .load(weights)?)
     }

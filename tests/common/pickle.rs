@@ -10,8 +10,17 @@ use zip::{CompressionMethod, ZipWriter};
 
 /// Writes a zip of stored (uncompressed) entries with the `zip` crate.
 pub fn write_stored_zip<'a>(path: &Path, entries: impl IntoIterator<Item = (&'a str, &'a [u8])>) {
+    write_zip(path, entries, CompressionMethod::Stored);
+}
+
+/// Writes a zip whose every entry is compressed with `method`.
+pub fn write_zip<'a>(
+    path: &Path,
+    entries: impl IntoIterator<Item = (&'a str, &'a [u8])>,
+    method: CompressionMethod,
+) {
     let mut zip = ZipWriter::new(File::create(path).unwrap());
-    let options = SimpleFileOptions::default().compression_method(CompressionMethod::Stored);
+    let options = SimpleFileOptions::default().compression_method(method);
     for (name, bytes) in entries {
         zip.start_file(name, options).unwrap();
         zip.write_all(bytes).unwrap();
@@ -94,6 +103,8 @@ pub struct Crafted<'a> {
     pub persistent_len: usize,
     /// Arguments of `_rebuild_tensor_v2` kept (6 is torch's).
     pub rebuild_len: usize,
+    /// Where the tensor starts in its storage, in elements.
+    pub offset: i32,
 }
 
 impl Default for Crafted<'_> {
@@ -107,14 +118,29 @@ impl Default for Crafted<'_> {
             stride: &[3, 1],
             persistent_len: 5,
             rebuild_len: 6,
+            offset: 0,
         }
     }
 }
 
 /// `{name: tensor}` as torch pickles it (protocol 2).
 pub fn crafted_pickle(t: &Crafted) -> Vec<u8> {
+    crafted_dict(std::slice::from_ref(t))
+}
+
+/// `{name: tensor, ...}` of every tensor in `tensors`, as torch pickles it.
+pub fn crafted_dict(tensors: &[Crafted]) -> Vec<u8> {
     let mut p = Pickle::new();
-    p.op(b'}').unicode(t.name);
+    p.op(b'}');
+    for t in tensors {
+        push_entry(&mut p, t);
+    }
+    p.finish()
+}
+
+/// One `name: tensor` item, set into the dict on the stack.
+fn push_entry(p: &mut Pickle, t: &Crafted) {
+    p.unicode(t.name);
     p.global("torch._utils", "_rebuild_tensor_v2").op(b'(');
     let mut args = 0;
     let mut arg = |p: &mut Pickle, f: &dyn Fn(&mut Pickle)| {
@@ -123,7 +149,7 @@ pub fn crafted_pickle(t: &Crafted) -> Vec<u8> {
         }
         args += 1;
     };
-    arg(&mut p, &|p| {
+    arg(p, &|p| {
         p.op(b'(');
         let fields: [&dyn Fn(&mut Pickle); 5] = [
             &|p| {
@@ -147,23 +173,22 @@ pub fn crafted_pickle(t: &Crafted) -> Vec<u8> {
         }
         p.op(b't').op(b'Q');
     });
-    arg(&mut p, &|p| {
-        p.int(0);
+    arg(p, &|p| {
+        p.int(t.offset);
     });
-    arg(&mut p, &|p| {
+    arg(p, &|p| {
         p.ints(t.shape);
     });
-    arg(&mut p, &|p| {
+    arg(p, &|p| {
         p.ints(t.stride);
     });
-    arg(&mut p, &|p| {
+    arg(p, &|p| {
         p.op(0x89);
     });
-    arg(&mut p, &|p| {
+    arg(p, &|p| {
         p.global("collections", "OrderedDict").op(b')').op(b'R');
     });
     p.op(b't').op(b'R').op(b's');
-    p.finish()
 }
 
 /// A `.pth` zip holding `pickle` and one storage `archive/data/0` of `storage` bytes.
