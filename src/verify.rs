@@ -148,7 +148,19 @@ fn it(i: usize, name: &str) -> String {
 
 /// Compares `ours` with the dump's array `name`; an error names its file.
 fn compare(stage: String, ours: &Tensor, dump: &Dump, name: &str) -> Result<StageError> {
-    compare_with(stage, ours, &dump.load(name)?, &dump.path(name))
+    Ok(compare_dumped(stage, ours, dump, name)?.0)
+}
+
+/// [`compare`], also returning the dumped array, which later stages take in.
+fn compare_dumped(
+    stage: String,
+    ours: &Tensor,
+    dump: &Dump,
+    name: &str,
+) -> Result<(StageError, Tensor)> {
+    let theirs = dump.load(name)?;
+    let row = compare_with(stage, ours, &theirs, &dump.path(name))?;
+    Ok((row, theirs))
 }
 
 /// Compares `ours` with `theirs`, read from `file`.
@@ -247,14 +259,8 @@ fn iterations(
         let stage = model.config.stage(i);
         let disp_topk = dump.load(&it(i, "in_disp_topk"))?;
         let lookup = pyramid.lookup(&disp_topk, stage.radius)?;
-        let corr_name = it(i, "in_corr");
-        let corr = dump.load(&corr_name)?;
-        rows.push(compare_with(
-            it(i, "lookup"),
-            &lookup.corr,
-            &corr,
-            &dump.path(&corr_name),
-        )?);
+        let (row, corr) = compare_dumped(it(i, "lookup"), &lookup.corr, dump, &it(i, "in_corr"))?;
+        rows.push(row);
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));
         let mut net = [load_net(0)?, load_net(1)?, load_net(2)?];
         let block = &model.update_blocks[stage.update_block];
@@ -269,24 +275,13 @@ fn iterations(
             )?);
         }
         let delta_name = it(i, "out_delta_cost");
-        let delta = dump.load(&delta_name)?;
-        rows.push(compare_with(
-            it(i, "delta cost"),
-            &out.delta_cost,
-            &delta,
-            &dump.path(&delta_name),
-        )?);
-        let mask_name = it(i, "out_mask");
-        let mask = dump.load(&mask_name)?;
+        let (row, delta) = compare_dumped(it(i, "delta cost"), &out.delta_cost, dump, &delta_name)?;
+        rows.push(row);
         let our_mask = out
             .mask
             .ok_or_else(|| Error::input("the update block returned no mask"))?;
-        rows.push(compare_with(
-            it(i, "mask"),
-            &our_mask,
-            &mask,
-            &dump.path(&mask_name),
-        )?);
+        let (row, mask) = compare_dumped(it(i, "mask"), &our_mask, dump, &it(i, "out_mask"))?;
+        rows.push(row);
         let refined = refine(
             &lookup.local_cost,
             &delta,

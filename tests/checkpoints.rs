@@ -71,6 +71,11 @@ fn weights_error<T>(result: mcstereo::Result<T>, path: &Path) -> String {
     }
 }
 
+/// The one-line error of reading `path`, which must be refused.
+fn read_refused(path: &Path) -> String {
+    weights_error(read_state_dict(path, &Device::Cpu), path)
+}
+
 const STEM: &str = "fnet.backbone.stem_0.weight";
 
 fn stem_len() -> usize {
@@ -235,70 +240,70 @@ fn rename_entry(path: &Path, from: &str, to: &str, nth: usize) {
     std::fs::write(path, bytes).unwrap();
 }
 
-fn write_two_storages(path: &Path) {
+/// The two-storage checkpoint, with `extra` entries after the pickle.
+fn write_two_storages(path: &Path, extra: &[(&str, &[u8])]) {
     let (pickle, w, v) = two_storage_entries();
-    write_stored_zip(
-        path,
-        [
-            ("archive/data.pkl", pickle.as_slice()),
+    let entries = [("archive/data.pkl", pickle.as_slice())]
+        .into_iter()
+        .chain(extra.iter().copied())
+        .chain([
             ("archive/data/0", w.as_slice()),
             ("archive/data/1", v.as_slice()),
-        ],
-    );
+        ]);
+    write_stored_zip(path, entries);
 }
 
 #[test]
 fn the_crafted_zip_loads_before_it_is_tampered_with() {
     let dir = scratch("zip-ok");
     let path = dir.join("ok.pth");
-    write_two_storages(&path);
+    write_two_storages(&path, &[]);
     let sd = read_state_dict(&path, &Device::Cpu).unwrap();
     let v = sd["v"].flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert_eq!(v, [100.0, 101.0, 102.0, 103.0, 104.0, 105.0]);
 }
 
+/// A second `data/0` (torch reads one copy, a last-wins reader the other)
+/// and a second `data.pkl` (torch uses the first): both headers of the
+/// entry are renamed, so the central directory lists one name twice.
 #[test]
 fn duplicate_entry_names_are_refused() {
+    let empty_dict = crafted_dict(&[]);
+    let cases = [
+        (
+            "dup-storage.pth",
+            "archive/data/1",
+            "archive/data/0",
+            vec![],
+        ),
+        (
+            "dup-pickle.pth",
+            "archive/data.pkx",
+            "archive/data.pkl",
+            vec![("archive/data.pkx", empty_dict.as_slice())],
+        ),
+    ];
     let dir = scratch("zip-dup");
-    let path = dir.join("dup.pth");
-    write_two_storages(&path);
-    // Both headers of data/1 now say data/0: two entries of one name.
-    rename_entry(&path, "archive/data/1", "archive/data/0", 1);
-    rename_entry(&path, "archive/data/1", "archive/data/0", 0);
-    let text = weights_error(read_state_dict(&path, &Device::Cpu), &path);
-    assert!(text.contains("lists an entry name twice"), "{text}");
-}
-
-#[test]
-fn two_data_pkl_entries_are_refused() {
-    let dir = scratch("zip-pkl");
-    let path = dir.join("two-pickles.pth");
-    let (pickle, w, v) = two_storage_entries();
-    write_stored_zip(
-        &path,
-        [
-            ("archive/data.pkl", pickle.as_slice()),
-            ("archive/data.pkx", crafted_dict(&[]).as_slice()),
-            ("archive/data/0", w.as_slice()),
-            ("archive/data/1", v.as_slice()),
-        ],
-    );
-    rename_entry(&path, "archive/data.pkx", "archive/data.pkl", 1);
-    rename_entry(&path, "archive/data.pkx", "archive/data.pkl", 0);
-    let text = weights_error(read_state_dict(&path, &Device::Cpu), &path);
-    assert!(text.contains("lists an entry name twice"), "{text}");
+    for (file, from, to, extra) in cases {
+        let path = dir.join(file);
+        write_two_storages(&path, &extra);
+        rename_entry(&path, from, to, 1);
+        rename_entry(&path, from, to, 0);
+        let text = read_refused(&path);
+        assert!(text.contains("lists an entry name twice"), "{text}");
+    }
 }
 
 #[test]
 fn a_local_name_other_than_the_central_one_is_refused() {
     let dir = scratch("zip-local");
     let path = dir.join("swapped.pth");
-    write_two_storages(&path);
+    write_two_storages(&path, &[]);
     // The local headers swap names; the central directory does not.
     rename_entry(&path, "archive/data/0", "archive/data/X", 0);
     rename_entry(&path, "archive/data/1", "archive/data/0", 0);
     rename_entry(&path, "archive/data/X", "archive/data/1", 0);
-    let text = weights_error(read_state_dict(&path, &Device::Cpu), &path);
+    let text = read_refused(&path);
     assert!(
         text.contains("archive/data/0") && text.contains("filename mismatch"),
         "{text}"
@@ -331,13 +336,14 @@ fn one_storage_pickle() -> Vec<u8> {
     crafted_dict(&tensors)
 }
 
-fn random_storage() -> (Vec<f32>, Vec<u8>) {
+/// Writes the one-storage checkpoint with `write` and checks every view's values.
+fn views_load_from(tag: &str, write: fn(&Path, &[u8], &[u8])) {
+    let dir = scratch(tag);
+    let path = dir.join("views.pth");
     let values = Rng::new(35).uniform_vec(VIEWS * VIEW_LEN, 1.0);
-    let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    (values, bytes)
-}
-
-fn assert_views_of(sd: &StateDict, values: &[f32]) {
+    let storage: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    write(&path, &one_storage_pickle(), &storage);
+    let sd = read_state_dict(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(sd.len(), VIEWS);
     for i in 0..VIEWS {
         let t = sd[&format!("t{i}")].to_vec1::<f32>().unwrap();
@@ -348,12 +354,7 @@ fn assert_views_of(sd: &StateDict, values: &[f32]) {
 /// Charged once per view, the storage alone would spend 8x the file's size.
 #[test]
 fn views_of_one_storage_charge_and_read_it_once() {
-    let dir = scratch("shared");
-    let path = dir.join("flat.pth");
-    let (values, storage) = random_storage();
-    write_pth(&path, &one_storage_pickle(), &storage);
-    let sd = read_state_dict(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
-    assert_views_of(&sd, &values);
+    views_load_from("shared", write_pth);
 }
 
 #[test]
@@ -371,7 +372,7 @@ fn views_that_disagree_on_their_storage_are_refused() {
         },
     ]);
     write_pth(&path, &pickle, &[0u8; 24]);
-    let text = weights_error(read_state_dict(&path, &Device::Cpu), &path);
+    let text = read_refused(&path);
     assert!(text.contains("see storage 0 differently"), "{text}");
 }
 
@@ -389,12 +390,7 @@ fn deflated_pth(path: &Path, pickle: &[u8], storage: &[u8]) {
 
 #[test]
 fn deflated_entries_are_read() {
-    let dir = scratch("deflate");
-    let path = dir.join("deflated.pth");
-    let (values, storage) = random_storage();
-    deflated_pth(&path, &one_storage_pickle(), &storage);
-    let sd = read_state_dict(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
-    assert_views_of(&sd, &values);
+    views_load_from("deflate", deflated_pth);
 }
 
 /// 64 MiB of zeros deflate to ~64 KiB: the inflated size is charged to the
@@ -413,7 +409,7 @@ fn a_deflate_bomb_is_refused_by_the_budget() {
     deflated_pth(&path, &pickle, &vec![0u8; 4 * numel as usize]);
     let file_size = std::fs::metadata(&path).unwrap().len();
     assert!(file_size < 1 << 20, "{file_size}");
-    let text = weights_error(read_state_dict(&path, &Device::Cpu), &path);
+    let text = read_refused(&path);
     assert!(text.contains("past 4x its own"), "{text}");
 }
 
