@@ -140,8 +140,8 @@ fn all_nan_weights_give_one_short_line() {
     assert!(text.contains(" more"), "{text}");
 }
 
-/// `convert` refuses what the loaders refuse, writing nothing; the flag on
-/// `convert`, `bench` and `verify` lets the weights through.
+/// `convert`, `verify`, `bench` and `infer` refuse the weights, writing
+/// nothing; the flag (which `eval` has too) lets them through.
 #[test]
 fn the_cli_refuses_nonfinite_weights_unless_allowed() {
     let dir = scratch("nan-cli");
@@ -150,7 +150,7 @@ fn the_cli_refuses_nonfinite_weights_unless_allowed() {
     let refused = mcstereo(&["convert", s(&path), s(&out)]);
     assert_clean_failure(&refused, &format!("{STEM} holds 1 NaN"));
     assert!(!out.exists(), "a refused convert created {}", out.display());
-    assert_eq!(dir.entries(), ["nan.safetensors"]);
+    assert_eq!(dir.entries(), ["nan.safetensors"], "nothing written");
     assert_ok(&mcstereo(&[
         "convert",
         "--allow-nonfinite",
@@ -174,6 +174,27 @@ fn the_cli_refuses_nonfinite_weights_unless_allowed() {
     let bench = [&bench[..], &["--iters", "1", "--repeats", "1"]].concat();
     assert_clean_failure(&mcstereo(&bench), &format!("{STEM} holds 1 NaN"));
     assert_ok(&mcstereo(&[&bench[..], &["--allow-nonfinite"]].concat()));
+
+    let (left, right, output) = (dir.join("l.png"), dir.join("r.png"), dir.join("o.npy"));
+    for image in [&left, &right] {
+        image::RgbImage::from_pixel(64, 64, image::Rgb([90, 120, 150]))
+            .save(image)
+            .unwrap();
+    }
+    let infer = [
+        "infer",
+        "--weights",
+        s(&path),
+        "--left",
+        s(&left),
+        "--right",
+        s(&right),
+    ];
+    let infer = [&infer[..], &["--output", s(&output), "--iters", "1"]].concat();
+    assert_clean_failure(&mcstereo(&infer), &format!("{STEM} holds 1 NaN"));
+    assert!(!output.exists());
+    assert_ok(&mcstereo(&[&infer[..], &["--allow-nonfinite"]].concat()));
+    assert!(output.is_file());
     for command in ["infer", "eval", "verify", "bench", "convert"] {
         let help = mcstereo(&[command, "--help"]);
         let help = String::from_utf8_lossy(&help.stdout);

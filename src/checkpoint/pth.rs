@@ -14,7 +14,7 @@ use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use zip::read::ZipReadOptions;
 
 use super::pickle::{self, PickleErrorKind, TensorRef, Value};
@@ -62,14 +62,23 @@ pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
     };
     let mut built = Vec::with_capacity(tensors.len());
     for (key, views) in by_storage(&tensors).map_err(fail)? {
+        // Every view is checked and charged before its storage is read.
+        let checked = views
+            .iter()
+            .map(|&(name, t)| {
+                let view = View::of(t, &mut budget);
+                view.map_err(|m| fail(format!("tensor {name}: {m}")))
+            })
+            .collect::<Result<Vec<View>>>()?;
         let entry = format!("{prefix}data/{key}");
         let (first, t) = views[0];
         let bytes = read_storage(&mut zip, &entry, t, &mut budget)
             .map_err(|m| fail(format!("tensor {first}: {m}")))?;
-        for (name, t) in views {
-            let tensor = build_tensor(&bytes, name, t, &mut budget, device)
+        for ((name, _), view) in views.iter().zip(checked) {
+            let tensor = view
+                .build(&bytes, device)
                 .map_err(|m| fail(format!("tensor {name}: {m}")))?;
-            built.push((name.clone(), tensor));
+            built.push((name.to_string(), tensor));
         }
     }
     built.sort_by(|a, b| a.0.cmp(&b.0));
@@ -391,26 +400,38 @@ fn read_storage(
     read_entry(zip, entry, stored)
 }
 
-/// Checks `t` against its storage's bytes and builds it.
-fn build_tensor(
-    storage: &[u8],
-    name: &str,
-    t: &TensorRef,
-    budget: &mut Budget,
-    device: &Device,
-) -> std::result::Result<Tensor, String> {
-    let kind = t.storage.kind;
-    let dtype = kind.dtype().ok_or_else(|| {
-        format!(
-            "its storage type torch.{} has no candle dtype",
-            kind.class_name()
-        )
-    })?;
-    let layout = Layout::of(t)?;
-    let elem = kind.element_size();
-    budget.spend((layout.numel * elem) as u64, &format!("tensor {name}"))?;
-    let data = layout.gather(storage, elem);
-    Tensor::from_raw_buffer(&data, dtype, &layout.dims, device).map_err(|e| e.to_string())
+/// A tensor whose dtype and layout are checked, its bytes charged.
+struct View {
+    dtype: DType,
+    elem: usize,
+    layout: Layout,
+}
+
+impl View {
+    fn of(t: &TensorRef, budget: &mut Budget) -> std::result::Result<View, String> {
+        let kind = t.storage.kind;
+        let dtype = kind.dtype().ok_or_else(|| {
+            format!(
+                "its storage type torch.{} has no candle dtype",
+                kind.class_name()
+            )
+        })?;
+        let layout = Layout::of(t)?;
+        let elem = kind.element_size();
+        budget.spend((layout.numel * elem) as u64, "the tensor")?;
+        Ok(View {
+            dtype,
+            elem,
+            layout,
+        })
+    }
+
+    /// The tensor, gathered from its storage's bytes.
+    fn build(&self, storage: &[u8], device: &Device) -> std::result::Result<Tensor, String> {
+        let data = self.layout.gather(storage, self.elem);
+        Tensor::from_raw_buffer(&data, self.dtype, &self.layout.dims, device)
+            .map_err(|e| e.to_string())
+    }
 }
 
 /// Explains a file that is not a zip: a legacy (pre-1.6) pickle, or not a checkpoint.
