@@ -107,13 +107,16 @@ impl Dump {
     /// A tensor error of the model run on this dump's arrays (one of them
     /// has a shape the model cannot take) names the dump folder.
     fn blame(&self, e: Error) -> Error {
-        match e {
-            Error::Candle(e) => Error::format(
-                &self.dir,
-                format!("the model cannot run on this dump's arrays: {e}"),
-            ),
-            e => e,
-        }
+        let reason = match e {
+            // The message alone: under RUST_BACKTRACE a backtrace rides along.
+            Error::Candle(candle_core::Error::WithBacktrace { inner, .. }) => inner.to_string(),
+            Error::Candle(e) => e.to_string(),
+            e => return e,
+        };
+        Error::format(
+            &self.dir,
+            format!("the model cannot run on this dump's arrays: {reason}"),
+        )
     }
 
     /// A float32 array, or an int64 one converted to float32.

@@ -499,27 +499,46 @@ fn convert_refuses_to_overwrite_its_input() {
 // 10: verify's shape errors
 // ---------------------------------------------------------------------------
 
-/// A dump folder of links to case-a's arrays, but `fmap_left.npy` of another shape.
-#[test]
-fn a_dump_array_of_another_shape_is_named() {
-    let dir = scratch("verify-shape");
+/// A dump folder of links to case-a's arrays but `name`, written with `shape`.
+fn dump_with(tag: &str, name: &str, shape: &[usize]) -> (TempDir, PathBuf) {
+    let dir = scratch(tag);
     let case = common::fixture_path("case-a", "");
     for entry in std::fs::read_dir(&case).unwrap() {
         let entry = entry.unwrap();
-        let name = entry.file_name();
-        if name != "fmap_left.npy" {
-            std::os::unix::fs::symlink(entry.path(), dir.join(&name)).unwrap();
+        if entry.file_name() != name {
+            std::os::unix::fs::symlink(entry.path(), dir.join(entry.file_name())).unwrap();
         }
     }
-    let bad = dir.join("fmap_left.npy");
-    mcstereo::io::write_npy_f32(&bad, &[1, 2, 3], &[0.0; 6]).unwrap();
+    let bad = dir.join(name);
+    let zeros = vec![0.0; shape.iter().product()];
+    mcstereo::io::write_npy_f32(&bad, shape, &zeros).unwrap();
+    (dir, bad)
+}
+
+fn verify_error(dir: &Path) -> String {
     let model = common::model_on(mcstereo::kernels::isa::Isa::Portable);
-    let dump = mcstereo::verify::Dump::open(&dir).unwrap();
-    let e = mcstereo::verify::verify(model, &dump)
-        .unwrap_err()
-        .to_string();
+    let dump = mcstereo::verify::Dump::open(dir).unwrap();
+    let e = mcstereo::verify::verify(model, &dump).unwrap_err();
+    let text = e.to_string();
+    assert!(!text.contains('\n'), "one line: {text}");
+    text
+}
+
+/// A dumped output of another shape than the model's: its file is named.
+#[test]
+fn a_dump_array_of_another_shape_is_named() {
+    let (dir, bad) = dump_with("verify-shape", "fmap_left.npy", &[1, 2, 3]);
+    let e = verify_error(&dir);
     assert!(
         e.contains(&bad.display().to_string()) && e.contains("holds shape [1, 2, 3]"),
         "{e}"
     );
+}
+
+/// A dumped input the model cannot take: the dump folder is named.
+#[test]
+fn a_dump_input_the_model_cannot_take_is_named() {
+    let (dir, _) = dump_with("verify-input", "image_left.npy", &[2, 3]);
+    let e = verify_error(&dir);
+    assert!(e.contains(&dir.display().to_string()), "{e}");
 }
