@@ -25,9 +25,15 @@ pub struct Args {
     /// Left image(s): a file, a folder, or a quoted glob such as 'data/*/im0.png'.
     #[arg(long, required_unless_present = "pairs")]
     left: Option<String>,
-    /// Right image(s), paired with the left ones by sorted name.
+    /// Right image(s), paired with the left ones by name: the same path below
+    /// the folder (or the glob's folders), with the last left/right marker
+    /// (im0/im1, image_2/image_3, left/right, _L/_R, cam0/cam1) set aside.
     #[arg(long, required_unless_present = "pairs")]
     right: Option<String>,
+    /// Run the pairs found even when some images have no partner by name
+    /// (they are still listed); without it they are an error.
+    #[arg(long, conflicts_with = "pairs")]
+    allow_unpaired: bool,
     /// A text file with one "LEFT RIGHT [OUTPUT]" line per pair, paths
     /// relative to the file's folder; lines without OUTPUT need --output-dir.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["left", "right", "output"])]
@@ -291,7 +297,7 @@ fn inputs(args: &Args) -> Result<Vec<(PathBuf, PathBuf, Option<PathBuf>)>> {
                 (l, r, row.next())
             })
             .collect(),
-        (None, Some(left), Some(right)) => pairs::pair(left, right)?
+        (None, Some(left), Some(right)) => pairs::pair(left, right, args.allow_unpaired)?
             .into_iter()
             .map(|(l, r)| (l, r, None))
             .collect(),

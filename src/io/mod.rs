@@ -12,6 +12,7 @@ mod ground_truth;
 pub mod image;
 mod map;
 pub mod npy;
+pub mod pairing;
 pub mod pfm;
 pub mod png;
 mod samples;
