@@ -27,21 +27,25 @@ fn image(dir: &Path, name: &str, view: Option<&str>) {
     }
 }
 
-fn infer(left: &Path, right: &Path, out: &Path, extra: &[&str]) -> Output {
-    let mut args = vec!["infer", "--weights"];
+/// `infer` with the test checkpoint and one iteration.
+fn infer_with(args: &[&str]) -> Output {
     let weights = checkpoint();
-    args.push(s(&weights));
-    args.extend([
+    let mut all = vec!["infer", "--weights", s(&weights), "--iters", "1"];
+    all.extend(args);
+    mcstereo(&all)
+}
+
+fn infer(left: &Path, right: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
         "--left",
         s(left),
         "--right",
         s(right),
         "--output-dir",
         s(out),
-    ]);
-    args.extend(["--iters", "1"]);
+    ];
     args.extend(extra);
-    mcstereo(&args)
+    infer_with(&args)
 }
 
 /// Exit 1, no panic, the `lines` (exactly, in order) then one `error:` line
@@ -133,19 +137,8 @@ fn allow_unpaired_runs_the_matched_pairs_and_still_lists_the_others() {
     assert_eq!(written, ["000002_10.npy"], "{stderr}");
     // The disparity is the one of the matched pair given as two files.
     let single = dir.join("single.npy");
-    let one = mcstereo(&[
-        "infer",
-        "--weights",
-        s(&checkpoint()),
-        "--left",
-        s(&l.join("000002_10.png")),
-        "--right",
-        s(&r.join("000002_10.png")),
-        "--output",
-        s(&single),
-        "--iters",
-        "1",
-    ]);
+    let (l, r) = (l.join("000002_10.png"), r.join("000002_10.png"));
+    let one = infer_with(&["--left", s(&l), "--right", s(&r), "--output", s(&single)]);
     assert_ok(&one);
     assert_eq!(
         std::fs::read(out.join("000002_10.npy")).unwrap(),
@@ -198,14 +191,6 @@ fn allow_unpaired_does_not_go_with_a_pairs_list() {
     assert_usage_error(&o, "--allow-unpaired");
 }
 
-fn infer_list(list: &Path, extra: &[&str]) -> Output {
-    let weights = checkpoint();
-    let mut args = vec!["infer", "--weights", s(&weights), "--pairs", s(list)];
-    args.extend(["--iters", "1"]);
-    args.extend(extra);
-    mcstereo(&args)
-}
-
 #[test]
 fn a_pairs_list_with_a_byte_order_mark_runs() {
     let dir = scratch("pairs-bom");
@@ -213,7 +198,7 @@ fn a_pairs_list_with_a_byte_order_mark_runs() {
     image(dir.path(), "r.png", Some("right"));
     let list = dir.join("list.txt");
     std::fs::write(&list, "\u{feff}l.png r.png out.npy\n").unwrap();
-    assert_ok(&infer_list(&list, &[]));
+    assert_ok(&infer_with(&["--pairs", s(&list)]));
     assert!(dir.join("out.npy").is_file());
 }
 
@@ -240,7 +225,7 @@ fn control_characters_in_a_pairs_list_are_refused_with_the_line() {
         ("l.png 'r\t.png' c.npy\n", 1, "RIGHT", "U+0009"),
     ] {
         std::fs::write(&list, text).unwrap();
-        let o = infer_list(&list, &[]);
+        let o = infer_with(&["--pairs", s(&list)]);
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{text:?}: {stderr}");
         assert_eq!(stderr.lines().count(), 1, "{text:?}: {stderr}");
@@ -258,4 +243,20 @@ fn control_characters_in_a_pairs_list_are_refused_with_the_line() {
             "{text:?}: nothing written"
         );
     }
+}
+
+#[test]
+fn eval_reads_its_pairs_list_by_the_same_rules() {
+    let dir = scratch("pairs-eval");
+    let list = dir.join("list.txt");
+    std::fs::write(&list, "\u{feff}l.png r.png 'gt\0.pfm'\n").unwrap();
+    let weights = checkpoint();
+    let o = mcstereo(&["eval", "--weights", s(&weights), "--pairs", s(&list)]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("line 1: column GROUND_TRUTH holds a control character (U+0000)"),
+        "{stderr}"
+    );
 }

@@ -10,11 +10,12 @@
 //! by one. Only the last marker of the whole relative path is set aside, so
 //! that a scene named `left_turn` keeps its name: `left_turn/im0.png` pairs with
 //! `left_turn/im1.png`. Everything else, the extension included, must be equal.
+//! An image that both sides list belongs to the side whose marker it carries.
 //!
 //! An image with no partner is reported, with the name its partner would have,
 //! never paired with a neighbour.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::ffi::{OsStr, OsString};
 use std::path::{Component, Path, PathBuf};
 
@@ -87,8 +88,12 @@ pub struct Pairing {
 /// side with the same name once their markers are set aside (`im0.png` and
 /// `IM0.png`) are an error, since either could be the partner.
 pub fn pair_by_name(left: Side, right: Side) -> Result<Pairing> {
-    let lefts = named(left, View::Left, right.root)?;
-    let rights = named(right, View::Right, left.root)?;
+    let (left_files, right_files) = (
+        own_files(left, right.files, View::Left),
+        own_files(right, left.files, View::Right),
+    );
+    let lefts = named(left.root, &left_files, View::Left, right.root)?;
+    let rights = named(right.root, &right_files, View::Right, left.root)?;
     let mut rights: HashMap<_, _> = rights.into_iter().collect();
     let mut pairing = Pairing::default();
     for (key, image) in lefts {
@@ -106,12 +111,30 @@ pub fn pair_by_name(left: Side, right: Side) -> Result<Pairing> {
     Ok(pairing)
 }
 
-/// A side's images by key, in the order of `side.files`.
-fn named(side: Side, view: View, other_root: &Path) -> Result<Vec<(Vec<OsString>, Named)>> {
+/// The files of `side` that are `view`'s: a file that both sides list (one
+/// folder given as both, holding `x_L.png` and `x_R.png`) belongs to the side
+/// whose marker it carries, so that it is not also reported as unpaired there.
+fn own_files(side: Side, other: &[PathBuf], view: View) -> Vec<PathBuf> {
+    let other: HashSet<&PathBuf> = other.iter().collect();
+    let theirs = |path: &PathBuf| {
+        let parts = below(path, side.root);
+        last_marker(&parts, view).is_none() && last_marker(&parts, view.other()).is_some()
+    };
+    let mine = |path: &&PathBuf| !(other.contains(path) && theirs(path));
+    side.files.iter().filter(mine).cloned().collect()
+}
+
+/// `files` by key, in their order.
+fn named(
+    root: &Path,
+    files: &[PathBuf],
+    view: View,
+    other_root: &Path,
+) -> Result<Vec<(Vec<OsString>, Named)>> {
     let mut seen: HashMap<Vec<OsString>, PathBuf> = HashMap::new();
-    let mut all = Vec::with_capacity(side.files.len());
-    for path in side.files {
-        let (key, named) = Named::new(path, side.root, view);
+    let mut all = Vec::with_capacity(files.len());
+    for path in files {
+        let (key, named) = Named::new(path, root, view);
         if let Some(first) = seen.insert(key.clone(), path.clone()) {
             return Err(Error::input(format!(
                 "{} images {} and {} have the same name once the {} marker is set aside: either could pair with {}; rename one",
@@ -355,21 +378,21 @@ mod tests {
         );
     }
 
+    /// Each of `lefts` pairs with the right at the same place, nothing is left over.
+    fn assert_pairs_in_order(root: &str, lefts: &[&str], rights: &[&str]) {
+        let p = pair((root, lefts), (root, rights)).unwrap();
+        let want: Vec<_> = lefts.iter().copied().zip(rights.iter().copied()).collect();
+        assert_eq!(pairs_of(&p), want);
+        assert!(p.unpaired.is_empty(), "{:?}", p.unpaired);
+    }
+
     #[test]
     fn a_marker_in_a_folder_name_pairs_the_files_below_it() {
-        let p = pair(
-            ("d", &["d/image_2/x.png", "d/seq/Left/y.png"]),
-            ("d", &["d/image_3/x.png", "d/seq/Right/y.png"]),
-        )
-        .unwrap();
-        assert_eq!(
-            pairs_of(&p),
-            [
-                ("d/image_2/x.png", "d/image_3/x.png"),
-                ("d/seq/Left/y.png", "d/seq/Right/y.png")
-            ]
+        assert_pairs_in_order(
+            "d",
+            &["d/image_2/x.png", "d/seq/Left/y.png"],
+            &["d/image_3/x.png", "d/seq/Right/y.png"],
         );
-        assert!(p.unpaired.is_empty());
     }
 
     #[test]
@@ -386,17 +409,10 @@ mod tests {
 
     #[test]
     fn only_the_last_marker_is_set_aside() {
-        let p = pair(
-            (".", &["left_turn/im0.png", "a/scene_left_L.png"]),
-            (".", &["left_turn/im1.png", "a/scene_left_R.png"]),
-        )
-        .unwrap();
-        assert_eq!(
-            pairs_of(&p),
-            [
-                ("left_turn/im0.png", "left_turn/im1.png"),
-                ("a/scene_left_L.png", "a/scene_left_R.png")
-            ]
+        assert_pairs_in_order(
+            ".",
+            &["left_turn/im0.png", "a/scene_left_L.png"],
+            &["left_turn/im1.png", "a/scene_left_R.png"],
         );
     }
 
@@ -432,6 +448,17 @@ mod tests {
             assert!(p.pairs.is_empty(), "{l} paired with {r}");
             assert_eq!(p.unpaired.len(), 2, "{l} {r}");
         }
+    }
+
+    #[test]
+    fn one_folder_as_both_sides_gives_each_side_its_own_images() {
+        let all = ["f/a_L.png", "f/a_R.png", "f/b_L.png", "f/notes.png"];
+        let p = pair(("f", &all), ("f", &all)).unwrap();
+        assert_eq!(
+            pairs_of(&p),
+            [("f/a_L.png", "f/a_R.png"), ("f/notes.png", "f/notes.png")]
+        );
+        assert_eq!(p.unpaired, [unpaired(View::Left, "f/b_L.png", "f/b_R.png")]);
     }
 
     #[test]
