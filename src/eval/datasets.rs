@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::io::pairing::{pair_by_name, Side, View};
 
 /// One stereo pair to evaluate: images, ground truth of the left view, and
 /// the non-occlusion mask where the dataset ships one.
@@ -68,24 +69,51 @@ pub fn kitti2015_pairs(root: impl AsRef<Path>) -> Result<Vec<EvalPair>> {
             "a KITTI 2015 folder (training/image_2, image_3, disp_occ_0)",
         ));
     }
-    let mut names: Vec<String> = list_dir(&left_dir)?
+    let right_dir = base.join("image_3");
+    let mut frames = kitti_pairs_by_name(&left_dir, &right_dir)?;
+    frames.sort();
+    let pairs = frames
+        .into_iter()
+        .map(|(left, right)| {
+            let file = left.file_name().unwrap_or_default().to_os_string();
+            EvalPair {
+                name: file.to_string_lossy().trim_end_matches(".png").to_string(),
+                gt: base.join("disp_occ_0").join(&file),
+                left,
+                right,
+                nocc_mask: None,
+            }
+        })
+        .collect();
+    non_empty(pairs, &left_dir, "*_10.png images")
+}
+
+/// The `*_10.png` frames of `left_dir` with their partners in `right_dir`, by
+/// name as `infer` pairs them. A left frame without one keeps the right image
+/// it would need, which fails the pair when read, naming that file.
+fn kitti_pairs_by_name(left_dir: &Path, right_dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    let (lefts, rights) = (kitti_frames(left_dir)?, kitti_frames(right_dir)?);
+    let side = |root, files| Side { root, files };
+    let pairing = pair_by_name(side(left_dir, &lefts), side(right_dir, &rights))?;
+    let unpaired_lefts = pairing
+        .unpaired
+        .into_iter()
+        .filter(|u| u.view == View::Left);
+    let mut pairs = pairing.pairs;
+    pairs.extend(unpaired_lefts.map(|u| (u.path, u.expected)));
+    Ok(pairs)
+}
+
+/// The `*_10.png` files of `dir` (none when it is not a folder).
+fn kitti_frames(dir: &Path) -> Result<Vec<PathBuf>> {
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    Ok(list_dir(dir)?
         .into_iter()
         .filter(|(n, p)| n.ends_with("_10.png") && p.is_file())
-        .map(|(n, _)| n)
-        .collect();
-    names.sort();
-    let mut pairs = Vec::new();
-    for file in names {
-        let name = file.trim_end_matches(".png").to_string();
-        pairs.push(EvalPair {
-            left: left_dir.join(&file),
-            right: base.join("image_3").join(&file),
-            gt: base.join("disp_occ_0").join(&file),
-            nocc_mask: None,
-            name,
-        });
-    }
-    non_empty(pairs, &left_dir, "*_10.png images")
+        .map(|(_, p)| p)
+        .collect())
 }
 
 fn scene_folder_pairs(root: &Path, dataset: &str) -> Result<Vec<EvalPair>> {
@@ -206,6 +234,11 @@ mod tests {
         std::fs::write(path, b"").unwrap();
     }
 
+    /// How reading the image at `path` fails.
+    fn image_error(path: &Path) -> String {
+        crate::io::load_image(path).unwrap_err().to_string()
+    }
+
     #[test]
     fn scene_folders_with_missing_files() {
         let dir = TempDir::new("mb");
@@ -226,9 +259,7 @@ mod tests {
         // An incomplete scene is a pair whose missing file fails it when read.
         let pairs = middlebury_pairs(dir.path()).unwrap();
         assert_eq!(pairs.len(), 2);
-        let err = crate::io::load_image(&pairs[0].right)
-            .unwrap_err()
-            .to_string();
+        let err = image_error(&pairs[0].right);
         assert!(err.contains("A/im1.png"), "{err}");
         touch(dir.join("A/im1.png"));
         touch(dir.join("A/disp0GT.pfm"));
@@ -273,6 +304,15 @@ mod tests {
             touch(dir.join("training/image_3").join(name));
         }
         touch(dir.join("training/disp_occ_0/000000_10.png"));
+        // A right frame without a left one is no pair; a left one without a
+        // right one is, failing when read.
+        touch(dir.join("training/image_3/000005_10.png"));
+        touch(dir.join("training/image_2/000007_10.png"));
+        let missing_right = kitti2015_pairs(dir.path()).unwrap();
+        assert_eq!(missing_right.len(), 3);
+        let err = image_error(&missing_right[2].right);
+        assert!(err.contains("image_3/000007_10.png"), "{err}");
+        std::fs::remove_file(dir.join("training/image_2/000007_10.png")).unwrap();
         let missing_gt = kitti2015_pairs(dir.path()).unwrap();
         let err = crate::io::read_disparity(&missing_gt[1].gt)
             .unwrap_err()
