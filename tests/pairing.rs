@@ -252,11 +252,26 @@ fn eval_reads_its_pairs_list_by_the_same_rules() {
     std::fs::write(&list, "\u{feff}l.png r.png 'gt\0.pfm'\n").unwrap();
     let weights = checkpoint();
     let o = mcstereo(&["eval", "--weights", s(&weights), "--pairs", s(&list)]);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{stderr}");
-    assert_eq!(stderr.lines().count(), 1, "{stderr}");
-    assert!(
-        stderr.contains("line 1: column GROUND_TRUTH holds a control character (U+0000)"),
-        "{stderr}"
+    let needle = "line 1: column GROUND_TRUTH holds a control character (U+0000)";
+    assert_refused_with(&o, &[], &[needle]);
+}
+
+#[test]
+fn one_folder_as_both_sides_counts_each_side_by_its_marker() {
+    let dir = scratch("pair-one-folder");
+    let f = dir.join("f");
+    for name in ["a_L.png", "a_R.png", "b_L.png"] {
+        image(&f, name, None);
+    }
+    let out = dir.join("out");
+    let o = infer(&f, &f, &out, &[]);
+    let f = f.display();
+    assert_refused_with(
+        &o,
+        &[format!(
+            "--left {f}/b_L.png has no right image (expected a name like {f}/b_R.png)"
+        )],
+        &["1 image has no partner", "1 of 2 --left, 0 of 1 --right"],
     );
+    assert!(!out.exists());
 }

@@ -91,16 +91,7 @@ pub fn pair(left: &str, right: &str, allow_unpaired: bool) -> Result<Vec<(PathBu
         return Ok(pairs);
     }
     list_unpaired(&unpaired);
-    let (lefts, rights) = (l.files.len() - pairs.len(), r.files.len() - pairs.len());
-    let counts = format!(
-        "{} no partner by name ({lefts} of {} --left, {rights} of {} --right)",
-        match unpaired.len() {
-            1 => "1 image has".to_string(),
-            n => format!("{n} images have"),
-        },
-        l.files.len(),
-        r.files.len()
-    );
+    let counts = unpaired_counts(&unpaired, pairs.len());
     let matched = match pairs.len() {
         1 => "the 1 matched pair".to_string(),
         n => format!("the {n} matched pairs"),
@@ -113,6 +104,21 @@ pub fn pair(left: &str, right: &str, allow_unpaired: bool) -> Result<Vec<(PathBu
     }
     eprintln!("note: {counts}; --allow-unpaired: running {matched}");
     Ok(pairs)
+}
+
+/// "3 images have no partner by name (1 of 4 --left, 2 of 5 --right)".
+fn unpaired_counts(unpaired: &[Unpaired], pairs: usize) -> String {
+    let lefts = unpaired.iter().filter(|u| u.view == View::Left).count();
+    let rights = unpaired.len() - lefts;
+    let images = match unpaired.len() {
+        1 => "1 image has".to_string(),
+        n => format!("{n} images have"),
+    };
+    format!(
+        "{images} no partner by name ({lefts} of {} --left, {rights} of {} --right)",
+        lefts + pairs,
+        rights + pairs
+    )
 }
 
 /// One line per unpaired image, the first [`LISTED_UNPAIRED`] of them, then a count.
