@@ -86,7 +86,10 @@ mod tests {
     #[test]
     fn paths_and_messages_are_shown_with_control_characters_escaped() {
         let e = Error::format("dir/a\x1b[2J.txt", "key 'b\nc' is given twice");
-        assert_eq!(e.to_string(), "dir/a\\033[2J.txt: key 'b\\nc' is given twice");
+        assert_eq!(
+            e.to_string(),
+            "dir/a\\033[2J.txt: key 'b\\nc' is given twice"
+        );
         let e = Error::input("--left x\ry");
         assert_eq!(e.to_string(), "--left x\\ry");
     }

@@ -1,9 +1,14 @@
 //! An `eval --json-out` file given to `eval --merge`, read by the binary's own
-//! `cli/report.rs` (compiled in here by path with the `stdout` and `stage`
-//! modules it uses: the binary's modules are not part of the library).
+//! `cli/report.rs` (compiled in here by path with the `stdout`, `stderr`,
+//! `stage` and `fault` modules it uses: the binary's modules are not part of
+//! the library).
 #![no_main]
 #![allow(dead_code)]
 
+#[path = "../../src/cli/fault.rs"]
+mod fault;
+#[path = "../../src/cli/stderr.rs"]
+mod stderr;
 #[path = "../../src/cli/stdout.rs"]
 mod stdout;
 #[path = "../../src/cli/report.rs"]
@@ -11,9 +16,10 @@ mod report;
 #[path = "../../src/cli/stage.rs"]
 mod stage;
 
-/// `outln!` names its module as `$crate::cli::stdout`, as in the binary.
+/// `outln!` and `errln!` name their modules as `$crate::cli::stdout` and
+/// `$crate::cli::stderr`, as in the binary.
 mod cli {
-    pub(crate) use super::stdout;
+    pub(crate) use super::{stderr, stdout};
 }
 
 use libfuzzer_sys::fuzz_target;

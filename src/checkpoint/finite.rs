@@ -8,8 +8,8 @@ use candle_core::{DType, Device, Storage, Tensor};
 use rayon::prelude::*;
 
 use super::weights::StateDict;
-use crate::message::cut_list;
 use crate::error::{Error, Result};
+use crate::message::cut_list;
 
 /// The non-finite values of one tensor.
 struct NonFinite {

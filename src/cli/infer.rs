@@ -288,10 +288,12 @@ fn inputs(args: &Args) -> Result<Vec<(PathBuf, PathBuf, Option<PathBuf>)>> {
                 (l, r, row.next())
             })
             .collect(),
-        (None, Some(left), Some(right)) => pairs::pair(left, right, args.allow_unpaired)?
-            .into_iter()
-            .map(|(l, r)| (l, r, None))
-            .collect(),
+        (None, Some(left), Some(right)) => {
+            pairs::pair(left, right, args.allow_unpaired, &mut |l| errln!("{l}"))?
+                .into_iter()
+                .map(|(l, r)| (l, r, None))
+                .collect()
+        }
         _ => bail!("give --left and --right, or --pairs FILE"),
     };
     inputs.sort();

@@ -80,8 +80,14 @@ fn glob_root(pattern: &Path) -> PathBuf {
 
 /// Pairs left and right inputs by name (see [`mcstereo::io::pairing`]); two
 /// single files are one pair whatever their names. Unpaired images are listed
-/// on stderr, and are an error unless `allow_unpaired`.
-pub fn pair(left: &str, right: &str, allow_unpaired: bool) -> Result<Vec<(PathBuf, PathBuf)>> {
+/// through `say` (the binary's stderr: this file is also compiled into a fuzz
+/// target, which has no stderr module), and are an error unless `allow_unpaired`.
+pub fn pair(
+    left: &str,
+    right: &str,
+    allow_unpaired: bool,
+    say: &mut dyn FnMut(&str) -> Result<()>,
+) -> Result<Vec<(PathBuf, PathBuf)>> {
     let (l, r) = (expand(left, "left")?, expand(right, "right")?);
     if l.single_file && r.single_file {
         return Ok(l.files.into_iter().zip(r.files).collect());
@@ -90,7 +96,7 @@ pub fn pair(left: &str, right: &str, allow_unpaired: bool) -> Result<Vec<(PathBu
     if unpaired.is_empty() {
         return Ok(pairs);
     }
-    list_unpaired(&unpaired);
+    list_unpaired(&unpaired, say)?;
     let counts = unpaired_counts(&unpaired, pairs.len());
     let matched = match pairs.len() {
         1 => "the 1 matched pair".to_string(),
@@ -102,7 +108,9 @@ pub fn pair(left: &str, right: &str, allow_unpaired: bool) -> Result<Vec<(PathBu
     if !allow_unpaired {
         bail!("{counts}: add the missing images, or pass --allow-unpaired to run {matched} without them");
     }
-    eprintln!("note: {counts}; --allow-unpaired: running {matched}");
+    say(&format!(
+        "note: {counts}; --allow-unpaired: running {matched}"
+    ))?;
     Ok(pairs)
 }
 
@@ -122,24 +130,25 @@ fn unpaired_counts(unpaired: &[Unpaired], pairs: usize) -> String {
 }
 
 /// One line per unpaired image, the first [`LISTED_UNPAIRED`] of them, then a count.
-fn list_unpaired(unpaired: &[Unpaired]) {
+fn list_unpaired(unpaired: &[Unpaired], say: &mut dyn FnMut(&str) -> Result<()>) -> Result<()> {
     for u in unpaired.iter().take(LISTED_UNPAIRED) {
         let (flag, other) = match u.view {
             View::Left => ("--left", "right"),
             View::Right => ("--right", "left"),
         };
-        eprintln!(
+        say(&format!(
             "{flag} {} has no {other} image (expected a name like {})",
             u.path.display(),
             u.expected.display()
-        );
+        ))?;
     }
     if unpaired.len() > LISTED_UNPAIRED {
-        eprintln!(
+        say(&format!(
             "... and {} more images without a partner",
             unpaired.len() - LISTED_UNPAIRED
-        );
+        ))?;
     }
+    Ok(())
 }
 
 /// A `--pairs` list: one line of `columns` paths per pair, split as a shell
