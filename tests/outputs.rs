@@ -281,9 +281,6 @@ fn outputs_the_commit_could_not_place_are_refused_in_the_plan() {
     let long = [&batch[..], &["--confidence", "conf.npy"]].concat();
     assert_refused(&dir, &long, "is 256 bytes, over the 255");
     assert!(!dir.join("out").exists());
-    // A NUL byte in a --pairs OUTPUT column.
-    std::fs::write(dir.join("list.txt"), b"left.png right.png o\0x.npy\n").unwrap();
-    assert_refused(&dir, &["--pairs", "list.txt"], "this path holds a NUL byte");
 }
 
 #[test]

@@ -1,12 +1,11 @@
 //! What the plan ([`super::plan`]) checks about each output path before any
 //! work, so that a pair's commit cannot fail on a name, a folder or a file
-//! it could have seen: a NUL byte, a name over NAME_MAX, a folder that is a file or a
+//! it could have seen: a name over NAME_MAX, a folder that is a file or a
 //! symbolic link loop, an output that is a folder, a file that another user
 //! owns in a sticky folder.
 
 use std::fs;
 use std::io;
-use std::os::unix::ffi::OsStrExt;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::Path;
 
@@ -15,15 +14,10 @@ use anyhow::{bail, Result};
 /// NAME_MAX on Linux and the BSDs: bytes in one name of a path.
 const NAME_MAX: usize = 255;
 
-/// Refuses a path with a NUL byte or a name over NAME_MAX bytes, and an
-/// existing output that is not a file.
+/// Refuses a path with a name over NAME_MAX bytes, and an existing output
+/// that is not a file. (A NUL byte cannot reach here: no argument can hold
+/// one, and `--pairs` refuses control characters as it reads the list.)
 pub fn check_output(flag: &str, path: &Path) -> Result<()> {
-    if path.as_os_str().as_bytes().contains(&0) {
-        bail!(
-            "{flag} {}: this path holds a NUL byte, which no file name may hold",
-            path.display()
-        );
-    }
     for part in path.components() {
         let len = part.as_os_str().len();
         if len > NAME_MAX {
