@@ -31,6 +31,11 @@ pub enum Error {
     /// An argument or input value is out of range.
     #[error("{0}")]
     Input(String),
+    /// A pair too large for the memory this process may take, or for the
+    /// caller's cap on the pixels; the message gives the estimate and the
+    /// limit that binds.
+    #[error("{0}")]
+    Memory(String),
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),

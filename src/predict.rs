@@ -49,6 +49,8 @@ pub struct Prediction {
 
 /// Runs `request` on a pair of the same size. `progress` sees every
 /// iteration of every pass, numbered over all of them, and may stop the run.
+/// A pair too large for the memory of the process is refused first, with
+/// [`Error::Memory`] (see [`crate::model::memory::check_fits`]).
 pub fn predict(
     model: &MCStereo,
     left: &StereoImage,
@@ -57,6 +59,8 @@ pub fn predict(
     progress: &mut Progress,
 ) -> Result<Prediction> {
     check_request(left, right, request)?;
+    // The caller holds the pair; the tensors made of it are a second copy.
+    model.check_fits_holding(left.size.height, left.size.width, 1)?;
     let total = request.passes() * request.iters;
     let device = model.device();
     let (l, r) = (left.to_tensor(device)?, right.to_tensor(device)?);

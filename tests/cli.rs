@@ -439,7 +439,11 @@ fn images_are_sized_from_their_headers_before_decoding() {
     png_claiming(&l, 8192, 8192);
     png_claiming(&r, 8192, 8192);
     let out = infer(&l, &r, &["--max-pixels", "1000"]);
-    assert_refused(&out, &["over --max-pixels 1000", "l.png"], &out_file);
+    assert_refused(
+        &out,
+        &["over the cap of 1000 pixels", "--max-pixels", "l.png"],
+        &out_file,
+    );
     // 32768 x 32767 gray: 1 GiB decoded, 12.9 GB as 3 float planes.
     png_claiming(&l, 32768, 32767);
     let out = infer(&l, &r, &[]);

@@ -29,7 +29,8 @@ pyo3::create_exception!(
 );
 
 /// The Python exception for a library error: missing files are
-/// `FileNotFoundError`, bad values `ValueError`, the rest `mcstereo.Error`.
+/// `FileNotFoundError`, bad values and pairs too large for the memory
+/// `ValueError`, the rest `mcstereo.Error`.
 fn to_py_err(e: mcstereo::Error) -> PyErr {
     let message = e.to_string();
     match &e {
@@ -37,7 +38,7 @@ fn to_py_err(e: mcstereo::Error) -> PyErr {
             PyFileNotFoundError::new_err(message)
         }
         mcstereo::Error::Io { .. } => PyOSError::new_err(message),
-        mcstereo::Error::Input(_) => PyValueError::new_err(message),
+        mcstereo::Error::Input(_) | mcstereo::Error::Memory(_) => PyValueError::new_err(message),
         _ => Error::new_err(message),
     }
 }
@@ -211,8 +212,9 @@ impl Model {
         callback: Option<Py<PyAny>>,
     ) -> PyResult<Prediction> {
         let order = channel_order(channels)?;
-        let left = to_image(py, left, order, "left")?;
-        let right = to_image(py, right, order, "right")?;
+        let fits = |h, w| self.inner.check_fits(h, w).py();
+        let left = to_image(py, left, order, "left", fits)?;
+        let right = to_image(py, right, order, "right", fits)?;
         let raised: Mutex<Option<PyErr>> = Mutex::new(None);
         let result = py.detach(|| {
             let mut progress = |i: usize, n: usize| -> mcstereo::Result<()> {
@@ -317,7 +319,7 @@ impl Calibration {
         channels: &str,
     ) -> PyResult<Points<'py>> {
         let map = to_map(py, disparity)?;
-        let image = to_image(py, image, channel_order(channels)?, "image")?;
+        let image = to_image(py, image, channel_order(channels)?, "image", |_, _| Ok(()))?;
         let points = geometry::point_cloud(&map, &image, &self.0, max_depth).py()?;
         let xyz = points.iter().flat_map(|p| p.position).collect();
         let rgb = points.iter().flat_map(|p| p.color).collect();
@@ -421,12 +423,14 @@ fn asarray<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py,
     Ok(array.cast_into::<PyUntypedArray>()?)
 }
 
-/// An image array of any layout, by the rules of `StereoImage::from_interleaved`.
+/// An image array of any layout, by the rules of `StereoImage::from_interleaved`,
+/// once `fits` accepts its height and width: before any copy of its size.
 fn to_image(
     py: Python<'_>,
     obj: &Bound<'_, PyAny>,
     order: ChannelOrder,
     which: &str,
+    fits: impl Fn(usize, usize) -> PyResult<()>,
 ) -> PyResult<StereoImage> {
     let array = asarray(py, obj)?;
     let (height, width, channels) = match *array.shape() {
@@ -438,6 +442,7 @@ fn to_image(
             )))
         }
     };
+    fits(height, width)?;
     let dtype = array.dtype();
     let image = if dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
         interleaved::<u8>(&array, height, width, channels, order)
@@ -467,8 +472,16 @@ fn interleaved<T: mcstereo::io::Sample + numpy::Element>(
     order: ChannelOrder,
 ) -> PyResult<StereoImage> {
     let typed: PyReadonlyArrayDyn<'_, T> = array.extract()?;
-    // Logical (row-major) order, whatever the strides.
-    let samples: Vec<T> = typed.as_array().iter().copied().collect();
+    let view = typed.as_array();
+    // Logical (row-major) order, whatever the strides; allocated fallibly, as
+    // a limit tighter than the memory check saw can still meet it here.
+    let mut samples: Vec<T> = Vec::new();
+    samples.try_reserve_exact(view.len()).map_err(|_| {
+        PyValueError::new_err(format!(
+            "cannot allocate a copy of the {height}x{width}x{channels} image"
+        ))
+    })?;
+    samples.extend(view.iter().copied());
     StereoImage::from_interleaved(Size::new(height, width), channels, order, &samples).py()
 }
 

@@ -33,6 +33,7 @@ pub struct Builder {
     precision: Option<Precision>,
     isa: Option<Isa>,
     config: Option<Config>,
+    max_pixels: Option<usize>,
 }
 
 impl Default for Builder {
@@ -43,6 +44,7 @@ impl Default for Builder {
             precision: None,
             isa: None,
             config: None,
+            max_pixels: None,
         }
     }
 }
@@ -104,6 +106,14 @@ impl Builder {
         self
     }
 
+    /// Refuses pairs whose padded size exceeds `max_pixels` pixels, instead
+    /// of those whose estimated peak memory exceeds what the process may take
+    /// (the default: see [`crate::model::memory::check_fits`]).
+    pub fn max_pixels(mut self, max_pixels: usize) -> Self {
+        self.max_pixels = Some(max_pixels);
+        self
+    }
+
     /// Loads the weights of `source`: a model folder, a `.pth` or
     /// `.safetensors` file, or a hub id (see [`MCStereo::from_pretrained`]).
     pub fn load(self, source: impl AsRef<Path>) -> Result<MCStereo> {
@@ -141,10 +151,11 @@ impl Builder {
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
-        match self.threads {
+        let model = match self.threads {
             Some(threads) => MCStereo::new_on_threads(cfg, self.tier()?, vb, threads),
             None => MCStereo::new(cfg, self.tier()?, vb),
-        }
+        };
+        Ok(model?.with_max_pixels(self.max_pixels))
     }
 
     fn check_options(&self) -> Result<()> {

@@ -92,7 +92,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     check_json_out(plan, &args)?;
     let listed = pairs.len();
-    let model = args.model.load()?;
+    let model = args.model.load()?.with_max_pixels(args.max_pixels);
     let run = run_record(&args, &model, &pairs)?;
     let mut report = Report::new(args.confidence, listed, Some(run))?;
     for (index, pair) in shard::select(args.shard, pairs) {

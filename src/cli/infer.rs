@@ -133,7 +133,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
             eprintln!("skipped: every output exists (--skip-existing)");
             return Ok(ExitCode::SUCCESS);
         };
-        infer_pair(&args.model.load()?, job, &cx)?;
+        let model = args.model.load()?.with_max_pixels(args.max_pixels);
+        infer_pair(&model, job, &cx)?;
         let written: Vec<String> = job.outputs().map(|p| p.display().to_string()).collect();
         eprintln!("wrote {}", written.join(", "));
         return Ok(ExitCode::SUCCESS);
@@ -407,7 +408,7 @@ fn run_batch(jobs: &[Job], skipped: usize, cx: &Run) -> Result<ExitCode> {
     let start = Instant::now();
     let mut failures = Vec::new();
     if !jobs.is_empty() {
-        let model = cx.args.model.load()?;
+        let model = cx.args.model.load()?.with_max_pixels(cx.args.max_pixels);
         let bar = ProgressBar::new(jobs.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{bar:40} {pos}/{len} pairs  {per_sec}  eta {eta}  {msg}")

@@ -317,7 +317,8 @@ fn load_jpeg(path: &Path) -> Result<StereoImage> {
     }
     Ok(StereoImage {
         size,
-        data: to_planar(&raw, channels, pixels, |v: u8| v as f32),
+        data: to_planar(&raw, channels, pixels, |v: u8| v as f32)
+            .map_err(|e| Error::image(path, e))?,
     })
 }
 
@@ -341,34 +342,44 @@ fn planar_rgb(image: &DynamicImage) -> std::result::Result<Vec<f32>, String> {
     let eight = |v: u8| v as f32;
     let sixteen = |v: u16| v as f32 / 257.0;
     Ok(match image {
-        DynamicImage::ImageLuma8(b) => to_planar(b.as_raw(), 1, n, eight),
-        DynamicImage::ImageLumaA8(b) => to_planar(b.as_raw(), 2, n, eight),
-        DynamicImage::ImageRgb8(b) => to_planar(b.as_raw(), 3, n, eight),
-        DynamicImage::ImageRgba8(b) => to_planar(b.as_raw(), 4, n, eight),
-        DynamicImage::ImageLuma16(b) => to_planar(b.as_raw(), 1, n, sixteen),
-        DynamicImage::ImageLumaA16(b) => to_planar(b.as_raw(), 2, n, sixteen),
-        DynamicImage::ImageRgb16(b) => to_planar(b.as_raw(), 3, n, sixteen),
-        DynamicImage::ImageRgba16(b) => to_planar(b.as_raw(), 4, n, sixteen),
+        DynamicImage::ImageLuma8(b) => to_planar(b.as_raw(), 1, n, eight)?,
+        DynamicImage::ImageLumaA8(b) => to_planar(b.as_raw(), 2, n, eight)?,
+        DynamicImage::ImageRgb8(b) => to_planar(b.as_raw(), 3, n, eight)?,
+        DynamicImage::ImageRgba8(b) => to_planar(b.as_raw(), 4, n, eight)?,
+        DynamicImage::ImageLuma16(b) => to_planar(b.as_raw(), 1, n, sixteen)?,
+        DynamicImage::ImageLumaA16(b) => to_planar(b.as_raw(), 2, n, sixteen)?,
+        DynamicImage::ImageRgb16(b) => to_planar(b.as_raw(), 3, n, sixteen)?,
+        DynamicImage::ImageRgba16(b) => to_planar(b.as_raw(), 4, n, sixteen)?,
         other => return Err(format!("{:?} images are refused", other.color())),
     })
 }
 
 /// Interleaved samples with `channels` per pixel to planar RGB: one or two
 /// channels (gray, gray + alpha) replicate the gray, three or four keep RGB.
+/// The planes are allocated fallibly: an image the memory check let through
+/// can still meet a tighter limit here, and must be refused, not abort.
 pub(crate) fn to_planar<T: Copy>(
     raw: &[T],
     channels: usize,
     n: usize,
     conv: impl Fn(T) -> f32,
-) -> Vec<f32> {
-    let mut out = vec![0.0f32; 3 * n];
+) -> std::result::Result<Vec<f32>, String> {
+    let len = n.saturating_mul(3);
+    let mut out = Vec::new();
+    out.try_reserve_exact(len).map_err(|_| {
+        format!(
+            "cannot allocate the {:.2} GiB of its 3 float planes",
+            (len as f64 * 4.0) / (1u64 << 30) as f64
+        )
+    })?;
+    out.resize(len, 0.0f32);
     for (i, px) in raw.chunks_exact(channels).take(n).enumerate() {
         for c in 0..3 {
             let src = if channels < 3 { 0 } else { c };
             out[c * n + i] = conv(px[src]);
         }
     }
-    out
+    Ok(out)
 }
 
 /// Whether an end-of-image marker (FF D9) follows the last start-of-scan

@@ -81,7 +81,7 @@ impl StereoImage {
                 "sample {bad} is not a level in 0..=255 (NaN, infinite or out of range)"
             )));
         }
-        let mut data = to_planar(samples, channels, n, Sample::level);
+        let mut data = to_planar(samples, channels, n, Sample::level).map_err(Error::Memory)?;
         if order == ChannelOrder::Bgr && channels >= 3 {
             let (red, rest) = data.split_at_mut(n);
             red.swap_with_slice(&mut rest[n..]);

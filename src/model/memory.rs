@@ -1,12 +1,18 @@
 //! How much memory a forward pass needs, estimated before anything is
-//! allocated, and how much the system has: the caller decides what to refuse.
+//! allocated, and the refusal of a size that does not fit this process's
+//! budget ([`super::budget`]) or a caller's cap on the pixels.
 
+use super::budget::{budget, Budget};
+use crate::error::{Error, Result};
 use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
 /// the weights and the runtime. Measured with `mcstereo bench` (see docs/performance.md, "Memory").
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
+
+/// Bytes per input pixel of one copy of a pair as f32 planes (2 images, 3 channels).
+const PAIR_BYTES_PER_PIXEL: usize = 2 * 3 * 4;
 
 /// What a forward pass on one H x W pair needs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,10 +38,120 @@ pub fn estimate(height: usize, width: usize) -> Estimate {
     }
 }
 
-/// Memory the kernel says is available now (Linux), if it says.
-pub fn available_bytes() -> Option<usize> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: usize = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
+/// Refuses, with [`Error::Memory`], an H x W pair whose padded pixel count
+/// exceeds `max_pixels`, or, without a cap, whose estimated peak exceeds the
+/// budget of this process now; gives the estimate otherwise.
+pub fn check_fits(height: usize, width: usize, max_pixels: Option<usize>) -> Result<Estimate> {
+    check_fits_holding(height, width, max_pixels, 0)
+}
+
+/// [`check_fits`] by a caller that already holds `held` copies of the pair
+/// as f32 planes: they are part of the estimate and, allocated, of the
+/// address space the budget is measured after, and must not count twice.
+pub(crate) fn check_fits_holding(
+    height: usize,
+    width: usize,
+    max_pixels: Option<usize>,
+    held: usize,
+) -> Result<Estimate> {
+    let need = estimate(height, width);
+    let pair_bytes = height
+        .saturating_mul(width)
+        .saturating_mul(PAIR_BYTES_PER_PIXEL);
+    let still = Estimate {
+        peak_bytes: need
+            .peak_bytes
+            .saturating_sub(pair_bytes.saturating_mul(held)),
+        ..need
+    };
+    match max_pixels {
+        Some(max) => check_pixels(height, width, &need, max),
+        None => check_budget(height, width, &still, budget()),
+    }?;
+    Ok(need)
+}
+
+fn check_pixels(height: usize, width: usize, need: &Estimate, max: usize) -> Result<()> {
+    if need.pixels <= max {
+        return Ok(());
+    }
+    let (h, w) = need.padded;
+    Err(Error::Memory(format!(
+        "{width}x{height} pads to {w}x{h} = {} pixels, over the cap of {max} pixels (needs about {})",
+        need.pixels,
+        gib(need.peak_bytes)
+    )))
+}
+
+fn check_budget(
+    height: usize,
+    width: usize,
+    need: &Estimate,
+    budget: Option<Budget>,
+) -> Result<()> {
+    match budget {
+        Some(Budget { bytes, limit }) if need.peak_bytes > bytes => Err(Error::Memory(format!(
+            "{width}x{height} needs about {}; {limit} allows {}",
+            gib(need.peak_bytes),
+            gib(bytes)
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Bytes in GiB to two decimals: fine enough to tell a limit from the estimate.
+fn gib(bytes: usize) -> String {
+    format!("{:.2} GiB", bytes as f64 / (1u64 << 30) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::budget::Limit;
+
+    const GIB: usize = 1 << 30;
+
+    #[test]
+    fn refusal_names_the_binding_limit_and_both_sizes() {
+        let need = estimate(2000, 3000);
+        let budget = Budget {
+            bytes: 4 * GIB,
+            limit: Limit::Cgroup,
+        };
+        let e = check_budget(2000, 3000, &need, Some(budget)).unwrap_err();
+        assert!(matches!(e, Error::Memory(_)));
+        let text = e.to_string();
+        assert!(text.starts_with("3000x2000 needs about 9."), "{text}");
+        assert!(text.ends_with("; the cgroup allows 4.00 GiB"), "{text}");
+    }
+
+    #[test]
+    fn a_budget_above_the_estimate_passes() {
+        let need = estimate(2000, 3000);
+        let budget = Budget {
+            bytes: need.peak_bytes,
+            limit: Limit::AddressSpace,
+        };
+        assert!(check_budget(2000, 3000, &need, Some(budget)).is_ok());
+        assert!(check_budget(2000, 3000, &need, None).is_ok());
+    }
+
+    #[test]
+    fn a_pixel_cap_replaces_the_budget() {
+        assert!(check_fits(100_000, 100_000, Some(usize::MAX)).is_ok());
+        let e = check_fits(500, 700, Some(500 * 700)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "700x500 pads to 704x512 = 360448 pixels, over the cap of 350000 pixels (needs about {})",
+                gib(estimate(500, 700).peak_bytes)
+            )
+        );
+    }
+
+    #[test]
+    fn a_huge_pair_is_refused_by_this_process_budget() {
+        let e = check_fits(1 << 20, 1 << 20, None).unwrap_err();
+        assert!(e.to_string().contains(" allows "), "{e}");
+    }
 }

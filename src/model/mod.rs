@@ -4,6 +4,7 @@
 //! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade, with
 //! every tiered kernel on the SIMD tier chosen when the model is built.
 
+pub mod budget;
 pub mod clock;
 pub mod config;
 pub mod context;
@@ -66,6 +67,9 @@ pub struct MCStereo {
     /// The model's own thread pool (`Builder::threads`); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// The cap on padded pixels that replaces the memory budget
+    /// ([`MCStereo::with_max_pixels`]).
+    max_pixels: Option<usize>,
 }
 
 /// Everything computed once per pair, before the iterations.
@@ -155,6 +159,7 @@ impl MCStereo {
             device: vb.device().clone(),
             isa,
             pool: None,
+            max_pixels: None,
         })
     }
 
@@ -171,6 +176,33 @@ impl MCStereo {
     pub fn with_threads(mut self, threads: usize) -> Result<Self> {
         self.pool = Some(Arc::new(thread_pool(threads)?));
         Ok(self)
+    }
+
+    /// This model with `max_pixels` as the cap on a pair's padded pixels
+    /// instead of the memory budget of the process (see
+    /// [`memory::check_fits`]); `None` goes back to the budget.
+    pub fn with_max_pixels(mut self, max_pixels: Option<usize>) -> Self {
+        self.max_pixels = max_pixels;
+        self
+    }
+
+    /// Refuses, with [`Error::Memory`], an H x W pair too large for this
+    /// model's cap ([`MCStereo::with_max_pixels`]) or for the memory of the
+    /// process, before anything of its size is allocated: every run checks it,
+    /// and a caller about to build a large pair can check it first.
+    pub fn check_fits(&self, height: usize, width: usize) -> Result<()> {
+        self.check_fits_holding(height, width, 0)
+    }
+
+    /// [`MCStereo::check_fits`] by a caller already holding `held` copies of
+    /// the pair as f32 planes.
+    pub(crate) fn check_fits_holding(
+        &self,
+        height: usize,
+        width: usize,
+        held: usize,
+    ) -> Result<()> {
+        memory::check_fits_holding(height, width, self.max_pixels, held).map(drop)
     }
 
     /// [`MCStereo::new`] on a pool of `threads` threads of its own, which
@@ -473,6 +505,7 @@ impl MCStereo {
     ) -> Result<Output> {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
+        self.check_fits_holding(h, w, 1)?;
         let padder = InputPadder::new(h, w);
         let out = self.run_outputs(
             &padder.pad(left)?,

@@ -1,0 +1,360 @@
+//! How much memory this process may still take, from every limit Linux puts
+//! on it: the memory available, the process's own cgroup (v1 or v2, with its
+//! ancestors), and the address-space and data rlimits. A container, a
+//! Kubernetes pod, a Slurm job and a `ulimit -v` each show only in one of
+//! them, so the budget is the least.
+//!
+//! Every file is read under a root folder, `/` for the real process, so that
+//! tests can lay out fake `/proc` and cgroup trees.
+
+use std::fmt;
+use std::path::Path;
+
+/// The limit a budget comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Limit {
+    /// `MemAvailable` of /proc/meminfo.
+    Available,
+    /// The memory limit of the process's cgroup (or an ancestor's), less its usage.
+    Cgroup,
+    /// `RLIMIT_AS` (`ulimit -v`) less the address space mapped now.
+    AddressSpace,
+    /// `RLIMIT_DATA` (`ulimit -d`) less the data mapped now.
+    Data,
+}
+
+impl fmt::Display for Limit {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Limit::Available => "the memory available",
+            Limit::Cgroup => "the cgroup",
+            Limit::AddressSpace => "the address-space limit (RLIMIT_AS, ulimit -v)",
+            Limit::Data => "the data-size limit (RLIMIT_DATA, ulimit -d)",
+        })
+    }
+}
+
+/// Bytes this process may still allocate, and the limit that binds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Budget {
+    pub bytes: usize,
+    pub limit: Limit,
+}
+
+/// The budget of this process now; `None` where no limit can be read (not Linux).
+pub fn budget() -> Option<Budget> {
+    budget_under(Path::new("/"))
+}
+
+/// The least of the limits readable under `root` (a folder standing for `/`).
+pub fn budget_under(root: &Path) -> Option<Budget> {
+    let status = read(root, "proc/self/status");
+    let limits = read(root, "proc/self/limits");
+    let mapped = |field| status.as_deref().and_then(|s| field_bytes(s, field));
+    let rlimit = |name| limits.as_deref().and_then(|l| soft_limit(l, name));
+    let left = |limit: Option<usize>, used: Option<usize>| {
+        limit.map(|l| l.saturating_sub(used.unwrap_or(0)))
+    };
+    let candidates = [
+        (
+            read(root, "proc/meminfo").and_then(|m| field_bytes(&m, "MemAvailable")),
+            Limit::Available,
+        ),
+        (cgroup_room(root), Limit::Cgroup),
+        (
+            left(rlimit("Max address space"), mapped("VmSize")),
+            Limit::AddressSpace,
+        ),
+        (left(rlimit("Max data size"), mapped("VmData")), Limit::Data),
+    ];
+    candidates
+        .into_iter()
+        .filter_map(|(bytes, limit)| {
+            Some(Budget {
+                bytes: bytes?,
+                limit,
+            })
+        })
+        .min_by_key(|b| b.bytes)
+}
+
+fn read(root: &Path, relative: &str) -> Option<String> {
+    std::fs::read_to_string(root.join(relative)).ok()
+}
+
+/// A `Name:   123 kB` field of /proc/meminfo or /proc/self/status, in bytes.
+fn field_bytes(text: &str, name: &str) -> Option<usize> {
+    let line = text.lines().find(|l| l.split(':').next() == Some(name))?;
+    let kib: usize = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
+/// The soft limit of a /proc/self/limits row; `None` when unlimited.
+fn soft_limit(text: &str, name: &str) -> Option<usize> {
+    let rest = text.lines().find_map(|l| l.strip_prefix(name))?;
+    rest.split_whitespace().next()?.parse().ok()
+}
+
+/// The least room (limit less usage) of the process's memory cgroup and its
+/// ancestors: a parent's limit binds its children too.
+fn cgroup_room(root: &Path) -> Option<usize> {
+    let own = read(root, "proc/self/cgroup")?;
+    let (mount, files, path) = own_memory_cgroup(&own)?;
+    let mount = root.join(mount);
+    let mut dir = path.trim_start_matches('/');
+    let mut least: Option<usize> = None;
+    loop {
+        let room = cgroup_files_room(&mount.join(dir), files);
+        least = match (least, room) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        match dir.rsplit_once('/') {
+            Some((parent, _)) => dir = parent,
+            None if !dir.is_empty() => dir = "",
+            None => return least,
+        }
+    }
+}
+
+/// Where the process's memory cgroup is: the mount (relative to the root),
+/// the (limit, usage) file names, and the cgroup's path under the mount.
+/// A v1 memory controller wins over the v2 line where both are listed.
+fn own_memory_cgroup(own: &str) -> Option<(&'static str, (&'static str, &'static str), &str)> {
+    fn entry(line: &str) -> Option<(&str, &str)> {
+        let mut fields = line.splitn(3, ':');
+        let (_, controllers, path) = (fields.next()?, fields.next()?, fields.next()?);
+        Some((controllers, path))
+    }
+    let lines: Vec<_> = own.lines().filter_map(entry).collect();
+    let v1 = lines
+        .iter()
+        .find(|(c, _)| c.split(',').any(|c| c == "memory"));
+    let v2 = lines.iter().find(|(c, _)| c.is_empty());
+    match (v1, v2) {
+        (Some((_, path)), _) => Some((
+            "sys/fs/cgroup/memory",
+            ("memory.limit_in_bytes", "memory.usage_in_bytes"),
+            path,
+        )),
+        (None, Some((_, path))) => Some(("sys/fs/cgroup", ("memory.max", "memory.current"), path)),
+        (None, None) => None,
+    }
+}
+
+/// Limit less usage of one cgroup folder; `None` where it has no limit (v2
+/// "max") or the files are not there (a cgroup namespace hides the parents).
+fn cgroup_files_room(dir: &Path, (limit, usage): (&str, &str)) -> Option<usize> {
+    let number = |name: &str| -> Option<usize> {
+        std::fs::read_to_string(dir.join(name))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    Some(number(limit)?.saturating_sub(number(usage)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::TempDir;
+
+    const MIB: usize = 1 << 20;
+
+    /// A fake root holding `files` (path, contents).
+    fn tree(tag: &str, files: &[(&str, String)]) -> TempDir {
+        let dir = TempDir::new(&format!("budget-{tag}"));
+        for (path, text) in files {
+            let path = dir.path().join(path);
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(path, text).unwrap();
+        }
+        dir
+    }
+
+    fn meminfo(available_mib: usize) -> (&'static str, String) {
+        let kib = available_mib * 1024;
+        (
+            "proc/meminfo",
+            format!("MemTotal:  99999999 kB\nMemFree:  1 kB\nMemAvailable:  {kib} kB\n"),
+        )
+    }
+
+    fn file(path: &'static str, text: &str) -> (&'static str, String) {
+        (path, text.to_string())
+    }
+
+    fn mib(n: usize) -> String {
+        (n * MIB).to_string()
+    }
+
+    #[test]
+    fn available_alone_is_the_budget() {
+        let root = tree("available", &[meminfo(20_000)]);
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(budget.bytes, 20_000 * MIB);
+        assert_eq!(budget.limit, Limit::Available);
+    }
+
+    #[test]
+    fn v1_cgroup_of_the_process_binds() {
+        let own = "4:memory:/jobs/42\n3:cpu,cpuacct:/\n0::/\n";
+        let root = tree(
+            "v1",
+            &[
+                meminfo(20_000),
+                file("proc/self/cgroup", own),
+                // The mount's root and an unrelated sibling have other numbers.
+                (
+                    "sys/fs/cgroup/memory/memory.limit_in_bytes",
+                    "9223372036854771712".into(),
+                ),
+                ("sys/fs/cgroup/memory/memory.usage_in_bytes", mib(9000)),
+                (
+                    "sys/fs/cgroup/memory/jobs/42/memory.limit_in_bytes",
+                    mib(4096),
+                ),
+                (
+                    "sys/fs/cgroup/memory/jobs/42/memory.usage_in_bytes",
+                    mib(1000),
+                ),
+                ("sys/fs/cgroup/memory/jobs/7/memory.limit_in_bytes", mib(10)),
+                ("sys/fs/cgroup/memory/jobs/7/memory.usage_in_bytes", mib(5)),
+            ],
+        );
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 3096 * MIB,
+                limit: Limit::Cgroup
+            }
+        );
+    }
+
+    #[test]
+    fn v2_cgroup_parent_limit_binds_its_child() {
+        let root = tree(
+            "v2",
+            &[
+                meminfo(20_000),
+                file("proc/self/cgroup", "0::/pod/app\n"),
+                file("sys/fs/cgroup/pod/memory.max", &mib(2048)),
+                file("sys/fs/cgroup/pod/memory.current", &mib(512)),
+                file("sys/fs/cgroup/pod/app/memory.max", "max\n"),
+                file("sys/fs/cgroup/pod/app/memory.current", &mib(500)),
+            ],
+        );
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 1536 * MIB,
+                limit: Limit::Cgroup
+            }
+        );
+    }
+
+    #[test]
+    fn v2_without_a_limit_leaves_the_memory_available() {
+        let root = tree(
+            "v2-max",
+            &[
+                meminfo(3000),
+                file("proc/self/cgroup", "0::/user.slice\n"),
+                file("sys/fs/cgroup/user.slice/memory.max", "max\n"),
+                file("sys/fs/cgroup/user.slice/memory.current", &mib(100)),
+            ],
+        );
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 3000 * MIB,
+                limit: Limit::Available
+            }
+        );
+    }
+
+    fn limits(address_space: &str, data: &str) -> (&'static str, String) {
+        let row =
+            |name: &str, soft: &str| format!("{name:<26}{soft:<21}unlimited            bytes\n");
+        (
+            "proc/self/limits",
+            format!(
+                "Limit                     Soft Limit           Hard Limit           Units\n{}{}{}",
+                row("Max data size", data),
+                row("Max stack size", "8388608"),
+                row("Max address space", address_space),
+            ),
+        )
+    }
+
+    fn status(vm_size_mib: usize, vm_data_mib: usize) -> (&'static str, String) {
+        let kib = |m: usize| m * 1024;
+        (
+            "proc/self/status",
+            format!(
+                "Name:\tmcstereo\nVmPeak:\t{} kB\nVmSize:\t{} kB\nVmData:\t{} kB\n",
+                kib(vm_size_mib + 50),
+                kib(vm_size_mib),
+                kib(vm_data_mib)
+            ),
+        )
+    }
+
+    #[test]
+    fn address_space_limit_less_the_mapped_space_binds() {
+        let root = tree(
+            "rlimit-as",
+            &[
+                meminfo(20_000),
+                limits(&mib(4096), "unlimited"),
+                status(1000, 300),
+            ],
+        );
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 3096 * MIB,
+                limit: Limit::AddressSpace
+            }
+        );
+    }
+
+    #[test]
+    fn data_limit_less_the_data_mapped_binds() {
+        let root = tree(
+            "rlimit-data",
+            &[
+                meminfo(20_000),
+                limits(&mib(8192), &mib(2048)),
+                status(1000, 300),
+            ],
+        );
+        let budget = budget_under(root.path()).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 1748 * MIB,
+                limit: Limit::Data
+            }
+        );
+    }
+
+    #[test]
+    fn unlimited_rlimits_and_no_files_give_no_budget() {
+        let root = tree(
+            "none",
+            &[limits("unlimited", "unlimited"), status(1000, 300)],
+        );
+        assert_eq!(budget_under(root.path()), None);
+    }
+
+    #[test]
+    fn this_process_has_a_budget() {
+        assert!(budget().is_some_and(|b| b.bytes > 0));
+    }
+}
