@@ -41,25 +41,35 @@ fn write_png(path: &Path, height: u32, width: u32, seed: u32) {
 
 /// `mcstereo infer` of the pair with `ulimit -v` at `limit` bytes.
 fn infer_under(limit: u64, left: &Path, right: &Path, out: &Path) -> Output {
+    let pair = ["--left", s(left), "--right", s(right)];
+    mcstereo_under(limit, &[&pair[..], &["--output", s(out)]].concat())
+}
+
+/// `mcstereo infer --iters 1` with `args`, under `ulimit -v` at `limit` bytes.
+fn mcstereo_under(limit: u64, args: &[&str]) -> Output {
     let weights = checkpoint();
     Command::new("sh")
         .arg("-c")
         .arg(format!("ulimit -v {} && exec \"$0\" \"$@\"", limit / 1024))
         .arg(env!("CARGO_BIN_EXE_mcstereo"))
-        .args([
-            "infer",
-            "--weights",
-            &weights,
-            "--left",
-            s(left),
-            "--right",
-            s(right),
-        ])
-        .args(["--iters", "1", "--output", s(out)])
+        .args(["infer", "--weights", &weights, "--iters", "1"])
+        .args(args)
         .env_remove("RUST_BACKTRACE")
         .stdin(Stdio::null())
         .output()
         .expect("run sh")
+}
+
+/// What the process holds when the pair is checked plus the estimate: the
+/// `ulimit -v` under which the check is on the edge; and the estimate. Under
+/// a limit of the estimate alone, the address space the process already holds
+/// (binary, weights, threads) leaves too little: the refusal says how much
+/// was left, and so what the process held.
+fn threshold(height: u32, width: u32, left: &Path, right: &Path, out: &Path) -> (u64, u64) {
+    let need = estimate(height as usize, width as usize).peak_bytes as u64;
+    let probe = infer_under(need, left, right, out);
+    assert_clean_failure(&probe, "RLIMIT_AS");
+    (need - allowed_bytes(&probe) + need, need)
 }
 
 /// The budget a refusal says the address-space limit allows, in bytes.
@@ -82,14 +92,7 @@ fn each_size_class_runs_just_above_its_estimate_and_is_refused_just_below() {
         let out = dir.join(format!("d{height}x{width}.npy"));
         write_png(&left, height, width, 1);
         write_png(&right, height, width, 2);
-        let need = estimate(height as usize, width as usize).peak_bytes as u64;
-        // Under a limit of the estimate alone, the address space the process
-        // already holds (binary, weights, threads) leaves too little: the
-        // refusal says how much was left, and so what the process held.
-        let probe = infer_under(need, &left, &right, &out);
-        assert_clean_failure(&probe, "RLIMIT_AS");
-        let held = need - allowed_bytes(&probe);
-        let threshold = held + need;
+        let (threshold, need) = self::threshold(height, width, &left, &right, &out);
 
         let above = infer_under(threshold + MARGIN, &left, &right, &out);
         assert_eq!(
@@ -98,7 +101,7 @@ fn each_size_class_runs_just_above_its_estimate_and_is_refused_just_below() {
             "{width}x{height} under {} MiB (estimate {} MiB + held {} MiB + margin): {}",
             (threshold + MARGIN) / MIB,
             need / MIB,
-            held / MIB,
+            (threshold - need) / MIB,
             String::from_utf8_lossy(&above.stderr)
         );
         assert!(out.is_file(), "{width}x{height}: no disparity written");
@@ -114,6 +117,48 @@ fn each_size_class_runs_just_above_its_estimate_and_is_refused_just_below() {
                 .contains(&format!("{width}x{height} needs about")),
             "{width}x{height}: the refusal names the size"
         );
+    }
+}
+
+#[test]
+fn a_batch_with_the_left_right_check_runs_just_above_the_estimate() {
+    // The second pass and the second pair find the heap the first left: the
+    // check must count it as free, not refuse them.
+    let dir = scratch("memory-batch");
+    let (height, width) = SIZE_CLASSES[1];
+    let (lefts, rights, outs) = (dir.join("left"), dir.join("right"), dir.join("out"));
+    std::fs::create_dir_all(&lefts).unwrap();
+    std::fs::create_dir_all(&rights).unwrap();
+    for (i, name) in ["a.png", "b.png"].into_iter().enumerate() {
+        write_png(&lefts.join(name), height, width, 2 * i as u32);
+        write_png(&rights.join(name), height, width, 2 * i as u32 + 1);
+    }
+    let probe_out = dir.join("probe.npy");
+    let (threshold, _) = threshold(
+        height,
+        width,
+        &lefts.join("a.png"),
+        &rights.join("a.png"),
+        &probe_out,
+    );
+    let args = [
+        "--left",
+        s(&lefts),
+        "--right",
+        s(&rights),
+        "--output-dir",
+        s(&outs),
+        "--lr-check",
+    ];
+    let run = mcstereo_under(threshold + MARGIN, &args);
+    assert_eq!(
+        run.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for name in ["a.npy", "b.npy"] {
+        assert!(outs.join(name).is_file(), "{name} not written");
     }
 }
 

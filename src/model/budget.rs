@@ -43,17 +43,20 @@ pub struct Budget {
 
 /// The budget of this process now; `None` where no limit can be read (not Linux).
 pub fn budget() -> Option<Budget> {
-    budget_under(Path::new("/"))
+    budget_under(Path::new("/"), malloc_free_bytes())
 }
 
-/// The least of the limits readable under `root` (a folder standing for `/`).
-pub fn budget_under(root: &Path) -> Option<Budget> {
+/// The least of the limits readable under `root` (a folder standing for `/`),
+/// where `free_heap` bytes of the mapped space are malloc's free memory: a
+/// run reuses them, so they do not count against the rlimits.
+pub fn budget_under(root: &Path, free_heap: usize) -> Option<Budget> {
     let status = read(root, "proc/self/status");
     let limits = read(root, "proc/self/limits");
     let mapped = |field| status.as_deref().and_then(|s| field_bytes(s, field));
     let rlimit = |name| limits.as_deref().and_then(|l| soft_limit(l, name));
     let left = |limit: Option<usize>, used: Option<usize>| {
-        limit.map(|l| l.saturating_sub(used.unwrap_or(0)))
+        let used = used.unwrap_or(0).saturating_sub(free_heap);
+        limit.map(|l| l.saturating_sub(used))
     };
     let candidates = [
         (
@@ -76,6 +79,75 @@ pub fn budget_under(root: &Path) -> Option<Budget> {
             })
         })
         .min_by_key(|b| b.bytes)
+}
+
+/// Address space in use now: mapped (`VmSize`) less malloc's free memory.
+/// What it grows by over a run, once the run's temporaries are freed, is
+/// what the run keeps.
+pub fn address_space_in_use() -> Option<usize> {
+    let status = read(Path::new("/"), "proc/self/status")?;
+    Some(field_bytes(&status, "VmSize")?.saturating_sub(malloc_free_bytes()))
+}
+
+/// Hands the free memory of malloc's heap back to the system, so that the
+/// limits read next count only what is in use; whether it could (glibc).
+/// A run frees what it took, but where the heap is not trimmed (the CLI's
+/// malloc settings) the freed memory still counts in every limit above, and
+/// a second pair of the same size would be refused.
+pub fn release_free_heap() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn malloc_trim(pad: usize) -> std::ffi::c_int;
+        }
+        // SAFETY: malloc_trim only returns free memory of malloc's arenas to
+        // the kernel; it is thread-safe and touches no memory in use.
+        unsafe { malloc_trim(0) };
+        true
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    false
+}
+
+/// Bytes free in malloc's arenas (glibc's `mallinfo2().fordblks`), 0 where
+/// that cannot be asked. Looked up at run time: glibc before 2.33 (the
+/// manylinux baselines of Python wheels) lacks `mallinfo2`, and the old
+/// `mallinfo` wraps past 2 GiB.
+fn malloc_free_bytes() -> usize {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::ffi::{c_char, c_void};
+        /// glibc's `struct mallinfo2`.
+        #[repr(C)]
+        struct MallInfo2 {
+            arena: usize,
+            ordblks: usize,
+            smblks: usize,
+            hblks: usize,
+            hblkhd: usize,
+            usmblks: usize,
+            fsmblks: usize,
+            uordblks: usize,
+            fordblks: usize,
+            keepcost: usize,
+        }
+        extern "C" {
+            fn dlsym(handle: *mut c_void, symbol: *const c_char) -> *mut c_void;
+        }
+        // RTLD_DEFAULT: search the symbols the process has loaded.
+        let rtld_default = std::ptr::null_mut();
+        // SAFETY: dlsym only looks a name up; the name is NUL-terminated.
+        let symbol = unsafe { dlsym(rtld_default, c"mallinfo2".as_ptr()) };
+        if symbol.is_null() {
+            return 0;
+        }
+        // SAFETY: glibc's mallinfo2 has this signature; it only reads
+        // malloc's statistics under its locks.
+        let mallinfo2: extern "C" fn() -> MallInfo2 = unsafe { std::mem::transmute(symbol) };
+        mallinfo2().fordblks
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    0
 }
 
 fn read(root: &Path, relative: &str) -> Option<String> {
@@ -192,7 +264,7 @@ mod tests {
     #[test]
     fn available_alone_is_the_budget() {
         let root = tree("available", &[meminfo(20_000)]);
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(budget.bytes, 20_000 * MIB);
         assert_eq!(budget.limit, Limit::Available);
     }
@@ -223,7 +295,7 @@ mod tests {
                 ("sys/fs/cgroup/memory/jobs/7/memory.usage_in_bytes", mib(5)),
             ],
         );
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(
             budget,
             Budget {
@@ -246,7 +318,7 @@ mod tests {
                 file("sys/fs/cgroup/pod/app/memory.current", &mib(500)),
             ],
         );
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(
             budget,
             Budget {
@@ -267,7 +339,7 @@ mod tests {
                 file("sys/fs/cgroup/user.slice/memory.current", &mib(100)),
             ],
         );
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(
             budget,
             Budget {
@@ -314,11 +386,47 @@ mod tests {
                 status(1000, 300),
             ],
         );
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(
             budget,
             Budget {
                 bytes: 3096 * MIB,
+                limit: Limit::AddressSpace
+            }
+        );
+    }
+
+    #[test]
+    fn free_heap_counts_as_room_under_the_rlimits_only() {
+        let root = tree(
+            "free-heap",
+            &[
+                meminfo(3000),
+                limits(&mib(4096), "unlimited"),
+                status(1000, 300),
+            ],
+        );
+        let budget = budget_under(root.path(), 200 * MIB).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 3000 * MIB,
+                limit: Limit::Available
+            }
+        );
+        let root = tree(
+            "free-heap-as",
+            &[
+                meminfo(20_000),
+                limits(&mib(4096), "unlimited"),
+                status(1000, 300),
+            ],
+        );
+        let budget = budget_under(root.path(), 200 * MIB).unwrap();
+        assert_eq!(
+            budget,
+            Budget {
+                bytes: 3296 * MIB,
                 limit: Limit::AddressSpace
             }
         );
@@ -334,7 +442,7 @@ mod tests {
                 status(1000, 300),
             ],
         );
-        let budget = budget_under(root.path()).unwrap();
+        let budget = budget_under(root.path(), 0).unwrap();
         assert_eq!(
             budget,
             Budget {
@@ -350,7 +458,7 @@ mod tests {
             "none",
             &[limits("unlimited", "unlimited"), status(1000, 300)],
         );
-        assert_eq!(budget_under(root.path()), None);
+        assert_eq!(budget_under(root.path(), 0), None);
     }
 
     #[test]

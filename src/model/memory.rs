@@ -2,7 +2,9 @@
 //! allocated, and the refusal of a size that does not fit this process's
 //! budget ([`super::budget`]) or a caller's cap on the pixels.
 
-use super::budget::{budget, Budget};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use super::budget::{budget, release_free_heap, Budget};
 use crate::error::{Error, Result};
 use crate::model::padding::InputPadder;
 
@@ -42,33 +44,56 @@ pub fn estimate(height: usize, width: usize) -> Estimate {
 /// exceeds `max_pixels`, or, without a cap, whose estimated peak exceeds the
 /// budget of this process now; gives the estimate otherwise.
 pub fn check_fits(height: usize, width: usize, max_pixels: Option<usize>) -> Result<Estimate> {
-    check_fits_holding(height, width, max_pixels, 0)
+    check_fits_after(height, width, max_pixels, 0)
 }
 
-/// [`check_fits`] by a caller that already holds `held` copies of the pair
-/// as f32 planes: they are part of the estimate and, allocated, of the
-/// address space the budget is measured after, and must not count twice.
-pub(crate) fn check_fits_holding(
+/// [`check_fits`] by a caller that already allocated `allocated` bytes of
+/// what the estimate counts (the pair, caches made by earlier runs): they are
+/// in the address space the budget is measured after, and must not count twice.
+pub(crate) fn check_fits_after(
     height: usize,
     width: usize,
     max_pixels: Option<usize>,
-    held: usize,
+    allocated: usize,
 ) -> Result<Estimate> {
     let need = estimate(height, width);
-    let pair_bytes = height
-        .saturating_mul(width)
-        .saturating_mul(PAIR_BYTES_PER_PIXEL);
+    let allocated = allocated.saturating_add(KEPT_BYTES.load(Ordering::Relaxed));
     let still = Estimate {
-        peak_bytes: need
-            .peak_bytes
-            .saturating_sub(pair_bytes.saturating_mul(held)),
+        peak_bytes: need.peak_bytes.saturating_sub(allocated),
         ..need
     };
     match max_pixels {
         Some(max) => check_pixels(height, width, &need, max),
-        None => check_budget(height, width, &still, budget()),
+        None => check_budget(height, width, &still, budget()).or_else(|refused| {
+            // Only when it would refuse: trimming costs the next run page faults.
+            match release_free_heap() {
+                true => check_budget(height, width, &still, budget()),
+                false => Err(refused),
+            }
+        }),
     }?;
     Ok(need)
+}
+
+/// Bytes of `copies` copies of an H x W pair as f32 planes.
+pub(crate) fn pair_bytes(height: usize, width: usize, copies: usize) -> usize {
+    height
+        .saturating_mul(width)
+        .saturating_mul(PAIR_BYTES_PER_PIXEL)
+        .saturating_mul(copies)
+}
+
+/// Bytes that runs of this process left allocated for later ones (the
+/// filters transformed on first use): part of the estimate's fixed part,
+/// already in use for every later check. One count for the process, so that
+/// a check made before the model is at hand (the CLI's, on the headers) has
+/// it too; a second model's first run is credited with the first's, which
+/// the estimate's margin covers (docs/reliability.md, "memory budget").
+static KEPT_BYTES: AtomicUsize = AtomicUsize::new(0);
+
+/// Records that a run left `bytes` more allocated than it found.
+pub(crate) fn record_kept(bytes: usize) {
+    KEPT_BYTES.fetch_max(bytes.min(FIXED_BYTES), Ordering::Relaxed);
 }
 
 fn check_pixels(height: usize, width: usize, need: &Estimate, max: usize) -> Result<()> {

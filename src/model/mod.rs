@@ -202,7 +202,8 @@ impl MCStereo {
         width: usize,
         held: usize,
     ) -> Result<()> {
-        memory::check_fits_holding(height, width, self.max_pixels, held).map(drop)
+        let allocated = memory::pair_bytes(height, width, held);
+        memory::check_fits_after(height, width, self.max_pixels, allocated).map(drop)
     }
 
     /// [`MCStereo::new`] on a pool of `threads` threads of its own, which
@@ -506,6 +507,7 @@ impl MCStereo {
         check_pair(left, right, iters)?;
         let (_, _, h, w) = left.dims4()?;
         self.check_fits_holding(h, w, 1)?;
+        let before = budget::address_space_in_use();
         let padder = InputPadder::new(h, w);
         let out = self.run_outputs(
             &padder.pad(left)?,
@@ -514,6 +516,9 @@ impl MCStereo {
             hooks,
             confidence,
         )?;
+        if let (Some(before), Some(after)) = (before, budget::address_space_in_use()) {
+            memory::record_kept(after.saturating_sub(before));
+        }
         let crop =
             |t: &Tensor| -> Result<Tensor> { Ok(padder.unpad(&t.squeeze(1)?)?.contiguous()?) };
         Ok(Output {
