@@ -235,7 +235,7 @@ mod tests {
     const MIB: usize = 1 << 20;
 
     /// A fake root holding `files` (path, contents).
-    fn tree(tag: &str, files: &[(&str, String)]) -> TempDir {
+    fn tree(tag: &str, files: &[(String, String)]) -> TempDir {
         let dir = TempDir::new(&format!("budget-{tag}"));
         for (path, text) in files {
             let path = dir.path().join(path);
@@ -245,16 +245,40 @@ mod tests {
         dir
     }
 
-    fn meminfo(available_mib: usize) -> (&'static str, String) {
+    /// The budget read from a fake root of `files`, `free_heap` bytes free in malloc.
+    fn read_budget(tag: &str, files: &[(String, String)], free_heap: usize) -> Option<Budget> {
+        budget_under(tree(tag, files).path(), free_heap)
+    }
+
+    fn room(mib: usize, limit: Limit) -> Option<Budget> {
+        Some(Budget {
+            bytes: mib * MIB,
+            limit,
+        })
+    }
+
+    fn meminfo(available_mib: usize) -> (String, String) {
         let kib = available_mib * 1024;
         (
-            "proc/meminfo",
+            "proc/meminfo".to_string(),
             format!("MemTotal:  99999999 kB\nMemFree:  1 kB\nMemAvailable:  {kib} kB\n"),
         )
     }
 
-    fn file(path: &'static str, text: &str) -> (&'static str, String) {
-        (path, text.to_string())
+    fn file(path: &str, text: &str) -> (String, String) {
+        (path.to_string(), text.to_string())
+    }
+
+    /// The limit and usage files of the cgroup folder `dir` (v1 names with `v1`).
+    fn cgroup(dir: &str, limit: &str, usage: &str, v1: bool) -> [(String, String); 2] {
+        let (l, u) = match v1 {
+            true => ("memory.limit_in_bytes", "memory.usage_in_bytes"),
+            false => ("memory.max", "memory.current"),
+        };
+        [
+            file(&format!("{dir}/{l}"), limit),
+            file(&format!("{dir}/{u}"), usage),
+        ]
     }
 
     fn mib(n: usize) -> String {
@@ -272,88 +296,46 @@ mod tests {
     #[test]
     fn v1_cgroup_of_the_process_binds() {
         let own = "4:memory:/jobs/42\n3:cpu,cpuacct:/\n0::/\n";
-        let root = tree(
-            "v1",
-            &[
-                meminfo(20_000),
-                file("proc/self/cgroup", own),
-                // The mount's root and an unrelated sibling have other numbers.
-                (
-                    "sys/fs/cgroup/memory/memory.limit_in_bytes",
-                    "9223372036854771712".into(),
-                ),
-                ("sys/fs/cgroup/memory/memory.usage_in_bytes", mib(9000)),
-                (
-                    "sys/fs/cgroup/memory/jobs/42/memory.limit_in_bytes",
-                    mib(4096),
-                ),
-                (
-                    "sys/fs/cgroup/memory/jobs/42/memory.usage_in_bytes",
-                    mib(1000),
-                ),
-                ("sys/fs/cgroup/memory/jobs/7/memory.limit_in_bytes", mib(10)),
-                ("sys/fs/cgroup/memory/jobs/7/memory.usage_in_bytes", mib(5)),
-            ],
-        );
-        let budget = budget_under(root.path(), 0).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 3096 * MIB,
-                limit: Limit::Cgroup
-            }
-        );
+        // The mount's root and an unrelated sibling have other numbers.
+        let v1 = "sys/fs/cgroup/memory";
+        let files = [
+            [meminfo(20_000), file("proc/self/cgroup", own)],
+            cgroup(v1, "9223372036854771712", &mib(9000), true),
+            cgroup(&format!("{v1}/jobs/42"), &mib(4096), &mib(1000), true),
+            cgroup(&format!("{v1}/jobs/7"), &mib(10), &mib(5), true),
+        ]
+        .concat();
+        assert_eq!(read_budget("v1", &files, 0), room(3096, Limit::Cgroup));
     }
 
     #[test]
     fn v2_cgroup_parent_limit_binds_its_child() {
-        let root = tree(
-            "v2",
-            &[
-                meminfo(20_000),
-                file("proc/self/cgroup", "0::/pod/app\n"),
-                file("sys/fs/cgroup/pod/memory.max", &mib(2048)),
-                file("sys/fs/cgroup/pod/memory.current", &mib(512)),
-                file("sys/fs/cgroup/pod/app/memory.max", "max\n"),
-                file("sys/fs/cgroup/pod/app/memory.current", &mib(500)),
-            ],
-        );
-        let budget = budget_under(root.path(), 0).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 1536 * MIB,
-                limit: Limit::Cgroup
-            }
-        );
+        let files = [meminfo(20_000), file("proc/self/cgroup", "0::/pod/app\n")];
+        let files = [
+            &files[..],
+            &cgroup("sys/fs/cgroup/pod", &mib(2048), &mib(512), false),
+            &cgroup("sys/fs/cgroup/pod/app", "max\n", &mib(500), false),
+        ]
+        .concat();
+        assert_eq!(read_budget("v2", &files, 0), room(1536, Limit::Cgroup));
     }
 
     #[test]
     fn v2_without_a_limit_leaves_the_memory_available() {
-        let root = tree(
-            "v2-max",
-            &[
-                meminfo(3000),
-                file("proc/self/cgroup", "0::/user.slice\n"),
-                file("sys/fs/cgroup/user.slice/memory.max", "max\n"),
-                file("sys/fs/cgroup/user.slice/memory.current", &mib(100)),
-            ],
-        );
-        let budget = budget_under(root.path(), 0).unwrap();
+        let files = [meminfo(3000), file("proc/self/cgroup", "0::/user.slice\n")];
+        let limit = cgroup("sys/fs/cgroup/user.slice", "max\n", &mib(100), false);
+        let files = [&files[..], &limit].concat();
         assert_eq!(
-            budget,
-            Budget {
-                bytes: 3000 * MIB,
-                limit: Limit::Available
-            }
+            read_budget("v2-max", &files, 0),
+            room(3000, Limit::Available)
         );
     }
 
-    fn limits(address_space: &str, data: &str) -> (&'static str, String) {
+    fn limits(address_space: &str, data: &str) -> (String, String) {
         let row =
             |name: &str, soft: &str| format!("{name:<26}{soft:<21}unlimited            bytes\n");
         (
-            "proc/self/limits",
+            "proc/self/limits".to_string(),
             format!(
                 "Limit                     Soft Limit           Hard Limit           Units\n{}{}{}",
                 row("Max data size", data),
@@ -363,10 +345,10 @@ mod tests {
         )
     }
 
-    fn status(vm_size_mib: usize, vm_data_mib: usize) -> (&'static str, String) {
+    fn status(vm_size_mib: usize, vm_data_mib: usize) -> (String, String) {
         let kib = |m: usize| m * 1024;
         (
-            "proc/self/status",
+            "proc/self/status".to_string(),
             format!(
                 "Name:\tmcstereo\nVmPeak:\t{} kB\nVmSize:\t{} kB\nVmData:\t{} kB\n",
                 kib(vm_size_mib + 50),
@@ -376,80 +358,43 @@ mod tests {
         )
     }
 
+    /// The budget with `available_mib` available, the two rlimits' soft
+    /// values, 1000 MiB mapped of which 300 MiB data, `free_heap_mib` free in malloc.
+    fn under_rlimits(
+        tag: &str,
+        available_mib: usize,
+        (address_space, data): (&str, &str),
+        free_heap_mib: usize,
+    ) -> Option<Budget> {
+        let files = [
+            meminfo(available_mib),
+            limits(address_space, data),
+            status(1000, 300),
+        ];
+        read_budget(tag, &files, free_heap_mib * MIB)
+    }
+
     #[test]
     fn address_space_limit_less_the_mapped_space_binds() {
-        let root = tree(
-            "rlimit-as",
-            &[
-                meminfo(20_000),
-                limits(&mib(4096), "unlimited"),
-                status(1000, 300),
-            ],
-        );
-        let budget = budget_under(root.path(), 0).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 3096 * MIB,
-                limit: Limit::AddressSpace
-            }
-        );
+        let as_only = (&mib(4096)[..], "unlimited");
+        let budget = under_rlimits("rlimit-as", 20_000, as_only, 0);
+        assert_eq!(budget, room(3096, Limit::AddressSpace));
     }
 
     #[test]
     fn free_heap_counts_as_room_under_the_rlimits_only() {
-        let root = tree(
-            "free-heap",
-            &[
-                meminfo(3000),
-                limits(&mib(4096), "unlimited"),
-                status(1000, 300),
-            ],
-        );
-        let budget = budget_under(root.path(), 200 * MIB).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 3000 * MIB,
-                limit: Limit::Available
-            }
-        );
-        let root = tree(
-            "free-heap-as",
-            &[
-                meminfo(20_000),
-                limits(&mib(4096), "unlimited"),
-                status(1000, 300),
-            ],
-        );
-        let budget = budget_under(root.path(), 200 * MIB).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 3296 * MIB,
-                limit: Limit::AddressSpace
-            }
-        );
+        let as_only = (&mib(4096)[..], "unlimited");
+        let budget = under_rlimits("free-heap", 3000, as_only, 200);
+        assert_eq!(budget, room(3000, Limit::Available));
+        let budget = under_rlimits("free-heap-as", 20_000, as_only, 200);
+        assert_eq!(budget, room(3296, Limit::AddressSpace));
     }
 
     #[test]
     fn data_limit_less_the_data_mapped_binds() {
-        let root = tree(
-            "rlimit-data",
-            &[
-                meminfo(20_000),
-                limits(&mib(8192), &mib(2048)),
-                status(1000, 300),
-            ],
-        );
-        let budget = budget_under(root.path(), 0).unwrap();
-        assert_eq!(
-            budget,
-            Budget {
-                bytes: 1748 * MIB,
-                limit: Limit::Data
-            }
-        );
+        let both = (&mib(8192)[..], &mib(2048)[..]);
+        let budget = under_rlimits("rlimit-data", 20_000, both, 0);
+        assert_eq!(budget, room(1748, Limit::Data));
     }
 
     #[test]
