@@ -34,6 +34,7 @@ pub struct Builder {
     isa: Option<Isa>,
     config: Option<Config>,
     allow_nonfinite: bool,
+    max_pixels: Option<usize>,
 }
 
 impl Default for Builder {
@@ -45,6 +46,7 @@ impl Default for Builder {
             isa: None,
             config: None,
             allow_nonfinite: false,
+            max_pixels: None,
         }
     }
 }
@@ -114,6 +116,14 @@ impl Builder {
         self
     }
 
+    /// Refuses pairs whose padded size exceeds `max_pixels` pixels, instead
+    /// of those whose estimated peak memory exceeds what the process may take
+    /// (the default: see [`crate::model::memory::check_fits`]).
+    pub fn max_pixels(mut self, max_pixels: usize) -> Self {
+        self.max_pixels = Some(max_pixels);
+        self
+    }
+
     /// Loads the weights of `source`: a model folder, a `.pth` or
     /// `.safetensors` file, or a hub id (see [`MCStereo::from_pretrained`]).
     pub fn load(self, source: impl AsRef<Path>) -> Result<MCStereo> {
@@ -151,10 +161,11 @@ impl Builder {
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
-        match self.threads {
+        let model = match self.threads {
             Some(threads) => MCStereo::new_on_threads(cfg, self.tier()?, vb, threads),
             None => MCStereo::new(cfg, self.tier()?, vb),
-        }
+        };
+        Ok(model?.with_max_pixels(self.max_pixels))
     }
 
     fn check_options(&self) -> Result<()> {
