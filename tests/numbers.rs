@@ -101,12 +101,12 @@ fn usage_errors_escape_what_was_typed() {
 #[test]
 fn bench_sizes_go_through_infers_memory_check() {
     let out = bench(&["--height", "32768", "--width", "32768"]);
-    assert_clean_failure(&out, "32768x32768 needs about 1600.4 GiB");
+    assert_clean_failure(&out, "32768x32768 needs about 1600.39 GiB");
     assert_exit_1(&out, "32768 x 32768");
     let out = bench(&["--height", "128", "--width", "256", "--max-pixels", "1000"]);
     assert_clean_failure(
         &out,
-        "pads to 256x128 = 32768 pixels, over --max-pixels 1000",
+        "pads to 256x128 = 32768 pixels, over the cap of 1000 pixels",
     );
     assert_exit_1(&out, "--max-pixels");
     // The edge of the sides runs.
