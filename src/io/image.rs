@@ -24,9 +24,11 @@
 //! The decoders run under `image::Limits`: sides up to [`MAX_IMAGE_SIDE`],
 //! and [`MAX_METADATA_BYTES`] for what the header carries (ICC profiles, text
 //! chunks), then the image's own decoded size on top while decoding. JPEG is
-//! decoded by zune-jpeg in strict mode (the image crate runs it lenient, and
-//! a truncated JPEG then decodes to grey garbage), so a truncated or corrupt
-//! JPEG is an error, as it is for PNG and TIFF.
+//! decoded by zune-jpeg in lenient mode, which reads what libjpeg (and so
+//! PIL) reads with a warning: stray bytes between segments, a bad Huffman
+//! code. Lenient zune-jpeg also fills a truncated file's missing rows with
+//! grey, so a JPEG whose last scan has no end-of-image marker is refused as
+//! truncated, as a truncated PNG or TIFF is.
 
 use std::fs::File;
 use std::io::BufReader;
@@ -273,7 +275,7 @@ fn png_declares_icc_profile(path: &Path) -> Result<bool> {
 
 type ZuneJpeg<'a> = zune_jpeg::JpegDecoder<ZCursor<&'a [u8]>>;
 
-/// A strict zune-jpeg decoder over `bytes` with its header read and checked,
+/// A lenient zune-jpeg decoder over `bytes` with its header read and checked,
 /// set to give 8-bit gray for gray JPEGs and 8-bit RGB for the others.
 fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJpeg<'a>)> {
     let bad = |e: zune_jpeg::errors::DecodeErrors| {
@@ -281,7 +283,7 @@ fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJp
     };
     let side = MAX_IMAGE_SIDE as usize;
     let options = DecoderOptions::default()
-        .set_strict_mode(true)
+        .set_strict_mode(false)
         .set_max_width(side)
         .set_max_height(side);
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
@@ -769,6 +771,26 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// libjpeg reads a JPEG with stray bytes between two header segments
+    /// (with a warning), and so does PIL: the same pixels as without them.
+    #[test]
+    fn stray_bytes_between_jpeg_headers_are_passed_over() {
+        let dir = TempDir::new("img-stray");
+        let clean = dir.join("clean.jpg");
+        noise(96, 64)
+            .save_with_format(&clean, ImageFormat::Jpeg)
+            .unwrap();
+        let bytes = std::fs::read(&clean).unwrap();
+        // The first segment after SOI (FF D8) ends at 4 + its length.
+        assert_eq!(bytes[2], 0xFF);
+        let end = 4 + usize::from(u16::from_be_bytes([bytes[4], bytes[5]]));
+        let stray = dir.join("stray.jpg");
+        let junk = [0x00, 0x13, 0x37, 0xFF, 0x00];
+        std::fs::write(&stray, [&bytes[..end], &junk, &bytes[end..]].concat()).unwrap();
+        let (a, b) = (load_image(&clean).unwrap(), load_image(&stray).unwrap());
+        assert_eq!((a.size, a.data), (b.size, b.data));
     }
 
     #[cfg(unix)]
