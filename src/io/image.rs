@@ -34,6 +34,7 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
+use ::image::metadata::Orientation;
 use ::image::{ColorType, DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits};
 use candle_core::{Device, Tensor};
 use zune_core::bytestream::ZCursor;
@@ -224,6 +225,10 @@ fn open_decoder(
         ImageFormat::Tiff => tiff_layout::check_layout(path)?,
         _ => {}
     }
+    let orientation = decoder
+        .orientation()
+        .map_err(|e| Error::image(path, format!("cannot read its orientation: {e}")))?;
+    check_orientation(orientation, path)?;
     let (width, height) = decoder.dimensions();
     let header = ImageHeader {
         size: Size::new(height as usize, width as usize),
@@ -232,6 +237,25 @@ fn open_decoder(
     };
     header.check().map_err(|m| Error::image(path, m))?;
     Ok((header, decoder))
+}
+
+/// Refuses an image whose orientation tag (TIFF, EXIF) turns or mirrors it.
+/// A pair is matched along the rows as stored, and turning each image by its
+/// own tag could turn one away from the other; ignoring the tag would run on
+/// images that every viewer shows turned. So the user decides, once, for both.
+fn check_orientation(orientation: Orientation, path: &Path) -> Result<()> {
+    if orientation == Orientation::NoTransforms {
+        return Ok(());
+    }
+    Err(Error::image(
+        path,
+        format!(
+            "its orientation tag says {orientation:?}, and mcstereo does not turn one image \
+             of a pair by its own tag: turn both images' pixels and drop the tags (e.g. \
+             `exiftran -ai`, `magick mogrify -auto-orient`), or clear the tags if the pair \
+             is stored as the cameras saw it"
+        ),
+    ))
 }
 
 /// The png decoder drops an ICC profile that inflates past the metadata
@@ -288,6 +312,10 @@ fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJp
         .set_max_height(side);
     let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
     decoder.decode_headers().map_err(bad)?;
+    let orientation = decoder
+        .exif()
+        .and_then(|exif| Orientation::from_exif_chunk(exif));
+    check_orientation(orientation.unwrap_or(Orientation::NoTransforms), path)?;
     let (width, height) = decoder.dimensions().unwrap_or((0, 0));
     let gray = decoder.input_colorspace() == Some(ColorSpace::Luma);
     let (out, color) = match gray {
@@ -791,6 +819,41 @@ mod tests {
         std::fs::write(&stray, [&bytes[..end], &junk, &bytes[end..]].concat()).unwrap();
         let (a, b) = (load_image(&clean).unwrap(), load_image(&stray).unwrap());
         assert_eq!((a.size, a.data), (b.size, b.data));
+    }
+
+    /// A JPEG with an EXIF APP1 segment (after SOI) whose one IFD entry is
+    /// the orientation tag (274) with `value`.
+    fn jpeg_with_orientation(value: u8) -> Vec<u8> {
+        let mut clean = Vec::new();
+        noise(32, 16)
+            .write_to(&mut std::io::Cursor::new(&mut clean), ImageFormat::Jpeg)
+            .unwrap();
+        let mut exif = b"Exif\0\0II\x2a\0\x08\0\0\0\x01\0".to_vec();
+        exif.extend_from_slice(&[0x12, 0x01, 3, 0, 1, 0, 0, 0, value, 0, 0, 0, 0, 0, 0, 0]);
+        let len = (exif.len() + 2) as u16;
+        let app1 = [&[0xFF, 0xE1][..], &len.to_be_bytes(), &exif].concat();
+        [&clean[..2], &app1, &clean[2..]].concat()
+    }
+
+    #[test]
+    fn a_turned_jpeg_is_refused_naming_its_orientation() {
+        let dir = TempDir::new("img-orientation");
+        let upright = dir.join("o1.jpg");
+        std::fs::write(&upright, jpeg_with_orientation(1)).unwrap();
+        assert_eq!(load_image(&upright).unwrap().size, Size::new(16, 32));
+        for value in [3, 6] {
+            let path = dir.join(format!("o{value}.jpg"));
+            std::fs::write(&path, jpeg_with_orientation(value)).unwrap();
+            let e = load_image(&path).unwrap_err().to_string();
+            assert!(
+                e.contains("orientation") && e.contains(&format!("o{value}.jpg")),
+                "{e}"
+            );
+            assert!(
+                read_image_header(&path).is_err(),
+                "the header alone is refused too"
+            );
+        }
     }
 
     #[cfg(unix)]

@@ -119,6 +119,11 @@ mod tests {
     }
 
     fn write_tiff(layout: &Layout) -> Vec<u8> {
+        write_tiff_with(layout, &[])
+    }
+
+    /// [`write_tiff`] with `extra` entries (tag, type, values) in its IFD.
+    fn write_tiff_with(layout: &Layout, extra_entries: &[(u16, u16, Vec<u64>)]) -> Vec<u8> {
         let (word, header_len) = if layout.big { (8, 16) } else { (4, 8) };
         let chunks = chunks(layout);
         let chunk_len = chunks[0].len() as u64;
@@ -145,6 +150,7 @@ mod tests {
         } else {
             entries.push((278, SHORT, vec![SIDE.into()]));
         }
+        entries.extend_from_slice(extra_entries);
         entries.sort_by_key(|e| e.0);
 
         let mut out = Vec::new();
@@ -278,5 +284,30 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("image-tiff#403"), "{err}");
+    }
+
+    #[test]
+    fn a_turned_tiff_is_refused_naming_its_orientation() {
+        let layout = Layout {
+            tiled: false,
+            planar: 1,
+            big: false,
+        };
+        let dir = TempDir::new("tiff-orientation");
+        for (value, loads) in [(1, true), (6, false), (8, false)] {
+            let path = dir.join(format!("o{value}.tif"));
+            std::fs::write(
+                &path,
+                write_tiff_with(&layout, &[(274, SHORT, vec![value])]),
+            )
+            .unwrap();
+            match load_image(&path) {
+                Ok(image) => {
+                    assert!(loads, "orientation {value} loaded");
+                    assert_pixels(&image);
+                }
+                Err(e) => assert!(!loads && e.to_string().contains("orientation"), "{e}"),
+            }
+        }
     }
 }
