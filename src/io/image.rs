@@ -177,9 +177,11 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
         .set_limits(decode_limits(decoded))
         .map_err(|e| Error::image(path, format!("cannot decode: {e}")))?;
     let image = DynamicImage::from_decoder(decoder).map_err(|e| {
-        Error::image(
+        let format = header.format;
+        decoder_error(
             path,
-            format!("cannot decode the {:?} data: {e}", header.format),
+            format,
+            format!("cannot decode the {format:?} data: {e}"),
         )
     })?;
     let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
@@ -211,15 +213,29 @@ fn format_of(reader: &ImageReader<BufReader<File>>, path: &Path) -> Result<Image
     })
 }
 
+/// A decoder's refusal of `path`, `message`; for a TIFF, what it holds that
+/// the decoder cannot read instead, where its tags tell.
+fn decoder_error(path: &Path, format: ImageFormat, message: String) -> Error {
+    let unsupported = match format {
+        ImageFormat::Tiff => tiff_layout::unsupported(path),
+        _ => None,
+    };
+    Error::image(path, unsupported.unwrap_or(message))
+}
+
 /// The header of a non-JPEG image, checked, and its decoder, ready to decode.
 fn open_decoder(
     reader: ImageReader<BufReader<File>>,
     path: &Path,
 ) -> Result<(ImageHeader, impl ImageDecoder)> {
     let format = format_of(&reader, path)?;
-    let mut decoder = reader
-        .into_decoder()
-        .map_err(|e| Error::image(path, format!("cannot read the {format:?} header: {e}")))?;
+    let mut decoder = reader.into_decoder().map_err(|e| {
+        decoder_error(
+            path,
+            format,
+            format!("cannot read the {format:?} header: {e}"),
+        )
+    })?;
     match format {
         ImageFormat::Png => check_icc_profile(&mut decoder, path)?,
         ImageFormat::Tiff => tiff_layout::check_layout(path)?,

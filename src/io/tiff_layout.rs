@@ -54,6 +54,54 @@ pub(crate) fn check_layout(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// What a TIFF the decoder refused holds that it cannot read, in words a
+/// user can act on, from the first IFD's tags; `None` when the tags show
+/// nothing unsupported (the decoder's own message then stands).
+pub(crate) fn unsupported(path: &Path) -> Option<String> {
+    let (file, _) = bounded_read::open_regular_file(path).ok()?;
+    let mut limits = Limits::default();
+    limits.ifd_value_size = MAX_METADATA_BYTES as usize;
+    let mut decoder = Decoder::new(BufReader::new(file)).ok()?.with_limits(limits);
+    let mut tag = |t| decoder.find_tag_unsigned_vec::<u32>(t).ok().flatten();
+    let photometric = tag(Tag::PhotometricInterpretation).and_then(|v| v.first().copied());
+    let bits = tag(Tag::BitsPerSample).unwrap_or_default();
+    let format = tag(Tag::SampleFormat).and_then(|v| v.first().copied());
+    let compression = tag(Tag::Compression).and_then(|v| v.first().copied());
+    const TO_RGB: &str =
+        "convert it to 8- or 16-bit RGB or gray (e.g. `magick IN -type TrueColor OUT.png`)";
+    let colour = match photometric {
+        Some(3) => Some("palette (indexed-colour) TIFFs"),
+        Some(6) => Some("YCbCr TIFFs (as JPEG-in-TIFF writes them)"),
+        Some(8..=10) => Some("CIELab TIFFs"),
+        _ => None,
+    };
+    if let Some(colour) = colour {
+        return Some(format!("{colour} are not supported; {TO_RGB}"));
+    }
+    if let Some(&b) = bits.iter().find(|&&b| ![1, 8, 16, 32].contains(&b)) {
+        return Some(format!(
+            "{b}-bit TIFF samples are not supported; convert to 8 or 16 bits"
+        ));
+    }
+    if format == Some(2) {
+        return Some(format!(
+            "signed-integer TIFF samples are not supported; {TO_RGB}"
+        ));
+    }
+    let method = match compression? {
+        2 => "CCITT Huffman (RLE)",
+        3 => "CCITT Group 3 fax",
+        6 => "old-style JPEG",
+        34925 => "LZMA",
+        50001 => "WebP",
+        _ => return None,
+    };
+    Some(format!(
+        "its {method} compression is not supported; rewrite it uncompressed or with LZW or \
+         Deflate (e.g. `tiffcp -c lzw IN OUT`)"
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,7 +170,8 @@ mod tests {
         write_tiff_with(layout, &[])
     }
 
-    /// [`write_tiff`] with `extra` entries (tag, type, values) in its IFD.
+    /// [`write_tiff`] with `extra_entries` (tag, type, values) in its IFD, in
+    /// place of its own entries of the same tags.
     fn write_tiff_with(layout: &Layout, extra_entries: &[(u16, u16, Vec<u64>)]) -> Vec<u8> {
         let (word, header_len) = if layout.big { (8, 16) } else { (4, 8) };
         let chunks = chunks(layout);
@@ -150,6 +199,7 @@ mod tests {
         } else {
             entries.push((278, SHORT, vec![SIDE.into()]));
         }
+        entries.retain(|e| extra_entries.iter().all(|x| x.0 != e.0));
         entries.extend_from_slice(extra_entries);
         entries.sort_by_key(|e| e.0);
 
@@ -308,6 +358,48 @@ mod tests {
                 }
                 Err(e) => assert!(!loads && e.to_string().contains("orientation"), "{e}"),
             }
+        }
+    }
+
+    #[test]
+    fn what_the_decoder_cannot_read_is_named_with_what_to_do() {
+        let layout = Layout {
+            tiled: false,
+            planar: 1,
+            big: false,
+        };
+        let dir = TempDir::new("tiff-unsupported");
+        let cases: [(u16, Vec<u64>, &str); 5] = [
+            (
+                262,
+                vec![3],
+                "palette (indexed-colour) TIFFs are not supported; convert it",
+            ),
+            (262, vec![8], "CIELab TIFFs are not supported"),
+            (
+                258,
+                vec![4; 3],
+                "4-bit TIFF samples are not supported; convert to 8 or 16 bits",
+            ),
+            (
+                339,
+                vec![2; 3],
+                "signed-integer TIFF samples are not supported",
+            ),
+            (
+                259,
+                vec![34925],
+                "its LZMA compression is not supported; rewrite it",
+            ),
+        ];
+        for (n, (tag, values, expected)) in cases.into_iter().enumerate() {
+            let path = dir.join(format!("u{n}.tif"));
+            std::fs::write(&path, write_tiff_with(&layout, &[(tag, SHORT, values)])).unwrap();
+            let e = load_image(&path).unwrap_err().to_string();
+            assert!(
+                e.contains(expected) && e.contains(&format!("u{n}.tif")),
+                "{e}"
+            );
         }
     }
 }
