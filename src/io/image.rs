@@ -41,7 +41,7 @@ use zune_core::bytestream::ZCursor;
 use zune_core::colorspace::ColorSpace;
 use zune_core::options::DecoderOptions;
 
-use super::{tiff_layout, Size};
+use super::{png_icc, tiff_layout, Size};
 use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
 
@@ -237,7 +237,7 @@ fn open_decoder(
         )
     })?;
     match format {
-        ImageFormat::Png => check_icc_profile(&mut decoder, path)?,
+        ImageFormat::Png => png_icc::check_icc_profile(&mut decoder, path)?,
         ImageFormat::Tiff => tiff_layout::check_layout(path)?,
         _ => {}
     }
@@ -272,45 +272,6 @@ fn check_orientation(orientation: Orientation, path: &Path) -> Result<()> {
              is stored as the cameras saw it"
         ),
     ))
-}
-
-/// The png decoder drops an ICC profile that inflates past the metadata
-/// limit without a word, so that an image would load with its colours'
-/// meaning silently lost. A profile the file declares must be one it gets.
-fn check_icc_profile(decoder: &mut impl ImageDecoder, path: &Path) -> Result<()> {
-    let kept = decoder
-        .icc_profile()
-        .map_err(|e| Error::image(path, format!("cannot read the ICC profile: {e}")))?;
-    if kept.is_none() && png_declares_icc_profile(path)? {
-        return Err(Error::image(
-            path,
-            format!("its ICC profile (iCCP) inflates past the {MAX_METADATA_BYTES}-byte limit for metadata, or is corrupt"),
-        ));
-    }
-    Ok(())
-}
-
-/// Whether a PNG has an `iCCP` chunk before its image data, from the chunk
-/// headers alone (length, type), skipping over their contents.
-fn png_declares_icc_profile(path: &Path) -> Result<bool> {
-    use std::io::{Read, Seek, SeekFrom};
-    let (mut file, _) = bounded_read::open_regular_file(path)?;
-    let io = |e| Error::io(path, e);
-    file.seek(SeekFrom::Start(8)).map_err(io)?;
-    let mut head = [0u8; 8];
-    loop {
-        if file.read_exact(&mut head).is_err() {
-            return Ok(false);
-        }
-        let len = u32::from_be_bytes([head[0], head[1], head[2], head[3]]);
-        match &head[4..] {
-            b"iCCP" => return Ok(true),
-            b"IDAT" | b"IEND" => return Ok(false),
-            _ => file
-                .seek(SeekFrom::Current(i64::from(len) + 4))
-                .map_err(io)?,
-        };
-    }
 }
 
 type ZuneJpeg<'a> = zune_jpeg::JpegDecoder<ZCursor<&'a [u8]>>;
@@ -773,6 +734,24 @@ mod tests {
         iccp.extend(zlib(&[7u8; 3000]));
         std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
         assert_eq!(load_image(&path).unwrap().at(0, 1, 1), 4.0);
+    }
+
+    /// A profile that does not inflate (PIL and libpng ignore it) is ignored.
+    #[test]
+    fn a_corrupt_icc_profile_is_ignored() {
+        let dir = TempDir::new("img-icc-corrupt");
+        let pixels = zlib(&[0, 1, 2, 0, 3, 4]);
+        let mut garbage = b"broken\0\0".to_vec();
+        garbage.extend([0x78, 0x9c, 0xff, 0xff, 0x13, 0x37]);
+        for (name, iccp) in [
+            ("garbage.png", garbage),
+            ("no-name.png", b"no name".to_vec()),
+        ] {
+            let path = dir.join(name);
+            std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
+            let image = load_image(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!((image.at(0, 0, 0), image.at(0, 1, 1)), (1.0, 4.0));
+        }
     }
 
     /// An image of noise, so that every cut lands in entropy-coded data.

@@ -15,6 +15,7 @@ pub mod npy;
 pub mod pairing;
 pub mod pfm;
 pub mod png;
+mod png_icc;
 mod samples;
 mod size;
 mod tiff_layout;
