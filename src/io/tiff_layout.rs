@@ -122,6 +122,13 @@ mod tests {
         big: bool,
     }
 
+    /// The plainest layout: one strip, colour planes together.
+    const CHUNKY_STRIPS: Layout = Layout {
+        tiled: false,
+        planar: 1,
+        big: false,
+    };
+
     fn pixel(x: u32, y: u32, c: u32) -> u8 {
         [x, y, x + y][c as usize] as u8
     }
@@ -338,11 +345,7 @@ mod tests {
 
     #[test]
     fn a_turned_tiff_is_refused_naming_its_orientation() {
-        let layout = Layout {
-            tiled: false,
-            planar: 1,
-            big: false,
-        };
+        let layout = CHUNKY_STRIPS;
         let dir = TempDir::new("tiff-orientation");
         for (value, loads) in [(1, true), (6, false), (8, false)] {
             let path = dir.join(format!("o{value}.tif"));
@@ -363,11 +366,7 @@ mod tests {
 
     #[test]
     fn what_the_decoder_cannot_read_is_named_with_what_to_do() {
-        let layout = Layout {
-            tiled: false,
-            planar: 1,
-            big: false,
-        };
+        let layout = CHUNKY_STRIPS;
         let dir = TempDir::new("tiff-unsupported");
         let cases: [(u16, Vec<u64>, &str); 5] = [
             (
