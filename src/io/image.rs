@@ -176,7 +176,7 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
     decoder
         .set_limits(decode_limits(decoded))
         .map_err(|e| Error::image(path, format!("cannot decode: {e}")))?;
-    let image = DynamicImage::from_decoder(decoder).map_err(|e| {
+    let mut image = DynamicImage::from_decoder(decoder).map_err(|e| {
         let format = header.format;
         decoder_error(
             path,
@@ -184,6 +184,9 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
             format!("cannot decode the {format:?} data: {e}"),
         )
     })?;
+    if header.format == ImageFormat::Tiff && tiff_layout::has_associated_alpha(path)? {
+        tiff_layout::unpremultiply(&mut image);
+    }
     let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
     Ok(StereoImage {
         size: header.size,

@@ -5,6 +5,7 @@
 use std::io::{BufReader, Read};
 use std::path::Path;
 
+use ::image::DynamicImage;
 use ::tiff::decoder::{ChunkType, Decoder, Limits};
 use ::tiff::tags::{PlanarConfiguration, Tag};
 
@@ -52,6 +53,38 @@ pub(crate) fn check_layout(path: &Path) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// Whether the TIFF's extra sample is associated (premultiplied) alpha
+/// (`ExtraSamples` 1), whose colour the decoder leaves multiplied by it.
+pub(crate) fn has_associated_alpha(path: &Path) -> Result<bool> {
+    let (file, _) = bounded_read::open_regular_file(path)?;
+    let header_error = |e| Error::image(path, format!("cannot read the Tiff header: {e}"));
+    let mut decoder = Decoder::new(BufReader::new(file)).map_err(header_error)?;
+    let extra = decoder
+        .find_tag_unsigned_vec::<u16>(Tag::ExtraSamples)
+        .map_err(header_error)?;
+    Ok(extra.is_some_and(|e| e.first() == Some(&1)))
+}
+
+/// Divides associated alpha out of RGBA colour as PIL does (`unpackRGBa`):
+/// c * max / a, clipped, and 0 where a is 0; 16-bit samples the same way
+/// against 65535 (PIL keeps only their high bytes).
+pub(crate) fn unpremultiply(image: &mut DynamicImage) {
+    fn divide<T: Copy + Into<u32> + TryFrom<u32>>(samples: &mut [T], max: u32) {
+        for px in samples.chunks_exact_mut(4) {
+            let a: u32 = px[3].into();
+            for c in &mut px[..3] {
+                let v = ((*c).into() * max).checked_div(a).map_or(0, |v| v.min(max));
+                *c = T::try_from(v).unwrap_or(*c);
+            }
+        }
+    }
+    match image {
+        DynamicImage::ImageRgba8(b) => divide(b, 255),
+        DynamicImage::ImageRgba16(b) => divide(b, 65535),
+        _ => {}
+    }
 }
 
 /// What a TIFF the decoder refused holds that it cannot read, in words a
@@ -120,6 +153,8 @@ mod tests {
         tiled: bool,
         planar: u16,
         big: bool,
+        /// A fourth sample, associated (premultiplied) alpha; planes together.
+        alpha: bool,
     }
 
     /// The plainest layout: one strip, colour planes together.
@@ -127,18 +162,35 @@ mod tests {
         tiled: false,
         planar: 1,
         big: false,
+        alpha: false,
     };
 
+    /// Pixel (x, y) is (x, y, x + y), with alpha 0 on every fifth diagonal and
+    /// 64 + 8x elsewhere.
     fn pixel(x: u32, y: u32, c: u32) -> u8 {
-        [x, y, x + y][c as usize] as u8
+        let alpha = if (x + y).is_multiple_of(5) {
+            0
+        } else {
+            64 + 8 * x
+        };
+        [x, y, x + y, alpha][c as usize] as u8
+    }
+
+    /// A sample as stored: colour multiplied by alpha where there is one.
+    fn stored(x: u32, y: u32, c: u32, premultiplied: bool) -> u8 {
+        match premultiplied && c < 3 {
+            true => (u32::from(pixel(x, y, c)) * u32::from(pixel(x, y, 3)) / 255) as u8,
+            false => pixel(x, y, c),
+        }
     }
 
     /// The samples of a `side`-wide square chunk at (x0, y0) for `planes`,
     /// padding past the image's edge as zeros.
     fn chunk(x0: u32, y0: u32, side: u32, planes: &[u32]) -> Vec<u8> {
-        let at = |x: u32, y: u32, c: u32| {
+        let premultiplied = planes.contains(&3);
+        let at = move |x: u32, y: u32, c: u32| {
             if x < SIDE && y < SIDE {
-                pixel(x, y, c)
+                stored(x, y, c, premultiplied)
             } else {
                 0
             }
@@ -155,8 +207,9 @@ mod tests {
     /// The chunks in file order: per plane when planes are separate, then
     /// tiles row by row.
     fn chunks(layout: &Layout) -> Vec<Vec<u8>> {
-        let planes: Vec<Vec<u32>> = match layout.planar {
-            2 => vec![vec![0], vec![1], vec![2]],
+        let planes: Vec<Vec<u32>> = match (layout.planar, layout.alpha) {
+            (2, _) => vec![vec![0], vec![1], vec![2]],
+            (_, true) => vec![vec![0, 1, 2, 3]],
             _ => vec![vec![0, 1, 2]],
         };
         let origins: Vec<(u32, u32)> = match layout.tiled {
@@ -187,14 +240,15 @@ mod tests {
             .map(|i| header_len + i * chunk_len)
             .collect();
         let (offset_tag, count_tag) = if layout.tiled { (324, 325) } else { (273, 279) };
+        let samples = if layout.alpha { 4 } else { 3 };
         let mut entries: Vec<(u16, u16, Vec<u64>)> = vec![
             (256, SHORT, vec![SIDE.into()]),
             (257, SHORT, vec![SIDE.into()]),
-            (258, SHORT, vec![8; 3]),
+            (258, SHORT, vec![8; samples]),
             (259, SHORT, vec![1]),
             (262, SHORT, vec![2]),
             (offset_tag, LONG, offsets),
-            (277, SHORT, vec![3]),
+            (277, SHORT, vec![samples as u64]),
             (count_tag, LONG, vec![chunk_len; chunks.len()]),
             (284, SHORT, vec![layout.planar.into()]),
         ];
@@ -205,6 +259,9 @@ mod tests {
             ]);
         } else {
             entries.push((278, SHORT, vec![SIDE.into()]));
+        }
+        if layout.alpha {
+            entries.push((338, SHORT, vec![1])); // ExtraSamples: associated alpha
         }
         entries.retain(|e| extra_entries.iter().all(|x| x.0 != e.0));
         entries.extend_from_slice(extra_entries);
@@ -285,6 +342,7 @@ mod tests {
             tiled: true,
             planar: 2,
             big: false,
+            alpha: false,
         };
         let err = load(layout, "tiled-planar.tif").unwrap_err().to_string();
         assert!(
@@ -301,6 +359,7 @@ mod tests {
                     tiled: false,
                     planar: 2,
                     big: false,
+                    alpha: false,
                 },
                 "s.tif",
             )
@@ -312,6 +371,7 @@ mod tests {
                     tiled: true,
                     planar: 1,
                     big: false,
+                    alpha: false,
                 },
                 "t.tif",
             )
@@ -326,6 +386,7 @@ mod tests {
                 tiled: false,
                 planar: 1,
                 big: true,
+                alpha: false,
             },
             "big.tif",
         )
@@ -336,6 +397,7 @@ mod tests {
                 tiled: true,
                 planar: 2,
                 big: true,
+                alpha: false,
             },
             "big-tp.tif",
         )
@@ -399,6 +461,29 @@ mod tests {
                 e.contains(expected) && e.contains(&format!("u{n}.tif")),
                 "{e}"
             );
+        }
+    }
+
+    /// Associated alpha is divided out as PIL does (`unpackRGBa`: c * 255 / a,
+    /// clipped, 0 where a is 0), so the colour is the one PIL shows.
+    #[test]
+    fn premultiplied_alpha_is_divided_out_as_pil_does() {
+        let layout = Layout {
+            alpha: true,
+            ..CHUNKY_STRIPS
+        };
+        let image = load(layout, "rgba.tif").unwrap();
+        for (y, x) in [(3, 5), (4, 1), (23, 17), (20, 3), (0, 0)] {
+            let a = u32::from(pixel(x, y, 3));
+            for c in 0..3 {
+                let s = u32::from(stored(x, y, c, true));
+                let pil = match a {
+                    0 => 0,
+                    a => (s * 255 / a).min(255),
+                };
+                let at = image.at(c as usize, y as usize, x as usize);
+                assert_eq!(at, pil as f32, "({c}, {y}, {x})");
+            }
         }
     }
 }
