@@ -41,7 +41,7 @@ use zune_core::bytestream::ZCursor;
 use zune_core::colorspace::ColorSpace;
 use zune_core::options::DecoderOptions;
 
-use super::{png_icc, tiff_layout, Size};
+use super::{bmp_header, png_icc, tiff_layout, Size};
 use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
 
@@ -216,11 +216,12 @@ fn format_of(reader: &ImageReader<BufReader<File>>, path: &Path) -> Result<Image
     })
 }
 
-/// A decoder's refusal of `path`, `message`; for a TIFF, what it holds that
-/// the decoder cannot read instead, where its tags tell.
+/// A decoder's refusal of `path`, `message`; for a TIFF or a BMP, what it
+/// holds that the decoder cannot read instead, where its headers tell.
 fn decoder_error(path: &Path, format: ImageFormat, message: String) -> Error {
     let unsupported = match format {
         ImageFormat::Tiff => tiff_layout::unsupported(path),
+        ImageFormat::Bmp => bmp_header::unsupported(path),
         _ => None,
     };
     Error::image(path, unsupported.unwrap_or(message))

@@ -6,6 +6,7 @@
 //! either the old file or the complete new one, never a truncated one.
 //! Every reader returns a typed [`Error`] naming the file on malformed input.
 
+mod bmp_header;
 pub mod colormap;
 mod format;
 mod ground_truth;
