@@ -32,6 +32,8 @@ class MCStereo:
         source: _Path,
         threads: Optional[int] = None,
         precision: Optional[Literal["f64", "f32", "mixed"]] = None,
+        *,
+        allow_nonfinite: bool = False,
     ) -> MCStereo: ...
     def disparity(
         self,

@@ -71,19 +71,22 @@ impl Model {
     /// precision: "f64" (default: keeps every top-K pick of the original) or
     /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
     /// volume).
+    /// allow_nonfinite: load weights that hold NaN or infinite values, which
+    /// are refused by default (the CLI's --allow-nonfinite).
     #[staticmethod]
-    #[pyo3(signature = (source, threads=None, precision=None))]
+    #[pyo3(signature = (source, threads=None, precision=None, *, allow_nonfinite=false))]
     fn from_pretrained(
         py: Python<'_>,
         source: PathBuf,
         threads: Option<usize>,
         precision: Option<&str>,
+        allow_nonfinite: bool,
     ) -> PyResult<Self> {
         let precision = precision.map(str::parse::<Precision>).transpose().py()?;
         let text = source.to_string_lossy().into_owned();
         let model = py
             .detach(|| {
-                let mut builder = mcstereo::MCStereo::builder();
+                let mut builder = mcstereo::MCStereo::builder().allow_nonfinite(allow_nonfinite);
                 if let Some(n) = threads {
                     builder = builder.threads(n);
                 }

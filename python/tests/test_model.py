@@ -1,6 +1,9 @@
 """The model from Python: parity with the original, bit-identity with the CLI,
 every input layout, and the errors a user sees."""
 
+import json
+import struct
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -138,3 +141,20 @@ def test_a_corrupt_checkpoint_is_a_mcstereo_error(tmp_path):
 def test_a_bad_precision_is_a_value_error(checkpoint):
     with pytest.raises(ValueError, match="f16"):
         mcstereo.MCStereo.from_pretrained(checkpoint, precision="f16")
+
+
+def test_nonfinite_weights_are_refused_unless_allowed(checkpoint, tmp_path):
+    folder = tmp_path / "model"
+    cli("convert", checkpoint, folder)
+    weights = folder / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    size = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8 : 8 + size])
+    name = min(k for k in header if k != "__metadata__")
+    start = 8 + size + header[name]["data_offsets"][0]
+    data[start : start + 4] = struct.pack("<f", float("nan"))
+    weights.write_bytes(bytes(data))
+    with pytest.raises(mcstereo.Error, match=f"{name} holds 1 NaN"):
+        mcstereo.MCStereo.from_pretrained(folder)
+    model = mcstereo.MCStereo.from_pretrained(folder, allow_nonfinite=True)
+    assert model.disparity(crop("case-b", "left"), crop("case-b", "right"), iters=1).shape == (96, 160)
