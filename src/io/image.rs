@@ -41,7 +41,7 @@ use zune_core::bytestream::ZCursor;
 use zune_core::colorspace::ColorSpace;
 use zune_core::options::DecoderOptions;
 
-use super::{bmp_header, png_icc, tiff_layout, Size};
+use super::{bmp_header, png_chunks, tiff_layout, Size};
 use crate::bounded_read::{self, MAX_IMAGE_FILE_BYTES};
 use crate::error::{Error, Result};
 
@@ -241,7 +241,10 @@ fn open_decoder(
         )
     })?;
     match format {
-        ImageFormat::Png => png_icc::check_icc_profile(&mut decoder, path)?,
+        ImageFormat::Png => {
+            png_chunks::check_icc_profile(&mut decoder, path)?;
+            png_chunks::check_palette(path)?;
+        }
         ImageFormat::Tiff => tiff_layout::check_layout(path)?,
         _ => {}
     }
@@ -738,6 +741,26 @@ mod tests {
         iccp.extend(zlib(&[7u8; 3000]));
         std::fs::write(&path, crafted_png(2, 2, 0, &[(b"iCCP", iccp)], &pixels)).unwrap();
         assert_eq!(load_image(&path).unwrap().at(0, 1, 1), 4.0);
+    }
+
+    /// A palette of 49 bytes, as the image fuzz target wrote it: png 0.18.1
+    /// panics on it (a slice of 3 from the 1 byte left over).
+    #[test]
+    fn a_palette_of_partial_triples_is_refused_not_a_panic() {
+        let dir = TempDir::new("img-plte");
+        let path = dir.join("plte.png");
+        let plte: Vec<u8> = (0..49).collect();
+        // 2x2, 8-bit palette indices 0..3.
+        let pixels = zlib(&[0, 0, 1, 0, 2, 3]);
+        std::fs::write(&path, crafted_png(2, 2, 3, &[(b"PLTE", plte)], &pixels)).unwrap();
+        let e = load_image(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("plte.png") && e.contains("palette (PLTE) is 49 bytes"),
+            "{e}"
+        );
+        let whole: Vec<u8> = (0..48).collect();
+        std::fs::write(&path, crafted_png(2, 2, 3, &[(b"PLTE", whole)], &pixels)).unwrap();
+        assert_eq!(load_image(&path).unwrap().at(0, 1, 1), 9.0);
     }
 
     /// A profile that does not inflate (PIL and libpng ignore it) is ignored.

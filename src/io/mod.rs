@@ -16,7 +16,7 @@ pub mod npy;
 pub mod pairing;
 pub mod pfm;
 pub mod png;
-mod png_icc;
+mod png_chunks;
 mod samples;
 mod size;
 mod tiff_layout;
