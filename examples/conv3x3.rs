@@ -11,8 +11,8 @@
 //! (candle's CPU backend reads it on every call).
 
 use candle_core::{Device, Tensor};
-use mcstereo::kernels::isa;
-use mcstereo::kernels::winograd::{conv3x3_reference, Conv3x3, Tile};
+use mcstereo_kernels::isa;
+use mcstereo_kernels::{conv3x3_reference, Conv3x3, Tile};
 use std::time::Instant;
 
 /// Reference and Winograd (median, min) milliseconds, and the relative L2 error.

@@ -32,9 +32,11 @@
 //! }
 //! ```
 
-#![deny(unsafe_op_in_unsafe_fn)]
+// The unsafe code is in the kernels crate; here only the mmap of a checkpoint
+// and the CLI's malloc settings, each allowed where it is.
+#![deny(unsafe_code)]
 
-// Layers, from the bottom: `kernels` (CPU custom ops) ← `model` (the network and
+// Layers, from the bottom: the `mcstereo-kernels` crate (CPU custom ops) ← `model` (the network and
 // its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
 // `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.
 pub mod bounded_read;
@@ -43,7 +45,6 @@ pub mod error;
 pub mod eval;
 pub mod geometry;
 pub mod io;
-pub mod kernels;
 pub mod message;
 pub mod model;
 pub mod predict;
@@ -55,5 +56,7 @@ pub mod verify;
 
 pub use checkpoint::builder::Builder;
 pub use error::{Error, Result};
+/// The SIMD tier a caller asks for ([`Builder::isa`], [`MCStereo::isa`]).
+pub use mcstereo_kernels::isa::Isa;
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

@@ -1,6 +1,9 @@
 //! The `mcstereo` command line: inference, conversion, evaluation, benchmarks
 //! and stage-by-stage verification against dumps of the original model.
 
+// Only the malloc settings (cli/malloc.rs) are allowed unsafe code.
+#![deny(unsafe_code)]
+
 mod cli;
 
 use std::process::ExitCode;

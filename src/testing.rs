@@ -13,9 +13,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use candle_core::{DType, Device, Shape, Tensor};
+use candle_core::{DType, Tensor};
 
 use crate::error::{Error, Result};
+
+// The kernels' tests share these; written once, there.
+pub use mcstereo_kernels::testing::{
+    crc32, max_abs_diff_slices, random_tensor, rel_l2_slices, values, Rng,
+};
 
 /// The dumps of the original model: `MCSTEREO_PARITY_DIR`, or `../shared/parity`
 /// beside the crate.
@@ -68,117 +73,10 @@ pub fn max_abs_diff(actual: &Tensor, expected: &Tensor) -> Result<f64> {
     Ok(max_abs_diff_slices(&a, &b))
 }
 
-/// [`max_abs_diff`] of two slices of equal length.
-pub fn max_abs_diff_slices(a: &[f64], b: &[f64]) -> f64 {
-    let mut max = 0f64;
-    for (&x, &y) in a.iter().zip(b) {
-        if x.is_nan() || y.is_nan() {
-            return f64::NAN;
-        }
-        if x != y {
-            // `f64::max` would drop a NaN; none can reach here.
-            max = max.max((x - y).abs());
-        }
-    }
-    max
-}
-
 /// ||actual - expected|| / ||expected|| over all elements (NaN in, NaN out).
 pub fn rel_l2(actual: &Tensor, expected: &Tensor) -> Result<f64> {
     let (a, b) = both_f64(actual, expected)?;
     Ok(rel_l2_slices(&a, &b))
-}
-
-/// [`rel_l2`] of two slices of equal length.
-pub fn rel_l2_slices(actual: &[f64], expected: &[f64]) -> f64 {
-    let num: f64 = actual
-        .iter()
-        .zip(expected)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum();
-    let den: f64 = expected.iter().map(|y| y * y).sum();
-    (num / den.max(f64::MIN_POSITIVE)).sqrt()
-}
-
-/// SplitMix64: tiny and deterministic, for generated test inputs.
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed)
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `0..n` (0 for n = 0); the tiny modulo bias does not matter here.
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n.max(1) as u64) as usize
-    }
-
-    /// Uniform in `[-scale, scale)`.
-    pub fn uniform(&mut self, scale: f32) -> f32 {
-        let unit = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
-        (2.0 * unit - 1.0) * scale
-    }
-
-    /// `n` values uniform in `[-scale, scale)`.
-    pub fn uniform_vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
-        (0..n).map(|_| self.uniform(scale)).collect()
-    }
-
-    pub fn bytes(&mut self, n: usize) -> Vec<u8> {
-        (0..n).map(|_| self.next_u64() as u8).collect()
-    }
-
-    /// A copy of `base` with a few bytes changed, inserted, removed or cut off.
-    pub fn mutate(&mut self, base: &[u8]) -> Vec<u8> {
-        let mut out = base.to_vec();
-        for _ in 0..1 + self.below(4) {
-            match self.below(5) {
-                0 if !out.is_empty() => {
-                    let i = self.below(out.len());
-                    out[i] = self.next_u64() as u8;
-                }
-                1 => {
-                    let i = self.below(out.len() + 1);
-                    out.insert(i, self.next_u64() as u8);
-                }
-                2 if !out.is_empty() => {
-                    let i = self.below(out.len());
-                    out.remove(i);
-                }
-                3 => {
-                    let keep = self.below(out.len() + 1);
-                    out.truncate(keep);
-                }
-                _ if !out.is_empty() => {
-                    let i = self.below(out.len());
-                    out[i] ^= 1 << self.below(8);
-                }
-                _ => {}
-            }
-        }
-        out
-    }
-}
-
-/// CRC-32 (IEEE, reflected 0xEDB88320), as PNG chunks and zip entries use it.
-pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            let mask = (crc & 1).wrapping_neg();
-            crc = (crc >> 1) ^ (0xEDB8_8320 & mask);
-        }
-    }
-    !crc
 }
 
 #[cfg(test)]
@@ -210,12 +108,6 @@ mod tests {
         // ||(3, -1)|| / ||(0, 5)|| = sqrt(10) / 5
         assert!((rel_l2(&c, &d).unwrap() - 10f64.sqrt() / 5.0).abs() < 1e-12);
         assert!(max_abs_diff(&a, &c).is_err(), "shapes differ");
-    }
-
-    #[test]
-    fn crc32_check_value() {
-        // The standard check value of CRC-32/ISO-HDLC.
-        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
     }
 
     #[test]
@@ -289,21 +181,4 @@ pub fn fuzz_iters(default: usize) -> usize {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
-}
-
-/// Every value of `t` as f64, in row-major order.
-pub fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .and_then(|t| t.flatten_all())
-        .and_then(|t| t.to_vec1())
-        .unwrap_or_else(|e| panic!("{e}"))
-}
-
-/// A CPU tensor of `shape` and `dtype` with values from `rng.uniform(scale)`.
-pub fn random_tensor(rng: &mut Rng, shape: impl Into<Shape>, scale: f32, dtype: DType) -> Tensor {
-    let shape = shape.into();
-    let values = rng.uniform_vec(shape.elem_count(), scale);
-    Tensor::from_vec(values, shape, &Device::Cpu)
-        .and_then(|t| t.to_dtype(dtype))
-        .unwrap_or_else(|e| panic!("{e}"))
 }

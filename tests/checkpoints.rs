@@ -516,7 +516,7 @@ fn dump_with(tag: &str, name: &str, shape: &[usize]) -> (TempDir, PathBuf) {
 }
 
 fn verify_error(dir: &Path) -> String {
-    let model = common::model_on(mcstereo::kernels::isa::Isa::Portable);
+    let model = common::model_on(mcstereo_kernels::isa::Isa::Portable);
     let dump = mcstereo::verify::Dump::open(dir).unwrap();
     let e = mcstereo::verify::verify(model, &dump).unwrap_err();
     let text = e.to_string();

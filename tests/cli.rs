@@ -296,7 +296,7 @@ fn bench_of_iterations(iters: &str) -> std::process::Command {
 /// crate picks (which the variable does not cap); a tier the CPU lacks is a clean error.
 #[test]
 fn bench_reports_the_tier_it_ran() {
-    use mcstereo::kernels::isa::{self, Isa};
+    use mcstereo_kernels::isa::{self, Isa};
     let run = |isa: &str| {
         tiny_bench()
             .args(["--repeats", "1"])

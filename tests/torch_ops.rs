@@ -5,9 +5,9 @@
 //! `LIBTORCH_USE_PYTORCH=1 cargo test --release --features torch-tests --test torch_ops`.
 
 use candle_core::{DType, Device, Tensor};
-use mcstereo::kernels;
-use mcstereo::kernels::isa::Isa;
-use mcstereo::kernels::winograd::{Conv3x3, Tile};
+use mcstereo_kernels as kernels;
+use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::{Conv3x3, Tile};
 use tch::{Kind, Tensor as TchTensor};
 
 type Result<T> = anyhow::Result<T>;

@@ -5,6 +5,8 @@
 //! `mcstereo::io`'s, the metrics `mcstereo::eval`'s, so that Python and the
 //! `mcstereo` command give the same bits.
 
+#![deny(unsafe_code)]
+
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 

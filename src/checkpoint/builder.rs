@@ -8,15 +8,15 @@ use candle_nn::VarBuilder;
 
 use super::pretrained::{read_config, resolve};
 use crate::error::{Error, Result};
-use crate::kernels::isa::{self, Isa};
 use crate::model::config::{Config, Precision};
 use crate::model::{check_threads, MCStereo};
+use mcstereo_kernels::isa::{self, Isa};
 
 /// Options for loading an [`MCStereo`]; made by [`MCStereo::builder`].
 ///
 /// ```no_run
 /// # fn main() -> mcstereo::Result<()> {
-/// use mcstereo::kernels::isa::Isa;
+/// use mcstereo_kernels::isa::Isa;
 /// use mcstereo::{MCStereo, Precision};
 /// let model = MCStereo::builder()
 ///     .threads(4)

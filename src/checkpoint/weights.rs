@@ -100,6 +100,9 @@ fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)
     let (mut file, len) = crate::bounded_read::open_regular_file(path)?;
     check_safetensors_header(&mut file, len)
         .map_err(|m| Error::weights(path, format!("not a valid safetensors file: {m}")))?;
+    // The crate's one unsafe call for files: mapping is what lets a large
+    // checkpoint be read without a copy of it in memory.
+    #[allow(unsafe_code)]
     // SAFETY: the map is only read, and dropped before this returns (the
     // tensors are copied out). The one hazard is another process truncating
     // the file while it is mapped (SIGBUS), as with candle's own loader.

@@ -223,7 +223,7 @@ fn report(
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
     let isa = model.isa().name();
-    let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
+    let matmul_isa = mcstereo_kernels::isa::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({
             "height": args.height, "width": args.width, "iters": args.iters,

@@ -36,6 +36,9 @@ pub fn tune() {
         extern "C" {
             fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
         }
+        // The binary's one unsafe call: a process-wide malloc setting, which
+        // only the program (not a library) may make.
+        #[allow(unsafe_code)]
         // SAFETY: mallopt only sets a malloc tunable; no other thread exists
         // yet. A refusal (return value 0) leaves glibc's default.
         let set = |param, value| unsafe { mallopt(param, value) } == 1;

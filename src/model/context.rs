@@ -5,11 +5,11 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::kernels;
-use crate::kernels::isa::Isa;
 use crate::model::config::Config;
 use crate::model::features::Backbone;
 use crate::model::layers::{BatchNorm, Conv2d};
+use mcstereo_kernels as kernels;
+use mcstereo_kernels::isa::Isa;
 
 /// RAFT's ResidualBlock with batch norm: two 3x3 convs, and a 1x1 projection
 /// (`downsample.0`, normalised by `downsample.1`) when the shape changes.

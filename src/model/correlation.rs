@@ -3,9 +3,9 @@
 
 use candle_core::{Result, Tensor, D};
 
-use crate::kernels;
+use mcstereo_kernels as kernels;
 
-pub use crate::kernels::correlation_volume;
+pub use mcstereo_kernels::correlation_volume;
 
 /// The volume and its pyramid along the disparity axis, stored per pixel
 /// (B, H, W, depth_l) so that one pixel's costs are contiguous for the lookup.

@@ -4,10 +4,10 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::kernels;
-use crate::kernels::isa::Isa;
 use crate::model::config::Config;
 use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
+use mcstereo_kernels as kernels;
+use mcstereo_kernels::isa::Isa;
 
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;
@@ -213,7 +213,7 @@ mod tests {
     use candle_nn::VarBuilder;
 
     use super::ConvNextBlock;
-    use crate::kernels::isa::Isa;
+    use mcstereo_kernels::isa::Isa;
 
     /// A block of random f64 weights with timm's parameter names.
     fn random_block(dim: usize) -> ConvNextBlock {

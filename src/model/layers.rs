@@ -7,9 +7,9 @@ use std::sync::Arc;
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
-use crate::kernels::isa::Isa;
-use crate::kernels::winograd::{Conv3x3, Tile};
-use crate::kernels::{self, route, Route, Takes};
+use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::{self as kernels, route, Route, Takes};
+use mcstereo_kernels::{Conv3x3, Tile};
 
 /// The output tile of the f32 Winograd convolutions. F(4x4, 3x3) does 36
 /// products per 16 outputs against F(2x2)'s 16 per 4, for about 5x F(2x2)'s

@@ -2,8 +2,8 @@
 
 use candle_core::{Result, Tensor};
 
-use crate::kernels;
 use crate::model::correlation::CostPyramid;
+use mcstereo_kernels as kernels;
 
 /// What the update block and the cost refinement read at one iteration.
 #[derive(Debug, Clone)]

@@ -32,7 +32,7 @@ use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
-use crate::kernels::isa::{Isa, IsaError};
+use mcstereo_kernels::isa::{Isa, IsaError};
 
 /// What the model hands an observer after each iteration (see `MCStereo::run`).
 pub struct IterationTrace<'a> {
@@ -126,7 +126,7 @@ impl MCStereo {
     /// (without `module.`), after checking that `cfg` describes a model this
     /// code can run (the schedule indexes the blocks) and that this CPU runs
     /// `isa`, the tier every tiered kernel of the model then uses
-    /// ([`crate::kernels::isa::resolve`] gives the default one).
+    /// ([`mcstereo_kernels::isa::resolve`] gives the default one).
     pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
         isa.check()?;

@@ -6,11 +6,11 @@ use std::ops::Range;
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::kernels;
-use crate::kernels::isa::Isa;
 use crate::model::config::{Config, UpdateBlockConfig};
 use crate::model::context::GateContext;
 use crate::model::layers::Conv2d;
+use mcstereo_kernels as kernels;
+use mcstereo_kernels::isa::Isa;
 
 /// ConvGRU with 3x3 gates and per-level context biases `cz, cr, cq`.
 #[derive(Debug, Clone)]

@@ -2,7 +2,7 @@
 
 use candle_core::{Result, Tensor};
 
-use crate::kernels;
+use mcstereo_kernels as kernels;
 
 /// Each full-resolution pixel is a softmax-weighted mix of the 3x3 neighbourhood
 /// of `factor * disp` around its coarse cell; `mask` (B, 9 f^2, h, w) holds the

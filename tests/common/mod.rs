@@ -9,11 +9,11 @@ use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
 use candle_core::{DType, Device, Tensor};
-use mcstereo::kernels::isa::{self, Isa, Kernel};
 use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
 use mcstereo::verify::Dump;
 use mcstereo::MCStereo;
+use mcstereo_kernels::isa::{self, Isa, Kernel};
 
 /// `<parity dir>/<case>/<name>`; a missing file fails the test, naming it.
 pub fn fixture_path(case: &str, name: &str) -> PathBuf {

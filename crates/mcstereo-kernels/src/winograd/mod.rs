@@ -137,6 +137,8 @@ impl std::fmt::Debug for Conv3x3 {
 }
 
 /// `x.conv2d(weight, padding 1, stride 1)` plus an optional per-channel bias, through candle.
+/// Only the tests compare with it: [`Conv3x3`] takes no other device or dtype.
+#[cfg(any(test, feature = "reference"))]
 pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     let y = x.conv2d(weight, 1, 1, 1, 1)?;
     match bias {

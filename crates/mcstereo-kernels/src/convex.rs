@@ -139,7 +139,7 @@ pub fn convex_upsample_reference(disp: &Tensor, mask: &Tensor, factor: usize) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]

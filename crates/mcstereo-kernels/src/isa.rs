@@ -275,8 +275,8 @@ pub fn take_tally() -> Vec<(Kernel, Isa, usize)> {
 macro_rules! tiered {
     ($(#[$doc:meta])* $vis:vis fn $pick:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) => $body:path, $kernel:ident) => {
         $(#[$doc])*
-        $vis fn $pick<$t: $bound>(isa: $crate::kernels::isa::Isa) -> unsafe fn($($ty),*) {
-            $crate::kernels::isa::record($crate::kernels::isa::Kernel::$kernel, isa);
+        $vis fn $pick<$t: $bound>(isa: $crate::isa::Isa) -> unsafe fn($($ty),*) {
+            $crate::isa::record($crate::isa::Kernel::$kernel, isa);
             /// # Safety
             /// The CPU must have AVX-512F.
             #[cfg(target_arch = "x86_64")]
@@ -298,9 +298,9 @@ macro_rules! tiered {
             }
             match isa {
                 #[cfg(target_arch = "x86_64")]
-                $crate::kernels::isa::Isa::Avx512 => avx512::<$t>,
+                $crate::isa::Isa::Avx512 => avx512::<$t>,
                 #[cfg(target_arch = "x86_64")]
-                $crate::kernels::isa::Isa::Avx2 => avx2::<$t>,
+                $crate::isa::Isa::Avx2 => avx2::<$t>,
                 _ => baseline::<$t>,
             }
         }

@@ -15,7 +15,7 @@
 use super::{
     lane_runs, panel_slot, prefetch, transforms, Geometry, Tier, LANES, MR, PREFETCH_AHEAD,
 };
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 use std::arch::x86_64::*;
 
 pub(super) static TIER: Tier = Tier {

@@ -200,7 +200,7 @@ pub fn depthwise_conv2d_reference(x: &Tensor, weight: &Tensor, bias: &Tensor) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     fn random(

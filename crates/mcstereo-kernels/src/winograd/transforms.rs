@@ -8,7 +8,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{chunk_runs, panel_slot, prefetch, xi_stride, Geometry, Run, LANES, PREFETCH_AHEAD};
-use crate::kernels::f43::{self, Arith, Lanes};
+use crate::f43::{self, Arith, Lanes};
 
 /// Lanes per step of the F(4x4, 3x3) transforms: one AVX2 register (a whole
 /// chunk of 16 at once spilled and was copied with `memmove`).

@@ -4,7 +4,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{chunk_runs, kernel_table, panel_slot, Geometry, Tier, LANES, MR};
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 use std::arch::x86_64::*;
 
 /// Tiles per full panel: 3 registers.

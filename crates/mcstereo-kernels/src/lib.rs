@@ -1,13 +1,16 @@
-//! CPU kernels for the model: its hot spots, written as candle custom ops or
-//! rayon passes, and the element-wise, layout, norm and softmax ops it runs
-//! on every pass.
+//! The CPU kernels of mcstereo: the model's hot spots, written as candle
+//! custom ops or rayon passes, and the element-wise, layout, norm and softmax
+//! ops it runs on every pass. This crate holds the SIMD code and nearly all of
+//! the project's `unsafe`; the model (the `mcstereo` crate) sits on top and
+//! has none of its own.
 //!
 //! Every kernel comes as a pair: `foo` (or a method of a struct that holds
 //! the kernel's tier or prepared weights, as `Gru::gates` and
 //! `Conv3x3::forward`) runs rayon-parallel CPU code when all inputs are f32
 //! tensors on the CPU, and `foo_reference` (plain candle ops) otherwise, so
 //! other devices keep working and the tests have an independent
-//! implementation to compare against. `conv2d`, `conv_transpose2d_s2`,
+//! implementation to compare against (public with the `reference` feature,
+//! for the tests of the crates above). `conv2d`, `conv_transpose2d_s2`,
 //! `depthwise_conv2d`, `instance_norm`, `correlation_volume`, `matmul` and the
 //! element-wise, layout, norm and softmax ops also take f64 CPU tensors (the
 //! feature encoder and the volume run in f64 on the CPU), when all their
@@ -16,28 +19,32 @@
 //!
 //! The kernels with code per SIMD tier (`Conv3x3`, `Gru`,
 //! `depthwise_conv2d`, `correlation_volume`, `gelu_erf`) take the tier as a
-//! value ([`isa::Isa`]): an argument, or a constructor argument that the
-//! struct keeps. The model chooses it once when it is built.
+//! [`isa::Tier`]: a token that only detection makes, so holding one proves
+//! the CPU runs it and no kernel checks again. The model makes it once when
+//! it is built.
+
+#![deny(unsafe_op_in_unsafe_fn)]
 
 /// `match route(inputs, Takes::F32OrF64)` written once: `$body` with the type
 /// alias `$t` set to the inputs' float type when they take the CPU code,
 /// `$fallback` (candle ops) otherwise.
 macro_rules! by_float {
     ($inputs:expr, |$t:ident| $body:expr, $fallback:expr $(,)?) => {
-        match $crate::kernels::route($inputs, $crate::kernels::Takes::F32OrF64) {
-            $crate::kernels::Route::F32 => {
+        match $crate::route($inputs, $crate::Takes::F32OrF64) {
+            $crate::Route::F32 => {
                 type $t = f32;
                 $body
             }
-            $crate::kernels::Route::F64 => {
+            $crate::Route::F64 => {
                 type $t = f64;
                 $body
             }
-            $crate::kernels::Route::Reference => $fallback,
+            $crate::Route::Reference => $fallback,
         }
     };
 }
 
+pub mod alloc;
 mod buffer;
 mod conv;
 mod convex;
@@ -60,36 +67,58 @@ mod matmul;
 mod resample;
 mod simd_math;
 mod softmax;
+// Seeded inputs and NaN-safe comparisons for the tests of this crate and of
+// the crates above: shared, but not part of the API.
+#[doc(hidden)]
+pub mod testing;
 mod topk;
-pub mod winograd;
+mod winograd;
 mod winograd_f64;
 
-pub use conv::{conv2d, conv2d_reference, Im2colConv};
-pub use convex::{convex_upsample, convex_upsample_reference};
-pub use correlation::{correlation_volume, correlation_volume_reference};
-pub use deconv::{conv_transpose2d_s2, conv_transpose2d_s2_reference, ConvTranspose4x4S2};
-pub use dwconv::{depthwise_conv2d, depthwise_conv2d_reference};
+pub use conv::{conv2d, Im2colConv};
+pub use convex::convex_upsample;
+pub use correlation::correlation_volume;
+pub use deconv::{conv_transpose2d_s2, ConvTranspose4x4S2};
+pub use dwconv::depthwise_conv2d;
 pub use elementwise::{
-    add, add_relu, channel_affine, channel_affine_reference, channel_bias, channel_bias_reference,
-    gelu_erf, layer_scale_residual, layer_scale_residual_reference, plane_offsets,
-    plane_offsets_reference, relu, tanh,
+    add, add_relu, bias_add, channel_affine, channel_bias, gelu_erf, layer_scale_residual,
+    leaky_relu, plane_offsets, relu, tanh,
 };
-pub(crate) use elementwise::{bias_add, leaky_relu};
-pub use gather::{window_gather, window_gather_reference};
-pub use gru::{gru_blend_reference, gru_gates_reference, Gru};
-pub use instance_norm::{instance_norm, instance_norm_reference};
-pub use layer_norm::{layer_norm, layer_norm_reference};
-pub use layout::{cat_channels, channels_last, channels_last_reference};
-pub use matmul::{matmul, matmul_reference};
-pub use resample::{
-    avg_pool3x3_s2, avg_pool3x3_s2_reference, bilinear_align_corners,
-    bilinear_align_corners_reference,
-};
-pub use softmax::{
-    expectation, expectation_reference, softmax_channels, softmax_channels_reference,
-};
-pub use topk::{topk_channels, topk_channels_reference};
+pub use gather::window_gather;
+pub use gru::Gru;
+pub use instance_norm::instance_norm;
+pub use layer_norm::layer_norm;
+pub use layout::{cat_channels, channels_last};
+pub use matmul::matmul;
+pub use resample::{avg_pool3x3_s2, bilinear_align_corners};
+pub use softmax::{expectation, softmax_channels};
+pub use topk::topk_channels;
+pub use winograd::{Conv3x3, Tile};
 pub use winograd_f64::Conv3x3F64;
+
+/// The candle-ops twin of every kernel, for tests that compare the two.
+#[cfg(feature = "reference")]
+pub use {
+    conv::conv2d_reference,
+    convex::convex_upsample_reference,
+    correlation::correlation_volume_reference,
+    deconv::conv_transpose2d_s2_reference,
+    dwconv::depthwise_conv2d_reference,
+    elementwise::{
+        channel_affine_reference, channel_bias_reference, layer_scale_residual_reference,
+        plane_offsets_reference,
+    },
+    gather::window_gather_reference,
+    gru::{gru_blend_reference, gru_gates_reference},
+    instance_norm::instance_norm_reference,
+    layer_norm::layer_norm_reference,
+    layout::channels_last_reference,
+    matmul::matmul_reference,
+    resample::{avg_pool3x3_s2_reference, bilinear_align_corners_reference},
+    softmax::{expectation_reference, softmax_channels_reference},
+    topk::topk_channels_reference,
+    winograd::conv3x3_reference,
+};
 
 pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
 pub(crate) use erf::{gelu_fn, Fdlibm};
@@ -99,14 +128,14 @@ use candle_core::{bail, CpuStorage, DType, Layout, Result, Storage, Tensor, With
 
 /// The precisions a kernel has CPU code for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Takes {
+pub enum Takes {
     F32,
     F32OrF64,
 }
 
 /// Which implementation a kernel call takes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Route {
+pub enum Route {
     /// The CPU kernel in f32.
     F32,
     /// The CPU kernel in f64.
@@ -117,7 +146,7 @@ pub(crate) enum Route {
 
 /// The one place that decides between a kernel's CPU code and its reference:
 /// every input on the CPU in one dtype the kernel takes.
-pub(crate) fn route(ts: &[&Tensor], takes: Takes) -> Route {
+pub fn route(ts: &[&Tensor], takes: Takes) -> Route {
     let Some(first) = ts.first() else {
         return Route::Reference;
     };

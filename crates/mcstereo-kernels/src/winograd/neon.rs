@@ -8,7 +8,7 @@
 //! to it.
 
 use super::{transforms, Tier, LANES, MR};
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 use std::arch::aarch64::*;
 
 pub(super) static TIER: Tier = Tier {

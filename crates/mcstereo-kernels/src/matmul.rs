@@ -147,10 +147,7 @@ mod tests {
                 }
             }
         }
-        println!(
-            "matmul: {} matmuls",
-            crate::kernels::isa::matmul_isa().name()
-        );
+        println!("matmul: {} matmuls", crate::isa::matmul_isa().name());
         Ok(())
     }
 }

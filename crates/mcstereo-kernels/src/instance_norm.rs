@@ -94,7 +94,7 @@ pub fn instance_norm_reference(x: &Tensor, eps: f64) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]

@@ -3,7 +3,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{kernel_table, transforms, Tier, LANES, MR};
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 
 /// Tiles per full panel.
 const PANEL: usize = 48;

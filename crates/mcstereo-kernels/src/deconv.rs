@@ -130,7 +130,7 @@ pub fn conv_transpose2d_s2_reference(x: &Tensor, weight: &Tensor) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]

@@ -1,7 +1,7 @@
 //! Every test runs once per tier the CPU has and prints the tier.
 
 use super::*;
-use crate::kernels::test_util::max_abs_diff;
+use crate::test_util::max_abs_diff;
 use crate::testing::Rng;
 
 /// The shared relative L2, for an f32 result against an f64 reference.

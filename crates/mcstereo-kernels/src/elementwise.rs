@@ -94,8 +94,8 @@ pub fn add_relu(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 }
 
 /// `leaky_relu(x, slope)` as candle-nn computes it: `max(x, 0) + min(x, 0) * slope`,
-/// written over `x` (see [`in_place`]).
-pub(crate) fn leaky_relu(x: Tensor, slope: f64) -> Result<Tensor> {
+/// written over `x` (see `in_place`).
+pub fn leaky_relu(x: Tensor, slope: f64) -> Result<Tensor> {
     fn apply<T: Float>(xs: &mut [T], f: impl Fn(T) -> T + Sync) -> Result<()> {
         xs.par_chunks_mut(CHUNK)
             .for_each(|chunk| chunk.iter_mut().for_each(|v| *v = f(*v)));
@@ -113,8 +113,8 @@ pub(crate) fn leaky_relu(x: Tensor, slope: f64) -> Result<Tensor> {
 
 /// Rows of `x` (..., C) plus `bias` (C), optionally through exact GELU on the
 /// pass of `isa`: the bias of a `Linear` fused with its activation, written
-/// over `x` (see [`in_place`]).
-pub(crate) fn bias_add(x: Tensor, bias: &Tensor, gelu: bool, isa: Isa) -> Result<Tensor> {
+/// over `x` (see `in_place`).
+pub fn bias_add(x: Tensor, bias: &Tensor, gelu: bool, isa: Isa) -> Result<Tensor> {
     isa.check()?;
     let c = bias.elem_count();
     let reference = |x: Tensor| {

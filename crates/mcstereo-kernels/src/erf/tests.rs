@@ -2,7 +2,7 @@ use candle_core::cpu::erf::{erf_f32, erf_f64};
 use candle_core::{Device, Tensor};
 
 use super::*;
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 
 /// erf with libm's tail, the whole function.
 fn erf<T: Fdlibm>(x: T) -> T {

@@ -125,7 +125,7 @@ pub fn correlation_volume_reference(left: &Tensor, right: &Tensor, depth: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
     use candle_core::{DType, Device};
 
     #[test]

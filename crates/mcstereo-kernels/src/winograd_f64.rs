@@ -259,7 +259,7 @@ mod tests {
     use candle_core::{DType, Device, Result, Tensor};
 
     use super::Conv3x3F64;
-    use crate::kernels::test_util::max_abs_diff;
+    use crate::test_util::max_abs_diff;
 
     /// Against candle's f64 conv2d, at sizes that leave partial tiles and
     /// blocks, `conv1`'s channels among them, with and without bias, on one
