@@ -49,14 +49,11 @@ fn main() -> candle_core::Result<()> {
         (512, 128, 64, 128),
     ];
     let dev = Device::Cpu;
-    let tier = isa::selected().map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    let tier = isa::Tier::detect().map_err(|e| candle_core::Error::Msg(e.to_string()))?;
     println!("isa = {tier}");
     for &nt in &threads {
-        // SAFETY: edition 2021 set_var is safe; no other thread reads the environment here.
-        #[allow(deprecated, unused_unsafe)]
-        unsafe {
-            std::env::set_var("RAYON_NUM_THREADS", nt.to_string())
-        };
+        // No other thread reads the environment here.
+        std::env::set_var("RAYON_NUM_THREADS", nt.to_string());
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(nt)
             .build()

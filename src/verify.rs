@@ -219,7 +219,7 @@ fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
     }
     let depth = model.config.volume_depth();
     let (left, right) = (dump.load("fmap_left")?, dump.load("fmap_right")?);
-    let volume = correlation_volume(&left, &right, depth, model.isa())?;
+    let volume = correlation_volume(&left, &right, depth, model.tier())?;
     let volume_file = dump.path("corr_volume");
     let dumped_volume = dump
         .load("corr_volume")?

@@ -6,7 +6,7 @@
 
 use candle_core::{DType, Device, Tensor};
 use mcstereo_kernels as kernels;
-use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::isa::Tier;
 use mcstereo_kernels::{Conv3x3, Tile};
 use tch::{Kind, Tensor as TchTensor};
 
@@ -160,7 +160,7 @@ fn depthwise_conv_matches_torch_grouped_conv() -> Result<()> {
         let x = randn(&[b, c, h, w])?;
         let wt = (randn(&[c, 1, k, k])? * 0.3)?;
         let bias = randn(&[c])?;
-        let got = kernels::depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
+        let got = kernels::depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?;
         let p = (k / 2) as i64;
         let want = to_tch(&x)?.conv2d(
             &to_tch(&wt)?,
@@ -228,14 +228,14 @@ fn winograd_conv3x3_matches_torch_conv2d_on_every_tier() -> Result<()> {
             [1, 1],
             1,
         );
-        for isa in Isa::available() {
+        for tier in Tier::available() {
             // Winograd rounds differently from a direct convolution: measured
             // 3.1e-7 relative here on every tier with F(2x2, 3x3), 6.7e-7 on the
             // model's layers; F(4x4, 3x3) about 5x as much (examples/conv3x3.rs).
             for (tile, bound) in [(Tile::F2x2, 2e-6), (Tile::F4x4, 1e-5)] {
-                let conv = Conv3x3::new(&weight, Some(&bias), isa, tile)?;
+                let conv = Conv3x3::new(&weight, Some(&bias), tier, tile)?;
                 assert_rel_close(
-                    &format!("winograd {isa} {tile:?} {c_in}->{c_out}"),
+                    &format!("winograd {tier} {tile:?} {c_in}->{c_out}"),
                     &conv.forward(&x)?,
                     &want,
                     bound,
@@ -266,9 +266,9 @@ fn gru_gates_and_blend_match_torch() -> Result<()> {
     );
     let tz = to_tch(&zc)?;
     let want_blend = (1.0 - &tz) * &th + &tz * (to_tch(&q)? + to_tch(&cq)?).tanh();
-    for isa in Isa::available() {
-        println!("gru: tier {isa}");
-        let gru = kernels::Gru::for_tier(isa)?;
+    for tier in Tier::available() {
+        println!("gru: tier {tier}");
+        let gru = kernels::Gru::for_tier(tier);
         let gates = gru.gates(&zr, &cz, &cr, &hidden)?;
         assert_close("gru_gates", &gates, &want_gates, 1e-6)?;
         let blend = gru.blend(&q, &cq, &zc, &hidden)?;
@@ -303,7 +303,7 @@ fn correlation_volume_matches_torch_in_f32_and_f64() -> Result<()> {
         let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
         assert_close(
             &format!("correlation volume {dtype:?}"),
-            &kernels::correlation_volume(&left, &right, 12, Isa::best())?,
+            &kernels::correlation_volume(&left, &right, 12, Tier::available()[0])?,
             &want,
             tol,
         )?;

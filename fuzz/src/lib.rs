@@ -1,6 +1,8 @@
 //! What the fuzz targets share: the fuzz input is written to a real file and
 //! the real path-based loader reads it, as the binary does with a user's file.
 
+#![deny(unsafe_code)]
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

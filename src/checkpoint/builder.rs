@@ -10,13 +10,13 @@ use super::pretrained::{read_config, resolve};
 use crate::error::{Error, Result};
 use crate::model::config::{Config, Precision};
 use crate::model::{check_threads, MCStereo};
-use mcstereo_kernels::isa::{self, Isa};
+use mcstereo_kernels::isa::{self, Isa, Tier};
 
 /// Options for loading an [`MCStereo`]; made by [`MCStereo::builder`].
 ///
 /// ```no_run
 /// # fn main() -> mcstereo::Result<()> {
-/// use mcstereo_kernels::isa::Isa;
+/// use mcstereo::Isa;
 /// use mcstereo::{MCStereo, Precision};
 /// let model = MCStereo::builder()
 ///     .threads(4)
@@ -173,7 +173,7 @@ impl Builder {
         self.threads.map_or(Ok(()), check_threads)
     }
 
-    fn tier(&self) -> Result<Isa> {
+    fn tier(&self) -> Result<Tier> {
         isa::resolve(self.isa).map_err(|e| Error::input(e.to_string()))
     }
 

@@ -239,7 +239,7 @@ mod tests {
     fn asked_for(cfg: &Config) -> BTreeMap<String, Shape> {
         let recorder = Recorder::default();
         let vb = VarBuilder::from_backend(Box::new(recorder.clone()), DType::F32, Device::Cpu);
-        MCStereo::new(cfg, mcstereo_kernels::isa::Isa::Portable, vb).unwrap();
+        MCStereo::new(cfg, mcstereo_kernels::isa::Tier::PORTABLE, vb).unwrap();
         let seen = recorder.0.lock().unwrap().clone();
         seen
     }

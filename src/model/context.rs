@@ -9,7 +9,7 @@ use crate::model::config::Config;
 use crate::model::features::Backbone;
 use crate::model::layers::{BatchNorm, Conv2d};
 use mcstereo_kernels as kernels;
-use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::isa::Tier;
 
 /// RAFT's ResidualBlock with batch norm: two 3x3 convs, and a 1x1 projection
 /// (`downsample.0`, normalised by `downsample.1`) when the shape changes.
@@ -23,20 +23,26 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    pub fn new(c_in: usize, c_out: usize, stride: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(
+        c_in: usize,
+        c_out: usize,
+        stride: usize,
+        tier: Tier,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         let downsample = if stride == 1 && c_in == c_out {
             None
         } else {
             let ds = vb.pp("downsample");
             Some((
-                Conv2d::new((c_in, c_out, 1), stride, 0, true, isa, ds.pp("0"))?,
+                Conv2d::new((c_in, c_out, 1), stride, 0, true, tier, ds.pp("0"))?,
                 BatchNorm::new(c_out, ds.pp("1"))?,
             ))
         };
         Ok(Self {
-            conv1: Conv2d::new((c_in, c_out, 3), stride, 1, true, isa, vb.pp("conv1"))?,
+            conv1: Conv2d::new((c_in, c_out, 3), stride, 1, true, tier, vb.pp("conv1"))?,
             norm1: BatchNorm::new(c_out, vb.pp("norm1"))?,
-            conv2: Conv2d::same3x3(c_out, c_out, isa, vb.pp("conv2"))?,
+            conv2: Conv2d::same3x3(c_out, c_out, tier, vb.pp("conv2"))?,
             norm2: BatchNorm::new(c_out, vb.pp("norm2"))?,
             downsample,
         })
@@ -63,16 +69,16 @@ struct OutputHead {
 }
 
 impl OutputHead {
-    fn new(dim: usize, with_block: bool, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    fn new(dim: usize, with_block: bool, tier: Tier, vb: VarBuilder) -> Result<Self> {
         if with_block {
             Ok(Self {
-                block: Some(ResidualBlock::new(dim, dim, 1, isa, vb.pp("0"))?),
-                conv: Conv2d::same3x3(dim, dim, isa, vb.pp("1"))?,
+                block: Some(ResidualBlock::new(dim, dim, 1, tier, vb.pp("0"))?),
+                conv: Conv2d::same3x3(dim, dim, tier, vb.pp("1"))?,
             })
         } else {
             Ok(Self {
                 block: None,
-                conv: Conv2d::same3x3(dim, dim, isa, vb)?,
+                conv: Conv2d::same3x3(dim, dim, tier, vb)?,
             })
         }
     }
@@ -102,22 +108,22 @@ pub struct ContextEncoder {
 }
 
 impl ContextEncoder {
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let [_, d1] = cfg.backbone_dims;
         let [h0, h1, h2] = cfg.hidden_dims;
         let heads = |name: &str, dim: usize, with_block: bool| -> Result<[OutputHead; 2]> {
             let vb = vb.pp(name);
             Ok([
-                OutputHead::new(dim, with_block, isa, vb.pp("0"))?,
-                OutputHead::new(dim, with_block, isa, vb.pp("1"))?,
+                OutputHead::new(dim, with_block, tier, vb.pp("0"))?,
+                OutputHead::new(dim, with_block, tier, vb.pp("1"))?,
             ])
         };
         Ok(Self {
-            backbone: Backbone::new(cfg, isa, vb.pp("backbone"))?,
-            conv1: Conv2d::same3x3(d1, h1, isa, vb.pp("conv1"))?,
+            backbone: Backbone::new(cfg, tier, vb.pp("backbone"))?,
+            conv1: Conv2d::same3x3(d1, h1, tier, vb.pp("conv1"))?,
             layer: [
-                ResidualBlock::new(d1, h2, 2, isa, vb.pp("layer.0"))?,
-                ResidualBlock::new(h2, h2, 1, isa, vb.pp("layer.1"))?,
+                ResidualBlock::new(d1, h2, 2, tier, vb.pp("layer.0"))?,
+                ResidualBlock::new(h2, h2, 1, tier, vb.pp("layer.1"))?,
             ],
             outputs04: heads("outputs04", h0, true)?,
             outputs08: heads("outputs08", h1, true)?,
@@ -155,12 +161,12 @@ pub struct ContextZqrConvs {
 }
 
 impl ContextZqrConvs {
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let convs = cfg
             .hidden_dims
             .iter()
             .enumerate()
-            .map(|(l, &h)| Conv2d::same3x3(h, 3 * h, isa, vb.pp(l.to_string())))
+            .map(|(l, &h)| Conv2d::same3x3(h, 3 * h, tier, vb.pp(l.to_string())))
             .collect::<Result<_>>()?;
         Ok(Self { convs })
     }

@@ -7,7 +7,7 @@ use candle_nn::VarBuilder;
 use crate::model::config::Config;
 use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
 use mcstereo_kernels as kernels;
-use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::isa::Tier;
 
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;
@@ -23,20 +23,20 @@ pub struct ConvNextBlock {
     fc2: Linear,
     gamma: Tensor,
     /// The tier of the depthwise convolution.
-    isa: Isa,
+    tier: Tier,
 }
 
 impl ConvNextBlock {
-    pub fn new(dim: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(dim: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let dw = vb.pp("conv_dw");
         Ok(Self {
             conv_dw_weight: dw.get((dim, 1, 7, 7), "weight")?,
             conv_dw_bias: dw.get(dim, "bias")?,
             norm: ChannelLayerNorm::channels_last(dim, LN_EPS, vb.pp("norm"))?,
-            fc1: Linear::new(dim, 4 * dim, isa, vb.pp("mlp.fc1"))?,
-            fc2: Linear::new(4 * dim, dim, isa, vb.pp("mlp.fc2"))?,
+            fc1: Linear::new(dim, 4 * dim, tier, vb.pp("mlp.fc1"))?,
+            fc2: Linear::new(4 * dim, dim, tier, vb.pp("mlp.fc2"))?,
             gamma: vb.get(dim, "gamma")?,
-            isa,
+            tier,
         })
     }
 }
@@ -55,7 +55,7 @@ impl ConvNextBlock {
     /// row would take gemm's matrix-vector path, whose sums differ in the last
     /// bit on aarch64.
     fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
-        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias, self.isa)?;
+        let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias, self.tier)?;
         let (b, c, h, w) = y.dims4()?;
         let rows = kernels::channels_last(&y)?.reshape((b * h * w, c))?;
         let mlp = |r: &Tensor| {
@@ -93,7 +93,7 @@ pub struct ConvNextStage {
 }
 
 impl ConvNextStage {
-    fn new(c_in: usize, dim: usize, depth: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    fn new(c_in: usize, dim: usize, depth: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let downsample = if c_in == dim {
             None
         } else {
@@ -101,11 +101,11 @@ impl ConvNextStage {
             // Stage 0's output is channels-last in memory, which sends timm to its
             // unbiased-variance fallback here.
             let norm = ChannelLayerNorm::new(c_in, LN_EPS, true, ds.pp("0"))?;
-            let conv = Conv2d::new((c_in, dim, 2), 2, 0, true, isa, ds.pp("1"))?;
+            let conv = Conv2d::new((c_in, dim, 2), 2, 0, true, tier, ds.pp("1"))?;
             Some((norm, conv))
         };
         let blocks = (0..depth)
-            .map(|i| ConvNextBlock::new(dim, isa, vb.pp(format!("blocks.{i}"))))
+            .map(|i| ConvNextBlock::new(dim, tier, vb.pp(format!("blocks.{i}"))))
             .collect::<Result<_>>()?;
         Ok(Self { downsample, blocks })
     }
@@ -133,15 +133,15 @@ pub struct Backbone {
 }
 
 impl Backbone {
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
         let [n0, n1] = cfg.backbone_depths;
         Ok(Self {
-            stem_0: Conv2d::new((3, d0, 4), 4, 0, true, isa, vb.pp("stem_0"))?,
+            stem_0: Conv2d::new((3, d0, 4), 4, 0, true, tier, vb.pp("stem_0"))?,
             stem_1: ChannelLayerNorm::new(d0, LN_EPS, false, vb.pp("stem_1"))?,
             stages: [
-                ConvNextStage::new(d0, d0, n0, isa, vb.pp("stages_0"))?,
-                ConvNextStage::new(d0, d1, n1, isa, vb.pp("stages_1"))?,
+                ConvNextStage::new(d0, d0, n0, tier, vb.pp("stages_0"))?,
+                ConvNextStage::new(d0, d1, n1, tier, vb.pp("stages_1"))?,
             ],
         })
     }
@@ -169,14 +169,14 @@ pub struct FeatureEncoder {
 }
 
 impl FeatureEncoder {
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
         Ok(Self {
-            backbone: Backbone::new(cfg, isa, vb.pp("backbone"))?,
+            backbone: Backbone::new(cfg, tier, vb.pp("backbone"))?,
             deconv8_4: kernels::ConvTranspose4x4S2::new(
                 vb.pp("deconv8_4.0").get((d1, d0, 4, 4), "weight")?,
             )?,
-            conv1: Conv2d::new((2 * d0, d1, 3), 1, 1, false, isa, vb.pp("conv1.0"))?,
+            conv1: Conv2d::new((2 * d0, d1, 3), 1, 1, false, tier, vb.pp("conv1.0"))?,
         })
     }
 }
@@ -213,7 +213,7 @@ mod tests {
     use candle_nn::VarBuilder;
 
     use super::ConvNextBlock;
-    use mcstereo_kernels::isa::Isa;
+    use mcstereo_kernels::isa::Tier;
 
     /// A block of random f64 weights with timm's parameter names.
     fn random_block(dim: usize) -> ConvNextBlock {
@@ -237,7 +237,7 @@ mod tests {
             })
             .collect();
         let vb = VarBuilder::from_tensors(tensors, DType::F64, &dev);
-        ConvNextBlock::new(dim, Isa::best(), vb).unwrap()
+        ConvNextBlock::new(dim, Tier::available()[0], vb).unwrap()
     }
 
     /// Large images run the MLP in passes of a few thousand pixels; that must

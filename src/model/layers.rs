@@ -7,7 +7,7 @@ use std::sync::Arc;
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
-use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::isa::Tier;
 use mcstereo_kernels::{self as kernels, route, Route, Takes};
 use mcstereo_kernels::{Conv3x3, Tile};
 
@@ -42,13 +42,13 @@ enum ConvKernel {
 
 impl Conv2d {
     /// Loads `weight` (out, in, k, k) and, when `bias`, `bias` (out) from `vb`;
-    /// a Winograd convolution runs on `isa`.
+    /// a Winograd convolution runs on `tier`.
     pub fn new(
         (c_in, c_out, k): (usize, usize, usize),
         stride: usize,
         padding: usize,
         bias: bool,
-        isa: Isa,
+        tier: Tier,
         vb: VarBuilder,
     ) -> Result<Self> {
         let weight = vb.get((c_out, c_in, k, k), "weight")?;
@@ -57,7 +57,7 @@ impl Conv2d {
         } else {
             None
         };
-        Self::from_parts(weight, bias, stride, padding, isa)
+        Self::from_parts(weight, bias, stride, padding, tier)
     }
 
     fn from_parts(
@@ -65,7 +65,7 @@ impl Conv2d {
         bias: Option<Tensor>,
         stride: usize,
         padding: usize,
-        isa: Isa,
+        tier: Tier,
     ) -> Result<Self> {
         let (out_channels, _, k, _) = weight.dims4()?;
         let same3x3 = k == 3 && stride == 1 && padding == 1;
@@ -73,7 +73,7 @@ impl Conv2d {
             Route::F32 if same3x3 => ConvKernel::Winograd(Arc::new(Conv3x3::new(
                 &weight,
                 bias.as_ref(),
-                isa,
+                tier,
                 WINOGRAD_TILE,
             )?)),
             Route::F64 if same3x3 => {
@@ -91,8 +91,8 @@ impl Conv2d {
     }
 
     /// The "same" 3x3 convolution with bias that most of the network uses.
-    pub fn same3x3(c_in: usize, c_out: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
-        Self::new((c_in, c_out, 3), 1, 1, true, isa, vb)
+    pub fn same3x3(c_in: usize, c_out: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
+        Self::new((c_in, c_out, 3), 1, 1, true, tier, vb)
     }
 
     /// One "same" 3x3 convolution computing the outputs of several that share
@@ -101,11 +101,11 @@ impl Conv2d {
     pub fn stacked_same3x3(
         c_in: usize,
         c_out: usize,
-        isa: Isa,
+        tier: Tier,
         vbs: &[VarBuilder],
     ) -> Result<Self> {
         let (weight, bias) = stacked_parts(c_in, c_out, vbs)?;
-        Self::from_parts(weight, Some(bias), 1, 1, isa)
+        Self::from_parts(weight, Some(bias), 1, 1, tier)
     }
 
     /// [`Conv2d::stacked_same3x3`] cut in two along the input channels: the
@@ -117,7 +117,7 @@ impl Conv2d {
         c_in: usize,
         c_out: usize,
         apart: Range<usize>,
-        isa: Isa,
+        tier: Tier,
         vbs: &[VarBuilder],
     ) -> Result<(Self, Self)> {
         let (weight, bias) = stacked_parts(c_in, c_out, vbs)?;
@@ -126,8 +126,8 @@ impl Conv2d {
         let rest = Tensor::cat(&[&before, &after], 1)?;
         let apart = weight.narrow(1, apart.start, apart.len())?.contiguous()?;
         Ok((
-            Self::from_parts(rest, Some(bias), 1, 1, isa)?,
-            Self::from_parts(apart, None, 1, 1, isa)?,
+            Self::from_parts(rest, Some(bias), 1, 1, tier)?,
+            Self::from_parts(apart, None, 1, 1, tier)?,
         ))
     }
 
@@ -256,11 +256,11 @@ pub struct Linear {
     weight_t: Tensor,
     bias: Tensor,
     /// The tier of the GELU in [`Linear::forward_gelu`].
-    isa: Isa,
+    tier: Tier,
 }
 
 impl Linear {
-    pub fn new(c_in: usize, c_out: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(c_in: usize, c_out: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
         // The transpose as a (1, out, in, 1) image made channels-last: candle
         // copies a transposed matrix one element at a time, which was a tenth
         // of the load time.
@@ -271,7 +271,7 @@ impl Linear {
         Ok(Self {
             weight_t,
             bias,
-            isa,
+            tier,
         })
     }
 }
@@ -295,7 +295,7 @@ impl Linear {
 
     fn with_bias(&self, x: &Tensor, gelu: bool) -> Result<Tensor> {
         let mut dims = x.dims().to_vec();
-        let y = kernels::bias_add(self.gemm(x)?, &self.bias, gelu, self.isa)?;
+        let y = kernels::bias_add(self.gemm(x)?, &self.bias, gelu, self.tier)?;
         *dims.last_mut().expect("rank >= 1") = self.bias.dim(0)?;
         y.reshape(dims)
     }

@@ -32,7 +32,7 @@ use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
-use mcstereo_kernels::isa::{Isa, IsaError};
+use mcstereo_kernels::isa::{Isa, IsaError, Tier};
 
 /// What the model hands an observer after each iteration (see `MCStereo::run`).
 pub struct IterationTrace<'a> {
@@ -63,7 +63,7 @@ pub struct MCStereo {
     pub(crate) update_blocks: Vec<UpdateBlock>,
     device: Device,
     /// The SIMD tier every tiered kernel of this model runs on.
-    isa: Isa,
+    tier: Tier,
     /// The model's own thread pool (`Builder::threads`); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
@@ -124,12 +124,10 @@ fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
 impl MCStereo {
     /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
     /// (without `module.`), after checking that `cfg` describes a model this
-    /// code can run (the schedule indexes the blocks) and that this CPU runs
-    /// `isa`, the tier every tiered kernel of the model then uses
-    /// ([`mcstereo_kernels::isa::resolve`] gives the default one).
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    /// code can run (the schedule indexes the blocks). Every tiered kernel of
+    /// the model runs on `tier` ([`Tier::detect`] gives the default one).
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
-        isa.check()?;
         let (feature_dtype, _) = precision_dtypes(vb.device(), cfg.feature_precision);
         let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
         // Built concurrently: loading is mostly copying weights, layer by
@@ -139,14 +137,14 @@ impl MCStereo {
             let blocks = cfg.update_blocks.par_iter().enumerate();
             blocks
                 .map(|(i, &block)| {
-                    UpdateBlock::new(cfg, block, isa, vb.pp(format!("update_block_{i}")))
+                    UpdateBlock::new(cfg, block, tier, vb.pp(format!("update_block_{i}")))
                 })
                 .collect()
         };
         let encoders = || {
             rayon::join(
-                || FeatureEncoder::new(cfg, isa, feature_vb),
-                || ContextEncoder::new(cfg, isa, vb.pp("cnet")),
+                || FeatureEncoder::new(cfg, tier, feature_vb),
+                || ContextEncoder::new(cfg, tier, vb.pp("cnet")),
             )
         };
         let ((fnet, cnet), update_blocks) = rayon::join(encoders, update_blocks);
@@ -154,10 +152,10 @@ impl MCStereo {
             config: cfg.clone(),
             fnet: fnet?,
             cnet: cnet?,
-            context_zqr_convs: ContextZqrConvs::new(cfg, isa, vb.pp("context_zqr_convs"))?,
+            context_zqr_convs: ContextZqrConvs::new(cfg, tier, vb.pp("context_zqr_convs"))?,
             update_blocks: update_blocks?,
             device: vb.device().clone(),
-            isa,
+            tier,
             pool: None,
             max_pixels: None,
         })
@@ -165,7 +163,12 @@ impl MCStereo {
 
     /// The SIMD tier this model's kernels run on.
     pub fn isa(&self) -> Isa {
-        self.isa
+        self.tier.isa()
+    }
+
+    /// [`MCStereo::isa`] as the token the kernels take.
+    pub(crate) fn tier(&self) -> Tier {
+        self.tier
     }
 
     /// This model on a pool of `threads` threads of its own (see
@@ -210,12 +213,12 @@ impl MCStereo {
     /// both builds the model and runs it.
     pub(crate) fn new_on_threads(
         cfg: &Config,
-        isa: Isa,
+        tier: Tier,
         vb: VarBuilder,
         threads: usize,
     ) -> Result<Self> {
         let pool = thread_pool(threads)?;
-        let mut model = pool.install(|| Self::new(cfg, isa, vb))?;
+        let mut model = pool.install(|| Self::new(cfg, tier, vb))?;
         model.pool = Some(Arc::new(pool));
         Ok(model)
     }
@@ -280,8 +283,8 @@ impl MCStereo {
         let depth = self.config.volume_depth();
         let (_, sums) = precision_dtypes(&self.device, self.config.feature_precision);
         let (fmap_left, fmap_right) = (fmap_left.to_dtype(sums)?, fmap_right.to_dtype(sums)?);
-        let volume =
-            correlation_volume(&fmap_left, &fmap_right, depth, self.isa)?.to_dtype(left.dtype())?;
+        let volume = correlation_volume(&fmap_left, &fmap_right, depth, self.tier)?
+            .to_dtype(left.dtype())?;
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
         lap(&mut clock, "volume")?;

@@ -10,7 +10,7 @@ use crate::model::config::{Config, UpdateBlockConfig};
 use crate::model::context::GateContext;
 use crate::model::layers::Conv2d;
 use mcstereo_kernels as kernels;
-use mcstereo_kernels::isa::Isa;
+use mcstereo_kernels::isa::Tier;
 
 /// ConvGRU with 3x3 gates and per-level context biases `cz, cr, cq`.
 #[derive(Debug, Clone)]
@@ -34,14 +34,14 @@ struct ConstantInput {
 }
 
 impl ConvGru {
-    pub fn new(hidden: usize, input: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(hidden: usize, input: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let c_in = hidden + input;
         let zr = [vb.pp("convz"), vb.pp("convr")];
         Ok(Self {
-            convzr: Conv2d::stacked_same3x3(c_in, hidden, isa, &zr)?,
-            convq: Conv2d::same3x3(c_in, hidden, isa, vb.pp("convq"))?,
+            convzr: Conv2d::stacked_same3x3(c_in, hidden, tier, &zr)?,
+            convq: Conv2d::same3x3(c_in, hidden, tier, vb.pp("convq"))?,
             constant: None,
-            math: kernels::Gru::for_tier(isa)?,
+            math: kernels::Gru::for_tier(tier),
         })
     }
 
@@ -53,20 +53,20 @@ impl ConvGru {
         hidden: usize,
         input: usize,
         constant: Range<usize>,
-        isa: Isa,
+        tier: Tier,
         vb: VarBuilder,
     ) -> Result<Self> {
         let c_in = hidden + input;
         let (zr, q) = ([vb.pp("convz"), vb.pp("convr")], [vb.pp("convq")]);
         let split = |vbs: &[VarBuilder]| {
-            Conv2d::stacked_same3x3_split(c_in, hidden, constant.clone(), isa, vbs)
+            Conv2d::stacked_same3x3_split(c_in, hidden, constant.clone(), tier, vbs)
         };
         let ((convzr, zr), (convq, q)) = (split(&zr)?, split(&q)?);
         Ok(Self {
             convzr,
             convq,
             constant: Some(ConstantInput { zr, q }),
-            math: kernels::Gru::for_tier(isa)?,
+            math: kernels::Gru::for_tier(tier),
         })
     }
 
@@ -115,13 +115,13 @@ pub struct MotionEncoder {
 }
 
 impl MotionEncoder {
-    pub fn new(corr_channels: usize, peaks: usize, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(corr_channels: usize, peaks: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            convc1: Conv2d::new((corr_channels, 32, 1), 1, 0, true, isa, vb.pp("convc1"))?,
-            convc2: Conv2d::same3x3(32, 64, isa, vb.pp("convc2"))?,
-            convd1: Conv2d::new((peaks, 64, 7), 1, 3, true, isa, vb.pp("convd1"))?,
-            convd2: Conv2d::same3x3(64, 64, isa, vb.pp("convd2"))?,
-            conv: Conv2d::same3x3(128, 128 - peaks, isa, vb.pp("conv"))?,
+            convc1: Conv2d::new((corr_channels, 32, 1), 1, 0, true, tier, vb.pp("convc1"))?,
+            convc2: Conv2d::same3x3(32, 64, tier, vb.pp("convc2"))?,
+            convd1: Conv2d::new((peaks, 64, 7), 1, 3, true, tier, vb.pp("convd1"))?,
+            convd2: Conv2d::same3x3(64, 64, tier, vb.pp("convd2"))?,
+            conv: Conv2d::same3x3(128, 128 - peaks, tier, vb.pp("conv"))?,
         })
     }
 
@@ -185,7 +185,7 @@ pub struct UpdateBlock {
 }
 
 impl UpdateBlock {
-    pub fn new(cfg: &Config, block: UpdateBlockConfig, isa: Isa, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, block: UpdateBlockConfig, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let [h0, h1, h2] = cfg.hidden_dims;
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
@@ -199,17 +199,17 @@ impl UpdateBlock {
         let mask = vb.pp("mask");
         Ok(Self {
             block,
-            encoder: MotionEncoder::new(corr_channels, block.peaks, isa, vb.pp("encoder"))?,
-            gru08: ConvGru::with_constant_input(h0, motion + h1, context, isa, vb.pp("gru08"))?,
-            gru16: ConvGru::new(h1, h0 + h2, isa, vb.pp("gru16"))?,
-            gru32: ConvGru::new(h2, h1, isa, vb.pp("gru32"))?,
+            encoder: MotionEncoder::new(corr_channels, block.peaks, tier, vb.pp("encoder"))?,
+            gru08: ConvGru::with_constant_input(h0, motion + h1, context, tier, vb.pp("gru08"))?,
+            gru16: ConvGru::new(h1, h0 + h2, tier, vb.pp("gru16"))?,
+            gru32: ConvGru::new(h2, h1, tier, vb.pp("gru32"))?,
             local_cost_head: Head::new(
-                Conv2d::same3x3(h0, 256, isa, cost.pp("conv1"))?,
-                Conv2d::same3x3(256, window, isa, cost.pp("conv2"))?,
+                Conv2d::same3x3(h0, 256, tier, cost.pp("conv1"))?,
+                Conv2d::same3x3(256, window, tier, cost.pp("conv2"))?,
             ),
             mask: Head::new(
-                Conv2d::same3x3(h0, 256, isa, mask.pp("0"))?,
-                Conv2d::new((256, mask_channels, 1), 1, 0, true, isa, mask.pp("2"))?,
+                Conv2d::same3x3(h0, 256, tier, mask.pp("0"))?,
+                Conv2d::new((256, mask_channels, 1), 1, 0, true, tier, mask.pp("2"))?,
             ),
         })
     }
@@ -376,11 +376,11 @@ mod tests {
             cr: random(&dims, 1.0),
             cq: random(&dims, 1.0),
         };
-        let isa = Isa::Portable;
-        let whole = ConvGru::new(hidden, input, isa, vb.clone()).unwrap();
+        let tier = Tier::PORTABLE;
+        let whole = ConvGru::new(hidden, input, tier, vb.clone()).unwrap();
         let expected = whole.forward(&h, &gates, &[&a, &constant, &b]).unwrap();
         // [h, a, constant, b]: the constant input is channels 16..24.
-        let split = ConvGru::with_constant_input(hidden, input, 16..24, isa, vb).unwrap();
+        let split = ConvGru::with_constant_input(hidden, input, 16..24, tier, vb).unwrap();
         let folded = split.fold_constant(&gates, &constant).unwrap();
         let got = split.forward(&h, &folded, &[&a, &b]).unwrap();
         assert_eq!(got.dims(), expected.dims());

@@ -13,7 +13,7 @@ use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
 use mcstereo::verify::Dump;
 use mcstereo::MCStereo;
-use mcstereo_kernels::isa::{self, Isa, Kernel};
+use mcstereo_kernels::isa::{self, Isa, Kernel, Tier};
 
 /// `<parity dir>/<case>/<name>`; a missing file fails the test, naming it.
 pub fn fixture_path(case: &str, name: &str) -> PathBuf {
@@ -107,7 +107,7 @@ pub fn for_each_tier(mut f: impl FnMut(&'static MCStereo)) {
         println!("== device {:?}, no kernel tiers", test_device());
         return f(model_on(Isa::Portable));
     }
-    let cap = isa::selected().unwrap_or_else(|e| panic!("{e}"));
+    let cap = Tier::detect().unwrap_or_else(|e| panic!("{e}")).isa();
     for isa in Isa::available()
         .into_iter()
         .filter(|&i| i.narrower(cap) == i)

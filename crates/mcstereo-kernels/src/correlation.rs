@@ -8,16 +8,21 @@
 //! cost is still summed over the channels in order, so every tier gives the
 //! same bits.
 
-use super::isa::{self, Isa};
+use super::isa::{self, Tier};
 use super::{rows_per_image_row, with_cpu_slices, zeroed};
 use candle_core::{bail, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// `C[b, d, y, x] = mean_c left[b, c, y, x] * right[b, c, y, x - d]` for `x >= d`,
 /// else 0; (B, depth, H, W) in the features' dtype. f32 and f64 CPU tensors
-/// run on `isa` (an error if the CPU lacks it), others through
+/// run on `tier`, others through
 /// [`correlation_volume_reference`].
-pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize, isa: Isa) -> Result<Tensor> {
+pub fn correlation_volume(
+    left: &Tensor,
+    right: &Tensor,
+    depth: usize,
+    tier: Tier,
+) -> Result<Tensor> {
     if left.dims() != right.dims() {
         bail!(
             "correlation_volume: left {:?} and right {:?} differ",
@@ -25,10 +30,9 @@ pub fn correlation_volume(left: &Tensor, right: &Tensor, depth: usize, isa: Isa)
             right.dims()
         );
     }
-    isa.check()?;
     by_float!(
         &[left, right],
-        |T| volume_cpu::<T>(left, right, depth, isa),
+        |T| volume_cpu::<T>(left, right, depth, tier),
         correlation_volume_reference(left, right, depth)
     )
 }
@@ -37,19 +41,19 @@ fn volume_cpu<T: WithDType>(
     left: &Tensor,
     right: &Tensor,
     depth: usize,
-    isa: Isa,
+    tier: Tier,
 ) -> Result<Tensor> {
     let (b, c, h, w) = left.dims4()?;
     let (l, r) = (left.contiguous()?, right.contiguous()?);
     let mut out = zeroed::<T>(b * depth * h * w);
     if w > 0 && depth > 0 {
-        let costs_of_row = row_fn::<T>(isa);
+        let costs_of_row = row_fn::<T>(tier);
         let tasks = rows_per_image_row(&mut out, b, depth, h, w);
         with_cpu_slices([&l, &r], "correlation_volume", |[lf, rf]: [&[T]; 2]| {
             tasks.into_par_iter().enumerate().for_each(|(t, mut rows)| {
                 let (bi, y) = (t / h, t % h);
                 let (l, r) = (row_of(lf, bi, y, c, h, w), row_of(rf, bi, y, c, h, w));
-                // SAFETY: `correlation_volume` checked that the CPU runs `isa`.
+                // SAFETY: picked for `tier`, which this CPU runs.
                 unsafe { costs_of_row(&l, &r, &mut rows) };
             });
         })?;
@@ -65,7 +69,7 @@ fn row_of<T>(f: &[T], b: usize, y: usize, c: usize, h: usize, w: usize) -> Vec<&
 }
 
 isa::tiered! {
-    /// [`row_costs`] for `isa`: `costs(left, right, out)` for one image row,
+    /// [`row_costs`] for `tier`: `costs(left, right, out)` for one image row,
     /// `left` and `right` its row in each channel, `out` its row in each disparity.
     fn row_fn<T: WithDType>(l: &[&[T]], r: &[&[T]], out: &mut [&mut [T]]) => row_costs, Correlation
 }
@@ -139,7 +143,7 @@ mod tests {
             ] {
                 let l = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?.to_dtype(dtype)?;
                 let r = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?.to_dtype(dtype)?;
-                let ours = correlation_volume(&l, &r, depth, Isa::best())?;
+                let ours = correlation_volume(&l, &r, depth, Tier::available()[0])?;
                 let theirs = correlation_volume_reference(&l, &r, depth)?;
                 assert_eq!(ours.dims(), &[b, depth, h, w]);
                 let err = max_abs_diff(&ours, &theirs)?;
@@ -161,20 +165,24 @@ mod tests {
             let l = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?;
             let r = Tensor::randn(0f32, 1., (b, c, h, w), &Device::Cpu)?;
             let (l64, r64) = (l.to_dtype(DType::F64)?, r.to_dtype(DType::F64)?);
-            let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
+            let run = |tier| -> Result<(Vec<f32>, Vec<f64>)> {
                 Ok((
-                    correlation_volume(&l, &r, depth, isa)?
+                    correlation_volume(&l, &r, depth, tier)?
                         .flatten_all()?
                         .to_vec1()?,
-                    correlation_volume(&l64, &r64, depth, isa)?
+                    correlation_volume(&l64, &r64, depth, tier)?
                         .flatten_all()?
                         .to_vec1()?,
                 ))
             };
-            let want = run(Isa::Portable)?;
-            for isa in Isa::available() {
-                println!("correlation every_tier_gives_the_same_bits: tier {isa}");
-                assert!(run(isa)? == want, "{isa}: shape {:?}", (b, c, h, w, depth));
+            let want = run(Tier::PORTABLE)?;
+            for tier in Tier::available() {
+                println!("correlation every_tier_gives_the_same_bits: tier {tier}");
+                assert!(
+                    run(tier)? == want,
+                    "{tier}: shape {:?}",
+                    (b, c, h, w, depth)
+                );
             }
         }
         Ok(())
@@ -183,7 +191,7 @@ mod tests {
     #[test]
     fn costs_left_of_the_disparity_are_exactly_zero() -> Result<()> {
         let f = Tensor::ones((1, 4, 2, 3), DType::F32, &Device::Cpu)?;
-        let v = correlation_volume(&f, &f, 5, Isa::best())?;
+        let v = correlation_volume(&f, &f, 5, Tier::available()[0])?;
         // x = 1 sees d = 0, 1 only.
         let at_x1: Vec<f32> = v
             .narrow(3, 1, 1)?

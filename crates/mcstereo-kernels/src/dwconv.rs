@@ -8,7 +8,7 @@
 //! only the vector width changes, not the operations, so every tier gives the
 //! same bits.
 
-use super::isa::{self, Isa};
+use super::isa::{self, Tier};
 use super::{cpu_slice, route, zeroed, Route, Takes};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, WithDType};
@@ -37,21 +37,21 @@ fn check_shapes(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<(usize, us
 
 /// Depthwise convolution of `x` (B,C,H,W) with `weight` (C,1,k,k), k odd, plus
 /// `bias` (C); stride 1, padding k/2, output (B,C,H,W). f32 or f64 CPU tensors
-/// take the custom kernel on `isa` (an error if the CPU lacks it), anything
+/// take the custom kernel on `tier`, anything
 /// else the candle-ops reference.
-pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, isa: Isa) -> Result<Tensor> {
+pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, tier: Tier) -> Result<Tensor> {
     check_shapes(x, weight, bias)?;
     if route(&[x, weight, bias], Takes::F32OrF64) == Route::Reference {
         return depthwise_conv2d_reference(x, weight, bias);
     }
-    let op = DepthwiseConv { isa: isa.check()? };
+    let op = DepthwiseConv { tier };
     x.contiguous()?
         .apply_op3_no_bwd(&weight.contiguous()?, &bias.contiguous()?, &op)
 }
 
-/// The custom op; `isa` is a tier the CPU runs.
+/// The custom op; `tier` is a tier the CPU runs.
 struct DepthwiseConv {
-    isa: Isa,
+    tier: Tier,
 }
 
 /// One input row that a given output row touches, with its k taps.
@@ -102,7 +102,7 @@ fn conv_block<T: WithDType>(
 }
 
 isa::tiered! {
-    /// [`conv_plane`] for `isa`: `conv(src, dst, w, taps, k, bias)`.
+    /// [`conv_plane`] for `tier`: `conv(src, dst, w, taps, k, bias)`.
     fn plane_fn<T: WithDType>(src: &[T], dst: &mut [T], w: usize, taps: &[T], k: usize, bias: T) => conv_plane, DepthwiseConv
 }
 
@@ -141,10 +141,10 @@ fn conv_storage<T: WithDType>(
     (sx, lx): (&CpuStorage, &Layout),
     (sw, lw): (&CpuStorage, &Layout),
     (sb, lb): (&CpuStorage, &Layout),
-    isa: Isa,
+    tier: Tier,
     name: &str,
 ) -> Result<CpuStorage> {
-    let plane = plane_fn::<T>(isa);
+    let plane = plane_fn::<T>(tier);
     let (x, weight, bias) = (
         cpu_slice::<T>(sx, lx, name)?,
         cpu_slice::<T>(sw, lw, name)?,
@@ -159,7 +159,7 @@ fn conv_storage<T: WithDType>(
         .for_each(|(t, (dst, src))| {
             let ch = t % c;
             let taps = &weight[ch * k * k..(ch + 1) * k * k];
-            // SAFETY: `depthwise_conv2d` checked that the CPU runs `isa`.
+            // SAFETY: picked for `tier`, which this CPU runs.
             unsafe { plane(src, dst, w, taps, k, bias[ch]) };
         });
     Ok(T::to_cpu_storage_owned(out))
@@ -182,8 +182,8 @@ impl CustomOp3 for DepthwiseConv {
         let name = self.name();
         let (x, w, b) = ((sx, lx), (sw, lw), (sb, lb));
         let out = match sx {
-            CpuStorage::F32(_) => conv_storage::<f32>(x, w, b, self.isa, name)?,
-            CpuStorage::F64(_) => conv_storage::<f64>(x, w, b, self.isa, name)?,
+            CpuStorage::F32(_) => conv_storage::<f32>(x, w, b, self.tier, name)?,
+            CpuStorage::F64(_) => conv_storage::<f64>(x, w, b, self.tier, name)?,
             _ => bail!("{name}: expected f32 or f64 storage, got {:?}", sx.dtype()),
         };
         Ok((out, lx.shape().clone()))
@@ -248,20 +248,20 @@ mod tests {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random(b, c, h, w, k)?;
             let (x64, wt64, bias64) = random_f64(b, c, h, w, k)?;
-            let run = |isa| -> Result<(Vec<f32>, Vec<f64>)> {
+            let run = |tier| -> Result<(Vec<f32>, Vec<f64>)> {
                 Ok((
-                    depthwise_conv2d(&x, &wt, &bias, isa)?
+                    depthwise_conv2d(&x, &wt, &bias, tier)?
                         .flatten_all()?
                         .to_vec1()?,
-                    depthwise_conv2d(&x64, &wt64, &bias64, isa)?
+                    depthwise_conv2d(&x64, &wt64, &bias64, tier)?
                         .flatten_all()?
                         .to_vec1()?,
                 ))
             };
-            let want = run(Isa::Portable)?;
-            for isa in Isa::available() {
-                println!("dwconv every_tier_gives_the_same_bits: tier {isa}");
-                assert!(run(isa)? == want, "{isa}: shape {:?}", (b, c, h, w, k));
+            let want = run(Tier::PORTABLE)?;
+            for tier in Tier::available() {
+                println!("dwconv every_tier_gives_the_same_bits: tier {tier}");
+                assert!(run(tier)? == want, "{tier}: shape {:?}", (b, c, h, w, k));
             }
         }
         Ok(())
@@ -271,7 +271,7 @@ mod tests {
     fn matches_reference_on_random_inputs() -> Result<()> {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random(b, c, h, w, k)?;
-            let got = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
+            let got = depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?;
             let want = depthwise_conv2d_reference(&x, &wt, &bias)?;
             assert_eq!(got.dims(), x.dims());
             let diff = max_abs_diff(&got, &want)?;
@@ -285,7 +285,7 @@ mod tests {
         for &(b, c, h, w, k) in &SHAPES {
             let (x, wt, bias) = random_f64(b, c, h, w, k)?;
             assert_ne!(route(&[&x, &wt, &bias], Takes::F32OrF64), Route::Reference);
-            let got = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
+            let got = depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?;
             let want = depthwise_conv2d_reference(&x, &wt, &bias)?;
             assert_eq!(got.dims(), x.dims());
             assert_eq!(got.dtype(), DType::F64);
@@ -302,8 +302,8 @@ mod tests {
         let (x, wt, bias) = random(2, 4, 9, 40, 7)?;
         let up = |t: &Tensor| t.to_dtype(DType::F64);
         let want = depthwise_conv2d_reference(&up(&x)?, &up(&wt)?, &up(&bias)?)?;
-        let got64 = depthwise_conv2d(&up(&x)?, &up(&wt)?, &up(&bias)?, Isa::best())?;
-        let got32 = up(&depthwise_conv2d(&x, &wt, &bias, Isa::best())?)?;
+        let got64 = depthwise_conv2d(&up(&x)?, &up(&wt)?, &up(&bias)?, Tier::available()[0])?;
+        let got32 = up(&depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?)?;
         assert!(max_abs_diff(&got64, &want)? < 1e-12);
         assert!(max_abs_diff(&got32, &want)? > 1e-9);
         Ok(())
@@ -316,7 +316,7 @@ mod tests {
         for ((x, wt, bias), tol) in [((x, wt, bias), 1e-5), ((x64, wt64, bias64), 1e-12)] {
             let t = x.transpose(2, 3)?.contiguous()?.transpose(2, 3)?;
             let diff = max_abs_diff(
-                &depthwise_conv2d(&t, &wt, &bias, Isa::best())?,
+                &depthwise_conv2d(&t, &wt, &bias, Tier::available()[0])?,
                 &depthwise_conv2d_reference(&x, &wt, &bias)?,
             )?;
             assert!(diff < tol, "{:?}: {diff}", x.dtype());
@@ -333,7 +333,7 @@ mod tests {
             let x = Tensor::ones((1, 1, 3, 20), dtype, &dev)?;
             let wt = Tensor::ones((1, 1, 3, 3), dtype, &dev)?;
             let bias = Tensor::new(&[0.5f64], &dev)?.to_dtype(dtype)?;
-            let out = depthwise_conv2d(&x, &wt, &bias, Isa::best())?;
+            let out = depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?;
             assert_eq!(out.dtype(), dtype);
             let out = out
                 .to_dtype(DType::F64)?
@@ -359,7 +359,7 @@ mod tests {
         taps[5] = 1.0;
         let wt = Tensor::from_vec(taps, (1, 1, 3, 3), &dev)?;
         let bias = Tensor::zeros(1, DType::F32, &dev)?;
-        let out = depthwise_conv2d(&x, &wt, &bias, Isa::best())?
+        let out = depthwise_conv2d(&x, &wt, &bias, Tier::available()[0])?
             .flatten_all()?
             .to_vec1::<f32>()?;
         for (i, &v) in out.iter().enumerate() {
@@ -373,10 +373,10 @@ mod tests {
     fn rejects_bad_shapes() -> Result<()> {
         let (x, wt, bias) = random(1, 3, 4, 4, 3)?;
         let even = Tensor::zeros((3, 1, 4, 4), DType::F32, &Device::Cpu)?;
-        assert!(depthwise_conv2d(&x, &even, &bias, Isa::best()).is_err());
-        assert!(depthwise_conv2d(&x, &wt, &bias.narrow(0, 0, 2)?, Isa::best()).is_err());
-        assert!(depthwise_conv2d(&x.narrow(1, 0, 2)?, &wt, &bias, Isa::best()).is_err());
-        assert!(depthwise_conv2d(&x, &wt, &bias, Isa::best()).is_ok());
+        assert!(depthwise_conv2d(&x, &even, &bias, Tier::available()[0]).is_err());
+        assert!(depthwise_conv2d(&x, &wt, &bias.narrow(0, 0, 2)?, Tier::available()[0]).is_err());
+        assert!(depthwise_conv2d(&x.narrow(1, 0, 2)?, &wt, &bias, Tier::available()[0]).is_err());
+        assert!(depthwise_conv2d(&x, &wt, &bias, Tier::available()[0]).is_ok());
         Ok(())
     }
 
@@ -390,10 +390,16 @@ mod tests {
             route(&[&x64, &wt, &bias], Takes::F32OrF64),
             Route::Reference
         );
-        assert!(depthwise_conv2d(&x64, &wt, &bias, Isa::best()).is_err());
+        assert!(depthwise_conv2d(&x64, &wt, &bias, Tier::available()[0]).is_err());
         // Handed to the op directly, the kernel refuses them too.
         assert!(x64
-            .apply_op3_no_bwd(&wt, &bias, &DepthwiseConv { isa: Isa::Portable })
+            .apply_op3_no_bwd(
+                &wt,
+                &bias,
+                &DepthwiseConv {
+                    tier: Tier::PORTABLE
+                }
+            )
             .is_err());
         Ok(())
     }

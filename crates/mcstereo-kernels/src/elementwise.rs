@@ -18,7 +18,7 @@ use candle_core::{bail, CpuStorage, InplaceOp1, Layout, Result, Tensor, WithDTyp
 use rayon::prelude::*;
 
 use super::float::{build, Float, CHUNK};
-use super::isa::Isa;
+use super::isa::Tier;
 use super::{gelu_fn, route, with_cpu_slices, Route, Takes};
 
 fn unary_typed<T: Float, O: UnaryOpT>(x: &Tensor) -> Result<Tensor> {
@@ -44,19 +44,18 @@ pub fn tanh(x: &Tensor) -> Result<Tensor> {
     unary::<Tanh>(x, Tensor::tanh)
 }
 
-/// `x.gelu_erf()`, with the GELU pass of `isa` (an error if the CPU lacks it).
-pub fn gelu_erf(x: &Tensor, isa: Isa) -> Result<Tensor> {
-    isa.check()?;
-    by_float!(&[x], |T| gelu_typed::<T>(x, isa), x.gelu_erf())
+/// `x.gelu_erf()`, with the GELU pass of `tier`.
+pub fn gelu_erf(x: &Tensor, tier: Tier) -> Result<Tensor> {
+    by_float!(&[x], |T| gelu_typed::<T>(x, tier), x.gelu_erf())
 }
 
 /// [`gelu_erf`] on the CPU: each chunk copied, then the tier's GELU pass over it.
-fn gelu_typed<T: Float>(x: &Tensor, isa: Isa) -> Result<Tensor> {
-    let gelu = gelu_fn::<T>(isa);
+fn gelu_typed<T: Float>(x: &Tensor, tier: Tier) -> Result<Tensor> {
+    let gelu = gelu_fn::<T>(tier);
     with_cpu_slices([x], "gelu_erf", |[xs]: [&[T]; 1]| {
         build(x.shape().clone(), CHUNK, |at, out| {
             out.copy_from_slice(&xs[at..at + out.len()]);
-            // SAFETY: `gelu_erf` checked that the CPU runs `isa`.
+            // SAFETY: picked for `tier`, which this CPU runs.
             unsafe { gelu(out) }
         })
     })?
@@ -112,10 +111,9 @@ pub fn leaky_relu(x: Tensor, slope: f64) -> Result<Tensor> {
 }
 
 /// Rows of `x` (..., C) plus `bias` (C), optionally through exact GELU on the
-/// pass of `isa`: the bias of a `Linear` fused with its activation, written
+/// pass of `tier`: the bias of a `Linear` fused with its activation, written
 /// over `x` (see `in_place`).
-pub fn bias_add(x: Tensor, bias: &Tensor, gelu: bool, isa: Isa) -> Result<Tensor> {
-    isa.check()?;
+pub fn bias_add(x: Tensor, bias: &Tensor, gelu: bool, tier: Tier) -> Result<Tensor> {
     let c = bias.elem_count();
     let reference = |x: Tensor| {
         let y = x.broadcast_add(bias)?;
@@ -131,8 +129,8 @@ pub fn bias_add(x: Tensor, bias: &Tensor, gelu: bool, isa: Isa) -> Result<Tensor
     in_place(
         x,
         "bias_add",
-        |xs: &mut [f32]| add_bias_rows(xs, bias, gelu.then_some(isa)),
-        |xs: &mut [f64]| add_bias_rows(xs, bias, gelu.then_some(isa)),
+        |xs: &mut [f32]| add_bias_rows(xs, bias, gelu.then_some(tier)),
+        |xs: &mut [f64]| add_bias_rows(xs, bias, gelu.then_some(tier)),
         reference,
     )
 }
@@ -186,7 +184,7 @@ where
 }
 
 /// Adds `bias` to every row of `xs`, then with `gelu` runs that tier's GELU.
-fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: Option<Isa>) -> Result<()> {
+fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: Option<Tier>) -> Result<()> {
     let c = bias.elem_count();
     let rows_per_task = (CHUNK / c).max(1);
     let gelu_rows = gelu.map(gelu_fn::<T>);
@@ -196,7 +194,7 @@ fn add_bias_rows<T: Float>(xs: &mut [T], bias: &Tensor, gelu: Option<Isa>) -> Re
                 *v += bv;
             }
             if let Some(gelu_rows) = gelu_rows {
-                // SAFETY: `bias_add` checked that the CPU runs the tier.
+                // SAFETY: picked for the tier given to `bias_add`, which this CPU runs.
                 unsafe { gelu_rows(rows) };
             }
         });
@@ -334,7 +332,7 @@ fn layer_scale_residual_typed<T: Float>(
     // A task writes the planes of a group of channels that share a cache line
     // of each row of `y`, so each line is read once. One plane per task read
     // each line once per channel, from memory at 384x1248, where the rows are
-    // 30 MiB (f64); that pass was 4 % of a 1-thread encoder run.
+    // 30 MiB (f64).
     const PIXELS_PER_TILE: usize = 256;
     let group = gcd(c, 64 / std::mem::size_of::<T>());
     let inputs = [bias, gamma, y, x];

@@ -79,8 +79,7 @@ pub(crate) fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
 /// A 1-D transform `one_d` (six values to `N`) applied to each column of the
 /// 6x6 `x(row, col)`, then to each row of the result: `put(i, j, value)` for
 /// each of the N x N values. Loops and callbacks rather than returned arrays,
-/// because a returned array of vectors was copied with `memmove` (15 % of a
-/// run, by `perf`).
+/// because a returned array of vectors was copied with `memmove`.
 #[inline(always)]
 fn separable<T: Arith, const N: usize>(
     one_d: impl Fn([T; PATCH]) -> [T; N],

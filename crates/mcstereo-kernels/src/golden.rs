@@ -14,7 +14,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 
-use super::isa::Isa;
+use super::isa::Tier;
 use super::{correlation_volume, depthwise_conv2d, gelu_erf, Gru};
 use crate::testing::{crc32, Rng};
 
@@ -51,57 +51,57 @@ fn digest(t: &Tensor) -> Result<u32> {
     Ok(crc32(&bytes))
 }
 
-fn depthwise(isa: Isa, dtype: DType) -> Result<u32> {
+fn depthwise(tier: Tier, dtype: DType) -> Result<u32> {
     let mut rng = Rng::new(0x5702);
     let x = tensor(&mut rng, &[2, 5, 11, 45], 1.0, dtype)?;
     let w = tensor(&mut rng, &[5, 1, 7, 7], 0.3, dtype)?;
     let b = tensor(&mut rng, &[5], 1.0, dtype)?;
-    digest(&depthwise_conv2d(&x, &w, &b, isa)?)
+    digest(&depthwise_conv2d(&x, &w, &b, tier)?)
 }
 
-fn correlation(isa: Isa, dtype: DType) -> Result<u32> {
+fn correlation(tier: Tier, dtype: DType) -> Result<u32> {
     let mut rng = Rng::new(0x5703);
     let l = tensor(&mut rng, &[1, 19, 3, 41], 1.0, dtype)?;
     let r = tensor(&mut rng, &[1, 19, 3, 41], 1.0, dtype)?;
-    digest(&correlation_volume(&l, &r, 24, isa)?)
+    digest(&correlation_volume(&l, &r, 24, tier)?)
 }
 
-fn gelu(isa: Isa, dtype: DType) -> Result<u32> {
+fn gelu(tier: Tier, dtype: DType) -> Result<u32> {
     let mut rng = Rng::new(0x5704);
     // Wide enough to reach every branch of the erf, the tails included.
-    digest(&gelu_erf(&tensor(&mut rng, &[3, 1001], 8.0, dtype)?, isa)?)
+    digest(&gelu_erf(&tensor(&mut rng, &[3, 1001], 8.0, dtype)?, tier)?)
 }
 
-fn gru(isa: Isa) -> Result<(u32, u32)> {
+fn gru(tier: Tier) -> Result<(u32, u32)> {
     let mut rng = Rng::new(0x5705);
     let shape = [1, 6, 7, 9];
     let zr = tensor(&mut rng, &[1, 12, 7, 9], 3.0, DType::F32)?;
     let [cz, cr, h, q, cq] = [(); 5].map(|_| tensor(&mut rng, &shape, 3.0, DType::F32));
     let (cz, cr, h, q, cq) = (cz?, cr?, h?, q?, cq?);
-    let gru = Gru::for_tier(isa)?;
+    let gru = Gru::for_tier(tier);
     let z_rh = gru.gates(&zr, &cz, &cr, &h)?;
     let z = z_rh.narrow(1, 0, 6)?;
     Ok((digest(&z_rh)?, digest(&gru.blend(&q, &cq, &z, &h)?)?))
 }
 
-/// Every digest at `isa`, by name, with the committed value.
-fn digests(isa: Isa) -> Result<Vec<(&'static str, u32, u32)>> {
-    let (gates, blend) = gru(isa)?;
+/// Every digest at `tier`, by name, with the committed value.
+fn digests(tier: Tier) -> Result<Vec<(&'static str, u32, u32)>> {
+    let (gates, blend) = gru(tier)?;
     Ok(vec![
-        ("depthwise f32", depthwise(isa, DType::F32)?, DEPTHWISE_F32),
-        ("depthwise f64", depthwise(isa, DType::F64)?, DEPTHWISE_F64),
+        ("depthwise f32", depthwise(tier, DType::F32)?, DEPTHWISE_F32),
+        ("depthwise f64", depthwise(tier, DType::F64)?, DEPTHWISE_F64),
         (
             "correlation f32",
-            correlation(isa, DType::F32)?,
+            correlation(tier, DType::F32)?,
             CORRELATION_F32,
         ),
         (
             "correlation f64",
-            correlation(isa, DType::F64)?,
+            correlation(tier, DType::F64)?,
             CORRELATION_F64,
         ),
-        ("gelu f32", gelu(isa, DType::F32)?, GELU_F32),
-        ("gelu f64", gelu(isa, DType::F64)?, GELU_F64),
+        ("gelu f32", gelu(tier, DType::F32)?, GELU_F32),
+        ("gelu f64", gelu(tier, DType::F64)?, GELU_F64),
         ("gru gates", gates, GRU_GATES),
         ("gru blend", blend, GRU_BLEND),
     ])
@@ -111,33 +111,19 @@ fn digests(isa: Isa) -> Result<Vec<(&'static str, u32, u32)>> {
 fn digests_are_the_committed_ones() -> Result<()> {
     let print = std::env::var_os("MCSTEREO_GOLDEN_PRINT").is_some();
     let mut wrong = Vec::new();
-    for isa in Isa::available() {
-        println!("golden digests: tier {isa}");
-        for (name, got, want) in digests(isa)? {
+    for tier in Tier::available() {
+        println!("golden digests: tier {tier}");
+        for (name, got, want) in digests(tier)? {
             if print {
                 println!("  {name}: {got:#010X}");
             }
             if got != want {
                 wrong.push(format!(
-                    "{name} on {isa}: {got:#010X}, committed {want:#010X}"
+                    "{name} on {tier}: {got:#010X}, committed {want:#010X}"
                 ));
             }
         }
     }
     assert!(wrong.is_empty(), "outputs changed:\n{}", wrong.join("\n"));
     Ok(())
-}
-
-/// A tier the CPU lacks is refused by every tiered kernel before any of its
-/// code runs.
-#[test]
-fn tiers_the_cpu_lacks_are_refused() {
-    let missing: Vec<Isa> = Isa::ALL.into_iter().filter(|i| !i.is_supported()).collect();
-    assert!(!missing.is_empty(), "no CPU has both x86 and aarch64 tiers");
-    for isa in missing {
-        assert!(depthwise(isa, DType::F32).is_err(), "depthwise {isa}");
-        assert!(correlation(isa, DType::F64).is_err(), "correlation {isa}");
-        assert!(gelu(isa, DType::F32).is_err(), "gelu {isa}");
-        assert!(gru(isa).is_err(), "gru {isa}");
-    }
 }

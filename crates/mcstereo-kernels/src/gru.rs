@@ -7,7 +7,7 @@
 //! keeps the tier it was made for). Every tier gives the same bits; against the
 //! candle references (libm's `expf` and `tanhf`) results differ by a few ulp.
 
-use super::isa::{self, Isa, IsaError, Kernel};
+use super::isa::{self, Tier};
 use super::simd_math::{sigmoid, tanh};
 use super::{filled, route, with_cpu_slices, zeroed, Route, Takes};
 use candle_core::{bail, Result, Tensor};
@@ -17,29 +17,20 @@ use rayon::prelude::*;
 const CHUNK: usize = 16 * 1024;
 
 /// The GRU passes on one tier, chosen at construction.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 pub struct Gru {
-    tier: &'static Tier,
-}
-
-impl std::fmt::Debug for Gru {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Gru").field("isa", &self.tier.isa).finish()
-    }
+    tier: Tier,
 }
 
 impl Gru {
-    /// The passes compiled for `isa`, kept for every call; an error if the
-    /// CPU lacks it.
-    pub fn for_tier(isa: Isa) -> std::result::Result<Self, IsaError> {
-        Ok(Self {
-            tier: Tier::of(isa.check()?),
-        })
+    /// The passes compiled for `tier`, kept for every call.
+    pub fn for_tier(tier: Tier) -> Self {
+        Self { tier }
     }
 
     /// The tier these passes run on.
-    pub fn isa(&self) -> Isa {
-        self.tier.isa
+    pub fn tier(&self) -> Tier {
+        self.tier
     }
 
     /// `(z, r * h)` stacked along channels, (B, 2C, H, W), where
@@ -68,8 +59,7 @@ impl Gru {
         );
         let n = h.elem_count();
         let mut out = zeroed::<f32>(2 * n);
-        isa::record(Kernel::Gru, self.tier.isa);
-        let pass = self.tier.gates;
+        let pass = gates_for(self.tier);
         with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
             let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
             let (z_out, rh_out) = out.split_at_mut(n);
@@ -86,7 +76,7 @@ impl Gru {
                         &cr[o..][..len],
                         &h[o..][..len],
                     ];
-                    // SAFETY: the tier was checked against the CPU when `self` was made.
+                    // SAFETY: picked for `self.tier`, which this CPU runs.
                     unsafe { pass(inputs, z, rh) };
                 });
         })?;
@@ -113,12 +103,11 @@ impl Gru {
             z.contiguous()?,
             h.contiguous()?,
         );
-        isa::record(Kernel::Gru, self.tier.isa);
-        let pass = self.tier.blend;
+        let pass = blend_for(self.tier);
         let out = with_cpu_slices([&q, &cq, &z, &h], "gru_blend", |s: [&[f32]; 4]| {
             filled(h.elem_count(), CHUNK, |at, dst| {
                 let inputs = s.map(|x| &x[at..][..dst.len()]);
-                // SAFETY: the tier was checked against the CPU when `self` was made.
+                // SAFETY: picked for `self.tier`, which this CPU runs.
                 unsafe { pass(inputs, dst) };
             })
         })?;
@@ -126,58 +115,14 @@ impl Gru {
     }
 }
 
-/// `([zr_z, zr_r, cz, cr, h], z, rh)`, all of one length.
-/// Safety: the CPU must run the tier the function belongs to.
-type GatesPass = unsafe fn([&[f32]; 5], &mut [f32], &mut [f32]);
-/// `([q, cq, z, h], out)`, all of one length. Safety: as `GatesPass`.
-type BlendPass = unsafe fn([&[f32]; 4], &mut [f32]);
-
-/// One tier's passes. Safety: call them only when the CPU runs `isa`.
-struct Tier {
-    isa: Isa,
-    gates: GatesPass,
-    blend: BlendPass,
+isa::tiered! {
+    /// `([zr_z, zr_r, cz, cr, h], z, rh)`, all of one length.
+    fn gates_for(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) => gates_pass, Gru
 }
 
-impl Tier {
-    /// NEON is the aarch64 baseline, so its tier is the plain compilation; tiers of
-    /// another architecture (never supported here) fall back to `portable`.
-    fn of(isa: Isa) -> &'static Tier {
-        match isa {
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => &avx512::TIER,
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => &avx2::TIER,
-            #[cfg(target_arch = "aarch64")]
-            Isa::Neon => &NEON,
-            _ => &PORTABLE,
-        }
-    }
-}
-
-static PORTABLE: Tier = Tier {
-    isa: Isa::Portable,
-    gates: plain_gates,
-    blend: plain_blend,
-};
-
-#[cfg(target_arch = "aarch64")]
-static NEON: Tier = Tier {
-    isa: Isa::Neon,
-    gates: plain_gates,
-    blend: plain_blend,
-};
-
-/// # Safety
-/// None: plain code for the build target's baseline (`unsafe` for the table's type).
-unsafe fn plain_gates(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
-    gates_pass(inputs, z, rh)
-}
-
-/// # Safety
-/// None: plain code for the build target's baseline (`unsafe` for the table's type).
-unsafe fn plain_blend(inputs: [&[f32]; 4], out: &mut [f32]) {
-    blend_pass(inputs, out)
+isa::tiered! {
+    /// `([q, cq, z, h], out)`, all of one length.
+    fn blend_for(inputs: [&[f32]; 4], out: &mut [f32]) => blend_pass, Gru
 }
 
 #[inline(always)]
@@ -205,38 +150,6 @@ fn blend_pass([q, cq, z, h]: [&[f32]; 4], out: &mut [f32]) {
         out[j] = (1.0 - z[j]) * h[j] + z[j] * tanh(q[j] + cq[j]);
     }
 }
-
-/// The passes compiled with `$features` enabled, as the tier `$isa`.
-macro_rules! x86_tier {
-    ($module:ident, $isa:expr, $features:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        mod $module {
-            use super::{blend_pass, gates_pass, Tier};
-
-            pub(super) static TIER: Tier = Tier {
-                isa: $isa,
-                gates,
-                blend,
-            };
-
-            /// # Safety
-            /// The CPU must have the features this function enables.
-            #[target_feature(enable = $features)]
-            unsafe fn gates(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
-                gates_pass(inputs, z, rh)
-            }
-
-            /// # Safety
-            /// The CPU must have the features this function enables.
-            #[target_feature(enable = $features)]
-            unsafe fn blend(inputs: [&[f32]; 4], out: &mut [f32]) {
-                blend_pass(inputs, out)
-            }
-        }
-    };
-}
-x86_tier!(avx512, super::Isa::Avx512, "avx512f");
-x86_tier!(avx2, super::Isa::Avx2, "avx2,fma");
 
 pub fn gru_gates_reference(zr: &Tensor, cz: &Tensor, cr: &Tensor, h: &Tensor) -> Result<Tensor> {
     let c = h.dim(1)?;
@@ -277,13 +190,13 @@ mod tests {
     /// Every tier, each checked against the candle reference (libm's expf and tanhf)
     /// and against the first tier bit for bit.
     fn for_each_tier(mut f: impl FnMut(Gru) -> Tensor) {
-        let mut first: Option<(Isa, Vec<f32>)> = None;
-        for isa in Isa::available() {
-            println!("gru: tier {isa}");
-            let out = values(&f(Gru::for_tier(isa).unwrap()));
+        let mut first: Option<(Tier, Vec<f32>)> = None;
+        for tier in Tier::available() {
+            println!("gru: tier {tier}");
+            let out = values(&f(Gru::for_tier(tier)));
             match &first {
-                None => first = Some((isa, out)),
-                Some((i0, v0)) => assert!(&out == v0, "{isa} and {i0} differ"),
+                None => first = Some((tier, out)),
+                Some((i0, v0)) => assert!(&out == v0, "{tier} and {i0} differ"),
             }
         }
     }
@@ -332,7 +245,7 @@ mod tests {
                 .reshape((1, 1, 1, 1))
                 .unwrap()
         };
-        let gru = Gru::for_tier(Isa::Portable).unwrap();
+        let gru = Gru::for_tier(Tier::PORTABLE);
         // z = 0 keeps h; z = 1 takes tanh(q + cq).
         let kept = gru
             .blend(&one(0.3), &one(0.2), &one(0.0), &one(-1.5))
@@ -347,18 +260,15 @@ mod tests {
     }
 
     #[test]
-    fn tier_is_kept_and_checked() {
-        for isa in Isa::available() {
-            assert_eq!(Gru::for_tier(isa).unwrap().isa(), isa);
-        }
-        for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-            assert!(Gru::for_tier(isa).is_err());
+    fn tier_is_kept() {
+        for tier in Tier::available() {
+            assert_eq!(Gru::for_tier(tier).tier(), tier);
         }
     }
 
     #[test]
     fn mismatched_shapes_are_errors() {
-        let gru = Gru::for_tier(Isa::Portable).unwrap();
+        let gru = Gru::for_tier(Tier::PORTABLE);
         assert!(gru
             .blend(
                 &randn(2, 3, 3),

@@ -1,14 +1,16 @@
 //! Which SIMD instruction set the CPU kernels use.
 //!
-//! The tier is a value, chosen once when a model is built ([`resolve`]: the
-//! CPU's widest, capped by the environment variable `MCSTEREO_ISA` —
-//! `avx512`, `avx2`, `neon` or `portable` — or the one the caller asks for),
-//! stored in the model and passed to every tiered kernel as an argument, as
-//! rav1e passes its CPU feature level. A kernel picks the table of functions
-//! compiled for the tier it is given; nothing reads a tier from global or
-//! thread-local state per call, so work handed to rayon workers runs on the
-//! tier of the model that handed it out, and one process can hold models on
-//! different tiers (the per-tier tests do).
+//! [`Isa`] names a tier, as a user asks for one. [`Tier`] is a tier this CPU
+//! runs: only detection makes one ([`Tier::detect`]: the CPU's widest, capped
+//! by the environment variable `MCSTEREO_ISA` — `avx512`, `avx2`, `neon` or
+//! `portable` —, or [`Tier::try_new`] for a given one), so holding it proves
+//! the CPU has the tier and no kernel checks again. The model makes it once
+//! when it is built and passes it to every tiered kernel, as rav1e passes its
+//! CPU feature level. A kernel picks its code for the tier through
+//! [`dispatch!`], the one place that maps a tier to code; nothing reads a tier
+//! from global or thread-local state per call, so work handed to rayon
+//! workers runs on the tier of the model that handed it out, and one process
+//! can hold models on different tiers (the per-tier tests do).
 
 use std::fmt;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -72,17 +74,6 @@ impl Isa {
         Isa::available()[0]
     }
 
-    /// `Ok` when this CPU can run the tier. The tiered kernels check it before
-    /// they call code compiled for the tier: `Isa` is a plain value anyone can
-    /// write, and running AVX-512 code on a CPU without it is undefined.
-    pub fn check(self) -> Result<Isa, IsaError> {
-        if self.is_supported() {
-            Ok(self)
-        } else {
-            Err(IsaError::Unavailable(self))
-        }
-    }
-
     /// The narrower of two tiers (each tier runs everywhere a wider one of its
     /// architecture does; tiers of different architectures meet at `Portable`).
     pub fn narrower(self, other: Isa) -> Isa {
@@ -97,6 +88,52 @@ impl Isa {
 impl fmt::Display for Isa {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// A SIMD tier this CPU runs. Only detection makes one ([`Tier::detect`],
+/// [`Tier::try_new`]), so holding a `Tier` proves the CPU has it: the
+/// kernels that take one run its code without checking again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Tier(Isa);
+
+impl Tier {
+    /// Plain Rust for the build target's baseline, which every CPU runs.
+    pub const PORTABLE: Tier = Tier(Isa::Portable);
+
+    /// The tier for this process: the widest this CPU runs, capped by
+    /// `MCSTEREO_ISA` when set (the environment is read once per process).
+    pub fn detect() -> Result<Tier, IsaError> {
+        static DETECTED: OnceLock<Result<Tier, IsaError>> = OnceLock::new();
+        DETECTED
+            .get_or_init(|| from_setting(std::env::var(ENV_VAR).ok().as_deref()))
+            .clone()
+    }
+
+    /// `isa`, if this CPU runs it.
+    pub fn try_new(isa: Isa) -> Option<Tier> {
+        isa.is_supported().then_some(Tier(isa))
+    }
+
+    /// Every tier this CPU runs, widest first (always ends with [`Tier::PORTABLE`]).
+    pub fn available() -> Vec<Tier> {
+        Isa::ALL.into_iter().filter_map(Tier::try_new).collect()
+    }
+
+    /// The tier's name.
+    pub fn isa(self) -> Isa {
+        self.0
+    }
+
+    /// The narrower of two tiers, which this CPU runs as well.
+    pub fn narrower(self, other: Tier) -> Tier {
+        Tier(self.0.narrower(other.0))
+    }
+}
+
+impl fmt::Display for Tier {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.0.fmt(f)
     }
 }
 
@@ -127,7 +164,7 @@ pub enum IsaError {
     Unknown(String),
     /// `MCSTEREO_ISA` names a tier this CPU lacks.
     Unsupported(Isa),
-    /// A tier asked for in code ([`resolve`], a kernel) that this CPU lacks.
+    /// A tier asked for in code ([`resolve`]) that this CPU lacks.
     Unavailable(Isa),
 }
 
@@ -162,15 +199,6 @@ impl From<IsaError> for candle_core::Error {
     }
 }
 
-/// The default tier for this process: the widest the CPU has, or `MCSTEREO_ISA`
-/// when set. The environment is read once per process.
-pub fn selected() -> Result<Isa, IsaError> {
-    static SELECTED: OnceLock<Result<Isa, IsaError>> = OnceLock::new();
-    SELECTED
-        .get_or_init(|| from_setting(std::env::var(ENV_VAR).ok().as_deref()))
-        .clone()
-}
-
 /// The tier the matmuls (candle's, through the `gemm` crate) run on. `gemm`
 /// picks it from the CPU by itself, so `MCSTEREO_ISA` does not cap it; its
 /// AVX-512 kernels are there only with the `gemm-avx512` feature (default).
@@ -186,29 +214,27 @@ pub fn matmul_isa() -> Isa {
     }
 }
 
-/// The tier a model is built on. `None`: [`selected`] (the `MCSTEREO_ISA` cap,
-/// else the CPU's widest). `Some(t)`: an error naming `t` if this CPU lacks it,
-/// otherwise the narrower of `t` and the `MCSTEREO_ISA` cap (a bad cap is an
-/// error either way).
-pub fn resolve(requested: Option<Isa>) -> Result<Isa, IsaError> {
-    let cap = selected()?;
+/// The tier a model is built on. `None`: [`Tier::detect`] (the `MCSTEREO_ISA`
+/// cap, else the CPU's widest). `Some(t)`: an error naming `t` if this CPU
+/// lacks it, otherwise the narrower of `t` and the `MCSTEREO_ISA` cap (a bad
+/// cap is an error either way).
+pub fn resolve(requested: Option<Isa>) -> Result<Tier, IsaError> {
+    let cap = Tier::detect()?;
     match requested {
         None => Ok(cap),
-        Some(isa) => Ok(isa.check()?.narrower(cap)),
+        Some(isa) => Ok(Tier::try_new(isa)
+            .ok_or(IsaError::Unavailable(isa))?
+            .narrower(cap)),
     }
 }
 
 /// The tier an `MCSTEREO_ISA` value asks for (`None`: the widest available).
-pub fn from_setting(value: Option<&str>) -> Result<Isa, IsaError> {
+fn from_setting(value: Option<&str>) -> Result<Tier, IsaError> {
     let Some(value) = value.filter(|v| !v.trim().is_empty()) else {
-        return Ok(Isa::best());
+        return Ok(Tier(Isa::best()));
     };
     let isa = Isa::parse(value)?;
-    if isa.is_supported() {
-        Ok(isa)
-    } else {
-        Err(IsaError::Unsupported(isa))
-    }
+    Tier::try_new(isa).ok_or(IsaError::Unsupported(isa))
 }
 
 /// The kernels that have code per tier, for [`record`].
@@ -237,13 +263,12 @@ impl Kernel {
 static CALLS: [[AtomicUsize; Isa::ALL.len()]; Kernel::ALL.len()] =
     [const { [const { AtomicUsize::new(0) }; Isa::ALL.len()] }; Kernel::ALL.len()];
 
-/// Counts one call of `kernel` on `isa`: a test hook, so that the per-tier
+/// Counts one call of `kernel` on `tier`: a test hook, so that the per-tier
 /// tests can prove every kernel ran on the tier they asked for. One relaxed
 /// increment per kernel call (not per element).
-#[doc(hidden)]
-pub fn record(kernel: Kernel, isa: Isa) {
-    let tier = Isa::ALL.iter().position(|&i| i == isa).unwrap_or(0);
-    CALLS[kernel as usize][tier].fetch_add(1, Ordering::Relaxed);
+pub(crate) fn record(kernel: Kernel, tier: Tier) {
+    let t = Isa::ALL.iter().position(|&i| i == tier.isa()).unwrap_or(0);
+    CALLS[kernel as usize][t].fetch_add(1, Ordering::Relaxed);
 }
 
 /// The calls counted since the last call, per kernel and tier (only those
@@ -263,46 +288,65 @@ pub fn take_tally() -> Vec<(Kernel, Isa, usize)> {
     out
 }
 
-/// `fn $pick<T>(isa) -> unsafe fn(args)`: the generic function `$body`
-/// compiled once per x86_64 tier (`#[target_feature]`) and once for the
-/// build target's baseline, which serves NEON (the aarch64 baseline), the
-/// portable tier and any tier of another architecture. Only the vector width
-/// the compiler may use changes between the builds, not the arithmetic, so a
+/// The one dispatch of the crate: of one expression per ISA, the one for the
+/// ISA of `$tier` (a [`Tier`]). An arm is compiled only on its architecture;
+/// the portable one also serves what no other arm takes (no `Tier` of another
+/// architecture can be made). Each kernel picks once per call, or once when
+/// it is made, and then runs the micro-kernels of that tier.
+macro_rules! dispatch {
+    ($tier:expr => {
+        avx512: $avx512:expr,
+        avx2: $avx2:expr,
+        neon: $neon:expr,
+        portable: $portable:expr $(,)?
+    }) => {
+        match $crate::isa::Tier::isa($tier) {
+            #[cfg(target_arch = "x86_64")]
+            $crate::isa::Isa::Avx512 => $avx512,
+            #[cfg(target_arch = "x86_64")]
+            $crate::isa::Isa::Avx2 => $avx2,
+            #[cfg(target_arch = "aarch64")]
+            $crate::isa::Isa::Neon => $neon,
+            _ => $portable,
+        }
+    };
+}
+pub(crate) use dispatch;
+
+/// `fn $pick(tier) -> unsafe fn(args)` (optionally generic): the function
+/// `$body` compiled once per x86_64 tier (`#[target_feature]`) and once for
+/// the build target's baseline, which serves NEON (the aarch64 baseline) and
+/// the portable tier, picked by [`dispatch!`]. Only the vector width the
+/// compiler may use changes between the builds, not the arithmetic, so a
 /// body without FMA or reductions gives every tier the same bits.
 ///
-/// The pick counts the call for `$kernel` ([`record`]). The returned function
-/// is `unsafe`: call it only on a CPU that runs `isa` ([`Isa::check`]).
+/// The pick counts the call for `$kernel` ([`record`]). The returned pointer
+/// is `unsafe` because a `#[target_feature]` function's is; calling it is
+/// sound because it was picked for a [`Tier`], which proves the CPU runs it.
 macro_rules! tiered {
-    ($(#[$doc:meta])* $vis:vis fn $pick:ident<$t:ident: $bound:path>($($arg:ident: $ty:ty),* $(,)?) => $body:path, $kernel:ident) => {
+    ($(#[$doc:meta])* $vis:vis fn $pick:ident$(<$t:ident: $bound:path>)?($($arg:ident: $ty:ty),* $(,)?) => $body:path, $kernel:ident) => {
         $(#[$doc])*
-        $vis fn $pick<$t: $bound>(isa: $crate::isa::Isa) -> unsafe fn($($ty),*) {
-            $crate::isa::record($crate::isa::Kernel::$kernel, isa);
-            /// # Safety
-            /// The CPU must have AVX-512F.
+        $vis fn $pick$(<$t: $bound>)?(tier: $crate::isa::Tier) -> unsafe fn($($ty),*) {
+            $crate::isa::record($crate::isa::Kernel::$kernel, tier);
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f")]
-            unsafe fn avx512<$t: $bound>($($arg: $ty),*) {
+            fn avx512$(<$t: $bound>)?($($arg: $ty),*) {
                 $body($($arg),*)
             }
-            /// # Safety
-            /// The CPU must have AVX2 and FMA.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2<$t: $bound>($($arg: $ty),*) {
+            fn avx2$(<$t: $bound>)?($($arg: $ty),*) {
                 $body($($arg),*)
             }
-            /// # Safety
-            /// None: the baseline build, `unsafe` only to share the type of the tiers.
-            unsafe fn baseline<$t: $bound>($($arg: $ty),*) {
+            fn baseline$(<$t: $bound>)?($($arg: $ty),*) {
                 $body($($arg),*)
             }
-            match isa {
-                #[cfg(target_arch = "x86_64")]
-                $crate::isa::Isa::Avx512 => avx512::<$t>,
-                #[cfg(target_arch = "x86_64")]
-                $crate::isa::Isa::Avx2 => avx2::<$t>,
-                _ => baseline::<$t>,
-            }
+            $crate::isa::dispatch!(tier => {
+                avx512: avx512$(::<$t>)?,
+                avx2: avx2$(::<$t>)?,
+                neon: baseline$(::<$t>)?,
+                portable: baseline$(::<$t>)?,
+            })
         }
     };
 }
@@ -323,15 +367,16 @@ mod tests {
 
     #[test]
     fn settings_are_checked_against_the_cpu() {
-        assert_eq!(from_setting(None), Ok(Isa::best()));
-        assert_eq!(from_setting(Some("")), Ok(Isa::best()));
-        assert_eq!(from_setting(Some("portable")), Ok(Isa::Portable));
+        let best = Tier::available()[0];
+        assert_eq!(from_setting(None), Ok(best));
+        assert_eq!(from_setting(Some("")), Ok(best));
+        assert_eq!(from_setting(Some("portable")), Ok(Tier::PORTABLE));
         let err = from_setting(Some("fast")).unwrap_err();
         assert!(err.to_string().contains("MCSTEREO_ISA=\"fast\""), "{err}");
         for isa in Isa::ALL {
             let got = from_setting(Some(isa.name()));
             if isa.is_supported() {
-                assert_eq!(got, Ok(isa));
+                assert_eq!(got.map(Tier::isa), Ok(isa));
             } else {
                 assert_eq!(got, Err(IsaError::Unsupported(isa)));
             }
@@ -339,21 +384,33 @@ mod tests {
     }
 
     #[test]
+    fn only_the_tiers_of_this_cpu_are_made() {
+        for isa in Isa::ALL {
+            assert_eq!(
+                Tier::try_new(isa).map(Tier::isa),
+                isa.is_supported().then_some(isa)
+            );
+        }
+        let available: Vec<Isa> = Tier::available().into_iter().map(Tier::isa).collect();
+        assert_eq!(available, Isa::available());
+        assert_eq!(Tier::try_new(Isa::Portable), Some(Tier::PORTABLE));
+    }
+
+    #[test]
     fn resolve_checks_the_cpu_and_applies_the_cap() {
-        let cap = selected().unwrap();
+        let cap = Tier::detect().unwrap();
         assert_eq!(resolve(None), Ok(cap));
         for isa in Isa::ALL {
             let got = resolve(Some(isa));
             if isa.is_supported() {
-                assert_eq!(got, Ok(isa.narrower(cap)));
-                assert!(Isa::available().contains(&got.unwrap()));
+                assert_eq!(got.map(Tier::isa), Ok(isa.narrower(cap.isa())));
             } else {
                 let err = got.unwrap_err();
                 assert_eq!(err, IsaError::Unavailable(isa));
                 assert!(err.to_string().contains(isa.name()), "{err}");
             }
         }
-        assert_eq!(resolve(Some(Isa::Portable)), Ok(Isa::Portable));
+        assert_eq!(resolve(Some(Isa::Portable)), Ok(Tier::PORTABLE));
     }
 
     #[test]

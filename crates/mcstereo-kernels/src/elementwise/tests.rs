@@ -1,7 +1,7 @@
 //! Each op bit for bit against its candle reference, in both float types, on
 //! a contiguous and a strided input.
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 
 use super::*;
 use crate::testing::{random_tensor, values, Rng};
@@ -29,9 +29,9 @@ fn unary_ops_are_candles() {
         for input in [x.clone(), strided(&x)] {
             same(relu(&input).unwrap(), x.relu().unwrap(), "relu");
             same(tanh(&input).unwrap(), x.tanh().unwrap(), "tanh");
-            for isa in Isa::available() {
-                let got = gelu_erf(&input, isa).unwrap();
-                same(got, x.gelu_erf().unwrap(), &format!("gelu_erf {isa}"));
+            for tier in Tier::available() {
+                let got = gelu_erf(&input, tier).unwrap();
+                same(got, x.gelu_erf().unwrap(), &format!("gelu_erf {tier}"));
             }
         }
     }
@@ -67,12 +67,12 @@ fn in_place_ops_are_candles() {
         let x = random_tensor(&mut rng, &[70, 9], 3.0, dtype);
         let bias = random_tensor(&mut rng, &[9], 3.0, dtype);
         for input in [x.copy().unwrap(), strided(&x)] {
-            for isa in Isa::available() {
+            for tier in Tier::available() {
                 for gelu in [false, true] {
                     let sum = x.broadcast_add(&bias).unwrap();
                     let want = if gelu { sum.gelu_erf().unwrap() } else { sum };
-                    let got = bias_add(input.copy().unwrap(), &bias, gelu, isa).unwrap();
-                    same(got, want, &format!("{dtype:?} bias_add gelu {gelu} {isa}"));
+                    let got = bias_add(input.copy().unwrap(), &bias, gelu, tier).unwrap();
+                    same(got, want, &format!("{dtype:?} bias_add gelu {gelu} {tier}"));
                 }
             }
             let want = candle_nn::ops::leaky_relu(&x, 0.01).unwrap();
@@ -151,15 +151,5 @@ fn plane_offsets_is_candles() {
                 "plane_offsets",
             );
         }
-    }
-}
-
-/// A tier the CPU lacks is an error, not undefined behaviour.
-#[test]
-fn a_tier_the_cpu_lacks_is_refused() {
-    let x = Tensor::ones((2, 3), DType::F32, &Device::Cpu).unwrap();
-    for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-        assert!(gelu_erf(&x, isa).is_err(), "{isa}");
-        assert!(bias_add(x.copy().unwrap(), &x.get(0).unwrap(), true, isa).is_err());
     }
 }

@@ -245,7 +245,7 @@ fn gelu_values<T: Fdlibm, const TAIL: bool>(xs: &mut [T]) {
 }
 
 isa::tiered! {
-    /// [`gelu_pass`] for `isa`: `gelu(xs)` replaces each value by its GELU.
+    /// [`gelu_pass`] for `tier`: `gelu(xs)` replaces each value by its GELU.
     pub(crate) fn gelu_fn<T: Fdlibm>(xs: &mut [T]) => gelu_pass, Gelu
 }
 

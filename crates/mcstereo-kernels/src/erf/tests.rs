@@ -2,7 +2,7 @@ use candle_core::cpu::erf::{erf_f32, erf_f64};
 use candle_core::{Device, Tensor};
 
 use super::*;
-use crate::isa::Isa;
+use crate::isa::Tier;
 
 /// erf with libm's tail, the whole function.
 fn erf<T: Fdlibm>(x: T) -> T {
@@ -118,10 +118,10 @@ fn every_tier_gives_candles_gelu_bits() {
         want.to_vec1::<f64>().unwrap(),
         want32.to_vec1::<f32>().unwrap(),
     );
-    for tier in Isa::available() {
+    for tier in Tier::available() {
         println!("tier {tier}");
         let (mut got, mut got32) = (xs.clone(), xs32.clone());
-        // SAFETY: `available` lists only tiers this CPU runs.
+        // SAFETY: picked for `tier`, which this CPU runs.
         unsafe {
             gelu_fn::<f64>(tier)(&mut got);
             gelu_fn::<f32>(tier)(&mut got32);

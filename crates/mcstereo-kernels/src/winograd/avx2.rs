@@ -13,13 +13,11 @@
 //! `cargo run --release --example conv3x3` on a Zen 3 EPYC.
 
 use super::{
-    lane_runs, panel_slot, prefetch, transforms, Geometry, Tier, LANES, MR, PREFETCH_AHEAD,
+    lane_runs, panel_slot, prefetch, transforms, Geometry, TierCode, LANES, MR, PREFETCH_AHEAD,
 };
-use crate::isa::Isa;
 use std::arch::x86_64::*;
 
-pub(super) static TIER: Tier = Tier {
-    isa: Isa::Avx2,
+pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2),
     f2x2: super::Transforms {
@@ -30,9 +28,8 @@ pub(super) static TIER: Tier = Tier {
         transforms::input_4x4,
         transforms::output_4x4,
         PANEL,
-        // SAFETY: expanded inside functions compiled for AVX2, which the callers of a
-        // tier's transforms guarantee.
-        |seg: &transforms::Segment, out: &mut transforms::Windows| unsafe { windows(seg, out) };
+        // A closure in the tier's `#[target_feature]` function, whose features it has.
+        |seg: &transforms::Segment, out: &mut transforms::Windows| windows(seg, out);
         "avx2,fma"
     ),
 };
@@ -46,32 +43,24 @@ const BR: usize = 6;
 const BC: usize = 2;
 
 /// The lanes `lo <= s + e < hi` of 8, as a load or blend mask.
-///
-/// # Safety
-/// The CPU must have AVX.
-#[inline(always)]
-unsafe fn range_mask(s: isize, lo: isize, hi: isize) -> __m256i {
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn range_mask(s: isize, lo: isize, hi: isize) -> __m256i {
     let m: [i32; W] = std::array::from_fn(|e| -i32::from((lo..hi).contains(&(s + e as isize))));
-    // SAFETY: reads the 8 values of m; AVX as the caller guarantees.
-    unsafe { _mm256_loadu_si256(m.as_ptr() as *const __m256i) }
+    // SAFETY: reads the 8 values of m.
+    unsafe { _mm256_loadu_si256(m.as_ptr().cast()) }
 }
 
 /// The even and the odd elements of `a ++ b`.
-///
-/// # Safety
-/// The CPU must have AVX2.
-#[inline(always)]
-unsafe fn deinterleave(a: __m256, b: __m256) -> (__m256, __m256) {
-    // SAFETY: register operations only; AVX2 as the caller guarantees.
-    unsafe {
-        // Per 128-bit half: a0 a2 b0 b2 | a4 a6 b4 b6; then the middle 64-bit pairs swap.
-        let even = _mm256_shuffle_ps::<0b10_00_10_00>(a, b);
-        let odd = _mm256_shuffle_ps::<0b11_01_11_01>(a, b);
-        let fix = |x: __m256| {
-            _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(x)))
-        };
-        (fix(even), fix(odd))
-    }
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn deinterleave(a: __m256, b: __m256) -> (__m256, __m256) {
+    // Per 128-bit half: a0 a2 b0 b2 | a4 a6 b4 b6; then the middle 64-bit pairs swap.
+    let even = _mm256_shuffle_ps::<0b10_00_10_00>(a, b);
+    let odd = _mm256_shuffle_ps::<0b11_01_11_01>(a, b);
+    let fix =
+        |x: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(x)));
+    (fix(even), fix(odd))
 }
 
 /// Eight lanes of a chunk: where they go in `V` and, per run of consecutive tiles in them,
@@ -90,47 +79,35 @@ struct Half {
 
 impl Half {
     /// The lanes from block tile `tq` (a multiple of 8).
-    ///
-    /// # Safety
-    /// The CPU must have AVX2.
-    #[inline(always)]
-    unsafe fn new(
-        geo: &Geometry,
-        t0: usize,
-        tn: usize,
-        tpad: usize,
-        cin: usize,
-        tq: usize,
-    ) -> Self {
-        // SAFETY: register operations only; AVX2 as the caller guarantees.
-        unsafe {
-            let slot = panel_slot(tq, PANEL, tpad, cin);
-            let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
-            let w = geo.w as isize;
-            let mut half = Half {
-                dst: slot.start + slot.column,
-                width: slot.width,
-                nruns,
-                single: nruns == 1 && runs[0].len == W,
-                col0: [0; W],
-                masks: [[_mm256_setzero_si256(); 4]; W],
-                lanes: [_mm256_setzero_ps(); W],
-                row0: [0; W],
-            };
-            for (i, run) in runs[..nruns].iter().enumerate() {
-                let ix0 = 2 * run.tx as isize - 1;
-                let s0 = ix0 - 2 * run.lane as isize;
-                let (lo, hi) = (ix0.max(0), (ix0 + 2 * run.len as isize + 2).min(w));
-                half.col0[i] = s0;
-                for (k, off) in [0isize, 8, 2, 10].into_iter().enumerate() {
-                    half.masks[i][k] = range_mask(s0 + off, lo, hi);
-                }
-                let (l0, l1) = (run.lane as isize, (run.lane + run.len) as isize);
-                half.lanes[i] = _mm256_castsi256_ps(range_mask(0, l0, l1));
-                half.row0[i] = 2 * run.ty as isize - 1;
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn new(geo: &Geometry, t0: usize, tn: usize, tpad: usize, cin: usize, tq: usize) -> Self {
+        let slot = panel_slot(tq, PANEL, tpad, cin);
+        let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
+        let w = geo.w as isize;
+        let mut half = Half {
+            dst: slot.start + slot.column,
+            width: slot.width,
+            nruns,
+            single: nruns == 1 && runs[0].len == W,
+            col0: [0; W],
+            masks: [[_mm256_setzero_si256(); 4]; W],
+            lanes: [_mm256_setzero_ps(); W],
+            row0: [0; W],
+        };
+        for (i, run) in runs[..nruns].iter().enumerate() {
+            let ix0 = 2 * run.tx as isize - 1;
+            let s0 = ix0 - 2 * run.lane as isize;
+            let (lo, hi) = (ix0.max(0), (ix0 + 2 * run.len as isize + 2).min(w));
+            half.col0[i] = s0;
+            for (k, off) in [0isize, 8, 2, 10].into_iter().enumerate() {
+                half.masks[i][k] = range_mask(s0 + off, lo, hi);
             }
-            half
+            let (l0, l1) = (run.lane as isize, (run.lane + run.len) as isize);
+            half.lanes[i] = _mm256_castsi256_ps(range_mask(0, l0, l1));
+            half.row0[i] = 2 * run.ty as isize - 1;
         }
+        half
     }
 }
 
@@ -150,96 +127,97 @@ unsafe fn input_transform(
     cin: usize,
     v: &mut [f32],
 ) {
-    // SAFETY: the caller guarantees AVX2 and the sizes of x and v; every load is masked to
-    // the image row it reads, every store stays inside v (16 * xi_stride).
-    unsafe {
-        let (h, w) = (geo.h as isize, geo.w as isize);
-        let plane = geo.h * geo.w;
-        let xi_stride = super::xi_stride(cin, tpad);
-        let halves: Vec<Half> = (0..tpad / W)
-            .map(|q| Half::new(geo, t0, tn, tpad, cin, q * W))
-            .collect();
-        let (xp, vp) = (x.as_ptr(), v.as_mut_ptr());
-        let span = super::input_span(geo, t0, tn);
-        for c in 0..cin {
-            let xc = xp.add(c * plane);
-            if c + PREFETCH_AHEAD < cin {
-                prefetch(&x[(c + PREFETCH_AHEAD) * plane..][span.clone()]);
-            }
-            for hf in &halves {
-                let z = _mm256_setzero_ps();
-                let mut hr = [[z; 4]; 4];
-                for i in 0..hf.nruns {
-                    for (r, hrr) in hr.iter_mut().enumerate() {
-                        let iy = hf.row0[i] + r as isize;
-                        if iy < 0 || iy >= h {
-                            continue;
-                        }
-                        let pr = xc.wrapping_offset(iy * w + hf.col0[i]);
-                        let mk = &hf.masks[i];
-                        let a0 = _mm256_maskload_ps(pr, mk[0]);
-                        let a1 = _mm256_maskload_ps(pr.wrapping_add(8), mk[1]);
-                        let b0 = _mm256_maskload_ps(pr.wrapping_add(2), mk[2]);
-                        let b1 = _mm256_maskload_ps(pr.wrapping_add(10), mk[3]);
-                        let (d0, d1) = deinterleave(a0, a1);
-                        let (d2, d3) = deinterleave(b0, b1);
-                        let t = [
-                            _mm256_sub_ps(d0, d2),
-                            _mm256_add_ps(d1, d2),
-                            _mm256_sub_ps(d2, d1),
-                            _mm256_sub_ps(d1, d3),
-                        ];
-                        if hf.single {
-                            *hrr = t;
-                        } else {
-                            for j in 0..4 {
-                                hrr[j] = _mm256_blendv_ps(hrr[j], t[j], hf.lanes[i]);
-                            }
+    let (h, w) = (geo.h as isize, geo.w as isize);
+    let plane = geo.h * geo.w;
+    let xi_stride = super::xi_stride(cin, tpad);
+    let halves: Vec<Half> = (0..tpad / W)
+        .map(|q| Half::new(geo, t0, tn, tpad, cin, q * W))
+        .collect();
+    let vp = v.as_mut_ptr();
+    let span = super::input_span(geo, t0, tn);
+    for c in 0..cin {
+        let xc = x[c * plane..].as_ptr();
+        if c + PREFETCH_AHEAD < cin {
+            prefetch(&x[(c + PREFETCH_AHEAD) * plane..][span.clone()]);
+        }
+        for hf in &halves {
+            let z = _mm256_setzero_ps();
+            let mut hr = [[z; 4]; 4];
+            for i in 0..hf.nruns {
+                for (r, hrr) in hr.iter_mut().enumerate() {
+                    let iy = hf.row0[i] + r as isize;
+                    if iy < 0 || iy >= h {
+                        continue;
+                    }
+                    let pr = xc.wrapping_offset(iy * w + hf.col0[i]);
+                    let mk = &hf.masks[i];
+                    // SAFETY: each load is masked to the pixels of row `iy` of channel `c`
+                    // that the run reads, all inside `x`.
+                    let [a0, a1, b0, b1] = unsafe {
+                        [
+                            _mm256_maskload_ps(pr, mk[0]),
+                            _mm256_maskload_ps(pr.wrapping_add(8), mk[1]),
+                            _mm256_maskload_ps(pr.wrapping_add(2), mk[2]),
+                            _mm256_maskload_ps(pr.wrapping_add(10), mk[3]),
+                        ]
+                    };
+                    let (d0, d1) = deinterleave(a0, a1);
+                    let (d2, d3) = deinterleave(b0, b1);
+                    let t = [
+                        _mm256_sub_ps(d0, d2),
+                        _mm256_add_ps(d1, d2),
+                        _mm256_sub_ps(d2, d1),
+                        _mm256_sub_ps(d1, d3),
+                    ];
+                    if hf.single {
+                        *hrr = t;
+                    } else {
+                        for j in 0..4 {
+                            hrr[j] = _mm256_blendv_ps(hrr[j], t[j], hf.lanes[i]);
                         }
                     }
                 }
-                let dst = vp.add(hf.dst + c * hf.width);
-                for j in 0..4 {
-                    let st = |xi: usize, y: __m256| _mm256_storeu_ps(dst.add(xi * xi_stride), y);
-                    st(j, _mm256_sub_ps(hr[0][j], hr[2][j]));
-                    st(4 + j, _mm256_add_ps(hr[1][j], hr[2][j]));
-                    st(8 + j, _mm256_sub_ps(hr[2][j], hr[1][j]));
-                    st(12 + j, _mm256_sub_ps(hr[1][j], hr[3][j]));
-                }
+            }
+            let dst = vp.wrapping_add(hf.dst + c * hf.width);
+            for j in 0..4 {
+                // SAFETY: 8 lanes of channel `c` of this half at position `xi`, inside `v`
+                // (16 * xi_stride).
+                let st =
+                    |xi: usize, y| unsafe { _mm256_storeu_ps(dst.wrapping_add(xi * xi_stride), y) };
+                st(j, _mm256_sub_ps(hr[0][j], hr[2][j]));
+                st(4 + j, _mm256_add_ps(hr[1][j], hr[2][j]));
+                st(8 + j, _mm256_sub_ps(hr[2][j], hr[1][j]));
+                st(12 + j, _mm256_sub_ps(hr[1][j], hr[3][j]));
             }
         }
     }
 }
 
 /// `transforms::windows` by shuffles: per 8 tiles, the four columns of their
-/// 32 pixels transposed in registers (the plain loops compiled to one scalar move
-/// per value, 22 % of the transform by `perf annotate`).
-///
-/// # Safety
-/// The CPU must have AVX2.
-#[inline(always)]
-unsafe fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
-    // SAFETY: every load reads 8 of the 66 values of `seg` (at most up to value 63),
-    // every store writes 8 of the 16 lanes of a row of `out`; AVX2 as the caller guarantees.
-    unsafe {
-        // [l0 l2 l4 l6 l1 l3 l5 l7] back to [l0 .. l7].
-        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
-        for half in 0..LANES / W {
-            // Tiles 8 half .. 8 half + 8: pixels 4l .. 4l + 4 each.
-            let p = seg.as_ptr().add(4 * W * half);
-            let [a, b, c, d] = [0, 1, 2, 3].map(|i| _mm256_loadu_ps(p.add(W * i)));
-            let (t0, t1) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
-            let (t2, t3) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
-            let columns = [
-                _mm256_shuffle_ps::<0x44>(t0, t2),
-                _mm256_shuffle_ps::<0xEE>(t0, t2),
-                _mm256_shuffle_ps::<0x44>(t1, t3),
-                _mm256_shuffle_ps::<0xEE>(t1, t3),
-            ];
-            for (k, column) in columns.into_iter().enumerate() {
-                let dst = out[k].as_mut_ptr().add(W * half);
-                _mm256_storeu_ps(dst, _mm256_permutevar8x32_ps(column, order));
-            }
+/// 32 pixels transposed in registers (the plain loops compile to one scalar move
+/// per value).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
+    // [l0 l2 l4 l6 l1 l3 l5 l7] back to [l0 .. l7].
+    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    for half in 0..LANES / W {
+        // Tiles 8 half .. 8 half + 8: pixels 4l .. 4l + 4 each.
+        let p = seg[4 * W * half..].as_ptr();
+        // SAFETY: each load reads 8 of the 66 values of `seg`, at most up to value 63.
+        let [a, b, c, d] = [0, 1, 2, 3].map(|i| unsafe { _mm256_loadu_ps(p.add(W * i)) });
+        let (t0, t1) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
+        let (t2, t3) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
+        let columns = [
+            _mm256_shuffle_ps::<0x44>(t0, t2),
+            _mm256_shuffle_ps::<0xEE>(t0, t2),
+            _mm256_shuffle_ps::<0x44>(t1, t3),
+            _mm256_shuffle_ps::<0xEE>(t1, t3),
+        ];
+        for (k, column) in columns.into_iter().enumerate() {
+            let dst = out[k][W * half..].as_mut_ptr();
+            // SAFETY: writes lanes 8 half .. 8 half + 8 of the 16 of row k of `out`.
+            unsafe { _mm256_storeu_ps(dst, _mm256_permutevar8x32_ps(column, order)) };
         }
     }
     transforms::shifted_windows(seg, out);
@@ -247,8 +225,7 @@ unsafe fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
 
 /// One 8-lane store of an output row: plain where all 8 pixels belong to the
 /// tiles, masked only where the tiles end inside it, because on AMD's Zen 3 a
-/// masked store took 4 ns against 0.35 ns for a plain one (the same loop of
-/// either over an L1-resident buffer).
+/// masked store is an order of magnitude slower than a plain one.
 #[derive(Clone, Copy)]
 enum Store {
     Skip,
@@ -258,13 +235,10 @@ enum Store {
 
 impl Store {
     /// The store of the lanes `mask` sets.
-    ///
-    /// # Safety
-    /// The CPU must have AVX.
-    #[inline(always)]
-    unsafe fn new(mask: __m256i) -> Self {
-        // SAFETY: register operations only; AVX as the caller guarantees.
-        match unsafe { _mm256_movemask_ps(_mm256_castsi256_ps(mask)) } {
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn new(mask: __m256i) -> Self {
+        match _mm256_movemask_ps(_mm256_castsi256_ps(mask)) {
             0 => Store::Skip,
             0xff => Store::Full,
             _ => Store::Masked(mask),
@@ -274,16 +248,16 @@ impl Store {
     /// Writes the lanes of `y` this store covers to `p ..`.
     ///
     /// # Safety
-    /// The CPU must have AVX; `p` must be valid for writes at the lanes this store covers.
-    #[inline(always)]
+    /// `p` must be valid for writes at the lanes this store covers.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn write(self, p: *mut f32, y: __m256) {
-        // SAFETY: only the covered lanes are written, as the caller guarantees they may be.
-        unsafe {
-            match self {
-                Store::Skip => {}
-                Store::Full => _mm256_storeu_ps(p, y),
-                Store::Masked(mask) => _mm256_maskstore_ps(p, mask, y),
-            }
+        match self {
+            Store::Skip => {}
+            // SAFETY: all 8 lanes are covered, which the caller lets this write.
+            Store::Full => unsafe { _mm256_storeu_ps(p, y) },
+            // SAFETY: only the lanes of `mask` are written, which the caller lets this write.
+            Store::Masked(mask) => unsafe { _mm256_maskstore_ps(p, mask, y) },
         }
     }
 }
@@ -306,57 +280,58 @@ unsafe fn output_transform(
     cout: usize,
     bias: Option<&[f32]>,
 ) {
-    // SAFETY: the caller guarantees AVX2, the size of m and that out covers these tiles;
-    // each store writes only pixels of these tiles (see Store).
-    unsafe {
-        let (h, w) = (geo.h, geo.w);
-        let plane = h * w;
-        let xi_stride = super::xi_stride(cout, tpad);
-        let mp = m.as_ptr();
-        for q in 0..tn.div_ceil(W) {
-            let tq = q * W;
-            let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
-            // Per run: output offset of lane 0's first pixel (as if the run started at lane
-            // 0), and the two stores of each output row.
-            let mut off = [[0isize; 2]; W];
-            let mut stores = [[[Store::Skip; 2]; 2]; W];
-            for (i, run) in runs[..nruns].iter().enumerate() {
-                let c0 = 2 * run.tx as isize;
-                let s0 = c0 - 2 * run.lane as isize;
-                let hi = (c0 + 2 * run.len as isize).min(w as isize);
-                let halves = [
-                    Store::new(range_mask(s0, c0, hi)),
-                    Store::new(range_mask(s0 + 8, c0, hi)),
-                ];
-                for a in 0..2 {
-                    let oy = 2 * run.ty + a;
-                    if oy < h {
-                        stores[i][a] = halves;
-                    }
-                    off[i][a] = (oy * w) as isize + s0;
+    let (h, w) = (geo.h, geo.w);
+    let plane = h * w;
+    let xi_stride = super::xi_stride(cout, tpad);
+    for q in 0..tn.div_ceil(W) {
+        let tq = q * W;
+        let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
+        // Per run: output offset of lane 0's first pixel (as if the run started at lane
+        // 0), and the two stores of each output row.
+        let mut off = [[0isize; 2]; W];
+        let mut stores = [[[Store::Skip; 2]; 2]; W];
+        for (i, run) in runs[..nruns].iter().enumerate() {
+            let c0 = 2 * run.tx as isize;
+            let s0 = c0 - 2 * run.lane as isize;
+            let hi = (c0 + 2 * run.len as isize).min(w as isize);
+            let halves = [
+                Store::new(range_mask(s0, c0, hi)),
+                Store::new(range_mask(s0 + 8, c0, hi)),
+            ];
+            for a in 0..2 {
+                let oy = 2 * run.ty + a;
+                if oy < h {
+                    stores[i][a] = halves;
                 }
+                off[i][a] = (oy * w) as isize + s0;
             }
-            for co in 0..cout {
-                let bv = _mm256_set1_ps(bias.map_or(0.0, |b| b[co]));
-                let base = mp.add(co * tpad + tq);
-                let ld = |xi: usize| _mm256_loadu_ps(base.add(xi * xi_stride));
-                let mut s = [[_mm256_setzero_ps(); 4]; 2];
-                for j in 0..4 {
-                    let (m0, m1, m2, m3) = (ld(j), ld(4 + j), ld(8 + j), ld(12 + j));
-                    s[0][j] = _mm256_add_ps(_mm256_add_ps(m0, m1), m2);
-                    s[1][j] = _mm256_sub_ps(_mm256_sub_ps(m1, m2), m3);
-                }
-                let oc = out.add(co * plane);
-                for (a, sa) in s.iter().enumerate() {
-                    let y0 = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(sa[0], sa[1]), sa[2]), bv);
-                    let y1 = _mm256_add_ps(_mm256_sub_ps(_mm256_sub_ps(sa[1], sa[2]), sa[3]), bv);
-                    // Pixel pairs (y0, y1) of tiles 0-3, then of tiles 4-7.
-                    let (ulo, uhi) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
-                    let lo = _mm256_permute2f128_ps::<0x20>(ulo, uhi);
-                    let hi = _mm256_permute2f128_ps::<0x31>(ulo, uhi);
-                    for i in 0..nruns {
-                        let p = oc.wrapping_offset(off[i][a]);
-                        let [st_lo, st_hi] = stores[i][a];
+        }
+        for co in 0..cout {
+            let bv = _mm256_set1_ps(bias.map_or(0.0, |b| b[co]));
+            let base = m.as_ptr().wrapping_add(co * tpad + tq);
+            // SAFETY: the 8 lanes of channel `co` at position `xi` lie inside `m`
+            // (16 * xi_stride).
+            let ld = |xi: usize| unsafe { _mm256_loadu_ps(base.wrapping_add(xi * xi_stride)) };
+            let mut s = [[_mm256_setzero_ps(); 4]; 2];
+            for j in 0..4 {
+                let (m0, m1, m2, m3) = (ld(j), ld(4 + j), ld(8 + j), ld(12 + j));
+                s[0][j] = _mm256_add_ps(_mm256_add_ps(m0, m1), m2);
+                s[1][j] = _mm256_sub_ps(_mm256_sub_ps(m1, m2), m3);
+            }
+            let oc = out.wrapping_add(co * plane);
+            for (a, sa) in s.iter().enumerate() {
+                let y0 = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(sa[0], sa[1]), sa[2]), bv);
+                let y1 = _mm256_add_ps(_mm256_sub_ps(_mm256_sub_ps(sa[1], sa[2]), sa[3]), bv);
+                // Pixel pairs (y0, y1) of tiles 0-3, then of tiles 4-7.
+                let (ulo, uhi) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
+                let lo = _mm256_permute2f128_ps::<0x20>(ulo, uhi);
+                let hi = _mm256_permute2f128_ps::<0x31>(ulo, uhi);
+                for i in 0..nruns {
+                    let p = oc.wrapping_offset(off[i][a]);
+                    let [st_lo, st_hi] = stores[i][a];
+                    // SAFETY: each store writes only pixels of the run's tiles in output row
+                    // 2 ty + a (see Store), which the caller lets this call write.
+                    unsafe {
                         st_lo.write(p, lo);
                         st_hi.write(p.wrapping_add(8), hi);
                     }
@@ -434,27 +409,27 @@ unsafe fn block<const R: usize, const C: usize>(
     c: *mut f32,
     ldc: usize,
 ) {
-    // SAFETY: every pointer stays inside the regions the caller guarantees.
-    unsafe {
-        let mut acc = [[_mm256_setzero_ps(); C]; R];
-        for kk in 0..k {
-            let vp = v.add(kk * vs);
-            let mut b = [_mm256_setzero_ps(); C];
-            for (j, bj) in b.iter_mut().enumerate() {
-                *bj = _mm256_loadu_ps(vp.add(j * W));
-            }
-            let up = u.add(kk * MR);
-            for (r, ar) in acc.iter_mut().enumerate() {
-                let a = _mm256_broadcast_ss(&*up.add(r));
-                for (j, aj) in ar.iter_mut().enumerate() {
-                    *aj = _mm256_fmadd_ps(a, b[j], *aj);
-                }
+    let mut acc = [[_mm256_setzero_ps(); C]; R];
+    for kk in 0..k {
+        // SAFETY: row `kk` of `v` and of `u`, inside them (see above).
+        let (vp, up) = unsafe { (v.add(kk * vs), u.add(kk * MR)) };
+        let mut b = [_mm256_setzero_ps(); C];
+        for (j, bj) in b.iter_mut().enumerate() {
+            // SAFETY: the first 8 * C values of the row are read.
+            *bj = unsafe { _mm256_loadu_ps(vp.add(j * W)) };
+        }
+        for (r, ar) in acc.iter_mut().enumerate() {
+            // SAFETY: the row of `u` holds MR >= R values.
+            let a = _mm256_broadcast_ss(unsafe { &*up.add(r) });
+            for (j, aj) in ar.iter_mut().enumerate() {
+                *aj = _mm256_fmadd_ps(a, b[j], *aj);
             }
         }
-        for (r, ar) in acc.iter().enumerate() {
-            for (j, aj) in ar.iter().enumerate() {
-                _mm256_storeu_ps(c.add(r * ldc + j * W), *aj);
-            }
+    }
+    for (r, ar) in acc.iter().enumerate() {
+        for (j, aj) in ar.iter().enumerate() {
+            // SAFETY: `c` holds R rows of 8 * C values at stride `ldc`.
+            unsafe { _mm256_storeu_ps(c.add(r * ldc + j * W), *aj) };
         }
     }
 }

@@ -108,8 +108,8 @@ fn transform_filter(g: &[f32]) -> [f32; 16] {
 
 /// `G g G^T` of one 3x3 filter (row-major) for F(4x4, 3x3), rounded once to
 /// f32. `G` is `G' / 24` with the integer `G'` below: `G' g G'^T` in f64 and
-/// one multiply by 1/576, because the divisions of `f43::filter_transform`
-/// took 0.53 s of the case-a folder's load against 0.40 s this way.
+/// one multiply by 1/576, because a division per value (`f43::filter_transform`)
+/// costs far more than a multiply, on every filter of a model's load.
 fn transform_filter_4x4(g: &[f32]) -> [f32; f43::POSITIONS] {
     // G' v for a column or row `v` of three values.
     let apply = |[a, b, c]: [f64; 3]| {

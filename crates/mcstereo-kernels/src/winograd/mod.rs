@@ -29,7 +29,7 @@
 //! products (one per position) are done by a register-blocked micro-kernel (8 output channels x one panel of
 //! tiles per call, the tier's width: 48 tiles for AVX-512, NEON and portable, 32 for AVX2),
 //! and the output transform adds the bias and writes straight into the output buffer.
-//! Each SIMD tier ([`Isa`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
+//! Each SIMD tier ([`Tier`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
 //! `portable`); the kernels that have no hand-written transforms use the plain ones of
 //! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
 //! FMA per product in the same order, so they give the same bits. The filter transform `U` is
@@ -53,7 +53,7 @@ mod transforms;
 
 use self::filters::Filters;
 use super::f43;
-use super::isa::{self, Isa};
+use super::isa::{self, Tier};
 use super::{with_cpu_slices, SendPtr};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
@@ -121,7 +121,8 @@ pub struct Conv3x3 {
     bias: Option<Vec<f32>>,
     /// Tiles per block; 0 picks a size from the problem shape.
     tiles_per_block: usize,
-    tier: &'static Tier,
+    tier: Tier,
+    code: &'static TierCode,
 }
 
 impl std::fmt::Debug for Conv3x3 {
@@ -131,7 +132,7 @@ impl std::fmt::Debug for Conv3x3 {
             .field("cout", &self.cout)
             .field("bias", &self.bias.is_some())
             .field("tile", &self.tile)
-            .field("isa", &self.tier.isa)
+            .field("tier", &self.tier)
             .finish()
     }
 }
@@ -151,11 +152,10 @@ pub fn conv3x3_reference(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> 
 }
 
 impl Conv3x3 {
-    /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `isa`,
-    /// kept for every call (an error if the CPU lacks it), with output tiles of `tile`.
-    /// The weights are checked now and transformed on the first [`Conv3x3::forward`].
-    pub fn new(weight: &Tensor, bias: Option<&Tensor>, isa: Isa, tile: Tile) -> Result<Self> {
-        isa.check()?;
+    /// `weight`: (Cout, Cin, 3, 3) f32, `bias`: (Cout) f32. Runs on `tier`,
+    /// kept for every call, with output tiles of `tile`. The weights are
+    /// checked now and transformed on the first [`Conv3x3::forward`].
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>, tier: Tier, tile: Tile) -> Result<Self> {
         let dims = weight.dims();
         if dims.len() != 4 || dims[2] != 3 || dims[3] != 3 {
             bail!("Conv3x3: weight must be (Cout, Cin, 3, 3), got {:?}", dims);
@@ -190,7 +190,8 @@ impl Conv3x3 {
             filters: Filters::new(&weight.contiguous()?, tile),
             bias: bias_v,
             tiles_per_block: 0,
-            tier: Tier::of(isa),
+            tier,
+            code: TierCode::of(tier),
         })
     }
 
@@ -202,8 +203,8 @@ impl Conv3x3 {
     }
 
     /// The tier this convolution runs on.
-    pub fn isa(&self) -> Isa {
-        self.tier.isa
+    pub fn tier(&self) -> Tier {
+        self.tier
     }
 
     /// The output tile of its Winograd transforms.
@@ -250,7 +251,7 @@ impl Conv3x3 {
             return Tensor::zeros((b, cout, h, w), DType::F32, &Device::Cpu);
         }
         let u = self.filters.transformed()?;
-        isa::record(isa::Kernel::Winograd, self.tier.isa);
+        isa::record(isa::Kernel::Winograd, self.tier);
         let x = x.contiguous()?;
         // Not zeroed first: the blocks write every output element (below).
         let n = b * cout * h * w;
@@ -336,7 +337,7 @@ impl Conv3x3 {
         let tpb = share.div_ceil(nblk).div_ceil(LANES) * LANES;
         // Whole panels run the widest micro-kernel; take them when that keeps enough
         // blocks.
-        let panel = self.tier.panel;
+        let panel = self.code.panel;
         let whole = (tpb + panel / 2) / panel * panel;
         if whole > 0 && share.div_ceil(whole) >= nblk.min(BLOCKS_PER_SHARE) {
             whole
@@ -373,10 +374,10 @@ impl Conv3x3 {
         let skew = (scratch.as_ptr() as usize / 4).wrapping_neg() % 16;
         let (v, m) = scratch[skew..skew + v_len + m_len].split_at_mut(v_len);
         assert!(x.len() >= cin * geo.h * geo.w);
-        // SAFETY: the tier was checked against the CPU when it was chosen; `x` holds the
-        // image and `v`, `m` the sizes the transforms need (above); `out` is the caller's.
+        // SAFETY: the code is `self.tier`'s, which this CPU runs; `x` holds the image and
+        // `v`, `m` the sizes the transforms need (above); `out` is the caller's.
         unsafe {
-            let transforms = self.tier.transforms(self.tile);
+            let transforms = self.code.transforms(self.tile);
             (transforms.input)(x, geo, t0, tn, tpad, cin, v);
             self.gemms(u, tpad, v, m);
             (transforms.output)(m, out, geo, t0, tn, tpad, cout, self.bias.as_deref());
@@ -385,11 +386,11 @@ impl Conv3x3 {
     /// M[xi][co][t] = sum_c U[xi][co][c] V[xi][c][t].
     ///
     /// # Safety
-    /// The CPU must run `self.tier` (checked when the tier was chosen), and
-    /// `u` must be this convolution's transformed filters.
+    /// `u` must be this convolution's transformed filters (the code is
+    /// `self.tier`'s, which this CPU runs).
     unsafe fn gemms(&self, u: &[f32], tpad: usize, v: &[f32], m: &mut [f32]) {
         let (cin, cout, cps) = (self.cin, self.cout, self.cout_panels);
-        let (kernels, panel) = (&self.tier.kernels, self.tier.panel);
+        let (kernels, panel) = (&self.code.kernels, self.code.panel);
         let npanels = tpad.div_ceil(panel);
         for xi in 0..self.tile.positions() {
             for p in 0..npanels {
@@ -403,7 +404,7 @@ impl Conv3x3 {
                     let c_off = xi * xi_stride(cout, tpad) + cp * MR * tpad + p * panel;
                     let cm = &mut m[c_off..c_off + (rows - 1) * tpad + width];
                     // SAFETY: `up` holds cin x MR, `vp` cin x width, `cm` rows x width at stride
-                    // tpad; the caller guarantees the CPU runs this tier.
+                    // tpad; the kernel is `self.tier`'s, which this CPU runs.
                     unsafe {
                         (kernels[rows - 1][nv - 1])(
                             cin,
@@ -462,9 +463,8 @@ fn lane_runs(
 
 /// Channels ahead of the one being transformed whose pixels are asked for. Each
 /// channel's rows lie in other pages than the last one's, where the hardware
-/// prefetchers lose the stream: without this, `perf annotate` put a quarter of
-/// the transform's samples on the first load of each channel (the gain is in
-/// docs/performance.md).
+/// prefetchers lose the stream: without this, the first load of each channel
+/// waits on memory (the gain is in docs/performance.md).
 const PREFETCH_AHEAD: usize = 4;
 
 /// Asks for the cache lines of `data` to be brought into L1 (a no-op but on x86_64).
@@ -569,9 +569,8 @@ struct Transforms {
     output: OutputTransform,
 }
 
-/// One tier's functions. Safety: call them only when the CPU runs `isa`.
-struct Tier {
-    isa: Isa,
+/// One tier's functions. Safety: call them only when the CPU runs the tier.
+struct TierCode {
     /// Tiles per full micro-kernel panel, a multiple of `LANES`: `V` is laid out in
     /// panels of this width, and `kernels` has one kernel per `NV <= panel / LANES`.
     panel: usize,
@@ -580,7 +579,7 @@ struct Tier {
     f4x4: Transforms,
 }
 
-impl Tier {
+impl TierCode {
     fn transforms(&self, tile: Tile) -> &Transforms {
         match tile {
             Tile::F2x2 => &self.f2x2,
@@ -588,18 +587,14 @@ impl Tier {
         }
     }
 
-    /// The functions of `isa`; tiers this build has no code for (another architecture's)
-    /// fall back to `portable`, which [`Isa::is_supported`] never lets happen.
-    fn of(isa: Isa) -> &'static Tier {
-        match isa {
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => &avx512::TIER,
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => &avx2::TIER,
-            #[cfg(target_arch = "aarch64")]
-            Isa::Neon => &neon::TIER,
-            _ => &portable::TIER,
-        }
+    /// The functions of `tier`.
+    fn of(tier: Tier) -> &'static TierCode {
+        isa::dispatch!(tier => {
+            avx512: &avx512::CODE,
+            avx2: &avx2::CODE,
+            neon: &neon::CODE,
+            portable: &portable::CODE,
+        })
     }
 }
 

@@ -7,12 +7,10 @@
 //! aarch64 baseline, so the plain transforms of `transforms` already compile
 //! to it.
 
-use super::{transforms, Tier, LANES, MR};
-use crate::isa::Isa;
+use super::{transforms, TierCode, LANES, MR};
 use std::arch::aarch64::*;
 
-pub(super) static TIER: Tier = Tier {
-    isa: Isa::Neon,
+pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2, 3),
     f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL),
@@ -74,27 +72,27 @@ unsafe fn block<const R: usize, const C: usize>(
     c: *mut f32,
     ldc: usize,
 ) {
-    // SAFETY: every pointer stays inside the regions the caller guarantees.
-    unsafe {
-        let mut acc = [[vdupq_n_f32(0.0); C]; R];
-        for kk in 0..k {
-            let vp = v.add(kk * vs);
-            let mut b = [vdupq_n_f32(0.0); C];
-            for (j, bj) in b.iter_mut().enumerate() {
-                *bj = vld1q_f32(vp.add(j * W));
-            }
-            let up = u.add(kk * MR);
-            for (r, ar) in acc.iter_mut().enumerate() {
-                let a = *up.add(r);
-                for (j, aj) in ar.iter_mut().enumerate() {
-                    *aj = vfmaq_n_f32(*aj, b[j], a);
-                }
+    let mut acc = [[vdupq_n_f32(0.0); C]; R];
+    for kk in 0..k {
+        // SAFETY: row `kk` of `v` and of `u`, inside them (see above).
+        let (vp, up) = unsafe { (v.add(kk * vs), u.add(kk * MR)) };
+        let mut b = [vdupq_n_f32(0.0); C];
+        for (j, bj) in b.iter_mut().enumerate() {
+            // SAFETY: the first 4 * C values of the row are read.
+            *bj = unsafe { vld1q_f32(vp.add(j * W)) };
+        }
+        for (r, ar) in acc.iter_mut().enumerate() {
+            // SAFETY: the row of `u` holds MR >= R values.
+            let a = unsafe { *up.add(r) };
+            for (j, aj) in ar.iter_mut().enumerate() {
+                *aj = vfmaq_n_f32(*aj, b[j], a);
             }
         }
-        for (r, ar) in acc.iter().enumerate() {
-            for (j, aj) in ar.iter().enumerate() {
-                vst1q_f32(c.add(r * ldc + j * W), *aj);
-            }
+    }
+    for (r, ar) in acc.iter().enumerate() {
+        for (j, aj) in ar.iter().enumerate() {
+            // SAFETY: `c` holds R rows of 4 * C values at stride `ldc`.
+            unsafe { vst1q_f32(c.add(r * ldc + j * W), *aj) };
         }
     }
 }

@@ -2,14 +2,12 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{kernel_table, transforms, Tier, LANES, MR};
-use crate::isa::Isa;
+use super::{kernel_table, transforms, TierCode, LANES, MR};
 
 /// Tiles per full panel.
 const PANEL: usize = 48;
 
-pub(super) static TIER: Tier = Tier {
-    isa: Isa::Portable,
+pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
     kernels: kernel_table!(kernel; 1, 2, 3),
     f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL),

@@ -10,13 +10,13 @@ fn rel_l2(a: &[f32], b: &[f64]) -> f64 {
     crate::testing::rel_l2_slices(&a, b)
 }
 
-fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, isa: Isa) {
+fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, tier: Tier) {
     let scale = 1.0 / (9.0 * cin as f32).sqrt();
     let [x, wt, bias] = random_problem(rng, [b, cin, cout, h, w], scale);
     for tile in Tile::ALL {
         for with_bias in [false, true] {
             let bias = with_bias.then_some(&bias);
-            let conv = Conv3x3::new(&wt, bias, isa, tile).unwrap();
+            let conv = Conv3x3::new(&wt, bias, tier, tile).unwrap();
             let y = conv.forward(&x).unwrap();
             assert_eq!(y.dims(), &[b, cout, h, w]);
             let r = conv3x3_reference(&x, &wt, bias).unwrap();
@@ -33,7 +33,7 @@ fn case(rng: &mut Rng, b: usize, cin: usize, cout: usize, h: usize, w: usize, is
             let e = rel_l2(&y, &r);
             assert!(
                 e < 1e-5 && max_abs < 1e-4,
-                "{isa} {tile:?}: b={b} cin={cin} cout={cout} h={h} w={w} bias={with_bias}: \
+                "{tier} {tile:?}: b={b} cin={cin} cout={cout} h={h} w={w} bias={with_bias}: \
                  rel_l2={e:e} max_abs={max_abs:e}"
             );
         }
@@ -60,13 +60,13 @@ fn random_problem(
 
 #[test]
 fn matches_candle_conv2d() {
-    for isa in Isa::available() {
-        println!("winograd matches_candle_conv2d: tier {isa}");
-        shapes_match(isa);
+    for tier in Tier::available() {
+        println!("winograd matches_candle_conv2d: tier {tier}");
+        shapes_match(tier);
     }
 }
 
-fn shapes_match(isa: Isa) {
+fn shapes_match(tier: Tier) {
     let mut rng = Rng::new(0x9E3779B97F4A7C15);
     for &(cin, cout) in &[
         (1, 1),
@@ -80,7 +80,7 @@ fn shapes_match(isa: Isa) {
         for &h in &[1, 2, 3, 7, 8, 33] {
             for &w in &[1, 2, 3, 7, 8, 33] {
                 let b = if (h + w) % 3 == 0 { 2 } else { 1 };
-                case(&mut rng, b, cin, cout, h, w, isa);
+                case(&mut rng, b, cin, cout, h, w, tier);
             }
         }
     }
@@ -103,13 +103,13 @@ fn simd_tiers_give_the_same_bits() {
     let wrong: Vec<String> = DIGESTS
         .into_iter()
         .flat_map(|(tile, simd, portable)| {
-            Isa::available().into_iter().filter_map(move |isa| {
-                let want = if isa == Isa::Portable { portable } else { simd };
-                let got = three_shapes_digest(isa, tile);
+            Tier::available().into_iter().filter_map(move |tier| {
+                let want = if tier == Tier::PORTABLE { portable } else { simd };
+                let got = three_shapes_digest(tier, tile);
                 println!(
-                    "winograd simd_tiers_give_the_same_bits: tier {isa}, {tile:?}, digest {got:#010X}"
+                    "winograd simd_tiers_give_the_same_bits: tier {tier}, {tile:?}, digest {got:#010X}"
                 );
-                (got != want).then(|| format!("{isa} {tile:?}: {got:#010X}, committed {want:#010X}"))
+                (got != want).then(|| format!("{tier} {tile:?}: {got:#010X}, committed {want:#010X}"))
             })
         })
         .collect();
@@ -118,12 +118,12 @@ fn simd_tiers_give_the_same_bits() {
 
 /// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
 /// ragged tiles, panels and channel blocks.
-fn three_shapes_digest(isa: Isa, tile: Tile) -> u32 {
+fn three_shapes_digest(tier: Tier, tile: Tile) -> u32 {
     let mut rng = Rng::new(12345);
     let mut bytes = Vec::new();
     for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
         let [x, wt, bias] = random_problem(&mut rng, [2, cin, cout, h, w], 0.2);
-        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
+        let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
         let y = conv.forward(&x).unwrap().flatten_all().unwrap();
         bytes.extend(
             y.to_vec1::<f32>()
@@ -139,24 +139,31 @@ fn three_shapes_digest(isa: Isa, tile: Tile) -> u32 {
 fn tier_is_chosen_at_construction() {
     let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu).unwrap();
     for tile in Tile::ALL {
-        for isa in Isa::available() {
-            let conv = Conv3x3::new(&wt, None, isa, tile).unwrap();
-            assert_eq!((conv.isa(), conv.tile()), (isa, tile));
-        }
-        for isa in Isa::ALL.into_iter().filter(|i| !i.is_supported()) {
-            assert!(Conv3x3::new(&wt, None, isa, tile).is_err());
+        for tier in Tier::available() {
+            let conv = Conv3x3::new(&wt, None, tier, tile).unwrap();
+            assert_eq!((conv.tier(), conv.tile()), (tier, tile));
         }
     }
 }
 
+/// The code of every tier this build has, whether or not this CPU runs it.
+fn every_tier_code() -> Vec<(&'static str, &'static TierCode)> {
+    #[allow(unused_mut)]
+    let mut codes = vec![("portable", &portable::CODE)];
+    #[cfg(target_arch = "x86_64")]
+    codes.extend([("avx512", &avx512::CODE), ("avx2", &avx2::CODE)]);
+    #[cfg(target_arch = "aarch64")]
+    codes.push(("neon", &neon::CODE));
+    codes
+}
+
 #[test]
 fn each_tier_has_a_kernel_per_panel_width() {
-    for isa in Isa::ALL {
-        let tier = Tier::of(isa);
-        println!("winograd panels: tier {isa}, {} tiles", tier.panel);
-        assert!(tier.panel > 0 && tier.panel.is_multiple_of(LANES), "{isa}");
-        for (r, row) in tier.kernels.iter().enumerate() {
-            assert_eq!(row.len() * LANES, tier.panel, "{isa}, {} rows", r + 1);
+    for (name, code) in every_tier_code() {
+        println!("winograd panels: tier {name}, {} tiles", code.panel);
+        assert!(code.panel > 0 && code.panel.is_multiple_of(LANES), "{name}");
+        for (r, row) in code.kernels.iter().enumerate() {
+            assert_eq!(row.len() * LANES, code.panel, "{name}, {} rows", r + 1);
         }
     }
 }
@@ -200,11 +207,11 @@ fn block_sizes_and_threads() {
     let cases = Tile::ALL.map(|tile| {
         tiers_and(&sizes)
             .into_iter()
-            .map(move |(isa, tpb)| (isa, tile, tpb))
+            .map(move |(tier, tpb)| (tier, tile, tpb))
     });
-    for (isa, tile, tpb) in cases.into_iter().flatten() {
-        println!("winograd block_sizes_and_threads: tier {isa}, {tile:?}, {tpb} tiles per block");
-        let conv = Conv3x3::new(&wt, None, isa, tile)
+    for (tier, tile, tpb) in cases.into_iter().flatten() {
+        println!("winograd block_sizes_and_threads: tier {tier}, {tile:?}, {tpb} tiles per block");
+        let conv = Conv3x3::new(&wt, None, tier, tile)
             .unwrap()
             .with_tiles_per_block(tpb);
         for threads in [1, 2, 3] {
@@ -222,17 +229,17 @@ fn block_sizes_and_threads() {
             let e = rel_l2(&y, &r);
             assert!(
                 e < 1e-5,
-                "{isa} {tile:?}: tpb={tpb} threads={threads}: {e:e}"
+                "{tier} {tile:?}: tpb={tpb} threads={threads}: {e:e}"
             );
         }
     }
 }
 
 /// Every (tier, value) pair.
-fn tiers_and<T: Copy>(values: &[T]) -> Vec<(Isa, T)> {
-    Isa::available()
+fn tiers_and<T: Copy>(values: &[T]) -> Vec<(Tier, T)> {
+    Tier::available()
         .into_iter()
-        .flat_map(|isa| values.iter().map(move |&v| (isa, v)))
+        .flat_map(|tier| values.iter().map(move |&v| (tier, v)))
         .collect()
 }
 
@@ -246,12 +253,12 @@ fn non_contiguous_input() {
         .unwrap();
     let wt = Tensor::from_vec(rng.uniform_vec(6 * 9 * 9, 0.2), (6, 9, 3, 3), &dev).unwrap();
     let r = conv3x3_reference(&x, &wt, None).unwrap();
-    for (isa, tile) in tiers_and(&Tile::ALL) {
-        println!("winograd non_contiguous_input: tier {isa}, {tile:?}");
-        let conv = Conv3x3::new(&wt, None, isa, tile).unwrap();
+    for (tier, tile) in tiers_and(&Tile::ALL) {
+        println!("winograd non_contiguous_input: tier {tier}, {tile:?}");
+        let conv = Conv3x3::new(&wt, None, tier, tile).unwrap();
         let y = conv.forward(&x).unwrap();
         let d = max_abs_diff(&y, &r).unwrap();
-        assert!(d < 1e-5, "{isa} {tile:?}: max diff {d:e}");
+        assert!(d < 1e-5, "{tier} {tile:?}: max diff {d:e}");
     }
 }
 
@@ -262,32 +269,32 @@ fn errors_instead_of_panics() {
     assert!(Conv3x3::new(
         &Tensor::zeros((4, 3, 3), DType::F32, &dev).unwrap(),
         None,
-        Isa::Portable,
+        Tier::PORTABLE,
         Tile::F2x2
     )
     .is_err());
     assert!(Conv3x3::new(
         &Tensor::zeros((4, 3, 5, 5), DType::F32, &dev).unwrap(),
         None,
-        Isa::Portable,
+        Tier::PORTABLE,
         Tile::F2x2
     )
     .is_err());
     assert!(Conv3x3::new(
         &wt.to_dtype(DType::F64).unwrap(),
         None,
-        Isa::Portable,
+        Tier::PORTABLE,
         Tile::F4x4
     )
     .is_err());
     assert!(Conv3x3::new(
         &wt,
         Some(&Tensor::zeros(5, DType::F32, &dev).unwrap()),
-        Isa::Portable,
+        Tier::PORTABLE,
         Tile::F2x2
     )
     .is_err());
-    let conv = Conv3x3::new(&wt, None, Isa::best(), Tile::F4x4).unwrap();
+    let conv = Conv3x3::new(&wt, None, Tier::available()[0], Tile::F4x4).unwrap();
     assert!(conv
         .forward(&Tensor::zeros((1, 4, 5, 5), DType::F32, &dev).unwrap())
         .is_err());
@@ -353,8 +360,8 @@ fn accuracy_vs_f64_direct() {
     // The bounds: about 1.5x what each gave when written (F(2x2) 8.0e-7 on
     // AVX2, F(4x4) 4.4e-6; the direct convolution's is 4.0e-7).
     for (tile, bound) in [(Tile::F2x2, 2e-6), (Tile::F4x4, 6e-6)] {
-        for isa in Isa::available() {
-            let y = Conv3x3::new(&wt, Some(&bt), isa, tile)
+        for tier in Tier::available() {
+            let y = Conv3x3::new(&wt, Some(&bt), tier, tile)
                 .unwrap()
                 .forward(&x)
                 .unwrap()
@@ -363,8 +370,8 @@ fn accuracy_vs_f64_direct() {
                 .to_vec1::<f32>()
                 .unwrap();
             let e_w = rel_l2(&y, &exact);
-            println!("{isa}: rel L2 vs f64 direct: {tile:?} {e_w:.3e}, candle conv2d {e_c:.3e}");
-            assert!(e_w < bound, "{isa} {tile:?}: winograd rel L2 {e_w:e}");
+            println!("{tier}: rel L2 vs f64 direct: {tile:?} {e_w:.3e}, candle conv2d {e_c:.3e}");
+            assert!(e_w < bound, "{tier} {tile:?}: winograd rel L2 {e_w:e}");
         }
     }
 }
@@ -373,7 +380,7 @@ fn accuracy_vs_f64_direct() {
 fn each_thread_gets_an_equal_share_of_tiles() {
     // The tile counts of the model's levels at 128x256 and 384x1248, and ragged ones.
     let wt = Tensor::zeros((8, 128, 3, 3), DType::F32, &Device::Cpu).unwrap();
-    let conv = Conv3x3::new(&wt, None, Isa::best(), Tile::F2x2).unwrap();
+    let conv = Conv3x3::new(&wt, None, Tier::available()[0], Tile::F2x2).unwrap();
     let two_threads = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
@@ -428,20 +435,20 @@ fn output_bits(conv: &Conv3x3, x: &Tensor) -> Vec<u32> {
 #[test]
 fn filters_are_transformed_on_the_first_call() {
     let [x, wt, bias] = random_problem(&mut Rng::new(77), [1, 20, 12, 9, 13], 0.2);
-    for (isa, tile) in tiers_and(&Tile::ALL) {
-        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
+    for (tier, tile) in tiers_and(&Tile::ALL) {
+        let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
         assert!(
             !conv.is_transformed(),
-            "{isa} {tile:?}: transformed when made"
+            "{tier} {tile:?}: transformed when made"
         );
         let first = output_bits(&conv, &x);
         assert!(
             conv.is_transformed(),
-            "{isa} {tile:?}: not transformed by a call"
+            "{tier} {tile:?}: not transformed by a call"
         );
         assert!(
             first == output_bits(&conv, &x),
-            "{isa} {tile:?}: calls differ"
+            "{tier} {tile:?}: calls differ"
         );
     }
 }
@@ -456,9 +463,9 @@ fn racing_first_calls_give_a_lone_calls_bits() {
         .num_threads(2)
         .build()
         .unwrap();
-    for (isa, tile) in tiers_and(&Tile::ALL) {
-        let lone = output_bits(&Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap(), &x);
-        let conv = Conv3x3::new(&wt, Some(&bias), isa, tile).unwrap();
+    for (tier, tile) in tiers_and(&Tile::ALL) {
+        let lone = output_bits(&Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap(), &x);
+        let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
         let raced: Vec<Vec<u32>> = pool.install(|| {
             (0..8)
                 .into_par_iter()
@@ -466,7 +473,7 @@ fn racing_first_calls_give_a_lone_calls_bits() {
                 .collect()
         });
         for (i, bits) in raced.iter().enumerate() {
-            assert!(*bits == lone, "{isa} {tile:?}: racing call {i} differs");
+            assert!(*bits == lone, "{tier} {tile:?}: racing call {i} differs");
         }
     }
 }
