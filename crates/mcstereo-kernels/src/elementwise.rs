@@ -5,7 +5,7 @@
 //! spin for a while after every op, fighting the rayon kernels for the cores,
 //! and whose size can only be set through environment variables. These versions
 //! run on the rayon pool the caller runs in (the model's pool, see
-//! [`MCStereo::with_threads`](crate::MCStereo::with_threads)), so the thread
+//! `mcstereo::MCStereo::with_threads`), so the thread
 //! count is the model's. Each computes every element with the same arithmetic
 //! as the candle ops it replaces (the same `UnaryOpT` functions, the same
 //! order), so results are bit-identical; each `*_reference` is that candle

@@ -64,6 +64,8 @@ unsafe fn kernel<const R: usize, const NV: usize>(
 /// # Safety
 /// `u` holds k x MR values, `v` k rows of `vs` values of which the first 4*C
 /// are read, `c` R rows of 4*C at stride `ldc`.
+// NEON is the aarch64 baseline; the attribute makes its value intrinsics safe here.
+#[target_feature(enable = "neon")]
 unsafe fn block<const R: usize, const C: usize>(
     k: usize,
     u: *const f32,
