@@ -54,6 +54,6 @@ pub mod testing;
 pub mod verify;
 
 pub use checkpoint::builder::Builder;
-pub use error::{Error, Result};
+pub use error::{Error, ErrorKind, Result};
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
 pub use model::MCStereo;

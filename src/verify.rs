@@ -282,7 +282,7 @@ fn iterations(
         rows.push(row);
         let our_mask = out
             .mask
-            .ok_or_else(|| Error::input("the update block returned no mask"))?;
+            .ok_or_else(|| Error::bug("the update block returned no mask"))?;
         let (row, mask) = compare_dumped(it(i, "mask"), &our_mask, dump, &it(i, "out_mask"))?;
         rows.push(row);
         let refined = refine(

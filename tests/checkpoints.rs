@@ -99,7 +99,7 @@ fn one_nan_weight_is_refused_naming_the_tensor_and_the_count() {
         "{text}"
     );
     assert!(text.contains("1 tensor holds non-finite weights"), "{text}");
-    assert!(text.contains("--allow-nonfinite"), "{text}");
+    assert!(text.contains("allow_nonfinite loads them anyway"), "{text}");
     let model = MCStereo::builder().allow_nonfinite(true).load(&path);
     assert!(model.is_ok(), "allowed: {:?}", model.err());
 }
@@ -192,6 +192,10 @@ fn the_cli_refuses_nonfinite_weights_unless_allowed() {
     ];
     let infer = [&infer[..], &["--output", s(&output), "--iters", "1"]].concat();
     assert_clean_failure(&mcstereo(&infer), &format!("{STEM} holds 1 NaN"));
+    assert_clean_failure(
+        &mcstereo(&infer),
+        "; pass --allow-nonfinite to load them anyway",
+    );
     assert!(!output.exists());
     assert_ok(&mcstereo(&[&infer[..], &["--allow-nonfinite"]].concat()));
     assert!(output.is_file());

@@ -705,11 +705,15 @@ fn missing_files_are_named() {
         &path,
         &["does not exist"],
     );
-    assert_eq!(weights_path(&e), path);
+    assert_eq!(
+        e.io_error().map(std::io::Error::kind),
+        Some(std::io::ErrorKind::NotFound)
+    );
+    assert_eq!(e.path(), Some(path.as_path()));
     err_naming(
         MCStereo::from_pretrained(path.to_str().unwrap(), &Device::Cpu),
         &path,
-        &["does not exist", "MC-Stereo"],
+        &["does not exist"],
     );
     err_naming(MCStereo::builder().load(&path), &path, &["does not exist"]);
     err_naming(

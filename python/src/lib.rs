@@ -5,19 +5,18 @@
 //! `mcstereo::io`'s, the metrics `mcstereo::eval`'s, so that Python and the
 //! `mcstereo` command give the same bits.
 
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::path::PathBuf;
 
 use mcstereo::geometry::{self, Calibration as RustCalibration};
 use mcstereo::io::{ChannelOrder, FloatMap, Size, StereoImage};
 use mcstereo::predict::{predict, Prediction, Request};
-use mcstereo::Precision;
+use mcstereo::{ErrorKind, Precision};
 use numpy::ndarray::Array2;
 use numpy::{
     IntoPyArray, PyArray2, PyArrayDescrMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -28,19 +27,65 @@ pyo3::create_exception!(
     "A checkpoint, image or file mcstereo cannot use; the message names it."
 );
 
-/// The Python exception for a library error: missing files are
-/// `FileNotFoundError`, bad values and pairs too large for the memory
-/// `ValueError`, the rest `mcstereo.Error`.
+/// The Python exception for a library error, by its kind: an I/O failure is
+/// `OSError` with `errno` and `filename` (`FileNotFoundError` for a file that
+/// is not there), a bad argument or value and a pair too large for the memory
+/// `ValueError`, a run stopped by the callback whatever the callback raised,
+/// the rest (weights, config, file contents, bugs) `mcstereo.Error`.
 fn to_py_err(e: mcstereo::Error) -> PyErr {
-    let message = e.to_string();
-    match &e {
-        mcstereo::Error::Io { error, .. } if error.kind() == std::io::ErrorKind::NotFound => {
-            PyFileNotFoundError::new_err(message)
-        }
-        mcstereo::Error::Io { .. } => PyOSError::new_err(message),
-        mcstereo::Error::Input(_) | mcstereo::Error::Memory(_) => PyValueError::new_err(message),
-        _ => Error::new_err(message),
+    let e = match e.into_cancel_reason() {
+        Ok(reason) => return raised_by_callback(reason),
+        Err(e) => e,
+    };
+    match e.kind() {
+        ErrorKind::Io => os_error(&e),
+        ErrorKind::Parameter | ErrorKind::Limits => PyValueError::new_err(e.to_string()),
+        _ => Error::new_err(e.to_string()),
     }
+}
+
+/// The exception a callback (or a signal handler) raised, which stopped the run.
+fn raised_by_callback(reason: Box<dyn std::error::Error + Send + Sync>) -> PyErr {
+    match reason.downcast::<PyErr>() {
+        Ok(raised) => *raised,
+        Err(other) => Error::new_err(other.to_string()),
+    }
+}
+
+/// `OSError(errno, strerror, filename)`, which Python makes the subclass of
+/// the errno (`FileNotFoundError`, `PermissionError`, ...). The library
+/// rewords some errors (naming the output, not its temporary file), which
+/// keeps their kind but not the operating system's number: those get the
+/// number of their kind.
+fn os_error(e: &mcstereo::Error) -> PyErr {
+    let (Some(error), Some(path)) = (e.io_error(), e.path()) else {
+        return PyOSError::new_err(e.to_string());
+    };
+    let errno = error
+        .raw_os_error()
+        .or_else(|| Python::attach(|py| errno_of(py, error.kind())));
+    match errno {
+        Some(errno) => PyOSError::new_err((errno, error.to_string(), path.to_path_buf())),
+        None => PyOSError::new_err(e.to_string()),
+    }
+}
+
+/// This platform's errno of an I/O error kind, from Python's `errno` module.
+fn errno_of(py: Python<'_>, kind: std::io::ErrorKind) -> Option<i32> {
+    use std::io::ErrorKind as K;
+    let name = match kind {
+        K::NotFound => "ENOENT",
+        K::PermissionDenied => "EACCES",
+        K::AlreadyExists => "EEXIST",
+        K::InvalidInput => "EINVAL",
+        K::NotADirectory => "ENOTDIR",
+        K::IsADirectory => "EISDIR",
+        K::ReadOnlyFilesystem => "EROFS",
+        K::StorageFull => "ENOSPC",
+        _ => return None,
+    };
+    let module = py.import("errno").ok()?;
+    module.getattr(name).ok()?.extract().ok()
 }
 
 trait OrPyErr<T> {
@@ -95,7 +140,7 @@ impl Model {
                 }
                 builder.load(&source)
             })
-            .map_err(|e| missing_source(&source, e))?;
+            .py()?;
         Ok(Model {
             inner: model,
             source: text,
@@ -218,7 +263,6 @@ impl Model {
         let fits = |h, w| self.inner.check_fits(h, w).py();
         let left = to_image(py, left, order, "left", fits)?;
         let right = to_image(py, right, order, "right", fits)?;
-        let raised: Mutex<Option<PyErr>> = Mutex::new(None);
         let result = py.detach(|| {
             let mut progress = |i: usize, n: usize| -> mcstereo::Result<()> {
                 Python::attach(|py| {
@@ -226,19 +270,12 @@ impl Model {
                         Some(f) => f.call1(py, (i, n)).map(drop),
                         None => Ok(()),
                     });
-                    checked.map_err(|e| {
-                        let mut slot = raised.lock().unwrap_or_else(|p| p.into_inner());
-                        *slot = Some(e);
-                        mcstereo::Error::input("stopped by Python")
-                    })
+                    checked.map_err(mcstereo::Error::cancelled)
                 })
             };
             predict(&self.inner, &left, &right, request, &mut progress)
         });
-        result.map_err(|e| {
-            let raised = raised.into_inner().unwrap_or_else(|p| p.into_inner());
-            raised.unwrap_or_else(|| to_py_err(e))
-        })
+        result.py()
     }
 }
 
@@ -516,16 +553,6 @@ fn array<T: numpy::Element>(
     Array2::from_shape_vec((rows, cols), data)
         .map(|a| a.into_pyarray(py))
         .map_err(|e| Error::new_err(format!("internal shape error: {e}")))
-}
-
-/// `from_pretrained` of a path that is not there is a `FileNotFoundError`.
-fn missing_source(source: &Path, e: mcstereo::Error) -> PyErr {
-    match e {
-        mcstereo::Error::Weights { .. } if !source.exists() && source.extension().is_some() => {
-            PyFileNotFoundError::new_err(e.to_string())
-        }
-        e => to_py_err(e),
-    }
 }
 
 #[pymodule]

@@ -45,7 +45,7 @@ pub fn check_finite(path: &Path, tensors: &StateDict) -> Result<()> {
         path,
         format!(
             "{} non-finite weights, which give wrong disparities without an error: {} \
-             (load them anyway with --allow-nonfinite, or Builder::allow_nonfinite)",
+             (allow_nonfinite loads them anyway)",
             match bad.len() {
                 1 => "1 tensor holds".to_owned(),
                 n => format!("{n} tensors hold"),

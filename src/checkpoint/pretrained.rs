@@ -10,10 +10,6 @@ use crate::model::config::Config;
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 
-/// Where the released checkpoints are, for error messages.
-pub const WHERE_TO_GET_WEIGHTS: &str = "download a released MC-Stereo checkpoint (sceneflow.pth, kitti.pth or eth3d.pth) \
-     from the links in github.com/MiaoJieF/MC-Stereo's README (see weights/README.md), then pass --weights FILE.pth";
-
 /// Reads and validates a config.json: a regular file of at most
 /// [`MAX_TEXT_BYTES`] (a folder, a FIFO or a link to a device is refused).
 pub fn read_config(path: &Path) -> Result<Config> {
@@ -51,10 +47,7 @@ pub(crate) fn resolve(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
     if let Some(repo) = path.to_str().filter(|s| looks_like_hub_id(s)) {
         return hub::download(repo);
     }
-    Err(Error::weights(
-        path,
-        format!("does not exist; {WHERE_TO_GET_WEIGHTS}"),
-    ))
+    Err(crate::checkpoint::weights::missing(path))
 }
 
 fn looks_like_hub_id(source: &str) -> bool {
@@ -119,7 +112,7 @@ mod hub {
     pub fn download(repo: &str) -> Result<(PathBuf, Option<PathBuf>)> {
         Err(Error::weights(
             repo,
-            "is neither a file nor a folder; hub ids need mcstereo built with `--features hub`",
+            "is neither a file nor a folder; hub ids need mcstereo built with its `hub` feature",
         ))
     }
 }
@@ -127,8 +120,6 @@ mod hub {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::MCStereo;
-    use candle_core::Device;
 
     #[test]
     fn hub_ids_are_told_apart_from_paths() {
@@ -139,16 +130,5 @@ mod tests {
         // Every weights extension, in any case, is a file; other dots are not.
         assert!(!looks_like_hub_id("weights/kitti.CKPT"));
         assert!(looks_like_hub_id("someone/mc-stereo-v1.5"));
-    }
-
-    #[test]
-    fn missing_source_says_where_to_get_weights() {
-        let e = MCStereo::from_pretrained("/no/such/file.pth", &Device::Cpu)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("/no/such/file.pth") && e.contains("MiaoJieF/MC-Stereo"),
-            "{e}"
-        );
     }
 }

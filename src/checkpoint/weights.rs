@@ -24,13 +24,11 @@ pub type StateDict = HashMap<String, Tensor>;
 
 /// Reads every tensor of a `.pth` or `.safetensors` file onto `device`.
 pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
+    if !path.exists() {
+        return Err(missing(path));
+    }
     if !path.is_file() {
-        let why = if path.exists() {
-            "is not a file"
-        } else {
-            "does not exist"
-        };
-        return Err(Error::weights(path, why));
+        return Err(Error::weights(path, "is not a file"));
     }
     let tensors = match WeightFormat::from_path(path)? {
         WeightFormat::Safetensors => read_safetensors(path, device)?,
@@ -40,6 +38,13 @@ pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
         .into_iter()
         .map(|(k, t)| (k.strip_prefix("module.").map(str::to_owned).unwrap_or(k), t))
         .collect())
+}
+
+/// A checkpoint that is not there: an [`std::io::ErrorKind::NotFound`] error
+/// on its path, which callers tell by its kind.
+pub(crate) fn missing(path: &Path) -> Error {
+    let error = std::io::Error::new(std::io::ErrorKind::NotFound, "does not exist");
+    Error::io(path, error)
 }
 
 /// A checkpoint's file format, told by its extension: the one place that

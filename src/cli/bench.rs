@@ -149,7 +149,7 @@ fn in_range(flag: &str, value: usize, max: usize, why: &str) -> Result<()> {
 
 fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<MCStereo> {
     Ok(match (&args.weights, args.random_weights) {
-        (Some(w), false) => builder.load(w)?,
+        (Some(w), false) => builder.load(w).map_err(super::with_weights_advice)?,
         (None, true) => builder.build(mcstereo::checkpoint::weights::random(device))?,
         _ => bail!("give --weights FILE or --random-weights"),
     })

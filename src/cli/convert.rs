@@ -24,7 +24,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
         &args.out_dir,
         &Config::default(),
         args.finite.allow_nonfinite,
-    )?;
+    )
+    .map_err(super::with_nonfinite_advice)?;
     outln!("wrote {} and {}", s.weights.display(), s.config.display())?;
     outln!("tensors:    {}", s.tensors)?;
     outln!("parameters: {}", s.parameters)?;

@@ -29,8 +29,28 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use mcstereo::checkpoint::pretrained::WHERE_TO_GET_WEIGHTS;
-use mcstereo::{MCStereo, Precision};
+use mcstereo::{ErrorKind, MCStereo, Precision};
+
+/// Where the released checkpoints are, for error messages.
+pub const WHERE_TO_GET_WEIGHTS: &str = "download a released MC-Stereo checkpoint (sceneflow.pth, kitti.pth or eth3d.pth) \
+     from the links in github.com/MiaoJieF/MC-Stereo's README (see weights/README.md), then pass --weights FILE.pth";
+
+/// A failed load with the command line's advice: where to get weights when
+/// the file is not there, and [`with_nonfinite_advice`].
+pub fn with_weights_advice(e: mcstereo::Error) -> anyhow::Error {
+    match e.io_error().map(std::io::Error::kind) {
+        Some(std::io::ErrorKind::NotFound) => anyhow::anyhow!("{e}; {WHERE_TO_GET_WEIGHTS}"),
+        _ => with_nonfinite_advice(e),
+    }
+}
+
+/// Weights refused for holding NaN or inf, with the flag that loads them.
+pub fn with_nonfinite_advice(e: mcstereo::Error) -> anyhow::Error {
+    match e.kind() == ErrorKind::Weights && e.to_string().contains("non-finite weights") {
+        true => anyhow::anyhow!("{e}; pass --allow-nonfinite to load them anyway"),
+        false => e.into(),
+    }
+}
 
 /// MC-Stereo stereo matching (multi-peak lookup, cascade search range) on the CPU.
 #[derive(Debug, Parser)]
@@ -166,10 +186,11 @@ impl ModelArgs {
             .with_context(|| format!("no checkpoint given: {WHERE_TO_GET_WEIGHTS}"))?;
         self.check()?;
         let device = self.device.open()?;
-        Ok(builder(self.threads, self.precision)
+        builder(self.threads, self.precision)
             .allow_nonfinite(self.finite.allow_nonfinite)
             .device(&device)
-            .load(weights)?)
+            .load(weights)
+            .map_err(with_weights_advice)
     }
 }
 

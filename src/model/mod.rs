@@ -287,7 +287,7 @@ impl MCStereo {
         lap(&mut clock, "volume")?;
         let net: [Tensor; 3] = net
             .try_into()
-            .map_err(|_| Error::input("the context encoder must give 3 GRU levels"))?;
+            .map_err(|_| Error::bug("the context encoder must give 3 GRU levels"))?;
         Ok(Prepared {
             context: net[0].clone(),
             net,
@@ -452,7 +452,7 @@ impl MCStereo {
         let out = self.padded(left, right, iters, true, Hooks::default())?;
         let confidence = out
             .confidence
-            .ok_or_else(|| Error::input("no confidence was computed"))?;
+            .ok_or_else(|| Error::bug("no confidence was computed"))?;
         Ok((out.disparity, confidence))
     }
 
