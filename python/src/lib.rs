@@ -65,7 +65,7 @@ fn os_error(e: &mcstereo::Error) -> PyErr {
         .raw_os_error()
         .or_else(|| Python::attach(|py| errno_of(py, error.kind())));
     match errno {
-        Some(errno) => PyOSError::new_err((errno, error.to_string(), path.to_path_buf())),
+        Some(errno) => PyOSError::new_err((errno, error.to_string(), path.as_os_str().to_os_string())),
         None => PyOSError::new_err(e.to_string()),
     }
 }
