@@ -6,11 +6,13 @@ use std::path::Path;
 use candle_core::Device;
 use candle_nn::VarBuilder;
 
-use super::pretrained::{read_config, resolve};
+use crate::checkpoint::pretrained::{read_config, resolve};
+use crate::checkpoint::weights;
 use crate::error::{Error, Result};
 use crate::kernels::isa::{self, Isa};
 use crate::model::config::{Config, Precision};
-use crate::model::{check_threads, MCStereo};
+use crate::model::{check_threads, Network};
+use crate::MCStereo;
 
 /// Options for loading an [`MCStereo`]; made by [`MCStereo::builder`].
 ///
@@ -51,22 +53,6 @@ impl Default for Builder {
     }
 }
 
-impl MCStereo {
-    /// The options of a load, all at their defaults: the CPU, rayon's global
-    /// pool, the precision of the config.
-    pub fn builder() -> Builder {
-        Builder::default()
-    }
-
-    /// Loads a model from a folder (config.json + model.safetensors), a `.pth`
-    /// or `.safetensors` file (released configuration), or a hub repo id such
-    /// as `owner/mc-stereo-sceneflow` (needs the `hub` feature), with the
-    /// default options of [`MCStereo::builder`] on `device`.
-    pub fn from_pretrained(source: impl AsRef<Path>, device: &Device) -> Result<Self> {
-        Self::builder().device(device).load(source)
-    }
-}
-
 impl Builder {
     /// The device the weights are loaded on and the model runs on.
     pub fn device(mut self, device: &Device) -> Self {
@@ -79,7 +65,7 @@ impl Builder {
     /// forward pass. Without it the model loads and runs
     /// on the caller's rayon pool (rayon's global pool: one thread per logical
     /// CPU, or `RAYON_NUM_THREADS`). No environment variable is read or set.
-    /// The count must be between 1 and [`crate::model::max_threads`].
+    /// The count must be between 1 and [`crate::max_threads`].
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = Some(threads);
         self
@@ -118,7 +104,7 @@ impl Builder {
 
     /// Refuses pairs whose padded size exceeds `max_pixels` pixels, instead
     /// of those whose estimated peak memory exceeds what the process may take
-    /// (the default: see [`crate::model::memory::check_fits`]).
+    /// (the default: see [`MCStereo::check_fits`]).
     pub fn max_pixels(mut self, max_pixels: usize) -> Self {
         self.max_pixels = Some(max_pixels);
         self
@@ -146,7 +132,7 @@ impl Builder {
     }
 
     /// Builds the model from a VarBuilder whose paths spell the checkpoint
-    /// keys without `module.` (for example [`super::weights::random`]).
+    /// keys without `module.` (for example [`crate::checkpoint::weights::random`]).
     pub fn build(self, vb: VarBuilder) -> Result<MCStereo> {
         self.check_options()?;
         let cfg = self.with_precision(self.config.clone().unwrap_or_default());
@@ -156,16 +142,16 @@ impl Builder {
     fn load_file(&self, weights: &Path, cfg: &Config) -> Result<MCStereo> {
         // Before the file: a config that describes no model has no schema to check.
         cfg.validate()?;
-        let vb = super::weights::load(weights, cfg, &self.device, self.allow_nonfinite)?;
+        let vb = weights::load(weights, cfg, &self.device, self.allow_nonfinite)?;
         self.finish(cfg, vb)
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {
-        let model = match self.threads {
-            Some(threads) => MCStereo::new_on_threads(cfg, self.tier()?, vb, threads),
-            None => MCStereo::new(cfg, self.tier()?, vb),
+        let net = match self.threads {
+            Some(threads) => Network::new_on_threads(cfg, self.tier()?, vb, threads),
+            None => Network::new(cfg, self.tier()?, vb),
         };
-        Ok(model?.with_max_pixels(self.max_pixels))
+        Ok(MCStereo::from_network(net?, self.max_pixels))
     }
 
     fn check_options(&self) -> Result<()> {

@@ -38,6 +38,7 @@
 // its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
 // `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.
 pub mod bounded_read;
+mod builder;
 pub mod checkpoint;
 pub mod error;
 pub mod eval;
@@ -47,13 +48,15 @@ pub mod kernels;
 pub mod message;
 pub mod model;
 pub mod predict;
+mod stereo;
 // Fixture paths, NaN-safe comparisons, a seeded RNG and CRC32 for `mcstereo
 // verify`, the tests and the fuzz targets: shared, but not part of the API.
 #[doc(hidden)]
 pub mod testing;
 pub mod verify;
 
-pub use checkpoint::builder::Builder;
+pub use builder::Builder;
 pub use error::{Error, ErrorKind, Result};
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
-pub use model::MCStereo;
+pub use model::{check_iters, IterationTrace, Observer, Output, Progress, MAX_ITERS};
+pub use stereo::{MCStereo, Options, View};

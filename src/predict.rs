@@ -6,8 +6,8 @@
 use crate::error::{Error, Result};
 use crate::geometry::{consistency_mask, invalidate};
 use crate::io::{FloatMap, MapKind, StereoImage};
-use crate::model::Progress;
-use crate::MCStereo;
+use crate::model::{check_iters, Progress};
+use crate::stereo::{MCStereo, Options, View};
 
 /// What to compute for a pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,9 +48,10 @@ pub struct Prediction {
 }
 
 /// Runs `request` on a pair of the same size. `progress` sees every
-/// iteration of every pass, numbered over all of them, and may stop the run.
-/// A pair too large for the memory of the process is refused first, with
-/// [`Error::Memory`] (see [`crate::model::memory::check_fits`]).
+/// iteration of every pass, after it, numbered 1..=n over all of them, and
+/// may stop the run. A pair too large for the memory of the process is
+/// refused first, with an [`crate::ErrorKind::Limits`] error (see
+/// [`MCStereo::check_fits`]).
 pub fn predict(
     model: &MCStereo,
     left: &StereoImage,
@@ -65,17 +66,29 @@ pub fn predict(
     let device = model.device();
     let (l, r) = (left.to_tensor(device)?, right.to_tensor(device)?);
     let mut first = |i: usize, _: usize| progress(i, total);
-    let (disparity, confidence) =
-        model.disparity_with_progress(&l, &r, request.iters, request.confidence, &mut first)?;
-    let mut disparity = FloatMap::from_tensor(MapKind::Disparity, &disparity)?;
-    let confidence = confidence
+    let options = Options {
+        iters: request.iters,
+        confidence: request.confidence,
+        progress: Some(&mut first),
+        ..Options::default()
+    };
+    let out = model.run(&l, &r, options)?;
+    let mut disparity = FloatMap::from_tensor(MapKind::Disparity, &out.disparity)?;
+    let confidence = out
+        .confidence
         .map(|c| FloatMap::from_tensor(MapKind::Confidence, &c))
         .transpose()?;
     let valid = match request.lr_check {
         None => None,
         Some(tolerance) => {
             let mut second = |i: usize, n: usize| progress(n + i, total);
-            let right_view = model.right_disparity(&l, &r, request.iters, Some(&mut second))?;
+            let options = Options {
+                iters: request.iters,
+                view: View::Right,
+                progress: Some(&mut second),
+                ..Options::default()
+            };
+            let right_view = model.run(&l, &r, options)?.disparity;
             let right_view = FloatMap::from_tensor(MapKind::Disparity, &right_view)?;
             let valid = consistency_mask(&disparity, &right_view, tolerance)?;
             invalidate(&mut disparity, &valid);
@@ -97,9 +110,7 @@ fn check_request(left: &StereoImage, right: &StereoImage, request: &Request) -> 
             left.size, right.size
         )));
     }
-    if request.iters == 0 {
-        return Err(Error::input("iterations must be at least 1"));
-    }
+    check_iters(request.iters)?;
     match request.lr_check {
         Some(t) if !(t.is_finite() && t >= 0.0) => Err(Error::input(format!(
             "the left-right tolerance must be a finite number of pixels >= 0, got {t}"

@@ -13,10 +13,10 @@ use candle_core::{DType, Device, Tensor};
 
 use crate::error::{Error, Result};
 use crate::io::{read_npy_f32, read_npy_i64};
+use crate::model::context::ContextOutputs;
 use crate::model::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
-use crate::model::update::refine;
-use crate::model::upsample::upsample_disparity;
-use crate::model::{IterationTrace, MCStereo};
+use crate::model::{BlockGates, IterationTrace, Probe, Step, Want};
+use crate::stereo::{MCStereo, Options};
 use crate::testing::{max_abs_diff, rel_l2};
 
 /// Relative L2 error a float stage may show and still be float32 noise (the
@@ -210,14 +210,14 @@ fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
         )?);
     }
     let image = dump.load("image_left")?.affine(2.0 / 255.0, -1.0)?;
-    let outputs = model.cnet.forward(&image)?;
+    let outputs = model.network().context(&image)?;
     for (l, level) in outputs.iter().enumerate() {
         for (j, out) in level.iter().enumerate() {
             let name = format!("cnet_{l}_{j}");
             rows.push(compare(name.clone(), out, dump, &name)?);
         }
     }
-    let depth = model.config.volume_depth();
+    let depth = model.config().volume_depth();
     let (left, right) = (dump.load("fmap_left")?, dump.load("fmap_right")?);
     let volume = correlation_volume(&left, &right, depth, model.isa())?;
     let volume_file = dump.path("corr_volume");
@@ -231,7 +231,7 @@ fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
         &dumped_volume,
         &volume_file,
     )?);
-    let topk = initial_hypotheses(&dumped_volume, model.config.peaks)?;
+    let topk = initial_hypotheses(&dumped_volume, model.config().peaks)?;
     rows.push(compare_picks(
         "initial top-k".into(),
         &topk,
@@ -248,63 +248,93 @@ fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
     Ok(rows)
 }
 
+/// Each dumped iteration through the model's own step function, from the
+/// dump's hypotheses and hidden states, with [`DumpProbe`] comparing every
+/// intermediate and going on with the dump's.
 fn iterations(
     model: &MCStereo,
     dump: &Dump,
     volume: &Tensor,
-    cnet: &crate::model::context::ContextOutputs,
+    cnet: &ContextOutputs,
 ) -> Result<Vec<StageError>> {
-    let pyramid = CostPyramid::new(volume, model.config.corr_levels)?;
-    let (_, gates) = model.context_zqr_convs.split(cnet)?;
+    let net = model.network();
+    let pyramid = CostPyramid::new(volume, model.config().corr_levels)?;
+    let gates = net.gates(cnet)?;
     let context = dump.load(&it(0, "in_net0"))?;
+    let mut block_gates = BlockGates::new(&gates, &context);
     let mut rows = Vec::new();
     for i in dump.full_iterations() {
-        let stage = model.config.stage(i);
         let disp_topk = dump.load(&it(i, "in_disp_topk"))?;
-        let lookup = pyramid.lookup(&disp_topk, stage.radius)?;
-        let (row, corr) = compare_dumped(it(i, "lookup"), &lookup.corr, dump, &it(i, "in_corr"))?;
-        rows.push(row);
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));
-        let mut net = [load_net(0)?, load_net(1)?, load_net(2)?];
-        let block = &model.update_blocks[stage.update_block];
-        let block_gates = block.gates(&gates, &context)?;
-        let out = block.forward(&mut net, &block_gates, &corr, &disp_topk, true)?;
-        for (l, h) in net.iter().enumerate() {
-            rows.push(compare(
-                it(i, &format!("net{l}")),
-                h,
-                dump,
-                &it(i, &format!("out_net{l}")),
-            )?);
-        }
-        let delta_name = it(i, "out_delta_cost");
-        let (row, delta) = compare_dumped(it(i, "delta cost"), &out.delta_cost, dump, &delta_name)?;
-        rows.push(row);
-        let our_mask = out
-            .mask
-            .ok_or_else(|| Error::bug("the update block returned no mask"))?;
-        let (row, mask) = compare_dumped(it(i, "mask"), &our_mask, dump, &it(i, "out_mask"))?;
-        rows.push(row);
-        let refined = refine(
-            &lookup.local_cost,
-            &delta,
-            &disp_topk,
-            stage.radius,
-            stage.peaks_kept,
-        )?;
-        let up = upsample_disparity(&refined.disparity, &mask, model.config.factor())?;
-        rows.push(compare(it(i, "upsampled"), &up, dump, &it(i, "disp_up"))?);
+        let mut hidden = [load_net(0)?, load_net(1)?, load_net(2)?];
+        let step = Step {
+            index: i,
+            gates: &mut block_gates,
+            pyramid: &pyramid,
+            disp_topk: &disp_topk,
+            want: Want {
+                mask: true,
+                confidence: false,
+            },
+        };
+        let mut probe = DumpProbe {
+            dump,
+            i,
+            rows: &mut rows,
+        };
+        let (next_topk, output) = net.step(step, &mut hidden, None, &mut probe)?;
+        let up = output.ok_or_else(|| Error::bug("an iteration asked for its mask gave none"))?;
+        rows.push(compare(
+            it(i, "upsampled"),
+            &up.disparity,
+            dump,
+            &it(i, "disp_up"),
+        )?);
         let next = it(i + 1, "in_disp_topk");
         if dump.has(&next) {
-            rows.push(compare_picks(
-                it(i, "next top-k"),
-                &refined.disp_topk,
-                dump,
-                &next,
-            )?);
+            rows.push(compare_picks(it(i, "next top-k"), &next_topk, dump, &next)?);
         }
     }
     Ok(rows)
+}
+
+/// Compares each intermediate of iteration `i` with the dump's and hands the
+/// dump's on, so that an error points at one stage.
+struct DumpProbe<'a> {
+    dump: &'a Dump,
+    i: usize,
+    rows: &'a mut Vec<StageError>,
+}
+
+impl DumpProbe<'_> {
+    fn swap(&mut self, stage: &str, ours: Tensor, name: &str) -> Result<Tensor> {
+        let (row, theirs) = compare_dumped(it(self.i, stage), &ours, self.dump, &it(self.i, name))?;
+        self.rows.push(row);
+        Ok(theirs)
+    }
+}
+
+impl Probe for DumpProbe<'_> {
+    fn correlation(&mut self, corr: Tensor) -> Result<Tensor> {
+        self.swap("lookup", corr, "in_corr")
+    }
+
+    fn hidden(&mut self, net: &[Tensor; 3]) -> Result<()> {
+        for (l, h) in net.iter().enumerate() {
+            let (stage, name) = (format!("net{l}"), format!("out_net{l}"));
+            let row = compare(it(self.i, &stage), h, self.dump, &it(self.i, &name))?;
+            self.rows.push(row);
+        }
+        Ok(())
+    }
+
+    fn delta_cost(&mut self, delta: Tensor) -> Result<Tensor> {
+        self.swap("delta cost", delta, "out_delta_cost")
+    }
+
+    fn mask(&mut self, mask: Tensor) -> Result<Tensor> {
+        self.swap("mask", mask, "out_mask")
+    }
 }
 
 /// Runs the model freely from the dumped images for `iters` iterations and
@@ -321,7 +351,13 @@ fn free_run(model: &MCStereo, dump: &Dump, iters: usize) -> Result<EndToEnd> {
         Ok(())
     };
     let (left, right) = (dump.load("image_left")?, dump.load("image_right")?);
-    let disp = model.run(&left, &right, iters, Some(&mut observer))?;
+    let options = Options {
+        iters,
+        observer: Some(&mut observer),
+        ..Options::default()
+    };
+    // (B, H, W), as the dump's (B, 1, H, W).
+    let disp = model.run(&left, &right, options)?.disparity.unsqueeze(1)?;
     let theirs = dump.load("disparity")?;
     let max_abs = max_abs_diff(&disp, &theirs)?;
     let mut diffs = abs_diffs(&disp, &theirs)?;

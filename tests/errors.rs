@@ -10,7 +10,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use common::bin::scratch;
 use common::fixture_path;
-use mcstereo::{Error, ErrorKind, MCStereo};
+use mcstereo::{Error, ErrorKind, MCStereo, Options};
 
 fn model() -> MCStereo {
     MCStereo::builder()
@@ -102,9 +102,12 @@ fn a_run_stopped_by_its_callback_is_cancelled_and_gives_the_reason_back() {
         _ => Ok(()),
     };
     let (l, r) = (image(32, 32), image(32, 32));
-    let e = model
-        .disparity_with_progress(&l, &r, 4, false, &mut progress)
-        .unwrap_err();
+    let options = Options {
+        iters: 4,
+        progress: Some(&mut progress),
+        ..Options::default()
+    };
+    let e = model.run(&l, &r, options).unwrap_err();
     assert_eq!(e.kind(), ErrorKind::Cancelled, "{e:?}");
     let reason = e.into_cancel_reason().expect("cancelled");
     assert_eq!(

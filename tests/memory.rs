@@ -193,9 +193,12 @@ fn max_pixels_replaces_the_budget_in_every_entry_point() {
     let tensor = Tensor::zeros((1, 3, 64, 96), candle_core::DType::F32, &Device::Cpu).unwrap();
     let e = model.disparity(&tensor, &tensor, 1).unwrap_err();
     assert!(matches!(e, Error::Memory(_)), "{e:?}");
-    let e = model
-        .right_disparity(&tensor, &tensor, 1, None)
-        .unwrap_err();
+    let right = mcstereo::Options {
+        iters: 1,
+        view: mcstereo::View::Right,
+        ..mcstereo::Options::default()
+    };
+    let e = model.run(&tensor, &tensor, right).unwrap_err();
     assert!(matches!(e, Error::Memory(_)), "{e:?}");
     // A cap above the size lets the same pair run.
     let model = model.with_max_pixels(Some(6144));

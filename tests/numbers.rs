@@ -69,8 +69,14 @@ fn bench_numbers_out_of_range_are_refused_in_one_line() {
         ),
         (&["--width", "32769"], "--width 32769 is outside 1..=32768"),
         (&["--width", "0"], "--width 0 is outside 1..=32768"),
-        (&["--iters", "0"], "--iters 0 is outside 1..=1000"),
-        (&["--iters", "1001"], "--iters 1001 is outside 1..=1000"),
+        (
+            &["--iters", "0"],
+            "--iters: the iteration count must be at least 1, got 0",
+        ),
+        (
+            &["--iters", "1001"],
+            "--iters: the iteration count must be at most 1000 (the released models use 32), got 1001",
+        ),
     ];
     for (args, message) in cases {
         let out = bench(args);

@@ -115,22 +115,21 @@ fn a_batch_of_two_gives_each_pair_its_own_result() {
 
 fn batch_of_two(model: &MCStereo) {
     let (l, r) = (load("case-b", "image_left"), load("case-b", "image_right"));
-    let single = model.run(&l, &r, 3, None).unwrap();
+    let single = model.disparity(&l, &r, 3).unwrap();
     // Second item: the pair mirrored in brightness, so the two items differ.
     let (l2, r2) = (
         l.affine(-1.0, 255.0).unwrap(),
         r.affine(-1.0, 255.0).unwrap(),
     );
-    let single2 = model.run(&l2, &r2, 3, None).unwrap();
+    let single2 = model.disparity(&l2, &r2, 3).unwrap();
     let batch = model
-        .run(
+        .disparity(
             &Tensor::cat(&[&l, &l2], 0).unwrap(),
             &Tensor::cat(&[&r, &r2], 0).unwrap(),
             3,
-            None,
         )
         .unwrap();
-    assert_eq!(batch.dims(), &[2, 1, 96, 160]);
+    assert_eq!(batch.dims(), &[2, 96, 160]);
     for (i, one) in [single, single2].iter().enumerate() {
         let (max, _, within) = diff_stats(&batch.narrow(0, i, 1).unwrap(), one, 1e-3);
         assert!(
@@ -164,7 +163,8 @@ fn f32_features_stay_close() {
         assert_eq!(model.feature_dtype(), candle_core::DType::F32);
         for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
             let (left, right) = (load(case, "image_left"), load(case, "image_right"));
-            let disp = model.run(&left, &right, iters, None).unwrap();
+            let disp = model.disparity(&left, &right, iters).unwrap();
+            let disp = disp.unsqueeze(1).unwrap(); // as the dump's (1, 1, H, W)
             let (max, median, within) = diff_stats(&disp, &load(case, "disparity"), 0.01);
             println!(
                 "{precision:?} {case}: max diff {max:.3e} px, median {median:.3e} px, {:.4}% within 0.01 px",

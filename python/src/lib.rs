@@ -65,7 +65,9 @@ fn os_error(e: &mcstereo::Error) -> PyErr {
         .raw_os_error()
         .or_else(|| Python::attach(|py| errno_of(py, error.kind())));
     match errno {
-        Some(errno) => PyOSError::new_err((errno, error.to_string(), path.as_os_str().to_os_string())),
+        Some(errno) => {
+            PyOSError::new_err((errno, error.to_string(), path.as_os_str().to_os_string()))
+        }
         None => PyOSError::new_err(e.to_string()),
     }
 }
@@ -153,7 +155,7 @@ impl Model {
     /// dropped; uint8, uint16 (divided by 257, as image files are) or float
     /// in 0..255. Anything `numpy.asarray` takes (PIL images too), strided or
     /// not. channels="bgr" for `cv2.imread` arrays.
-    /// callback: called as callback(iteration, total) before every iteration.
+    /// callback: called as callback(i, total) after iteration i, i = 1..=total.
     #[pyo3(signature = (left, right, iters=32, *, channels="rgb", callback=None))]
     fn disparity<'py>(
         &self,

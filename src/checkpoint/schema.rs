@@ -208,7 +208,7 @@ mod tests {
 
     use super::*;
     use crate::model::config::Stage;
-    use crate::model::MCStereo;
+    use crate::model::Network;
 
     /// A VarBuilder backend that notes every tensor the model asks for.
     #[derive(Clone, Default)]
@@ -239,7 +239,7 @@ mod tests {
     fn asked_for(cfg: &Config) -> BTreeMap<String, Shape> {
         let recorder = Recorder::default();
         let vb = VarBuilder::from_backend(Box::new(recorder.clone()), DType::F32, Device::Cpu);
-        MCStereo::new(cfg, crate::kernels::isa::Isa::Portable, vb).unwrap();
+        Network::new(cfg, crate::kernels::isa::Isa::Portable, vb).unwrap();
         let seen = recorder.0.lock().unwrap().clone();
         seen
     }

@@ -116,12 +116,7 @@ fn check_numbers(args: &Args) -> Result<()> {
     let sides = "an input image's largest side";
     in_range("--height", args.height, side, sides)?;
     in_range("--width", args.width, side, sides)?;
-    in_range(
-        "--iters",
-        args.iters,
-        super::MAX_ITERS,
-        "the released models use 32",
-    )?;
+    mcstereo::check_iters(args.iters).context("--iters")?;
     in_range(
         "--repeats",
         args.repeats,

@@ -148,19 +148,12 @@ fn parse_device(s: &str) -> Result<DeviceArg, String> {
     }
 }
 
-/// The largest iteration count accepted: far beyond any useful value, small
-/// enough to catch typos.
-const MAX_ITERS: usize = 1000;
-
+/// `--iters`: a whole number the library takes ([`mcstereo::check_iters`]).
 fn parse_iters(s: &str) -> Result<usize, String> {
     let n: usize = s
         .parse()
         .map_err(|_| format!("'{s}' is not a whole number"))?;
-    if n == 0 || n > MAX_ITERS {
-        return Err(format!(
-            "must be between 1 and {MAX_ITERS} (the released models use 32)"
-        ));
-    }
+    mcstereo::check_iters(n).map_err(|e| e.to_string())?;
     Ok(n)
 }
 

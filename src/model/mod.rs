@@ -1,8 +1,9 @@
 //! The network, one module per stage of the original: `fnet` ([`features`]),
 //! `cnet` ([`context`]), the cost volume and its pyramid ([`correlation`]), the
 //! multi-peak lookup ([`lookup`]), the update blocks ([`update`]) and the convex
-//! upsampling ([`upsample`]). [`MCStereo`] runs them as the cascade, with
-//! every tiered kernel on the SIMD tier chosen when the model is built.
+//! upsampling ([`upsample`]). [`Network`] runs them as the cascade, with
+//! every tiered kernel on the SIMD tier chosen when the model is built; the
+//! public [`crate::MCStereo`] wraps it.
 
 pub mod budget;
 pub mod clock;
@@ -23,63 +24,79 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use self::clock::{lap, Clock, StageTimes};
+use self::clock::{lap, Clock};
 use self::config::{Config, Precision, Stage};
-use self::context::{ContextEncoder, ContextZqrConvs, GateContext};
+use self::context::{ContextEncoder, ContextOutputs, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::features::FeatureEncoder;
-use self::padding::InputPadder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
 use crate::kernels::isa::{Isa, IsaError};
 
-/// What the model hands an observer after each iteration (see `MCStereo::run`).
+/// What the model hands an observer after each iteration (see [`crate::Options::observer`]).
 pub struct IterationTrace<'a> {
     pub index: usize,
     pub stage: &'a Stage,
     /// The hypotheses this iteration started from, (B, K, h, w).
     pub disp_topk: &'a Tensor,
-    /// This iteration's disparity upsampled to the input size, (B, 1, H, W).
+    /// This iteration's disparity upsampled to the padded input size, (B, 1, H, W).
     pub disparity_up: &'a Tensor,
 }
 
 /// Called after every iteration; returning an error stops the run.
 pub type Observer<'o> = dyn FnMut(&IterationTrace) -> Result<()> + 'o;
 
-/// Called with `(iteration, iterations)` before every iteration, for progress
-/// bars and cancellation: returning an error stops the run with that error.
+/// Called with `(i, n)` after iteration `i` of `n`, for `i` = 1..=n, for
+/// progress bars and cancellation: returning an error (say
+/// [`Error::cancelled`]) stops the run with that error.
 pub type Progress<'p> = dyn FnMut(usize, usize) -> Result<()> + 'p;
 
-/// The MC-Stereo network. Field names follow the original module names.
+/// The MC-Stereo network on its device, tier and threads. Field names follow
+/// the original module names.
 #[derive(Debug, Clone)]
-pub struct MCStereo {
-    // Crate-private: the schedule in `config` indexes `update_blocks`, so
-    // neither may change after `new` checked them together.
-    pub(crate) config: Config,
-    pub(crate) fnet: FeatureEncoder,
-    pub(crate) cnet: ContextEncoder,
-    pub(crate) context_zqr_convs: ContextZqrConvs,
-    pub(crate) update_blocks: Vec<UpdateBlock>,
+pub(crate) struct Network {
+    // The schedule in `config` indexes `update_blocks`, so neither may change
+    // after `new` checked them together.
+    config: Config,
+    fnet: FeatureEncoder,
+    cnet: ContextEncoder,
+    context_zqr_convs: ContextZqrConvs,
+    update_blocks: Vec<UpdateBlock>,
     device: Device,
     /// The SIMD tier every tiered kernel of this model runs on.
     isa: Isa,
     /// The model's own thread pool (`Builder::threads`); `None` runs on
     /// the caller's rayon pool.
     pool: Option<Arc<rayon::ThreadPool>>,
-    /// The cap on padded pixels that replaces the memory budget
-    /// ([`MCStereo::with_max_pixels`]).
-    max_pixels: Option<usize>,
 }
 
 /// Everything computed once per pair, before the iterations.
-pub struct Prepared {
-    pub net: [Tensor; 3],
-    pub gates: Vec<GateContext>,
+struct Prepared {
+    net: [Tensor; 3],
+    gates: Vec<GateContext>,
     /// `net[0]` before the first update: the motion encoder's constant context.
-    pub context: Tensor,
-    pub pyramid: CostPyramid,
-    pub disp_topk: Tensor,
+    context: Tensor,
+    pyramid: CostPyramid,
+    disp_topk: Tensor,
+}
+
+/// The largest iteration count accepted: far beyond any useful value, small
+/// enough to catch typos.
+pub const MAX_ITERS: usize = 1000;
+
+/// Refuses an iteration count of 0 or over [`MAX_ITERS`]: the one check of
+/// the library, the command line and the Python binding.
+pub fn check_iters(iters: usize) -> Result<()> {
+    match iters {
+        0 => Err(Error::input(
+            "the iteration count must be at least 1, got 0",
+        )),
+        n if n > MAX_ITERS => Err(Error::input(format!(
+            "the iteration count must be at most {MAX_ITERS} (the released models use 32), got {n}"
+        ))),
+        _ => Ok(()),
+    }
 }
 
 /// Most threads a model's pool has per logical CPU: more only
@@ -121,13 +138,12 @@ fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
         .map_err(|e| Error::input(format!("cannot start {threads} threads: {e}")))
 }
 
-impl MCStereo {
-    /// Builds the model from a VarBuilder whose paths spell the checkpoint keys
-    /// (without `module.`), after checking that `cfg` describes a model this
-    /// code can run (the schedule indexes the blocks) and that this CPU runs
-    /// `isa`, the tier every tiered kernel of the model then uses
-    /// ([`crate::kernels::isa::resolve`] gives the default one).
-    pub fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
+impl Network {
+    /// Builds the network from a VarBuilder whose paths spell the checkpoint
+    /// keys (without `module.`), after checking that `cfg` describes a model
+    /// this code can run (the schedule indexes the blocks) and that this CPU
+    /// runs `isa`, the tier every tiered kernel of the model then uses.
+    pub(crate) fn new(cfg: &Config, isa: Isa, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
         isa.check()?;
         let (feature_dtype, _) = precision_dtypes(vb.device(), cfg.feature_precision);
@@ -159,55 +175,11 @@ impl MCStereo {
             device: vb.device().clone(),
             isa,
             pool: None,
-            max_pixels: None,
         })
     }
 
-    /// The SIMD tier this model's kernels run on.
-    pub fn isa(&self) -> Isa {
-        self.isa
-    }
-
-    /// This model on a pool of `threads` threads of its own (see
-    /// [`crate::checkpoint::builder::Builder::threads`]), sharing its weights:
-    /// for running one set of weights at several thread counts, as
-    /// `mcstereo bench --threads 1,2` does. Refuses 0 and more than
-    /// [`max_threads`] before starting any.
-    pub fn with_threads(mut self, threads: usize) -> Result<Self> {
-        self.pool = Some(Arc::new(thread_pool(threads)?));
-        Ok(self)
-    }
-
-    /// This model with `max_pixels` as the cap on a pair's padded pixels
-    /// instead of the memory budget of the process (see
-    /// [`memory::check_fits`]); `None` goes back to the budget.
-    pub fn with_max_pixels(mut self, max_pixels: Option<usize>) -> Self {
-        self.max_pixels = max_pixels;
-        self
-    }
-
-    /// Refuses, with [`Error::Memory`], an H x W pair too large for this
-    /// model's cap ([`MCStereo::with_max_pixels`]) or for the memory of the
-    /// process, before anything of its size is allocated: every run checks it,
-    /// and a caller about to build a large pair can check it first.
-    pub fn check_fits(&self, height: usize, width: usize) -> Result<()> {
-        self.check_fits_holding(height, width, 0)
-    }
-
-    /// [`MCStereo::check_fits`] by a caller already holding `held` copies of
-    /// the pair as f32 planes.
-    pub(crate) fn check_fits_holding(
-        &self,
-        height: usize,
-        width: usize,
-        held: usize,
-    ) -> Result<()> {
-        let allocated = memory::pair_bytes(height, width, held);
-        memory::check_fits_after(height, width, self.max_pixels, allocated).map(drop)
-    }
-
-    /// [`MCStereo::new`] on a pool of `threads` threads of its own, which
-    /// both builds the model and runs it.
+    /// [`Network::new`] on a pool of `threads` threads of its own, which
+    /// both builds the network and runs it.
     pub(crate) fn new_on_threads(
         cfg: &Config,
         isa: Isa,
@@ -215,35 +187,41 @@ impl MCStereo {
         threads: usize,
     ) -> Result<Self> {
         let pool = thread_pool(threads)?;
-        let mut model = pool.install(|| Self::new(cfg, isa, vb))?;
-        model.pool = Some(Arc::new(pool));
-        Ok(model)
+        let mut net = pool.install(|| Self::new(cfg, isa, vb))?;
+        net.pool = Some(Arc::new(pool));
+        Ok(net)
     }
 
-    /// The architecture and schedule the model was built with.
-    pub fn config(&self) -> &Config {
+    /// This network on a pool of `threads` threads of its own, sharing its weights.
+    pub(crate) fn with_threads(mut self, threads: usize) -> Result<Self> {
+        self.pool = Some(Arc::new(thread_pool(threads)?));
+        Ok(self)
+    }
+
+    pub(crate) fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    pub(crate) fn config(&self) -> &Config {
         &self.config
     }
 
-    /// The device the weights are on and the model runs on.
-    pub fn device(&self) -> &Device {
+    pub(crate) fn device(&self) -> &Device {
         &self.device
     }
 
-    /// The dtype the feature encoder runs in (see [`Precision`]).
-    pub fn feature_dtype(&self) -> DType {
+    pub(crate) fn feature_dtype(&self) -> DType {
         self.fnet.dtype()
     }
 
-    /// The number of threads the model runs on.
-    pub fn threads(&self) -> usize {
+    pub(crate) fn threads(&self) -> usize {
         match &self.pool {
             Some(pool) => pool.current_num_threads(),
             None => rayon::current_num_threads(),
         }
     }
 
-    /// Runs `f` on the model's pool, or in place without one.
+    /// Runs `f` on the network's pool, or in place without one.
     fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         match &self.pool {
             Some(pool) => pool.install(f),
@@ -252,17 +230,12 @@ impl MCStereo {
     }
 
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
-    /// (B, 3, H, W) with H and W multiples of 32.
-    pub fn prepare(&self, left: &Tensor, right: &Tensor) -> Result<Prepared> {
-        self.install(|| self.prepare_here(left, right, None))
-    }
-
-    /// [`MCStereo::prepare`], timing its stages on `clock`. The encoders run
-    /// one after the other, each on all threads: side by side they held
-    /// their activations at once, 140-170 MiB more peak memory at 384x1248
-    /// on two threads, where in turn takes 1-20 % more time
-    /// (docs/performance.md, "Filters on first use, encoders in turn").
-    fn prepare_here(
+    /// (B, 3, H, W) with H and W multiples of 32, timing its stages on
+    /// `clock`. The encoders run one after the other, each on all threads:
+    /// side by side they held their activations at once, which costs more
+    /// peak memory than it saves time (docs/performance.md, "Filters on first
+    /// use, encoders in turn").
+    fn prepare(
         &self,
         left: &Tensor,
         right: &Tensor,
@@ -297,41 +270,21 @@ impl MCStereo {
         })
     }
 
-    /// Runs `iters` iterations and returns the upsampled disparity (B, 1, H, W).
-    /// With an observer, every iteration is upsampled and reported; without one,
-    /// only the last (the mask head runs only where its output is used).
-    pub fn run(
+    /// Runs `iters` iterations on images whose sides are multiples of 32 and
+    /// returns the last one's upsampled outputs, (B, 1, H, W), with
+    /// `confidence` also its confidence (see [`update::Refined::confidence`])
+    /// upsampled with the same convex mask as the disparity. With an
+    /// observer, every iteration is upsampled and reported; without one, only
+    /// the last (the mask head runs only where its output is used).
+    pub(crate) fn run(
         &self,
         left: &Tensor,
         right: &Tensor,
         iters: usize,
-        observer: Option<&mut Observer>,
-    ) -> Result<Tensor> {
-        Ok(self
-            .run_outputs(
-                left,
-                right,
-                iters,
-                Hooks {
-                    observer,
-                    ..Hooks::default()
-                },
-                false,
-            )?
-            .disparity)
-    }
-
-    /// [`MCStereo::run`], and with `confidence` also the last iteration's
-    /// confidence (see [`update::Refined::confidence`]) upsampled with the same
-    /// convex mask as the disparity.
-    fn run_outputs(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        iters: usize,
-        hooks: Hooks,
         confidence: bool,
+        hooks: Hooks,
     ) -> Result<Output> {
+        check_iters(iters)?;
         let Hooks {
             mut observer,
             mut progress,
@@ -343,13 +296,10 @@ impl MCStereo {
             context,
             pyramid,
             mut disp_topk,
-        } = self.install(|| self.prepare_here(left, right, clock.as_deref_mut()))?;
+        } = self.install(|| self.prepare(left, right, clock.as_deref_mut()))?;
         let mut block_gates = BlockGates::new(&gates, &context);
         let mut last = None;
         for index in 0..iters {
-            if let Some(progress) = progress.as_mut() {
-                progress(index, iters)?;
-            }
             let is_last = index + 1 == iters;
             let want = Want {
                 mask: observer.is_some() || is_last,
@@ -363,7 +313,7 @@ impl MCStereo {
                     disp_topk: &disp_topk,
                     want,
                 };
-                self.iterate(step, &mut net, clock.as_deref_mut())
+                self.step(step, &mut net, clock.as_deref_mut(), &mut Unprobed)
             })?;
             if let Some(output) = output {
                 if let Some(observer) = observer.as_mut() {
@@ -377,18 +327,23 @@ impl MCStereo {
                 last = Some(output);
             }
             disp_topk = next;
+            if let Some(progress) = progress.as_mut() {
+                progress(index + 1, iters)?;
+            }
         }
-        last.ok_or_else(|| Error::input("the iteration count must be at least 1, got 0"))
+        last.ok_or_else(|| Error::bug("the last iteration gave no output"))
     }
 
     /// One iteration: lookup, update, refinement; returns the next hypotheses
     /// and, when `want.mask`, the outputs upsampled to the input size. Runs on
-    /// the model's pool; the observer is called outside (it need not be `Send`).
-    fn iterate(
+    /// the caller's thread (the loop above installs it on the pool); `probe`
+    /// sees each intermediate and gives what the iteration goes on with.
+    pub(crate) fn step(
         &self,
         step: Step,
         net: &mut [Tensor; 3],
         mut clock: Option<&mut Clock>,
+        probe: &mut dyn Probe,
     ) -> Result<(Tensor, Option<Output>)> {
         let Step {
             index,
@@ -400,13 +355,16 @@ impl MCStereo {
         let stage = self.config.stage(index);
         let block = &self.update_blocks[stage.update_block];
         let lookup = pyramid.lookup(disp_topk, stage.radius)?;
+        let corr = probe.correlation(lookup.corr)?;
         lap(&mut clock, "lookup")?;
         let gates = gates.of(stage.update_block, block)?;
-        let out = block.forward(net, gates, &lookup.corr, disp_topk, want.mask)?;
+        let out = block.forward(net, gates, &corr, disp_topk, want.mask)?;
+        probe.hidden(net)?;
+        let delta_cost = probe.delta_cost(out.delta_cost)?;
         lap(&mut clock, &format!("update_block_{}", stage.update_block))?;
         let refined = refine(
             &lookup.local_cost,
-            &out.delta_cost,
+            &delta_cost,
             disp_topk,
             stage.radius,
             stage.peaks_kept,
@@ -415,6 +373,7 @@ impl MCStereo {
         let Some(mask) = out.mask else {
             return Ok((refined.disp_topk, None));
         };
+        let mask = probe.mask(mask)?;
         let factor = self.config.factor();
         let confidence = match want.confidence {
             true => Some(upsample_confidence(&refined.confidence()?, &mask, factor)?),
@@ -428,125 +387,9 @@ impl MCStereo {
         Ok((refined.disp_topk, Some(output)))
     }
 
-    /// Disparity of the left image, in pixels, at the input size: (B, H, W).
-    /// Images are 0..255 float (B, 3, H, W) of any size; they are padded to a
-    /// multiple of 32 by replication and the result is cropped back.
-    pub fn disparity(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<Tensor> {
-        Ok(self
-            .padded(left, right, iters, false, Hooks::default())?
-            .disparity)
-    }
-
-    /// [`MCStereo::disparity`] and, from the same forward pass, a per-pixel
-    /// confidence in [0, 1], (B, H, W): the probability mass that the last
-    /// iteration's refined cost puts within one 1/4-scale sample step of its
-    /// expected disparity ([`update::Refined::confidence`]), brought to the
-    /// input size by the same convex upsampling as the disparity. The
-    /// disparity is bit-identical to [`MCStereo::disparity`]'s.
-    pub fn disparity_with_confidence(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        iters: usize,
-    ) -> Result<(Tensor, Tensor)> {
-        let out = self.padded(left, right, iters, true, Hooks::default())?;
-        let confidence = out
-            .confidence
-            .ok_or_else(|| Error::bug("no confidence was computed"))?;
-        Ok((out.disparity, confidence))
-    }
-
-    /// [`MCStereo::disparity`], and with `confidence` also the confidence of
-    /// [`MCStereo::disparity_with_confidence`], calling `progress` before
-    /// every iteration. The outputs are bit-identical to those two methods'.
-    pub fn disparity_with_progress(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        iters: usize,
-        confidence: bool,
-        progress: &mut Progress,
-    ) -> Result<(Tensor, Option<Tensor>)> {
-        let hooks = Hooks {
-            progress: Some(progress),
-            ..Hooks::default()
-        };
-        let out = self.padded(left, right, iters, confidence, hooks)?;
-        Ok((out.disparity, out.confidence))
-    }
-
-    /// The disparity of the right image, (B, H, W): right pixel x matches
-    /// left pixel `x + d_R(x)`. Mirrored, the right image is a left view
-    /// whose partner is the mirrored left image, so the model runs on that
-    /// pair unchanged and its output is mirrored back. `progress` is called
-    /// before every iteration.
-    pub fn right_disparity(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        iters: usize,
-        progress: Option<&mut Progress>,
-    ) -> Result<Tensor> {
-        let hooks = Hooks {
-            progress,
-            ..Hooks::default()
-        };
-        let out = self.padded(&mirrored(right)?, &mirrored(left)?, iters, false, hooks)?;
-        mirrored(&out.disparity)
-    }
-
-    /// Pads, runs, and crops both outputs back to the input size, (B, H, W).
-    fn padded(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        iters: usize,
-        confidence: bool,
-        hooks: Hooks,
-    ) -> Result<Output> {
-        check_pair(left, right, iters)?;
-        let (_, _, h, w) = left.dims4()?;
-        self.check_fits_holding(h, w, 1)?;
-        let before = budget::address_space_in_use();
-        let padder = InputPadder::new(h, w);
-        let out = self.run_outputs(
-            &padder.pad(left)?,
-            &padder.pad(right)?,
-            iters,
-            hooks,
-            confidence,
-        )?;
-        if let (Some(before), Some(after)) = (before, budget::address_space_in_use()) {
-            memory::record_kept(after.saturating_sub(before));
-        }
-        let crop =
-            |t: &Tensor| -> Result<Tensor> { Ok(padder.unpad(&t.squeeze(1)?)?.contiguous()?) };
-        Ok(Output {
-            disparity: crop(&out.disparity)?,
-            confidence: out.confidence.as_ref().map(crop).transpose()?,
-        })
-    }
-
-    /// [`MCStereo::disparity`] with every stage timed: `fnet` (both images),
-    /// `cnet` (with the `context_zqr_convs`), `volume` (with its pyramid and
-    /// the initial top-k), then per iteration `lookup`, `update_block_N`,
-    /// `refine`, and `upsample` for the last; `other` is the rest (padding,
-    /// normalising, cropping). The encoders run one after the other here, so
-    /// the total exceeds a plain run's by the overlap they have there.
-    pub fn profile(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<StageTimes> {
-        let mut clock = Clock::start(&self.device)?;
-        let hooks = Hooks {
-            clock: Some(&mut clock),
-            ..Hooks::default()
-        };
-        self.padded(left, right, iters, false, hooks)?;
-        clock.lap("other")?;
-        Ok(clock.times)
-    }
-
-    /// Runs the feature encoder alone on an image in 0..255 (for parity checks and
-    /// feature extraction). The result has the input's dtype.
-    pub fn features(&self, image: &Tensor) -> Result<Tensor> {
+    /// The feature encoder alone on an image in 0..255; the result has the
+    /// input's dtype.
+    pub(crate) fn features(&self, image: &Tensor) -> Result<Tensor> {
         self.install(|| {
             let x = image
                 .to_device(&self.device)?
@@ -555,7 +398,44 @@ impl MCStereo {
             Ok(self.fnet.forward(&x)?.to_dtype(image.dtype())?)
         })
     }
+
+    /// The context encoder's outputs for an image normalised to -1..1.
+    pub(crate) fn context(&self, image: &Tensor) -> Result<ContextOutputs> {
+        Ok(self.install(|| self.cnet.forward(image))?)
+    }
+
+    /// The gate biases of every GRU level, from the context encoder's outputs.
+    pub(crate) fn gates(&self, cnet: &ContextOutputs) -> Result<Vec<GateContext>> {
+        Ok(self.context_zqr_convs.split(cnet)?.1)
+    }
 }
+
+/// What an iteration goes on with at each intermediate: the run's own values
+/// in a run; a dump's in `verify`, which compares each stage on the
+/// original's inputs.
+pub(crate) trait Probe {
+    /// The correlation features the lookup gave.
+    fn correlation(&mut self, corr: Tensor) -> Result<Tensor> {
+        Ok(corr)
+    }
+    /// The GRU hidden states after the update.
+    fn hidden(&mut self, _net: &[Tensor; 3]) -> Result<()> {
+        Ok(())
+    }
+    /// The update block's cost change.
+    fn delta_cost(&mut self, delta: Tensor) -> Result<Tensor> {
+        Ok(delta)
+    }
+    /// The convex upsampling mask.
+    fn mask(&mut self, mask: Tensor) -> Result<Tensor> {
+        Ok(mask)
+    }
+}
+
+/// A run's probe: every value goes on as computed.
+struct Unprobed;
+
+impl Probe for Unprobed {}
 
 /// A tier that cannot be used is a bad input (`MCSTEREO_ISA`, or a tier asked
 /// for that this CPU lacks).
@@ -567,22 +447,22 @@ impl From<IsaError> for Error {
 
 /// The callbacks of one run.
 #[derive(Default)]
-struct Hooks<'a, 'o, 'p> {
-    observer: Option<&'a mut Observer<'o>>,
-    progress: Option<&'a mut Progress<'p>>,
-    clock: Option<&'a mut Clock>,
+pub(crate) struct Hooks<'a, 'o, 'p> {
+    pub(crate) observer: Option<&'a mut Observer<'o>>,
+    pub(crate) progress: Option<&'a mut Progress<'p>>,
+    pub(crate) clock: Option<&'a mut Clock>,
 }
 
 /// The gate biases of the update block in use ([`UpdateBlock::gates`]), made
 /// when its stage begins; one block's at a time, as the stages run in turn.
-struct BlockGates<'a> {
+pub(crate) struct BlockGates<'a> {
     levels: &'a [GateContext],
     context: &'a Tensor,
     made: Option<(usize, Vec<GateContext>)>,
 }
 
 impl<'a> BlockGates<'a> {
-    fn new(levels: &'a [GateContext], context: &'a Tensor) -> Self {
+    pub(crate) fn new(levels: &'a [GateContext], context: &'a Tensor) -> Self {
         Self {
             levels,
             context,
@@ -600,27 +480,29 @@ impl<'a> BlockGates<'a> {
 }
 
 /// What one iteration reads.
-struct Step<'a, 'g> {
-    index: usize,
-    gates: &'a mut BlockGates<'g>,
-    pyramid: &'a CostPyramid,
-    disp_topk: &'a Tensor,
-    want: Want,
+pub(crate) struct Step<'a, 'g> {
+    pub(crate) index: usize,
+    pub(crate) gates: &'a mut BlockGates<'g>,
+    pub(crate) pyramid: &'a CostPyramid,
+    pub(crate) disp_topk: &'a Tensor,
+    pub(crate) want: Want,
 }
 
 /// What an iteration computes beyond the next hypotheses.
 #[derive(Clone, Copy)]
-struct Want {
+pub(crate) struct Want {
     /// The mask head, and with it the upsampled disparity.
-    mask: bool,
+    pub(crate) mask: bool,
     /// The upsampled confidence (needs `mask`).
-    confidence: bool,
+    pub(crate) confidence: bool,
 }
 
-/// The last iteration's upsampled outputs.
-struct Output {
-    disparity: Tensor,
-    confidence: Option<Tensor>,
+/// What a run gives: the disparity in pixels and, on request, the confidence
+/// in [0, 1] from the same forward pass, both (B, H, W) at the input size.
+#[derive(Debug, Clone)]
+pub struct Output {
+    pub disparity: Tensor,
+    pub confidence: Option<Tensor>,
 }
 
 /// Convex upsampling of a map that, unlike a disparity, does not scale with
@@ -650,55 +532,9 @@ fn precision_dtypes(device: &Device, precision: Precision) -> (DType, DType) {
     }
 }
 
-/// `x` with its last dimension (the image width) reversed, on its own device.
-fn mirrored(x: &Tensor) -> Result<Tensor> {
-    let width = x.dim(x.rank() - 1)?;
-    let reversed: Vec<u32> = (0..width as u32).rev().collect();
-    let index = Tensor::from_vec(reversed, width, x.device())?;
-    Ok(x.index_select(&index, x.rank() - 1)?)
-}
-
-fn check_pair(left: &Tensor, right: &Tensor, iters: usize) -> Result<()> {
-    if iters == 0 {
-        return Err(Error::input(
-            "the iteration count must be at least 1, got 0",
-        ));
-    }
-    let (l, r) = (left.dims(), right.dims());
-    if l.len() != 4 || l[1] != 3 {
-        return Err(Error::input(format!(
-            "images must be (B, 3, H, W), got {l:?}"
-        )));
-    }
-    if l != r {
-        return Err(Error::input(format!(
-            "left image is {l:?} but right image is {r:?}"
-        )));
-    }
-    if l[2] == 0 || l[3] == 0 {
-        return Err(Error::input(format!("images must not be empty, got {l:?}")));
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn mirrored_reverses_every_row_of_every_plane() {
-        let x = Tensor::arange(0f32, 12., &Device::Cpu)
-            .unwrap()
-            .reshape((1, 2, 2, 3))
-            .unwrap();
-        let got: Vec<f32> = mirrored(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
-        assert_eq!(got, [2., 1., 0., 5., 4., 3., 8., 7., 6., 11., 10., 9.]);
-    }
 
     #[test]
     fn thread_counts_outside_1_to_the_cap_are_refused_with_the_cap() {

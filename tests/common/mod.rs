@@ -62,7 +62,7 @@ pub fn exclusive() -> MutexGuard<'static, ()> {
 }
 
 /// The model of `case-a/checkpoint.pth` on `isa`, built once per tier and test
-/// binary with `MCStereo::new`.
+/// binary.
 pub fn model_on(isa: Isa) -> &'static MCStereo {
     static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] = [const { OnceLock::new() }; 4];
     let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
