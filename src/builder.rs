@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::kernels::isa::{self, Isa};
 use crate::model::config::{Config, Precision};
 use crate::model::{check_threads, Network};
-use crate::MCStereo;
+use crate::stereo::MCStereo;
 
 /// Options for loading an [`MCStereo`]; made by [`MCStereo::builder`].
 ///

@@ -34,9 +34,12 @@
 
 #![deny(unsafe_op_in_unsafe_fn)]
 
-// Layers, from the bottom: `kernels` (CPU custom ops) ← `model` (the network and
-// its Config) ← `checkpoint` (reading and checking weights) ← `io`, `eval`,
-// `verify` (files, metrics, stage-by-stage checks) ← the `mcstereo` binary.
+// Layers, from the bottom: the leaves (`error`, `message`, `bounded_read`,
+// `atomic`, `testing`) ← `kernels` (CPU custom ops) ← `model` (the network and
+// its Config) ← `checkpoint` (reading and checking weights) ← `builder` and
+// `stereo` (`MCStereo`) ← `io`, `geometry`, `eval`, `predict`, `verify` ← the
+// `mcstereo` binary. tests/layers.rs fails on a `crate::` use that runs back up.
+mod atomic;
 pub mod bounded_read;
 mod builder;
 pub mod checkpoint;

@@ -218,11 +218,7 @@ impl Model {
     /// "f64", "f32" or "mixed": the precision of the feature encoder and the volume.
     #[getter]
     fn precision(&self) -> &'static str {
-        match self.inner.config().feature_precision {
-            Precision::F64 => "f64",
-            Precision::F32 => "f32",
-            Precision::Mixed => "mixed",
-        }
+        self.inner.config().feature_precision.name()
     }
 
     /// The SIMD tier of the CPU kernels (avx512, avx2, neon or portable).

@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use candle_core::{Device, Tensor};
 use sha2::{Digest, Sha256};
 
+use crate::atomic::{in_place, write_atomic};
 use crate::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use crate::checkpoint::weights::read_model_tensors;
 use crate::error::{Error, Result};
@@ -162,13 +163,15 @@ impl Staging {
         }
     }
 
-    /// Writes and syncs one file, so that no crash renames an empty one.
+    /// Writes and syncs one file in place (the folder is this run's own), so
+    /// that no crash renames an empty one.
     fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {
         let path = self.dir.join(name);
-        let mut file = fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
-        file.write_all(bytes)
-            .and_then(|()| file.sync_all())
-            .map_err(|e| Error::io(&path, e))
+        in_place(|| {
+            write_atomic(&path, |w| {
+                w.write_all(bytes).map_err(|e| Error::io(&path, e))
+            })
+        })
     }
 
     fn rename_to(mut self, out_dir: &Path) -> Result<()> {

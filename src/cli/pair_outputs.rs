@@ -47,14 +47,16 @@ impl PairOutputs {
     }
 
     /// Runs `write` on the staged paths of the outputs, then commits them
-    /// all or none; an error names the output, not its staged file.
+    /// all or none; an error names the output, not its staged file. The
+    /// library's writers write the staged files in place: the stage's
+    /// renames are the only ones.
     pub fn write(&self, write: impl FnOnce(&PairOutputs) -> Result<()>) -> Result<()> {
         let mut stage = Stage::begin();
         let staged = PairOutputs {
             disparity: stage.temp(&self.disparity)?,
             extras: self.extras.try_map(|p| stage.temp(p))?,
         };
-        write(&staged).map_err(|e| stage.name_output(e))?;
+        mcstereo::io::in_place(|| write(&staged)).map_err(|e| stage.name_output(e))?;
         stage.commit()
     }
 }

@@ -154,9 +154,11 @@ impl Report {
                 .collect();
             let mut stage = Stage::begin();
             let tmp = stage.temp(path)?;
-            mcstereo::io::write_atomic(&tmp, |w| {
-                std::io::Write::write_all(w, text.as_bytes())
-                    .map_err(|e| mcstereo::Error::io(path, e))
+            mcstereo::io::in_place(|| {
+                mcstereo::io::write_atomic(&tmp, |w| {
+                    std::io::Write::write_all(w, text.as_bytes())
+                        .map_err(|e| mcstereo::Error::io(path, e))
+                })
             })
             .map_err(|e| stage.name_output(e.into()))?;
             stage.commit()?;

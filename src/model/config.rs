@@ -28,7 +28,7 @@ pub struct UpdateBlockConfig {
 /// The precision of the feature encoder `fnet` and the correlation volume on
 /// the CPU (other devices always use f32). The rest of the network is f32.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(try_from = "String", into = "&'static str")]
 pub enum Precision {
     /// Keeps every top-k pick of the parity cases (see docs/parity.md, "Float64 features").
     #[default]
@@ -40,18 +40,46 @@ pub enum Precision {
     Mixed,
 }
 
+impl Precision {
+    /// Every precision, in the order their names are listed.
+    pub const ALL: [Precision; 3] = [Precision::F64, Precision::F32, Precision::Mixed];
+
+    /// The one name of a precision in config.json, on the command line and
+    /// in Python: `f64`, `f32` or `mixed`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+            Precision::Mixed => "mixed",
+        }
+    }
+}
+
 impl std::str::FromStr for Precision {
     type Err = Error;
 
     fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "f64" => Ok(Precision::F64),
-            "f32" => Ok(Precision::F32),
-            "mixed" => Ok(Precision::Mixed),
-            _ => Err(Error::input(format!(
-                "precision must be f64, f32 or mixed, got '{s}'"
-            ))),
-        }
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names = Self::ALL.map(Precision::name).join(", ");
+                Error::input(format!("precision must be one of {names}, got '{s}'"))
+            })
+    }
+}
+
+impl TryFrom<String> for Precision {
+    type Error = Error;
+
+    fn try_from(name: String) -> Result<Self> {
+        name.parse()
+    }
+}
+
+impl From<Precision> for &'static str {
+    fn from(precision: Precision) -> Self {
+        precision.name()
     }
 }
 

@@ -1,0 +1,251 @@
+//! Writing a file all or nothing, for every writer of the crate: a leaf
+//! below `checkpoint` and `io`, so that both write the one way.
+//!
+//! [`write_atomic`] fills a temporary file beside the output and renames it
+//! into place. A caller that makes outputs all or nothing itself, writing
+//! them into a private folder and renaming them from there (the `mcstereo`
+//! binary's per-pair stage), runs its writers under [`in_place`], so that no
+//! output is renamed twice.
+
+use std::cell::Cell;
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, BufWriter};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{Error, Result};
+
+thread_local! {
+    /// Inside [`in_place`] on this thread.
+    static IN_PLACE: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every [`write_atomic`] of this thread writing its file
+/// where it is named, as a new file (an existing one is an error), synced,
+/// without a temporary or a rename: for outputs in a folder of the caller's
+/// own that it renames into place itself. A write that fails removes its file.
+pub fn in_place<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            IN_PLACE.with(|c| c.set(self.0));
+        }
+    }
+    let _restore = Restore(IN_PLACE.with(|c| c.replace(true)));
+    f()
+}
+
+/// Distinguishes temp files of concurrent writers within one process (the pid
+/// alone only separates processes).
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `path` atomically: `write` fills a temporary file in the same folder
+/// (`.{name}.tmp-{pid}-{n}`, the name cut to 200 bytes to fit NAME_MAX), which
+/// is flushed, synced and renamed over `path`.
+/// On any error (or a panic in `write`) the temporary file is removed and
+/// `path` is left untouched.
+///
+/// A missing output folder, or one that cannot be written, is reported as
+/// [`Error::Io`] naming that folder or the output path. Under [`in_place`]
+/// the file is written where it is named instead.
+pub fn write_atomic<F>(path: impl AsRef<Path>, write: F) -> Result<()>
+where
+    F: FnOnce(&mut BufWriter<File>) -> Result<()>,
+{
+    let path = path.as_ref();
+    if IN_PLACE.with(Cell::get) {
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        let guard = TempGuard(Some(path.to_path_buf()));
+        fill_and_sync(file, path, write)?;
+        guard.disarm();
+        return Ok(());
+    }
+    let tmp = temp_path_for(path)?;
+    let file = File::create(&tmp).map_err(|e| {
+        // The output, not its hidden temporary, is what the user can act on.
+        let message = format!("cannot create a temporary file beside it: {e}");
+        Error::io(path, io::Error::new(e.kind(), message))
+    })?;
+    // Created: from here on the guard removes it unless the rename succeeds.
+    let guard = TempGuard(Some(tmp.clone()));
+    fill_and_sync(file, path, write)?;
+    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+    guard.disarm();
+    Ok(())
+}
+
+/// Runs `write` on `file` through a buffer, then flushes and syncs it: before
+/// a rename, so that a crash cannot leave a renamed but empty file.
+fn fill_and_sync<F>(file: File, path: &Path, write: F) -> Result<()>
+where
+    F: FnOnce(&mut BufWriter<File>) -> Result<()>,
+{
+    let mut writer = BufWriter::new(file);
+    write(&mut writer)?;
+    let file = writer
+        .into_inner()
+        .map_err(|e| Error::io(path, e.into_error()))?;
+    file.sync_all().map_err(|e| Error::io(path, e))
+}
+
+/// Checks the output folder and picks the temporary name next to `path`.
+fn temp_path_for(path: &Path) -> Result<PathBuf> {
+    let invalid =
+        |message: &str| Error::io(path, io::Error::new(io::ErrorKind::InvalidInput, message));
+    let name = path
+        .file_name()
+        .ok_or_else(|| invalid("output path has no file name"))?;
+    if path.is_dir() {
+        return Err(invalid("output path is a folder, not a file"));
+    }
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        let (kind, message) = if folder.exists() {
+            (io::ErrorKind::InvalidInput, "output folder is not a folder")
+        } else {
+            (io::ErrorKind::NotFound, "output folder does not exist")
+        };
+        return Err(Error::io(folder, io::Error::new(kind, message)));
+    }
+    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    let tmp_name = format!(
+        ".{}.tmp-{}-{n}",
+        name_prefix(&name.to_string_lossy(), TEMP_NAME_KEEP),
+        std::process::id()
+    );
+    Ok(folder.join(tmp_name))
+}
+
+/// Bytes of the output's name kept in its temporary's name: with the dot and
+/// the `.tmp-PID-N` suffix (at most 1 + 5 + 10 + 1 + 20 bytes) it stays
+/// within NAME_MAX, 255 bytes, however long the output's name is.
+const TEMP_NAME_KEEP: usize = 200;
+
+/// The longest prefix of `name` of at most `max` bytes that ends on a character.
+fn name_prefix(name: &str, max: usize) -> &str {
+    let mut end = name.len().min(max);
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    &name[..end]
+}
+
+/// Removes the temporary file when dropped, unless disarmed after the rename.
+struct TempGuard(Option<PathBuf>);
+
+impl TempGuard {
+    fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for TempGuard {
+    fn drop(&mut self) {
+        if let Some(tmp) = self.0.take() {
+            // Best effort: the original error is the one worth reporting.
+            let _ = fs::remove_file(tmp);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::write_all;
+    use crate::testing::TempDir;
+
+    #[test]
+    fn write_atomic_replaces_file_and_leaves_no_temp() {
+        let dir = TempDir::new("atomic");
+        let path = dir.join("out.txt");
+        std::fs::write(&path, b"old").unwrap();
+        write_atomic(&path, |w| write_all(w, b"new contents", &path)).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new contents");
+        assert_eq!(dir.entries(), vec!["out.txt".to_string()]);
+    }
+
+    #[test]
+    fn write_atomic_keeps_old_file_on_error() {
+        let dir = TempDir::new("atomic-err");
+        let path = dir.join("out.txt");
+        std::fs::write(&path, b"old").unwrap();
+        let result = write_atomic(&path, |w| {
+            write_all(w, b"partial", &path)?;
+            Err(Error::input("simulated failure"))
+        });
+        assert!(matches!(result, Err(Error::Input(_))));
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert_eq!(dir.entries(), vec!["out.txt".to_string()]);
+    }
+
+    #[test]
+    fn write_atomic_cleans_up_after_panic() {
+        let dir = TempDir::new("atomic-panic");
+        let path = dir.join("out.txt");
+        let result = std::panic::catch_unwind(|| {
+            let _ = write_atomic(&path, |_| panic!("writer panicked"));
+        });
+        assert!(result.is_err());
+        assert!(dir.entries().is_empty());
+    }
+
+    #[test]
+    fn write_atomic_names_missing_folder() {
+        let dir = TempDir::new("atomic-missing");
+        let folder = dir.join("no-such-folder");
+        let path = folder.join("out.txt");
+        let err = write_atomic(&path, |_| Ok(())).unwrap_err();
+        match &err {
+            Error::Io { path: p, error } => {
+                assert_eq!(p, &folder);
+                assert_eq!(error.kind(), io::ErrorKind::NotFound);
+            }
+            other => panic!("unexpected error {other:?}"),
+        }
+        assert!(err.to_string().contains("no-such-folder"));
+    }
+
+    #[test]
+    fn write_atomic_takes_a_name_of_name_max_bytes() {
+        let dir = TempDir::new("atomic-long");
+        let name = format!("{}é.txt", "x".repeat(248)); // 255 bytes
+        let path = dir.join(&name);
+        write_atomic(&path, |w| write_all(w, b"long", &path)).unwrap();
+        assert_eq!(dir.entries(), vec![name]);
+    }
+
+    #[test]
+    fn in_place_writes_the_file_itself_and_removes_it_on_error() {
+        let dir = TempDir::new("atomic-in-place");
+        let path = dir.join("out.txt");
+        in_place(|| write_atomic(&path, |w| write_all(w, b"staged", &path))).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"staged");
+        assert_eq!(dir.entries(), vec!["out.txt".to_string()]);
+        let failed = dir.join("failed.txt");
+        let result = in_place(|| {
+            write_atomic(&failed, |w| {
+                write_all(w, b"partial", &failed)?;
+                Err(Error::input("simulated failure"))
+            })
+        });
+        assert!(result.is_err());
+        assert_eq!(dir.entries(), vec!["out.txt".to_string()]);
+        // Outside the scope, writes are atomic again: an existing file is replaced.
+        write_atomic(&path, |w| write_all(w, b"new", &path)).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+    }
+
+    #[test]
+    fn write_atomic_refuses_folder_as_output() {
+        let dir = TempDir::new("atomic-dir");
+        let err = write_atomic(dir.path(), |_| Ok(())).unwrap_err();
+        assert!(err.to_string().contains("is a folder"), "{err}");
+    }
+}
