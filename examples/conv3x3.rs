@@ -10,7 +10,7 @@
 //! count the work runs inside a rayon pool of that size with RAYON_NUM_THREADS set to match
 //! (candle's CPU backend reads it on every call).
 
-use candle_core::{Device, Tensor};
+use mcstereo::candle::{Device, Tensor};
 use mcstereo::kernels::isa;
 use mcstereo::kernels::winograd::{conv3x3_reference, Conv3x3, Tile};
 use std::time::Instant;
@@ -34,7 +34,7 @@ fn time_ms(runs: usize, mut f: impl FnMut()) -> (f64, f64) {
     (t[t.len() / 2], t[0])
 }
 
-fn main() -> candle_core::Result<()> {
+fn main() -> mcstereo::candle::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let threads: Vec<usize> = args
         .get(1)
@@ -49,7 +49,7 @@ fn main() -> candle_core::Result<()> {
         (512, 128, 64, 128),
     ];
     let dev = Device::Cpu;
-    let tier = isa::selected().map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    let tier = isa::selected().map_err(|e| mcstereo::candle::Error::Msg(e.to_string()))?;
     println!("isa = {tier}");
     for &nt in &threads {
         // SAFETY: edition 2021 set_var is safe; no other thread reads the environment here.
@@ -85,19 +85,20 @@ fn main() -> candle_core::Result<()> {
             let flop = 2.0 * (cout * cin * 9 * h * w) as f64;
             for tile in Tile::ALL {
                 let conv = Conv3x3::new(&wt, Some(&b), tier, tile)?;
-                let (t_ref, t_win, err) = pool.install(|| -> candle_core::Result<Measured> {
-                    let t_ref = time_ms(runs, || {
-                        conv3x3_reference(&x, &wt, Some(&b)).unwrap();
-                    });
-                    let t_win = time_ms(runs, || {
-                        conv.forward(&x).unwrap();
-                    });
-                    let r = conv3x3_reference(&x, &wt, Some(&b))?;
-                    let y = conv.forward(&x)?;
-                    let num = (&y - &r)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                    let den = r.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                    Ok((t_ref, t_win, (num / den).sqrt()))
-                })?;
+                let (t_ref, t_win, err) =
+                    pool.install(|| -> mcstereo::candle::Result<Measured> {
+                        let t_ref = time_ms(runs, || {
+                            conv3x3_reference(&x, &wt, Some(&b)).unwrap();
+                        });
+                        let t_win = time_ms(runs, || {
+                            conv.forward(&x).unwrap();
+                        });
+                        let r = conv3x3_reference(&x, &wt, Some(&b))?;
+                        let y = conv.forward(&x)?;
+                        let num = (&y - &r)?.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+                        let den = r.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+                        Ok((t_ref, t_win, (num / den).sqrt()))
+                    })?;
                 println!(
                     "{:>5} {:>5} {:>4} {:>4} {:>4} | {:>10.3} {:>8.1} | {:>10.3} {:>8.1} {:>8.1} | {:>6.2}x {:>9.2e}",
                     cin,

@@ -6,7 +6,7 @@
 //! WEIGHTS is a released `.pth`, a `.safetensors`, or a folder made by `mcstereo convert`.
 
 use anyhow::{bail, Context, Result};
-use candle_core::Device;
+use mcstereo::candle::Device;
 use mcstereo::io::{load_image, write_npy_map, FloatMap, MapKind};
 use mcstereo::MCStereo;
 

@@ -18,7 +18,7 @@ use crate::stereo::MCStereo;
 ///
 /// ```no_run
 /// # fn main() -> mcstereo::Result<()> {
-/// use mcstereo::kernels::isa::Isa;
+/// use mcstereo::Isa;
 /// use mcstereo::{MCStereo, Precision};
 /// let model = MCStereo::builder()
 ///     .threads(4)

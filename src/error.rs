@@ -50,8 +50,9 @@ pub enum ErrorKind {
 }
 
 /// Everything that can go wrong in `mcstereo`, from reading files to running
-/// the model. Match on [`Error::kind`]; the variants may grow.
-#[derive(Debug, thiserror::Error)]
+/// the model. Match on [`Error::kind`]; the variants may grow. `Debug` shows
+/// the message, so that a `main` returning this error prints one line.
+#[derive(thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
     /// A file or folder could not be read or written.
@@ -93,6 +94,12 @@ pub enum Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl std::fmt::Debug for Error {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Display::fmt(self, f)
+    }
+}
 
 impl Error {
     pub fn io(path: impl AsRef<Path>, error: std::io::Error) -> Self {

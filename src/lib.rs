@@ -3,7 +3,7 @@
 //! are and computes what the original computes.
 //!
 //! ```
-//! use candle_core::Device;
+//! use mcstereo::candle::Device;
 //! use mcstereo::io::{load_image, write_map, FloatMap, MapKind};
 //! use mcstereo::MCStereo;
 //!
@@ -40,26 +40,54 @@
 // `stereo` (`MCStereo`) ← `io`, `geometry`, `eval`, `predict`, `verify` ← the
 // `mcstereo` binary. tests/layers.rs fails on a `crate::` use that runs back up.
 mod atomic;
-pub mod bounded_read;
+mod bounded_read;
 mod builder;
 pub mod checkpoint;
-pub mod error;
+mod error;
 pub mod eval;
 pub mod geometry;
 pub mod io;
+// The SIMD kernels, which move to their own crate (crates/mcstereo-kernels);
+// reached only by the tests until then.
+#[doc(hidden)]
 pub mod kernels;
 pub mod message;
-pub mod model;
+mod model;
 pub mod predict;
 mod stereo;
 // Fixture paths, NaN-safe comparisons, a seeded RNG and CRC32 for `mcstereo
-// verify`, the tests and the fuzz targets: shared, but not part of the API.
+// verify`, the tests and the fuzz targets, and the internals the tests reach
+// (kernel tiers, the memory estimate): shared, but not part of the API.
 #[doc(hidden)]
 pub mod testing;
 pub mod verify;
 
+/// The tensor library the API speaks: `mcstereo::candle::{Device, Tensor}`.
+pub use candle_core as candle;
+/// Candle's `VarBuilder`, for [`Builder::build`].
+pub use candle_nn;
+
 pub use builder::Builder;
 pub use error::{Error, ErrorKind, Result};
+pub use kernels::isa::{matmul_isa, Isa};
+pub use model::clock::StageTimes;
 pub use model::config::{Config, Precision, Stage, UpdateBlockConfig};
-pub use model::{check_iters, IterationTrace, Observer, Output, Progress, MAX_ITERS};
+pub use model::{
+    check_iters, check_threads, max_threads, IterationTrace, Observer, Output, Progress, MAX_ITERS,
+    MAX_THREADS_PER_CPU,
+};
 pub use stereo::{MCStereo, Options, View};
+
+/// The ranges a [`Config`] is checked against.
+pub mod limits {
+    pub use crate::model::config::{
+        DEPTH_RANGE, FIRST_ITERATION_RANGE, MAX_DISP_RANGE, PEAKS_RANGE, RADIUS_RANGE,
+        SCHEDULE_ROWS_RANGE, UPDATE_BLOCKS_RANGE, WIDTH_RANGE,
+    };
+}
+
+/// The memory a pair needs, checked before anything of its size is
+/// allocated (every run checks it; a caller can check it before reading).
+pub mod memory {
+    pub use crate::model::memory::{check_fits, estimate, Estimate};
+}

@@ -5,8 +5,8 @@
 
 mod common;
 
-use candle_core::Tensor;
 use common::{fixture_path, load};
+use mcstereo::candle::Tensor;
 use mcstereo::{MCStereo, Options};
 
 fn model() -> MCStereo {

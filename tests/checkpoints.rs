@@ -11,9 +11,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use candle_core::{DType, Device, Tensor};
 use common::bin::{assert_clean_failure, assert_ok, mcstereo, s};
 use common::pickle::{crafted_dict, write_pth, write_stored_zip, write_zip, Crafted};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::checkpoint::convert::convert;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, StateDict};
@@ -54,7 +54,7 @@ fn crafted_safetensors(dir: &Path, name: &str, changes: &[(&str, &[f32])]) -> Pa
         sd.insert(key.to_string(), t);
     }
     let path = dir.join(name);
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     path
 }
 
@@ -134,7 +134,7 @@ fn all_nan_weights_give_one_short_line() {
         })
         .collect();
     let path = dir.join("all-nan.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let text = weights_error(MCStereo::builder().load(&path), &path);
     assert!(text.len() < 2000, "{} characters: {text}", text.len());
     assert!(text.contains(" more"), "{text}");
@@ -218,7 +218,7 @@ fn a_float16_checkpoint_is_refused_in_one_short_line() {
         .map(|(k, t)| (k.clone(), t.to_dtype(DType::F16).unwrap()))
         .collect();
     let path = dir.join("half.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let text = weights_error(MCStereo::builder().load(&path), &path);
     let expected = expected_tensors(&Config::default());
     let first = expected.keys().next().unwrap();
@@ -520,7 +520,7 @@ fn dump_with(tag: &str, name: &str, shape: &[usize]) -> (TempDir, PathBuf) {
 }
 
 fn verify_error(dir: &Path) -> String {
-    let model = common::model_on(mcstereo::kernels::isa::Isa::Portable);
+    let model = common::model_on(mcstereo::Isa::Portable);
     let dump = mcstereo::verify::Dump::open(dir).unwrap();
     let e = mcstereo::verify::verify(model, &dump).unwrap_err();
     let text = e.to_string();

@@ -489,7 +489,7 @@ fn thread_counts_are_refused_before_the_model_loads() {
         fixture_path("case-b", "left.png"),
         fixture_path("case-b", "right.png"),
     );
-    let cap = mcstereo::model::max_threads().to_string();
+    let cap = mcstereo::max_threads().to_string();
     // The weights do not exist: the thread count is checked first.
     for threads in ["0", "100000"] {
         let out = mcstereo(&[

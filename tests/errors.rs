@@ -7,9 +7,9 @@ mod common;
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
 use common::bin::scratch;
 use common::fixture_path;
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::{Error, ErrorKind, MCStereo, Options};
 
 fn model() -> MCStereo {

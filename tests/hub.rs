@@ -14,8 +14,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use candle_core::Device;
 use common::fixture_path;
+use mcstereo::candle::Device;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::testing::TempDir;
 use mcstereo::{Config, MCStereo};
@@ -131,10 +131,11 @@ fn scratch(tag: &str) -> TempDir {
 
 /// The model's fnet output on a small image, to tell two loads apart.
 fn fingerprint(model: &MCStereo) -> Vec<f32> {
-    let image = candle_core::Tensor::ones((1, 3, 32, 32), candle_core::DType::F32, &Device::Cpu)
-        .unwrap()
-        .affine(100.0, 0.0)
-        .unwrap();
+    let image =
+        mcstereo::candle::Tensor::ones((1, 3, 32, 32), mcstereo::candle::DType::F32, &Device::Cpu)
+            .unwrap()
+            .affine(100.0, 0.0)
+            .unwrap();
     model
         .features(&image)
         .unwrap()

@@ -7,11 +7,11 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
-use candle_core::{Device, Tensor};
 use common::bin::{assert_clean_failure, s, scratch};
 use common::fixture_path;
+use mcstereo::candle::{Device, Tensor};
 use mcstereo::io::{ChannelOrder, Size, StereoImage};
-use mcstereo::model::memory::estimate;
+use mcstereo::memory::estimate;
 use mcstereo::predict::{predict, Request};
 use mcstereo::{Error, MCStereo};
 
@@ -190,7 +190,7 @@ fn max_pixels_replaces_the_budget_in_every_entry_point() {
             .contains("= 6144 pixels, over the cap of 1000 pixels"),
         "{e}"
     );
-    let tensor = Tensor::zeros((1, 3, 64, 96), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let tensor = Tensor::zeros((1, 3, 64, 96), mcstereo::candle::DType::F32, &Device::Cpu).unwrap();
     let e = model.disparity(&tensor, &tensor, 1).unwrap_err();
     assert!(matches!(e, Error::Memory(_)), "{e:?}");
     let right = mcstereo::Options {

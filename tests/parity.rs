@@ -8,8 +8,8 @@
 
 mod common;
 
-use candle_core::Tensor;
 use common::{diff_stats, dump, for_each_tier, load};
+use mcstereo::candle::Tensor;
 use mcstereo::verify::{end_to_end, verify, END_TO_END_MAX_PX};
 use mcstereo::MCStereo;
 
@@ -160,7 +160,7 @@ fn f32_features_stay_close() {
             .config(cfg.clone())
             .load(&path)
             .unwrap();
-        assert_eq!(model.feature_dtype(), candle_core::DType::F32);
+        assert_eq!(model.feature_dtype(), mcstereo::candle::DType::F32);
         for (case, iters, bound) in [("case-a", 32, F32_WITHIN_A), ("case-b", 10, F32_WITHIN_B)] {
             let (left, right) = (load(case, "image_left"), load(case, "image_right"));
             let disp = model.disparity(&left, &right, iters).unwrap();

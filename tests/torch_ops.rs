@@ -4,7 +4,7 @@
 //! Run with a torch install, e.g.
 //! `LIBTORCH_USE_PYTORCH=1 cargo test --release --features torch-tests --test torch_ops`.
 
-use candle_core::{DType, Device, Tensor};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::kernels;
 use mcstereo::kernels::isa::Isa;
 use mcstereo::kernels::winograd::{Conv3x3, Tile};
@@ -35,7 +35,7 @@ fn assert_close(name: &str, got: &Tensor, want: &TchTensor, tol: f32) -> Result<
     let (want, want_dims) = from_tch(want)?;
     assert_eq!(got.dims(), want_dims.as_slice(), "{name}: shape");
     let got: Vec<f64> = got
-        .to_dtype(candle_core::DType::F64)?
+        .to_dtype(mcstereo::candle::DType::F64)?
         .flatten_all()?
         .to_vec1()?;
     // NaN-aware: a NaN on either side fails the comparison.

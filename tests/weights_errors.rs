@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
 use common::pickle::{crafted_pickle, write_pth, write_stored_zip, Crafted, Pickle};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::checkpoint::pretrained::{read_config, CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, validate, StateDict};
 use mcstereo::testing::TempDir;
@@ -392,7 +392,7 @@ fn another_models_checkpoint_lists_missing_and_unexpected_keys() {
         sd.remove(*name);
     }
     let path = dir.join("renamed.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let loaded = read_state_dict(&path, &Device::Cpu).unwrap();
     let e = err_naming(
         validate(&path, loaded, &Config::default()),
@@ -435,7 +435,7 @@ fn another_models_checkpoint_lists_missing_and_unexpected_keys() {
     .map(|(k, t)| (format!("module.{k}"), t.unwrap()))
     .collect();
     let path = dir.join("resnet.safetensors");
-    candle_core::safetensors::save(&other, &path).unwrap();
+    mcstereo::candle::safetensors::save(&other, &path).unwrap();
     let expected = expected_tensors(&Config::default()).len();
     let message = err_naming(
         validate(
@@ -476,7 +476,7 @@ fn wrong_shape_and_dtype_name_the_tensor() {
     sd.insert(four_d.clone(), t);
     sd.insert(bias.clone(), sd[&bias].to_dtype(DType::F16).unwrap());
     let path = dir.join("reshaped.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let e = err_naming(
         validate(
             &path,
@@ -1070,7 +1070,7 @@ fn mutated_safetensors_never_panic() {
     .collect();
     let dir = scratch("fuzz-safetensors");
     let original_path = dir.join("original.safetensors");
-    candle_core::safetensors::save(&small, &original_path).unwrap();
+    mcstereo::candle::safetensors::save(&small, &original_path).unwrap();
     let original = std::fs::read(&original_path).unwrap();
     assert_eq!(read_state_dict(&original_path, &dev).unwrap().len(), 4);
     let path = dir.join("mutated.safetensors");

@@ -3,7 +3,7 @@
 //! safetensors file (JSON holds no NUL; without one the weights are empty).
 #![no_main]
 
-use candle_core::Device;
+use mcstereo::candle::Device;
 use libfuzzer_sys::fuzz_target;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::MCStereo;

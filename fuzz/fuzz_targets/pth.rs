@@ -2,7 +2,7 @@
 //! zip + pickle format by `read_state_dict`.
 #![no_main]
 
-use candle_core::Device;
+use mcstereo::candle::Device;
 use libfuzzer_sys::fuzz_target;
 use mcstereo::checkpoint::weights::read_state_dict;
 use mcstereo_fuzz::{assert_names, write_input};

@@ -5,7 +5,7 @@
 
 use std::io::{Cursor, Write};
 
-use candle_core::Device;
+use mcstereo::candle::Device;
 use libfuzzer_sys::fuzz_target;
 use mcstereo::checkpoint::weights::read_state_dict;
 use mcstereo_fuzz::{assert_names, write_input};

@@ -219,6 +219,9 @@ pub type Dict = Container<Vec<(Value, Value)>>;
 
 /// A value a state-dict pickle can build.
 #[derive(Debug, Clone)]
+// Bools, floats and bytes are held as the pickle gave them, though only
+// their kind is read.
+#[allow(dead_code)]
 pub enum Value {
     None,
     Bool(bool),

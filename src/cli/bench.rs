@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use super::stdout::outln;
 use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
+use mcstereo::candle::{Device, Tensor};
 use mcstereo::io::image::MAX_IMAGE_SIDE;
-use mcstereo::model::clock::StageTimes;
+use mcstereo::StageTimes;
 use mcstereo::{MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
@@ -218,7 +218,7 @@ fn report(
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
     let isa = model.isa().name();
-    let matmul_isa = mcstereo::kernels::isa::matmul_isa().name();
+    let matmul_isa = mcstereo::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({
             "height": args.height, "width": args.width, "iters": args.iters,

@@ -2,7 +2,7 @@
 //! pixel is decoded.
 
 use anyhow::{anyhow, Result};
-use mcstereo::model::memory::{self, estimate};
+use mcstereo::memory::{self, estimate};
 
 /// Refuses a size whose padded pixel count exceeds `--max-pixels`, or,
 /// without the flag, whose estimated peak exceeds this process's memory

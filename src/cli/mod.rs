@@ -126,13 +126,13 @@ pub enum DeviceArg {
 
 impl DeviceArg {
     /// Opens the device; a CUDA device needs a build with `--features cuda`.
-    pub fn open(self) -> Result<candle_core::Device> {
+    pub fn open(self) -> Result<mcstereo::candle::Device> {
         match self {
-            DeviceArg::Cpu => Ok(candle_core::Device::Cpu),
+            DeviceArg::Cpu => Ok(mcstereo::candle::Device::Cpu),
             DeviceArg::Cuda(_) if !cfg!(feature = "cuda") => {
                 bail!("--device cuda: this mcstereo was built without CUDA (build it with `--features cuda`)")
             }
-            DeviceArg::Cuda(n) => candle_core::Device::new_cuda(n)
+            DeviceArg::Cuda(n) => mcstereo::candle::Device::new_cuda(n)
                 .with_context(|| format!("--device cuda:{n}: cannot open the GPU")),
         }
     }
@@ -200,10 +200,10 @@ pub fn builder(threads: Option<usize>, precision: Option<Precision>) -> mcstereo
     }
 }
 
-/// Refuses `--threads` 0 or over the cap ([`mcstereo::model::max_threads`]).
+/// Refuses `--threads` 0 or over the cap ([`mcstereo::max_threads`]).
 pub fn check_threads(threads: Option<usize>) -> Result<()> {
     match threads {
-        Some(n) => mcstereo::model::check_threads(n).context("--threads"),
+        Some(n) => mcstereo::check_threads(n).context("--threads"),
         None => Ok(()),
     }
 }

@@ -175,7 +175,6 @@ pub struct UpdateOutput {
 /// `BasicMultiUpdateBlock` with 3 GRU levels.
 #[derive(Debug, Clone)]
 pub struct UpdateBlock {
-    pub block: UpdateBlockConfig,
     encoder: MotionEncoder,
     gru08: ConvGru,
     gru16: ConvGru,
@@ -198,7 +197,6 @@ impl UpdateBlock {
         let cost = vb.pp("local_cost_head");
         let mask = vb.pp("mask");
         Ok(Self {
-            block,
             encoder: MotionEncoder::new(corr_channels, block.peaks, isa, vb.pp("encoder"))?,
             gru08: ConvGru::with_constant_input(h0, motion + h1, context, isa, vb.pp("gru08"))?,
             gru16: ConvGru::new(h1, h0 + h2, isa, vb.pp("gru16"))?,

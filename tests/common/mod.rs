@@ -8,7 +8,7 @@ pub mod pickle;
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
-use candle_core::{DType, Device, Tensor};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::kernels::isa::{self, Isa, Kernel};
 use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
