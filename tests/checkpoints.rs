@@ -11,9 +11,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use candle_core::{DType, Device, Tensor};
 use common::bin::{assert_clean_failure, assert_ok, mcstereo, s};
 use common::pickle::{crafted_dict, write_pth, write_stored_zip, write_zip, Crafted};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::checkpoint::convert::convert;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::{expected_tensors, read_state_dict, StateDict};
@@ -54,7 +54,7 @@ fn crafted_safetensors(dir: &Path, name: &str, changes: &[(&str, &[f32])]) -> Pa
         sd.insert(key.to_string(), t);
     }
     let path = dir.join(name);
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     path
 }
 
@@ -99,7 +99,7 @@ fn one_nan_weight_is_refused_naming_the_tensor_and_the_count() {
         "{text}"
     );
     assert!(text.contains("1 tensor holds non-finite weights"), "{text}");
-    assert!(text.contains("--allow-nonfinite"), "{text}");
+    assert!(text.contains("allow_nonfinite loads them anyway"), "{text}");
     let model = MCStereo::builder().allow_nonfinite(true).load(&path);
     assert!(model.is_ok(), "allowed: {:?}", model.err());
 }
@@ -134,7 +134,7 @@ fn all_nan_weights_give_one_short_line() {
         })
         .collect();
     let path = dir.join("all-nan.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let text = weights_error(MCStereo::builder().load(&path), &path);
     assert!(text.len() < 2000, "{} characters: {text}", text.len());
     assert!(text.contains(" more"), "{text}");
@@ -192,6 +192,10 @@ fn the_cli_refuses_nonfinite_weights_unless_allowed() {
     ];
     let infer = [&infer[..], &["--output", s(&output), "--iters", "1"]].concat();
     assert_clean_failure(&mcstereo(&infer), &format!("{STEM} holds 1 NaN"));
+    assert_clean_failure(
+        &mcstereo(&infer),
+        "; pass --allow-nonfinite to load them anyway",
+    );
     assert!(!output.exists());
     assert_ok(&mcstereo(&[&infer[..], &["--allow-nonfinite"]].concat()));
     assert!(output.is_file());
@@ -214,7 +218,7 @@ fn a_float16_checkpoint_is_refused_in_one_short_line() {
         .map(|(k, t)| (k.clone(), t.to_dtype(DType::F16).unwrap()))
         .collect();
     let path = dir.join("half.safetensors");
-    candle_core::safetensors::save(&sd, &path).unwrap();
+    mcstereo::candle::safetensors::save(&sd, &path).unwrap();
     let text = weights_error(MCStereo::builder().load(&path), &path);
     let expected = expected_tensors(&Config::default());
     let first = expected.keys().next().unwrap();
@@ -516,7 +520,7 @@ fn dump_with(tag: &str, name: &str, shape: &[usize]) -> (TempDir, PathBuf) {
 }
 
 fn verify_error(dir: &Path) -> String {
-    let model = common::model_on(mcstereo_kernels::isa::Isa::Portable);
+    let model = common::model_on(mcstereo::Isa::Portable);
     let dump = mcstereo::verify::Dump::open(dir).unwrap();
     let e = mcstereo::verify::verify(model, &dump).unwrap_err();
     let text = e.to_string();

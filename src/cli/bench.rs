@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use super::stdout::outln;
 use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
+use mcstereo::candle::{Device, Tensor};
 use mcstereo::io::image::MAX_IMAGE_SIDE;
-use mcstereo::model::clock::StageTimes;
+use mcstereo::StageTimes;
 use mcstereo::{MCStereo, Precision};
 
 #[derive(Debug, clap::Args)]
@@ -116,12 +116,7 @@ fn check_numbers(args: &Args) -> Result<()> {
     let sides = "an input image's largest side";
     in_range("--height", args.height, side, sides)?;
     in_range("--width", args.width, side, sides)?;
-    in_range(
-        "--iters",
-        args.iters,
-        super::MAX_ITERS,
-        "the released models use 32",
-    )?;
+    mcstereo::check_iters(args.iters).context("--iters")?;
     in_range(
         "--repeats",
         args.repeats,
@@ -149,7 +144,7 @@ fn in_range(flag: &str, value: usize, max: usize, why: &str) -> Result<()> {
 
 fn load(args: &Args, builder: mcstereo::Builder, device: &Device) -> Result<MCStereo> {
     Ok(match (&args.weights, args.random_weights) {
-        (Some(w), false) => builder.load(w)?,
+        (Some(w), false) => builder.load(w).map_err(super::with_weights_advice)?,
         (None, true) => builder.build(mcstereo::checkpoint::weights::random(device))?,
         _ => bail!("give --weights FILE or --random-weights"),
     })
@@ -223,7 +218,7 @@ fn report(
     let threads = model.threads();
     let base_threads = args.threads.first().copied().unwrap_or(threads);
     let isa = model.isa().name();
-    let matmul_isa = mcstereo_kernels::isa::matmul_isa().name();
+    let matmul_isa = mcstereo::matmul_isa().name();
     if args.json {
         let mut json = serde_json::json!({
             "height": args.height, "width": args.width, "iters": args.iters,

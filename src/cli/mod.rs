@@ -29,8 +29,28 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use mcstereo::checkpoint::pretrained::WHERE_TO_GET_WEIGHTS;
-use mcstereo::{MCStereo, Precision};
+use mcstereo::{ErrorKind, MCStereo, Precision};
+
+/// Where the released checkpoints are, for error messages.
+pub const WHERE_TO_GET_WEIGHTS: &str = "download a released MC-Stereo checkpoint (sceneflow.pth, kitti.pth or eth3d.pth) \
+     from the links in github.com/MiaoJieF/MC-Stereo's README (see weights/README.md), then pass --weights FILE.pth";
+
+/// A failed load with the command line's advice: where to get weights when
+/// the file is not there, and [`with_nonfinite_advice`].
+pub fn with_weights_advice(e: mcstereo::Error) -> anyhow::Error {
+    match e.io_error().map(std::io::Error::kind) {
+        Some(std::io::ErrorKind::NotFound) => anyhow::anyhow!("{e}; {WHERE_TO_GET_WEIGHTS}"),
+        _ => with_nonfinite_advice(e),
+    }
+}
+
+/// Weights refused for holding NaN or inf, with the flag that loads them.
+pub fn with_nonfinite_advice(e: mcstereo::Error) -> anyhow::Error {
+    match e.kind() == ErrorKind::Weights && e.to_string().contains("non-finite weights") {
+        true => anyhow::anyhow!("{e}; pass --allow-nonfinite to load them anyway"),
+        false => e.into(),
+    }
+}
 
 /// MC-Stereo stereo matching (multi-peak lookup, cascade search range) on the CPU.
 #[derive(Debug, Parser)]
@@ -106,13 +126,13 @@ pub enum DeviceArg {
 
 impl DeviceArg {
     /// Opens the device; a CUDA device needs a build with `--features cuda`.
-    pub fn open(self) -> Result<candle_core::Device> {
+    pub fn open(self) -> Result<mcstereo::candle::Device> {
         match self {
-            DeviceArg::Cpu => Ok(candle_core::Device::Cpu),
+            DeviceArg::Cpu => Ok(mcstereo::candle::Device::Cpu),
             DeviceArg::Cuda(_) if !cfg!(feature = "cuda") => {
                 bail!("--device cuda: this mcstereo was built without CUDA (build it with `--features cuda`)")
             }
-            DeviceArg::Cuda(n) => candle_core::Device::new_cuda(n)
+            DeviceArg::Cuda(n) => mcstereo::candle::Device::new_cuda(n)
                 .with_context(|| format!("--device cuda:{n}: cannot open the GPU")),
         }
     }
@@ -128,19 +148,12 @@ fn parse_device(s: &str) -> Result<DeviceArg, String> {
     }
 }
 
-/// The largest iteration count accepted: far beyond any useful value, small
-/// enough to catch typos.
-const MAX_ITERS: usize = 1000;
-
+/// `--iters`: a whole number the library takes ([`mcstereo::check_iters`]).
 fn parse_iters(s: &str) -> Result<usize, String> {
     let n: usize = s
         .parse()
         .map_err(|_| format!("'{s}' is not a whole number"))?;
-    if n == 0 || n > MAX_ITERS {
-        return Err(format!(
-            "must be between 1 and {MAX_ITERS} (the released models use 32)"
-        ));
-    }
+    mcstereo::check_iters(n).map_err(|e| e.to_string())?;
     Ok(n)
 }
 
@@ -166,10 +179,11 @@ impl ModelArgs {
             .with_context(|| format!("no checkpoint given: {WHERE_TO_GET_WEIGHTS}"))?;
         self.check()?;
         let device = self.device.open()?;
-        Ok(builder(self.threads, self.precision)
+        builder(self.threads, self.precision)
             .allow_nonfinite(self.finite.allow_nonfinite)
             .device(&device)
-            .load(weights)?)
+            .load(weights)
+            .map_err(with_weights_advice)
     }
 }
 
@@ -186,10 +200,10 @@ pub fn builder(threads: Option<usize>, precision: Option<Precision>) -> mcstereo
     }
 }
 
-/// Refuses `--threads` 0 or over the cap ([`mcstereo::model::max_threads`]).
+/// Refuses `--threads` 0 or over the cap ([`mcstereo::max_threads`]).
 pub fn check_threads(threads: Option<usize>) -> Result<()> {
     match threads {
-        Some(n) => mcstereo::model::check_threads(n).context("--threads"),
+        Some(n) => mcstereo::check_threads(n).context("--threads"),
         None => Ok(()),
     }
 }

@@ -8,7 +8,7 @@ pub mod pickle;
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, OnceLock};
 
-use candle_core::{DType, Device, Tensor};
+use mcstereo::candle::{DType, Device, Tensor};
 use mcstereo::testing::max_abs_diff;
 pub use mcstereo::testing::parity_dir;
 use mcstereo::verify::Dump;
@@ -62,7 +62,7 @@ pub fn exclusive() -> MutexGuard<'static, ()> {
 }
 
 /// The model of `case-a/checkpoint.pth` on `isa`, built once per tier and test
-/// binary with `MCStereo::new`.
+/// binary.
 pub fn model_on(isa: Isa) -> &'static MCStereo {
     static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] = [const { OnceLock::new() }; 4];
     let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
