@@ -11,7 +11,7 @@
 //! them can use it; `crate::io` re-exports it.
 
 use std::fs::{self, File};
-use std::io::{self, Read};
+use std::io::{self, Read, Seek, SeekFrom};
 use std::path::Path;
 
 use crate::error::{Error, Result};
@@ -57,27 +57,51 @@ pub fn open_regular_file(path: &Path) -> Result<(File, u64)> {
 
 /// The whole of a regular file of at most `cap` bytes.
 pub fn read_bytes(path: &Path, cap: u64) -> Result<Vec<u8>> {
-    let (file, len) = open_regular_file(path)?;
-    if len > cap {
-        return Err(too_big(path, &format!("{len} bytes"), cap));
-    }
-    // `len <= cap`, so this reserves no more than the cap.
-    let mut bytes = Vec::with_capacity(len as usize);
-    file.take(cap + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    if bytes.len() as u64 > cap {
-        return Err(too_big(path, "grew while read and is", cap));
-    }
-    Ok(bytes)
+    let (file, _) = open_regular_file(path)?;
+    read_stream(file, cap, path)
 }
 
 /// The whole of a UTF-8 text file of at most `cap` bytes.
 pub fn read_text(path: &Path, cap: u64) -> Result<String> {
-    let bytes = read_bytes(path, cap)?;
-    String::from_utf8(bytes).map_err(|e| {
-        let at = e.utf8_error().valid_up_to();
-        invalid(path, format!("is not UTF-8 text (byte {at})"))
+    utf8(&read_bytes(path, cap)?, path).map(str::to_owned)
+}
+
+/// The whole of `reader` from its start, of at most `cap` bytes: its length
+/// (from seeking to its end) is checked against the cap before anything is
+/// read, and the read stops one byte past the cap, in case the length lied.
+/// `source` names it in errors.
+pub fn read_stream(mut reader: impl Read + Seek, cap: u64, source: &Path) -> Result<Vec<u8>> {
+    let len = reader
+        .seek(SeekFrom::End(0))
+        .and_then(|len| reader.rewind().map(|()| len))
+        .map_err(|e| Error::io(source, e))?;
+    check_len(len, cap, source)?;
+    // `len <= cap`, so this reserves no more than the cap.
+    let mut bytes = Vec::with_capacity(len as usize);
+    reader
+        .take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(source, e))?;
+    if bytes.len() as u64 > cap {
+        return Err(too_big(source, "grew while read and is", cap));
+    }
+    Ok(bytes)
+}
+
+/// Refuses `len` bytes of `source` over `cap`: what a byte reader given
+/// bytes in memory checks, so that it refuses what the file reader refuses.
+pub fn check_len(len: u64, cap: u64, source: &Path) -> Result<()> {
+    match len > cap {
+        true => Err(too_big(source, &format!("{len} bytes"), cap)),
+        false => Ok(()),
+    }
+}
+
+/// `bytes` of `source` as UTF-8 text.
+pub fn utf8<'a>(bytes: &'a [u8], source: &Path) -> Result<&'a str> {
+    std::str::from_utf8(bytes).map_err(|e| {
+        let at = e.valid_up_to();
+        invalid(source, format!("is not UTF-8 text (byte {at})"))
     })
 }
 

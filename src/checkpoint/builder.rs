@@ -3,10 +3,11 @@
 
 use std::path::Path;
 
-use candle_core::Device;
+use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 
 use super::pretrained::{read_config, resolve};
+use super::weights::{model_tensors, StateDict};
 use crate::error::{Error, Result};
 use crate::kernels::isa::{self, Isa};
 use crate::model::config::{Config, Precision};
@@ -145,6 +146,20 @@ impl Builder {
             .map_err(|e| blame_config(e, config_file.as_deref()))
     }
 
+    /// Loads the weights of a checkpoint's bytes (say, from the network): a
+    /// `.pth` or a `.safetensors`, told apart by their first bytes, checked
+    /// against the config given with [`Builder::config`], else the released
+    /// one ([`Config::default`]), as a single weights file is. `source`
+    /// names them in errors (a file name, or `<bytes>`).
+    pub fn load_bytes(self, bytes: &[u8], source: impl AsRef<Path>) -> Result<MCStereo> {
+        self.check_options()?;
+        let cfg = self.with_precision(self.config.clone().unwrap_or_default());
+        let source = source.as_ref();
+        self.load_tensors(source, &cfg, || {
+            super::weights::decode_state_dict(bytes, source, &self.device)
+        })
+    }
+
     /// Builds the model from a VarBuilder whose paths spell the checkpoint
     /// keys without `module.` (for example [`super::weights::random`]).
     pub fn build(self, vb: VarBuilder) -> Result<MCStereo> {
@@ -154,9 +169,22 @@ impl Builder {
     }
 
     fn load_file(&self, weights: &Path, cfg: &Config) -> Result<MCStereo> {
-        // Before the file: a config that describes no model has no schema to check.
+        self.load_tensors(weights, cfg, || {
+            super::weights::read_state_dict(weights, &self.device)
+        })
+    }
+
+    /// The model of `cfg` with the tensors `read` gives, of `source`.
+    fn load_tensors(
+        &self,
+        source: &Path,
+        cfg: &Config,
+        read: impl FnOnce() -> Result<StateDict>,
+    ) -> Result<MCStereo> {
+        // Before the weights: a config that describes no model has no schema to check.
         cfg.validate()?;
-        let vb = super::weights::load(weights, cfg, &self.device, self.allow_nonfinite)?;
+        let tensors = model_tensors(source, read()?, cfg, self.allow_nonfinite)?;
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &self.device);
         self.finish(cfg, vb)
     }
 

@@ -11,7 +11,7 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
@@ -30,17 +30,29 @@ const NESTING_KEYS: [&str; 2] = ["state_dict", "model"];
 /// gigabytes is refused.
 pub const MAX_EXPANSION: u64 = 4;
 
-type Zip = zip::ZipArchive<BufReader<File>>;
+type Zip<R> = zip::ZipArchive<BufReader<R>>;
 
 /// Reads every tensor of a zip-format checkpoint. A state dict nested under
 /// `state_dict` or `model` is accepted, with a `log` warning naming the key.
 pub fn read_pth(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
-    let fail = |m: String| Error::weights(path, m);
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let file_size = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut zip = match zip::ZipArchive::new(BufReader::new(file)) {
+    decode_pth(file, path, device)
+}
+
+/// [`read_pth`] of a checkpoint in `reader` (read from its start); `source`
+/// names it in errors (a file name, or `<bytes>`).
+pub fn decode_pth<R: Read + Seek>(
+    reader: R,
+    source: impl AsRef<Path>,
+    device: &Device,
+) -> Result<Vec<(String, Tensor)>> {
+    let path = source.as_ref();
+    let fail = |m: String| Error::weights(path, m);
+    let mut reader = BufReader::new(reader);
+    let (file_size, head) = size_and_head(&mut reader).map_err(|e| Error::io(path, e))?;
+    let mut zip = match zip::ZipArchive::new(reader) {
         Ok(zip) => zip,
-        Err(_) => return Err(not_a_zip(path)?),
+        Err(_) => return Err(not_a_zip(&head, path)),
     };
     if zip.has_duplicate_names() {
         return Err(fail(
@@ -116,7 +128,7 @@ fn by_storage(tensors: &[(String, TensorRef)]) -> std::result::Result<Views<'_>,
 
 /// The folder every entry sits in (`archive/` for most files; torch names it
 /// after the file). Refuses TorchScript archives and zips without a pickle.
-fn archive_prefix(zip: &Zip) -> std::result::Result<String, String> {
+fn archive_prefix<R: Read + Seek>(zip: &Zip<R>) -> std::result::Result<String, String> {
     let names: Vec<String> = zip
         .file_names()
         .map(|n| n.map(|n| n.into_owned()))
@@ -140,7 +152,10 @@ fn archive_prefix(zip: &Zip) -> std::result::Result<String, String> {
 }
 
 /// torch writes `byteorder` since 1.13; older files are little-endian.
-fn check_byte_order(zip: &mut Zip, prefix: &str) -> std::result::Result<(), String> {
+fn check_byte_order<R: Read + Seek>(
+    zip: &mut Zip<R>,
+    prefix: &str,
+) -> std::result::Result<(), String> {
     let name = format!("{prefix}byteorder");
     if zip.index_for_name(&name).is_none() {
         return Ok(());
@@ -156,7 +171,11 @@ fn check_byte_order(zip: &mut Zip, prefix: &str) -> std::result::Result<(), Stri
 
 /// Reads a whole entry of at most `limit` bytes. Reading to the end, past
 /// the last byte, is what makes the zip reader check the entry's CRC.
-fn read_entry(zip: &mut Zip, name: &str, limit: u64) -> std::result::Result<Vec<u8>, String> {
+fn read_entry<R: Read + Seek>(
+    zip: &mut Zip<R>,
+    name: &str,
+    limit: u64,
+) -> std::result::Result<Vec<u8>, String> {
     // The local header must name the entry its central record names, as
     // Python's zipfile demands: otherwise the two readers see other files.
     let index = zip
@@ -374,8 +393,8 @@ impl Layout {
 
 /// Reads the storage `entry` that `t` (its first view) describes, charging
 /// its inflated size to the budget before a byte is inflated.
-fn read_storage(
-    zip: &mut Zip,
+fn read_storage<R: Read + Seek>(
+    zip: &mut Zip<R>,
     entry: &str,
     t: &TensorRef,
     budget: &mut Budget,
@@ -434,18 +453,26 @@ impl View {
     }
 }
 
-/// Explains a file that is not a zip: a legacy (pre-1.6) pickle, or not a checkpoint.
-fn not_a_zip(path: &Path) -> Result<Error> {
-    let mut head = [0u8; 2];
-    let n = File::open(path)
-        .and_then(|mut f| f.read(&mut head))
-        .map_err(|e| Error::io(path, e))?;
-    let message = if n == 2 && head[0] == 0x80 {
+/// The length of `reader` and its first two bytes (fewer if it is shorter);
+/// `reader` is left at its start.
+fn size_and_head(reader: &mut (impl Read + Seek)) -> std::io::Result<(u64, Vec<u8>)> {
+    let size = reader.seek(SeekFrom::End(0))?;
+    reader.rewind()?;
+    let mut head = Vec::with_capacity(2);
+    (&mut *reader).take(2).read_to_end(&mut head)?;
+    reader.rewind()?;
+    Ok((size, head))
+}
+
+/// Explains a file that is not a zip, from its first two bytes `head`: a
+/// legacy (pre-1.6) pickle, or not a checkpoint.
+fn not_a_zip(head: &[u8], path: &Path) -> Error {
+    let message = if head.len() == 2 && head[0] == 0x80 {
         "is a legacy (non-zip) PyTorch pickle; re-save it with torch.save(obj, path) from torch >= 1.6"
     } else {
         "is not a zip-format PyTorch checkpoint (truncated or corrupt?)"
     };
-    Ok(Error::weights(path, message))
+    Error::weights(path, message)
 }
 
 #[cfg(test)]

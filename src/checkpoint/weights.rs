@@ -7,6 +7,7 @@
 //! the model reads, with the shape and dtype it expects.
 
 use std::collections::{BTreeMap, HashMap};
+use std::io::Read;
 use std::path::Path;
 
 use candle_core::safetensors::Load;
@@ -36,10 +37,34 @@ pub fn read_state_dict(path: &Path, device: &Device) -> Result<StateDict> {
         WeightFormat::Safetensors => read_safetensors(path, device)?,
         WeightFormat::Pth => crate::checkpoint::pth::read_pth(path, device)?,
     };
-    Ok(tensors
+    Ok(without_module_prefix(tensors))
+}
+
+/// [`read_state_dict`] of a checkpoint's bytes, a `.pth` or a
+/// `.safetensors` told apart by their first bytes
+/// ([`WeightFormat::from_bytes`]); `source` names them in errors (a file
+/// name, or `<bytes>`).
+pub fn decode_state_dict(
+    bytes: &[u8],
+    source: impl AsRef<Path>,
+    device: &Device,
+) -> Result<StateDict> {
+    let path = source.as_ref();
+    let tensors = match WeightFormat::from_bytes(bytes) {
+        WeightFormat::Safetensors => decode_safetensors(bytes, path, device)?,
+        WeightFormat::Pth => {
+            crate::checkpoint::pth::decode_pth(std::io::Cursor::new(bytes), path, device)?
+        }
+    };
+    Ok(without_module_prefix(tensors))
+}
+
+/// The tensors keyed without `nn.DataParallel`'s `module.` prefix.
+fn without_module_prefix(tensors: Vec<(String, Tensor)>) -> StateDict {
+    tensors
         .into_iter()
         .map(|(k, t)| (k.strip_prefix("module.").map(str::to_owned).unwrap_or(k), t))
-        .collect())
+        .collect()
 }
 
 /// A checkpoint's file format, told by its extension: the one place that
@@ -70,6 +95,16 @@ impl WeightFormat {
             .into_iter()
             .find(|(e, _)| *e == ext)
             .map(|(_, f)| f)
+    }
+
+    /// The format of a checkpoint's bytes: a safetensors file starts with
+    /// its header's length and then its JSON object (`{`), a zip with `PK`;
+    /// anything else is read as a `.pth`, whose reader then says what it is.
+    pub fn from_bytes(bytes: &[u8]) -> WeightFormat {
+        match bytes.get(8) {
+            Some(b'{') => WeightFormat::Safetensors,
+            _ => WeightFormat::Pth,
+        }
     }
 
     /// The format of `path`; a [`Error::Weights`] naming it and the known
@@ -104,10 +139,16 @@ fn read_safetensors(path: &Path, device: &Device) -> Result<Vec<(String, Tensor)
     // tensors are copied out). The one hazard is another process truncating
     // the file while it is mapped (SIGBUS), as with candle's own loader.
     let bytes = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    decode_safetensors(&bytes, path, device)
+}
+
+/// The tensors of a `.safetensors` file's bytes, its header checked first.
+fn decode_safetensors(bytes: &[u8], path: &Path, device: &Device) -> Result<Vec<(String, Tensor)>> {
     let invalid = |e: &dyn std::fmt::Display| {
         Error::weights(path, format!("not a valid safetensors file: {e}"))
     };
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| invalid(&e))?;
+    check_safetensors_header(&mut &bytes[..], bytes.len() as u64).map_err(|m| invalid(&m))?;
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| invalid(&e))?;
     // Copied out in parallel: the copy into fresh pages is most of the read.
     st.tensors()
         .into_par_iter()
@@ -120,8 +161,7 @@ const MAX_SAFETENSORS_HEADER: u64 = 100_000_000;
 
 /// Reads the 8-byte length and the JSON header of a `.safetensors` file of
 /// `len` bytes and checks them against the file's size.
-fn check_safetensors_header(file: &mut std::fs::File, len: u64) -> std::result::Result<(), String> {
-    use std::io::Read;
+fn check_safetensors_header(file: &mut impl Read, len: u64) -> std::result::Result<(), String> {
     let mut n = [0u8; 8];
     file.read_exact(&mut n)
         .map_err(|_| format!("{len} bytes is too short for a header"))?;
@@ -218,18 +258,6 @@ fn is_known_extra(key: &str, expected: &BTreeMap<String, Shape>) -> bool {
     }
 }
 
-/// Reads and validates a checkpoint, returning a VarBuilder over its tensors.
-/// NaN or infinite weights are refused unless `allow_nonfinite`.
-pub fn load(
-    path: &Path,
-    cfg: &Config,
-    device: &Device,
-    allow_nonfinite: bool,
-) -> Result<VarBuilder<'static>> {
-    let tensors = read_model_tensors(path, cfg, device, allow_nonfinite)?;
-    Ok(VarBuilder::from_tensors(tensors, DType::F32, device))
-}
-
 /// The tensors of `path` that the model of `cfg` reads, validated, and checked
 /// to be finite unless `allow_nonfinite`.
 pub fn read_model_tensors(
@@ -238,9 +266,20 @@ pub fn read_model_tensors(
     device: &Device,
     allow_nonfinite: bool,
 ) -> Result<StateDict> {
-    let tensors = validate(path, read_state_dict(path, device)?, cfg)?;
+    model_tensors(path, read_state_dict(path, device)?, cfg, allow_nonfinite)
+}
+
+/// The tensors of a checkpoint (`source` names it) that the model of `cfg`
+/// reads, validated, and checked to be finite unless `allow_nonfinite`.
+pub fn model_tensors(
+    source: &Path,
+    tensors: StateDict,
+    cfg: &Config,
+    allow_nonfinite: bool,
+) -> Result<StateDict> {
+    let tensors = validate(source, tensors, cfg)?;
     if !allow_nonfinite {
-        super::finite::check_finite(path, &tensors)?;
+        super::finite::check_finite(source, &tensors)?;
     }
     Ok(tensors)
 }

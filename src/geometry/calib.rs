@@ -8,6 +8,7 @@ use std::path::Path;
 use crate::error::{Error, Result};
 use crate::io::image::MAX_IMAGE_SIDE;
 use crate::io::Size;
+use crate::io::MAX_TEXT_BYTES;
 
 /// Pinhole intrinsics of the rectified left camera and the stereo baseline.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -182,6 +183,11 @@ impl Calibration {
         Ok(CalibrationFile::read(path)?.calibration)
     }
 
+    /// [`Calibration::read`] of a file's bytes (see [`CalibrationFile::decode`]).
+    pub fn decode(bytes: &[u8], source: impl AsRef<Path>) -> Result<Self> {
+        Ok(CalibrationFile::decode(bytes, source)?.calibration)
+    }
+
     /// Checks the values that divide or scale depth; the error names the field.
     pub fn validate(&self) -> Result<()> {
         let positive = [("focal length", self.focal), ("baseline", self.baseline)];
@@ -253,10 +259,19 @@ impl CalibrationFile {
     /// refused.
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = crate::io::read_text(path, crate::io::MAX_TEXT_BYTES)?;
+        Self::decode(&crate::io::read_bytes(path, MAX_TEXT_BYTES)?, path)
+    }
+
+    /// [`CalibrationFile::read`] of a file's bytes, UTF-8 text of at most
+    /// [`MAX_TEXT_BYTES`]; `source` names them in errors (a file name, or
+    /// `<bytes>`).
+    pub fn decode(bytes: &[u8], source: impl AsRef<Path>) -> Result<Self> {
+        let path = source.as_ref();
+        crate::io::check_len(bytes.len() as u64, MAX_TEXT_BYTES, path)?;
+        let text = crate::bounded_read::utf8(bytes, path)?;
         // Editors on Windows start a UTF-8 file with a byte-order mark, which
         // would otherwise become part of the first key.
-        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let format = Format::detect(text, path)?;
         let fields = Fields::parse(text, format, path)?;
         let (calibration, image_size) = match format {

@@ -1,17 +1,15 @@
 //! What a BMP the decoder refused holds, from its headers: the variants
 //! that the image crate does not read, in words a user can act on.
 
-use std::io::Read;
-use std::path::Path;
+use std::io::{Read, Seek};
 
-use crate::bounded_read;
-
-/// The unsupported variant a BMP's file and DIB headers name; `None` when
-/// they show none (the decoder's own message then stands).
-pub(crate) fn unsupported(path: &Path) -> Option<String> {
-    let (file, _) = bounded_read::open_regular_file(path).ok()?;
+/// The unsupported variant the file and DIB headers of the BMP in `reader`
+/// (read from its start) name; `None` when they show none (the decoder's
+/// own message then stands).
+pub(crate) fn unsupported(reader: &mut (impl Read + Seek)) -> Option<String> {
+    reader.rewind().ok()?;
     let mut head = [0u8; 34];
-    file.take(34).read_exact(&mut head).ok()?;
+    reader.take(34).read_exact(&mut head).ok()?;
     let dib_size = u32::from_le_bytes(head[14..18].try_into().ok()?);
     let compression = u32::from_le_bytes(head[30..34].try_into().ok()?);
     const RESAVE: &str = "save it as a Windows BMP (a 40-byte or later header) or a PNG";

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::{decode_kitti_png, decode_pfm, read_npy_map, write_npy_map};
+use super::{decode_kitti_png, decode_npy_map, decode_pfm, write_npy_map};
 use super::{write_depth_png, write_kitti_png, write_pfm, write_png8, FloatMap, MapKind};
 use crate::error::{Error, Result};
 
@@ -62,13 +62,42 @@ impl MapFormat {
         })
     }
 
+    /// The format `bytes` start as (the `.npy` magic, PFM's `Pf`/`PF`, the
+    /// PNG signature), for bytes that come without a name; an error naming
+    /// `source` and the known formats for any other start.
+    pub fn from_bytes(bytes: &[u8], source: impl AsRef<Path>) -> Result<MapFormat> {
+        let starts = |magic: &[u8]| bytes.starts_with(magic);
+        if starts(b"\x93NUMPY") {
+            Ok(MapFormat::Npy)
+        } else if starts(b"Pf") || starts(b"PF") {
+            Ok(MapFormat::Pfm)
+        } else if starts(b"\x89PNG\r\n\x1a\n") {
+            Ok(MapFormat::Png)
+        } else {
+            Err(Error::format(
+                source,
+                format!("does not start as a map file: expected {}", known()),
+            ))
+        }
+    }
+
     /// Reads a map of `kind` in this format.
     pub fn read(self, path: &Path, kind: MapKind) -> Result<FloatMap> {
-        let bytes = || super::read_bytes(path, super::MAX_DATA_FILE_BYTES);
+        self.decode(
+            &super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?,
+            path,
+            kind,
+        )
+    }
+
+    /// Decodes the bytes of a map of `kind` in this format; `source` names
+    /// them in errors.
+    pub fn decode(self, bytes: &[u8], source: impl AsRef<Path>, kind: MapKind) -> Result<FloatMap> {
+        let path = source.as_ref();
         let map = match self {
-            MapFormat::Npy => read_npy_map(path)?,
-            MapFormat::Pfm => decode_pfm(&bytes()?, path)?,
-            MapFormat::Png if kind == MapKind::Disparity => decode_kitti_png(&bytes()?, path)?,
+            MapFormat::Npy => decode_npy_map(bytes, path)?,
+            MapFormat::Pfm => decode_pfm(bytes, path)?,
+            MapFormat::Png if kind == MapKind::Disparity => decode_kitti_png(bytes, path)?,
             MapFormat::Png => {
                 return Err(Error::format(
                     path,
@@ -126,6 +155,14 @@ pub fn write_map(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
 /// 0 = unknown, read as NaN) or `.npy` (H, W) float.
 pub fn read_disparity(path: impl AsRef<Path>) -> Result<FloatMap> {
     read_map(path, MapKind::Disparity)
+}
+
+/// [`read_disparity`] of a file's bytes, its format told by its first bytes
+/// ([`MapFormat::from_bytes`]); `source` names them in errors (a file name,
+/// or `<bytes>`).
+pub fn decode_disparity(bytes: &[u8], source: impl AsRef<Path>) -> Result<FloatMap> {
+    let source = source.as_ref();
+    MapFormat::from_bytes(bytes, source)?.decode(bytes, source, MapKind::Disparity)
 }
 
 #[cfg(test)]

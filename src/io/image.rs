@@ -30,8 +30,7 @@
 //! grey, so a JPEG whose last scan has no end-of-image marker is refused as
 //! truncated, as a truncated PNG or TIFF is.
 
-use std::fs::File;
-use std::io::BufReader;
+use std::io::{BufRead, BufReader, Read, Seek};
 use std::path::Path;
 
 use ::image::metadata::Orientation;
@@ -155,37 +154,58 @@ pub fn is_input_image(path: impl AsRef<Path>) -> bool {
 /// without decoding any pixel: callers size their work from it first.
 pub fn read_image_header(path: impl AsRef<Path>) -> Result<ImageHeader> {
     let path = path.as_ref();
-    let reader = open_reader(path)?;
-    if format_of(&reader, path)? == ImageFormat::Jpeg {
-        let bytes = bounded_read::read_bytes(path, MAX_IMAGE_FILE_BYTES)?;
+    let (file, _) = bounded_read::open_regular_file(path)?;
+    decode_image_header(file, path)
+}
+
+/// [`read_image_header`] of an image in `reader` (read from its start);
+/// `source` names it in errors (a file name, or `<bytes>`).
+pub fn decode_image_header(
+    reader: impl Read + Seek,
+    source: impl AsRef<Path>,
+) -> Result<ImageHeader> {
+    let path = source.as_ref();
+    let mut reader = BufReader::new(reader);
+    let format = guess_format(&mut reader, path)?;
+    if format == ImageFormat::Jpeg {
+        let bytes = bounded_read::read_stream(&mut reader, MAX_IMAGE_FILE_BYTES, path)?;
         return Ok(jpeg_decoder(&bytes, path)?.0);
     }
-    Ok(open_decoder(reader, path)?.0)
+    let facts = Facts::read(&mut reader, format, path)?;
+    let (header, _decoder) = open_decoder(&mut reader, format, &facts, path)?;
+    Ok(header)
 }
 
 /// Reads an image file (format found from its contents, not its name),
 /// checking its header before decoding (see the module notes).
 pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
     let path = path.as_ref();
-    let reader = open_reader(path)?;
-    if format_of(&reader, path)? == ImageFormat::Jpeg {
-        return load_jpeg(path);
+    let (file, _) = bounded_read::open_regular_file(path)?;
+    decode_image(file, path)
+}
+
+/// [`load_image`] of an image in `reader` (read from its start); `source`
+/// names it in errors (a file name, or `<bytes>`).
+pub fn decode_image(reader: impl Read + Seek, source: impl AsRef<Path>) -> Result<StereoImage> {
+    let path = source.as_ref();
+    let mut reader = BufReader::new(reader);
+    let format = guess_format(&mut reader, path)?;
+    if format == ImageFormat::Jpeg {
+        let bytes = bounded_read::read_stream(&mut reader, MAX_IMAGE_FILE_BYTES, path)?;
+        return decode_jpeg(&bytes, path);
     }
-    let (header, mut decoder) = open_decoder(reader, path)?;
+    let facts = Facts::read(&mut reader, format, path)?;
+    let (header, mut decoder) = open_decoder(&mut reader, format, &facts, path)?;
     let decoded = decoder.total_bytes();
     decoder
         .set_limits(decode_limits(decoded))
         .map_err(|e| Error::image(path, format!("cannot decode: {e}")))?;
-    let mut image = DynamicImage::from_decoder(decoder).map_err(|e| {
-        let format = header.format;
-        decoder_error(
-            path,
-            format,
-            format!("cannot decode the {format:?} data: {e}"),
-        )
-    })?;
-    if header.format == ImageFormat::Tiff && tiff_layout::has_associated_alpha(path)? {
-        tiff_layout::unpremultiply(&mut image);
+    let mut image = DynamicImage::from_decoder(decoder)
+        .map_err(|e| facts.error(path, format!("cannot decode the {format:?} data: {e}")))?;
+    if let Facts::Tiff(ifd) = &facts {
+        if ifd.has_associated_alpha(path)? {
+            tiff_layout::unpremultiply(&mut image);
+        }
     }
     let data = planar_rgb(&image).map_err(|m| Error::image(path, m))?;
     Ok(StereoImage {
@@ -194,21 +214,21 @@ pub fn load_image(path: impl AsRef<Path>) -> Result<StereoImage> {
     })
 }
 
-/// Opens `path` (a regular file: a FIFO would block) for format guessing.
-fn open_reader(path: &Path) -> Result<ImageReader<BufReader<File>>> {
-    let (file, _) = bounded_read::open_regular_file(path)?;
-    let mut reader = ImageReader::new(BufReader::new(file))
+/// The format of the image `reader` holds, from its first bytes (BigTIFF
+/// too, which the image crate's guess misses); `reader` is left at its start.
+fn guess_format<R: BufRead + Seek>(reader: &mut R, path: &Path) -> Result<ImageFormat> {
+    let guessed = ImageReader::new(&mut *reader)
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    if reader.format().is_none() && tiff_layout::is_bigtiff(path)? {
-        reader.set_format(ImageFormat::Tiff);
-    }
-    reader.limits(header_limits());
-    Ok(reader)
-}
-
-fn format_of(reader: &ImageReader<BufReader<File>>, path: &Path) -> Result<ImageFormat> {
-    reader.format().ok_or_else(|| {
+        .map_err(|e| Error::io(path, e))?
+        .format();
+    let format = match guessed {
+        Some(format) => Some(format),
+        None => tiff_layout::is_bigtiff(&mut *reader)
+            .map_err(|e| Error::io(path, e))?
+            .then_some(ImageFormat::Tiff),
+    };
+    reader.rewind().map_err(|e| Error::io(path, e))?;
+    format.ok_or_else(|| {
         Error::image(
             path,
             "not an image in a supported format (PNG, JPEG, BMP, TIFF, PNM)",
@@ -216,36 +236,61 @@ fn format_of(reader: &ImageReader<BufReader<File>>, path: &Path) -> Result<Image
     })
 }
 
-/// A decoder's refusal of `path`, `message`; for a TIFF or a BMP, what it
-/// holds that the decoder cannot read instead, where its headers tell.
-fn decoder_error(path: &Path, format: ImageFormat, message: String) -> Error {
-    let unsupported = match format {
-        ImageFormat::Tiff => tiff_layout::unsupported(path),
-        ImageFormat::Bmp => bmp_header::unsupported(path),
-        _ => None,
-    };
-    Error::image(path, unsupported.unwrap_or(message))
+/// What a format's own checks read from the file, once, before its decoder
+/// runs: a TIFF's first IFD, a PNG's chunks before its image data, a BMP's
+/// headers.
+enum Facts {
+    Tiff(tiff_layout::Ifd),
+    Png(png_chunks::Chunks),
+    /// What a BMP holds that the decoder cannot read, if its headers say.
+    Bmp(Option<String>),
+    Other,
+}
+
+impl Facts {
+    fn read<R: Read + Seek>(reader: &mut R, format: ImageFormat, path: &Path) -> Result<Facts> {
+        let facts = match format {
+            ImageFormat::Tiff => Facts::Tiff(tiff_layout::Ifd::read(&mut *reader)),
+            ImageFormat::Png => {
+                Facts::Png(png_chunks::Chunks::read(&mut *reader).map_err(|e| Error::io(path, e))?)
+            }
+            ImageFormat::Bmp => Facts::Bmp(bmp_header::unsupported(&mut *reader)),
+            _ => Facts::Other,
+        };
+        reader.rewind().map_err(|e| Error::io(path, e))?;
+        Ok(facts)
+    }
+
+    /// A decoder's refusal of `path`, `message`; for a TIFF or a BMP, what
+    /// it holds that the decoder cannot read instead, where its headers tell.
+    fn error(&self, path: &Path, message: String) -> Error {
+        let unsupported = match self {
+            Facts::Tiff(ifd) => ifd.unsupported(),
+            Facts::Bmp(unsupported) => unsupported.clone(),
+            _ => None,
+        };
+        Error::image(path, unsupported.unwrap_or(message))
+    }
 }
 
 /// The header of a non-JPEG image, checked, and its decoder, ready to decode.
-fn open_decoder(
-    reader: ImageReader<BufReader<File>>,
+fn open_decoder<'r, R: BufRead + Seek>(
+    reader: &'r mut R,
+    format: ImageFormat,
+    facts: &Facts,
     path: &Path,
-) -> Result<(ImageHeader, impl ImageDecoder)> {
-    let format = format_of(&reader, path)?;
-    let mut decoder = reader.into_decoder().map_err(|e| {
-        decoder_error(
-            path,
-            format,
-            format!("cannot read the {format:?} header: {e}"),
-        )
-    })?;
-    match format {
-        ImageFormat::Png => {
-            png_chunks::check_icc_profile(&mut decoder, path)?;
-            png_chunks::check_palette(path)?;
+) -> Result<(ImageHeader, impl ImageDecoder + 'r)> {
+    let mut image_reader = ImageReader::with_format(reader, format);
+    image_reader.limits(header_limits());
+    let mut decoder = image_reader
+        .into_decoder()
+        .map_err(|e| facts.error(path, format!("cannot read the {format:?} header: {e}")))?;
+    match facts {
+        Facts::Png(chunks) => {
+            chunks.check_icc_profile(&mut decoder, path)?;
+            chunks.check_palette(path)?;
         }
-        ImageFormat::Tiff => tiff_layout::check_layout(path)?,
+        Facts::Tiff(ifd) => ifd.check_layout(path)?,
         _ => {}
     }
     let orientation = decoder
@@ -316,13 +361,12 @@ fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJp
     Ok((header, decoder))
 }
 
-fn load_jpeg(path: &Path) -> Result<StereoImage> {
-    let bytes = bounded_read::read_bytes(path, MAX_IMAGE_FILE_BYTES)?;
-    let (header, mut decoder) = jpeg_decoder(&bytes, path)?;
+fn decode_jpeg(bytes: &[u8], path: &Path) -> Result<StereoImage> {
+    let (header, mut decoder) = jpeg_decoder(bytes, path)?;
     let raw = decoder
         .decode()
         .map_err(|e| Error::image(path, format!("cannot decode the JPEG data: {e}")))?;
-    if !last_scan_is_ended(&bytes) {
+    if !last_scan_is_ended(bytes) {
         return Err(Error::image(
             path,
             "the JPEG data is truncated: its last scan has no end-of-image marker",

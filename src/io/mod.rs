@@ -23,14 +23,17 @@ mod tiff_layout;
 
 pub use self::image::{is_input_image, load_image, read_image_header, ImageHeader, StereoImage};
 pub use crate::bounded_read::{
-    check_regular_file, read_bytes, read_text, MAX_DATA_FILE_BYTES, MAX_IMAGE_FILE_BYTES,
-    MAX_TEXT_BYTES,
+    check_len, check_regular_file, read_bytes, read_stream, read_text, MAX_DATA_FILE_BYTES,
+    MAX_IMAGE_FILE_BYTES, MAX_TEXT_BYTES,
 };
 pub use colormap::{colorize, write_colormap_png, Colormap};
-pub use format::{read_disparity, read_map, write_map, MapFormat};
+pub use format::{decode_disparity, read_disparity, read_map, write_map, MapFormat};
 pub use ground_truth::read_nocc_mask;
 pub use map::{FloatMap, MapKind};
-pub use npy::{read_npy_f32, read_npy_i64, read_npy_map, write_npy_f32, write_npy_map};
+pub use npy::{
+    decode_npy_f32, decode_npy_i64, decode_npy_map, read_npy_f32, read_npy_i64, read_npy_map,
+    write_npy_f32, write_npy_map,
+};
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
 pub use png::{
     decode_kitti_png, read_kitti_png, write_depth_png, write_kitti_png, write_png16, write_png8,

@@ -48,8 +48,13 @@ pub fn write_npy_map(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
 /// its shape and its values in C order.
 pub fn read_npy_f32(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<f32>)> {
     let path = path.as_ref();
-    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
-    let (npy, shape, order) = open_checked(&bytes, path)?;
+    decode_npy_f32(&super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?, path)
+}
+
+/// [`read_npy_f32`] of `.npy` bytes; `source` names them in errors.
+pub fn decode_npy_f32(bytes: &[u8], source: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<f32>)> {
+    let path = source.as_ref();
+    let (npy, shape, order) = open_checked(bytes, path)?;
     let ty = plain_type(&npy, path)?;
     let bad = |e: std::io::Error| Error::format(path, format!("cannot read npy data: {e}"));
     let values = match (ty.0, ty.1) {
@@ -75,8 +80,13 @@ fn widen<T: npyz::Deserialize + Into<i64>>(npy: npyz::NpyFile<&[u8]>) -> std::io
 /// 64 bits if the values fit) as i64: its shape and its values in C order.
 pub fn read_npy_i64(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<i64>)> {
     let path = path.as_ref();
-    let bytes = super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?;
-    let (npy, shape, order) = open_checked(&bytes, path)?;
+    decode_npy_i64(&super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?, path)
+}
+
+/// [`read_npy_i64`] of `.npy` bytes; `source` names them in errors.
+pub fn decode_npy_i64(bytes: &[u8], source: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<i64>)> {
+    let path = source.as_ref();
+    let (npy, shape, order) = open_checked(bytes, path)?;
     let ty = plain_type(&npy, path)?;
     let bad = |e: std::io::Error| Error::format(path, format!("cannot read npy data: {e}"));
     let values = match (ty.0, ty.1) {
@@ -108,7 +118,13 @@ pub fn read_npy_i64(path: impl AsRef<Path>) -> Result<(Vec<usize>, Vec<i64>)> {
 /// (1, 1, H, W)), as models and scripts often save them.
 pub fn read_npy_map(path: impl AsRef<Path>) -> Result<FloatMap> {
     let path = path.as_ref();
-    let (shape, data) = read_npy_f32(path)?;
+    decode_npy_map(&super::read_bytes(path, super::MAX_DATA_FILE_BYTES)?, path)
+}
+
+/// [`read_npy_map`] of `.npy` bytes; `source` names them in errors.
+pub fn decode_npy_map(bytes: &[u8], source: impl AsRef<Path>) -> Result<FloatMap> {
+    let path = source.as_ref();
+    let (shape, data) = decode_npy_f32(bytes, path)?;
     let (lead, hw) = shape.split_at(shape.len().saturating_sub(2));
     if hw.len() != 2 || lead.iter().any(|&d| d != 1) {
         return Err(Error::format(
@@ -126,6 +142,7 @@ type Checked<'a> = (NpyFile<&'a [u8]>, Vec<usize>, Order);
 /// Validates the file prelude and shape against the length, then hands the
 /// header to npyz. Returns the reader over the data, the shape and the order.
 fn open_checked<'a>(bytes: &'a [u8], path: &Path) -> Result<Checked<'a>> {
+    super::check_len(bytes.len() as u64, super::MAX_DATA_FILE_BYTES, path)?;
     let bad = |m: String| Error::format(path, format!("not a valid .npy file: {m}"));
     let (header_text, data_len) = prelude(bytes).map_err(bad)?;
     check_shapes(header_text, data_len).map_err(bad)?;

@@ -24,8 +24,11 @@ pub fn read_pfm(path: impl AsRef<Path>) -> Result<FloatMap> {
     decode_pfm(&bytes, path)
 }
 
-/// Decodes PFM bytes; `path` only names the source in errors.
-pub fn decode_pfm(bytes: &[u8], path: &Path) -> Result<FloatMap> {
+/// Decodes PFM bytes, as [`read_pfm`] reads a file; `source` names them in
+/// errors (a file name, or `<bytes>`).
+pub fn decode_pfm(bytes: &[u8], source: impl AsRef<Path>) -> Result<FloatMap> {
+    let path = source.as_ref();
+    super::check_len(bytes.len() as u64, super::MAX_DATA_FILE_BYTES, path)?;
     let header = parse_header(bytes)
         .map_err(|m| Error::format(path, format!("not a valid PFM file: {m}")))?;
     let data = &bytes[header.data_offset..];

@@ -99,8 +99,11 @@ pub fn read_kitti_png(path: impl AsRef<Path>) -> Result<FloatMap> {
     decode_kitti_png(&bytes, path)
 }
 
-/// Decodes KITTI PNG bytes; `path` only names the source in errors.
-pub fn decode_kitti_png(bytes: &[u8], path: &Path) -> Result<FloatMap> {
+/// Decodes KITTI PNG bytes, as [`read_kitti_png`] reads a file; `source`
+/// names them in errors (a file name, or `<bytes>`).
+pub fn decode_kitti_png(bytes: &[u8], source: impl AsRef<Path>) -> Result<FloatMap> {
+    let path = source.as_ref();
+    super::check_len(bytes.len() as u64, super::MAX_DATA_FILE_BYTES, path)?;
     let bad = |m: String| Error::format(path, m);
     let mut reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()

@@ -2,7 +2,7 @@
 //! BigTIFF, which its format guess does not recognise though its TIFF decoder
 //! reads it, and the layouts its decoder is known to mishandle.
 
-use std::io::{BufReader, Read};
+use std::io::{BufReader, Read, Seek};
 use std::path::Path;
 
 use ::image::DynamicImage;
@@ -10,61 +10,100 @@ use ::tiff::decoder::{ChunkType, Decoder, Limits};
 use ::tiff::tags::{PlanarConfiguration, Tag};
 
 use super::image::MAX_METADATA_BYTES;
-use crate::bounded_read;
 use crate::error::{Error, Result};
 
 /// The first bytes of a BigTIFF file, little- and big-endian (version 43
 /// where classic TIFF has 42).
 const BIGTIFF_MAGIC: [[u8; 4]; 2] = [*b"II\x2b\x00", *b"MM\x00\x2b"];
 
-/// Whether `path` starts with a BigTIFF header.
-pub(crate) fn is_bigtiff(path: &Path) -> Result<bool> {
-    let (file, _) = bounded_read::open_regular_file(path)?;
+/// Whether `reader` starts with a BigTIFF header.
+pub(crate) fn is_bigtiff(reader: &mut (impl Read + Seek)) -> std::io::Result<bool> {
+    reader.rewind()?;
     let mut head = [0u8; 4];
-    let read = file
-        .take(4)
-        .read(&mut head)
-        .map_err(|e| Error::io(path, e))?;
+    let read = reader.take(4).read(&mut head)?;
     Ok(read == 4 && BIGTIFF_MAGIC.contains(&head))
 }
 
-/// Refuses, from the first IFD, the TIFF layouts that the decoder panics on
-/// instead of decoding or refusing: tiles with separate colour planes
-/// (image-tiff#403, open in tiff 0.11.3: an assertion on the tile buffer's
-/// length). Strips with separate planes decode.
-pub(crate) fn check_layout(path: &Path) -> Result<()> {
-    let (file, _) = bounded_read::open_regular_file(path)?;
-    let mut limits = Limits::default();
-    limits.ifd_value_size = MAX_METADATA_BYTES as usize;
-    let header_error = |e| Error::image(path, format!("cannot read the Tiff header: {e}"));
-    let mut decoder = Decoder::new(BufReader::new(file))
-        .map_err(header_error)?
-        .with_limits(limits);
-    let planar = decoder
-        .find_tag_unsigned::<u16>(Tag::PlanarConfiguration)
-        .map_err(header_error)?;
-    let separate_planes = planar == Some(PlanarConfiguration::Planar.to_u16());
-    if separate_planes && decoder.get_chunk_type() == ChunkType::Tile {
-        return Err(Error::image(
-            path,
-            "a tiled TIFF with separate colour planes (PlanarConfiguration 2) is not \
-             supported: the TIFF decoder fails on it (image-tiff#403); rewrite it with \
-             contiguous planes or in strips (e.g. `tiffcp -p contig -s IN OUT`)",
-        ));
-    }
-    Ok(())
+/// What the checks need of a TIFF's first IFD, read once per load.
+pub(crate) struct Ifd {
+    /// Whether it holds tiles with separate colour planes, or why its
+    /// header could not be read.
+    tiled_planes: std::result::Result<bool, String>,
+    /// Whether its extra sample is associated alpha, or why not known.
+    associated_alpha: std::result::Result<bool, String>,
+    /// What it holds that the decoder cannot read, in words a user can act on.
+    unsupported: Option<String>,
 }
 
-/// Whether the TIFF's extra sample is associated (premultiplied) alpha
-/// (`ExtraSamples` 1), whose colour the decoder leaves multiplied by it.
-pub(crate) fn has_associated_alpha(path: &Path) -> Result<bool> {
-    let (file, _) = bounded_read::open_regular_file(path)?;
-    let header_error = |e| Error::image(path, format!("cannot read the Tiff header: {e}"));
-    let mut decoder = Decoder::new(BufReader::new(file)).map_err(header_error)?;
-    let extra = decoder
-        .find_tag_unsigned_vec::<u16>(Tag::ExtraSamples)
-        .map_err(header_error)?;
-    Ok(extra.is_some_and(|e| e.first() == Some(&1)))
+impl Ifd {
+    /// Reads the first IFD of the TIFF in `reader` (from its start), its
+    /// values up to [`MAX_METADATA_BYTES`].
+    pub(crate) fn read(reader: &mut (impl Read + Seek)) -> Ifd {
+        let header_error = |e| format!("cannot read the Tiff header: {e}");
+        let mut limits = Limits::default();
+        limits.ifd_value_size = MAX_METADATA_BYTES as usize;
+        let decoder = reader
+            .rewind()
+            .map_err(::tiff::TiffError::from)
+            .and_then(|()| Decoder::new(BufReader::new(reader)));
+        let mut decoder = match decoder {
+            Ok(decoder) => decoder.with_limits(limits),
+            Err(e) => {
+                let e = header_error(e);
+                return Ifd {
+                    tiled_planes: Err(e.clone()),
+                    associated_alpha: Err(e),
+                    unsupported: None,
+                };
+            }
+        };
+        let planar = decoder.find_tag_unsigned::<u16>(Tag::PlanarConfiguration);
+        let tiled = decoder.get_chunk_type() == ChunkType::Tile;
+        let tiled_planes = planar
+            .map(|p| tiled && p == Some(PlanarConfiguration::Planar.to_u16()))
+            .map_err(header_error);
+        let extra = decoder.find_tag_unsigned_vec::<u16>(Tag::ExtraSamples);
+        let associated_alpha = extra
+            .map(|e| e.is_some_and(|e| e.first() == Some(&1)))
+            .map_err(header_error);
+        Ifd {
+            tiled_planes,
+            associated_alpha,
+            unsupported: unsupported(&mut decoder),
+        }
+    }
+
+    /// Refuses the TIFF layouts that the decoder panics on instead of
+    /// decoding or refusing: tiles with separate colour planes
+    /// (image-tiff#403, open in tiff 0.11.3: an assertion on the tile
+    /// buffer's length). Strips with separate planes decode.
+    pub(crate) fn check_layout(&self, path: &Path) -> Result<()> {
+        match &self.tiled_planes {
+            Err(e) => Err(Error::image(path, e.clone())),
+            Ok(true) => Err(Error::image(
+                path,
+                "a tiled TIFF with separate colour planes (PlanarConfiguration 2) is not \
+                 supported: the TIFF decoder fails on it (image-tiff#403); rewrite it with \
+                 contiguous planes or in strips (e.g. `tiffcp -p contig -s IN OUT`)",
+            )),
+            Ok(false) => Ok(()),
+        }
+    }
+
+    /// Whether the TIFF's extra sample is associated (premultiplied) alpha
+    /// (`ExtraSamples` 1), whose colour the decoder leaves multiplied by it.
+    pub(crate) fn has_associated_alpha(&self, path: &Path) -> Result<bool> {
+        self.associated_alpha
+            .clone()
+            .map_err(|e| Error::image(path, e))
+    }
+
+    /// What a TIFF the decoder refused holds that it cannot read; `None`
+    /// when the tags show nothing unsupported (the decoder's own message
+    /// then stands).
+    pub(crate) fn unsupported(&self) -> Option<String> {
+        self.unsupported.clone()
+    }
 }
 
 /// Divides associated alpha out of RGBA colour as PIL does (`unpackRGBa`):
@@ -87,14 +126,9 @@ pub(crate) fn unpremultiply(image: &mut DynamicImage) {
     }
 }
 
-/// What a TIFF the decoder refused holds that it cannot read, in words a
-/// user can act on, from the first IFD's tags; `None` when the tags show
-/// nothing unsupported (the decoder's own message then stands).
-pub(crate) fn unsupported(path: &Path) -> Option<String> {
-    let (file, _) = bounded_read::open_regular_file(path).ok()?;
-    let mut limits = Limits::default();
-    limits.ifd_value_size = MAX_METADATA_BYTES as usize;
-    let mut decoder = Decoder::new(BufReader::new(file)).ok()?.with_limits(limits);
+/// What the first IFD's tags name that the decoder cannot read, in words a
+/// user can act on; `None` when they show nothing unsupported.
+fn unsupported<R: Read + Seek>(decoder: &mut Decoder<R>) -> Option<String> {
     let mut tag = |t| decoder.find_tag_unsigned_vec::<u32>(t).ok().flatten();
     let photometric = tag(Tag::PhotometricInterpretation).and_then(|v| v.first().copied());
     let bits = tag(Tag::BitsPerSample).unwrap_or_default();
