@@ -1,51 +1,14 @@
-//! What the fuzz targets share: the fuzz input is written to a real file and
-//! the real path-based loader reads it, as the binary does with a user's file.
+//! The fuzz targets' bodies (`readers`, `cli_files`) and what they share
+//! (`support`); each binary in `fuzz_targets/` hands its input to one of them.
 
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+pub mod support;
 
-/// The folder inputs are written to: `$MCSTEREO_FUZZ_SCRATCH` (set by
-/// `fuzz/run`, which removes it afterwards), else a folder of this process in
-/// /dev/shm (RAM: millions of writes must not touch a disk).
-pub fn scratch_dir() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let base = std::env::var_os("MCSTEREO_FUZZ_SCRATCH")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| {
-                let shm = Path::new("/dev/shm");
-                let root = if shm.is_dir() {
-                    shm.to_path_buf()
-                } else {
-                    std::env::temp_dir()
-                };
-                root.join("mcstereo-fuzz")
-            });
-        let dir = base.join(std::process::id().to_string());
-        std::fs::create_dir_all(&dir)
-            .unwrap_or_else(|e| panic!("cannot create {}: {e}", dir.display()));
-        dir
-    })
-}
+pub mod readers;
 
-/// Writes `bytes` to `name` (a relative path) in the scratch folder.
-pub fn write_input(name: &str, bytes: &[u8]) -> PathBuf {
-    let path = scratch_dir().join(name);
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)
-            .unwrap_or_else(|e| panic!("cannot create {}: {e}", parent.display()));
-    }
-    std::fs::write(&path, bytes).unwrap_or_else(|e| panic!("cannot write {}: {e}", path.display()));
-    path
-}
+pub mod cli_files;
 
-/// Users rely on every error naming the file it is about: one that does not
-/// is a finding too (the fuzzer reports the panic as a crash).
-pub fn assert_names(error: &impl std::fmt::Display, path: &Path) {
-    let message = error.to_string();
-    assert!(
-        message.contains(&path.display().to_string()),
-        "the error does not name {}: {message}",
-        path.display()
-    );
+/// `outln!` and `errln!` name their modules as `$crate::cli::stdout` and
+/// `$crate::cli::stderr`, as in the binary.
+mod cli {
+    pub(crate) use super::cli_files::{stderr, stdout};
 }

@@ -1,12 +1,14 @@
 """Type stubs of mcstereo: MC-Stereo stereo matching, NumPy in and out."""
 
 from os import PathLike
-from typing import Any, Callable, Dict, Literal, Optional, Tuple, Union
+from typing import Any, BinaryIO, Callable, Dict, Literal, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
 
 _Path = Union[str, PathLike[str]]
+# A file by its path, or its contents: bytes, or a binary file object.
+_File = Union[_Path, bytes, bytearray, BinaryIO]
 _Image = npt.ArrayLike
 _Channels = Literal["rgb", "bgr"]
 _Callback = Callable[[int, int], Any]
@@ -29,7 +31,7 @@ class MCStereo:
 
     @staticmethod
     def from_pretrained(
-        source: _Path,
+        source: _File,
         threads: Optional[int] = None,
         precision: Optional[Literal["f64", "f32", "mixed"]] = None,
         *,
@@ -69,7 +71,7 @@ class Calibration:
         self, focal: float, baseline: float, cx: float, cy: float, doffs: float = 0.0
     ) -> None: ...
     @staticmethod
-    def from_file(path: _Path) -> Calibration: ...
+    def from_file(path: _File) -> Calibration: ...
     def depth(self, disparity: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
     def point_cloud(
         self,
@@ -90,7 +92,7 @@ class Calibration:
     @property
     def doffs(self) -> float: ...
 
-def read_disparity(path: _Path) -> npt.NDArray[np.float32]: ...
+def read_disparity(path: _File) -> npt.NDArray[np.float32]: ...
 def write_disparity(path: _Path, disparity: npt.ArrayLike) -> None: ...
 def metrics(
     disparity: npt.ArrayLike, gt: npt.ArrayLike, valid: Optional[npt.ArrayLike] = None

@@ -17,9 +17,9 @@ use numpy::{
     IntoPyArray, PyArray2, PyArrayDescrMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyByteArray, PyBytes, PyDict};
 
 pyo3::create_exception!(
     mcstereo,
@@ -66,6 +66,10 @@ impl Model {
     /// written by `mcstereo convert` (config.json + model.safetensors), or a
     /// HuggingFace hub id `owner/name` holding such a folder (downloaded
     /// into the HF cache, `HF_HOME`; `HF_HUB_OFFLINE=1` reads the cache only).
+    /// source may also be the bytes of a `.pth` or a `.safetensors` (bytes,
+    /// bytearray, or a binary file object such as io.BytesIO or an open
+    /// file), told apart by their first bytes; a bare `.safetensors` gets the
+    /// released model's config, as a `.safetensors` file does.
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
     /// precision: "f64" (default: keeps every top-K pick of the original) or
@@ -77,13 +81,14 @@ impl Model {
     #[pyo3(signature = (source, threads=None, precision=None, *, allow_nonfinite=false))]
     fn from_pretrained(
         py: Python<'_>,
-        source: PathBuf,
+        source: &Bound<'_, PyAny>,
         threads: Option<usize>,
         precision: Option<&str>,
         allow_nonfinite: bool,
     ) -> PyResult<Self> {
         let precision = precision.map(str::parse::<Precision>).transpose().py()?;
-        let text = source.to_string_lossy().into_owned();
+        let source = FileSource::of(source, None)?;
+        let text = source.name();
         let model = py
             .detach(|| {
                 let mut builder = mcstereo::MCStereo::builder().allow_nonfinite(allow_nonfinite);
@@ -93,9 +98,15 @@ impl Model {
                 if let Some(p) = precision {
                     builder = builder.precision(p);
                 }
-                builder.load(&source)
+                match &source {
+                    FileSource::Path(path) => builder.load(path),
+                    FileSource::Bytes { bytes, name } => builder.load_bytes(bytes, name),
+                }
             })
-            .map_err(|e| missing_source(&source, e))?;
+            .map_err(|e| match &source {
+                FileSource::Path(path) => missing_source(path, e),
+                FileSource::Bytes { .. } => to_py_err(e),
+            })?;
         Ok(Model {
             inner: model,
             source: text,
@@ -292,10 +303,16 @@ impl Calibration {
         Ok(Calibration(calib))
     }
 
-    /// Reads a Middlebury 2014 `calib.txt` or a KITTI `calib_cam_to_cam.txt`.
+    /// Reads a Middlebury 2014 `calib.txt` or a KITTI `calib_cam_to_cam.txt`:
+    /// a path, the file's bytes, or a binary file object (io.BytesIO, an
+    /// open file).
     #[staticmethod]
-    fn from_file(path: PathBuf) -> PyResult<Self> {
-        RustCalibration::read(&path).py().map(Calibration)
+    fn from_file(path: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let calibration = match FileSource::of(path, Some(mcstereo::io::MAX_TEXT_BYTES))? {
+            FileSource::Path(path) => RustCalibration::read(&path),
+            FileSource::Bytes { bytes, name } => RustCalibration::decode(&bytes, name),
+        };
+        calibration.py().map(Calibration)
     }
 
     /// Depth of every pixel, float32 (H, W), in the baseline's unit; inf where
@@ -363,10 +380,19 @@ impl Calibration {
 }
 
 /// Reads a disparity map as float32 (H, W): `.npy`, `.pfm` (inf = unknown) or
-/// a KITTI 16-bit `.png` (0 = unknown, read as NaN).
+/// a KITTI 16-bit `.png` (0 = unknown, read as NaN). path: a path (the
+/// format told by its extension), or the file's bytes or a binary file
+/// object (io.BytesIO, an open file; the format told by its first bytes).
 #[pyfunction]
-fn read_disparity(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyArray2<f32>>> {
-    map_to_array(py, mcstereo::io::read_disparity(&path).py()?)
+fn read_disparity<'py>(
+    py: Python<'py>,
+    path: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let map = match FileSource::of(path, Some(mcstereo::io::MAX_DATA_FILE_BYTES))? {
+        FileSource::Path(path) => mcstereo::io::read_disparity(&path),
+        FileSource::Bytes { bytes, name } => mcstereo::io::decode_disparity(&bytes, name),
+    };
+    map_to_array(py, map.py()?)
 }
 
 /// Writes a float32 (H, W) disparity as the extension says: `.npy`, `.pfm`
@@ -516,6 +542,62 @@ fn array<T: numpy::Element>(
     Array2::from_shape_vec((rows, cols), data)
         .map(|a| a.into_pyarray(py))
         .map_err(|e| Error::new_err(format!("internal shape error: {e}")))
+}
+
+/// A file as Python names it: a path (str or os.PathLike), or its contents
+/// (bytes, bytearray, or a binary file object: anything with `.read()`).
+enum FileSource {
+    Path(PathBuf),
+    /// `name` is the file object's `.name` where it has one, else `<bytes>`:
+    /// what the reader's errors name.
+    Bytes {
+        bytes: Vec<u8>,
+        name: String,
+    },
+}
+
+impl FileSource {
+    /// `obj` as a file; a file object is read up to one byte past `cap`, so
+    /// that the reader refuses an oversized one as it refuses such a file.
+    fn of(obj: &Bound<'_, PyAny>, cap: Option<u64>) -> PyResult<FileSource> {
+        let bytes = |bytes: Vec<u8>, name: Option<String>| FileSource::Bytes {
+            bytes,
+            name: name.unwrap_or_else(|| "<bytes>".to_owned()),
+        };
+        if let Ok(b) = obj.cast::<PyBytes>() {
+            return Ok(bytes(b.as_bytes().to_vec(), None));
+        }
+        if let Ok(b) = obj.cast::<PyByteArray>() {
+            return Ok(bytes(b.to_vec(), None));
+        }
+        if obj.hasattr("read")? {
+            let data = match cap {
+                Some(cap) => obj.call_method1("read", (cap.saturating_add(1),))?,
+                None => obj.call_method0("read")?,
+            };
+            let Ok(data) = data.cast::<PyBytes>() else {
+                return Err(PyTypeError::new_err(format!(
+                    "a file object's read() gave {}, not bytes: open the file in binary mode ('rb')",
+                    data.get_type().name()?
+                )));
+            };
+            let name = obj.getattr("name").ok().and_then(|n| n.extract().ok());
+            return Ok(bytes(data.as_bytes().to_vec(), name));
+        }
+        obj.extract::<PathBuf>().map(FileSource::Path).map_err(|_| {
+            PyTypeError::new_err(
+                "expected a path (str or os.PathLike), bytes, or a binary file object",
+            )
+        })
+    }
+
+    /// What the source is called in `repr` and messages.
+    fn name(&self) -> String {
+        match self {
+            FileSource::Path(path) => path.to_string_lossy().into_owned(),
+            FileSource::Bytes { name, .. } => name.clone(),
+        }
+    }
 }
 
 /// `from_pretrained` of a path that is not there is a `FileNotFoundError`.

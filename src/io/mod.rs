@@ -21,7 +21,10 @@ mod samples;
 mod size;
 mod tiff_layout;
 
-pub use self::image::{is_input_image, load_image, read_image_header, ImageHeader, StereoImage};
+pub use self::image::{
+    decode_image, decode_image_header, is_input_image, load_image, read_image_header, ImageHeader,
+    StereoImage,
+};
 pub use crate::bounded_read::{
     check_len, check_regular_file, read_bytes, read_stream, read_text, MAX_DATA_FILE_BYTES,
     MAX_IMAGE_FILE_BYTES, MAX_TEXT_BYTES,
