@@ -69,22 +69,52 @@ fn files(folder: &Path) -> Vec<PathBuf> {
     files
 }
 
-/// Runs `target` on each of `inputs`; the inputs that panicked, with the panic.
+/// Runs `target` on each of `inputs`, as found and as the fuzz build's
+/// decoders read them ([`as_fuzzed`]); the inputs that panicked, with the panic.
 fn panics(target: Target, inputs: &[PathBuf]) -> Vec<String> {
-    inputs
-        .iter()
-        .filter_map(|input| {
-            let data = std::fs::read(input).expect("a fuzz input is readable");
+    let mut failures = Vec::new();
+    for input in inputs {
+        let data = std::fs::read(input).expect("a fuzz input is readable");
+        let fixed = as_fuzzed(&data);
+        let mut variants = vec![("", &data)];
+        if fixed != data {
+            variants.push((" (CRCs fixed)", &fixed));
+        }
+        for (variant, data) in variants {
             let outcome = catch_unwind(AssertUnwindSafe(|| target(&data)));
-            let payload = outcome.err()?;
+            let Err(payload) = outcome else { continue };
             let message = payload
                 .downcast_ref::<String>()
                 .cloned()
                 .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
                 .unwrap_or_default();
-            Some(format!("{}: {message}", input.display()))
-        })
-        .collect()
+            failures.push(format!("{}{variant}: {message}", input.display()));
+        }
+    }
+    failures
+}
+
+/// `data` as the fuzz build's PNG decoder reads it: the png crate skips
+/// chunk CRCs under `cfg(fuzzing)`, so a crash input's CRCs are whatever the
+/// mutation left, and an ordinary build would refuse it at the first one
+/// before reaching the bug. Each whole chunk of a PNG gets its CRC
+/// recomputed; other inputs are returned as they are.
+fn as_fuzzed(data: &[u8]) -> Vec<u8> {
+    let mut out = data.to_vec();
+    if !out.starts_with(b"\x89PNG\r\n\x1a\n") {
+        return out;
+    }
+    let mut at = 8;
+    while let Some(head) = out.get(at..at + 8) {
+        let len = u32::from_be_bytes([head[0], head[1], head[2], head[3]]) as usize;
+        let Some(crc_at) = at.checked_add(8 + len).filter(|&end| end + 4 <= out.len()) else {
+            break;
+        };
+        let crc = mcstereo::testing::crc32(&out[at + 4..crc_at]);
+        out[crc_at..crc_at + 4].copy_from_slice(&crc.to_be_bytes());
+        at = crc_at + 4;
+    }
+    out
 }
 
 /// The inputs `fuzz/seeds.py` writes into `folder` for `target`, and the
