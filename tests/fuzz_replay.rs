@@ -81,7 +81,7 @@ fn panics(target: Target, inputs: &[PathBuf]) -> Vec<String> {
             variants.push((" (CRCs fixed)", &fixed));
         }
         for (variant, data) in variants {
-            let outcome = catch_unwind(AssertUnwindSafe(|| target(&data)));
+            let outcome = catch_unwind(AssertUnwindSafe(|| target(data)));
             let Err(payload) = outcome else { continue };
             let message = payload
                 .downcast_ref::<String>()

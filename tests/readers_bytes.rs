@@ -238,8 +238,7 @@ fn checkpoint_refusals_from_bytes_name_the_source() {
     let bytes = bytes_of(&path);
     let e = MCStereo::builder()
         .load_bytes(&bytes, SOURCE)
-        .err()
-        .expect("refused");
+        .expect_err("refused");
     assert!(matches!(e, Error::Weights { .. }), "{e:?}");
     let text = e.to_string();
     assert!(
