@@ -8,6 +8,7 @@
 from ._mcstereo import (
     Calibration,
     Error,
+    __version__,
     Inference,
     MCStereo,
     metrics,
@@ -16,6 +17,7 @@ from ._mcstereo import (
 )
 
 __all__ = [
+    "__version__",
     "Calibration",
     "Error",
     "Inference",

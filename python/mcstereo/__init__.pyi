@@ -1,15 +1,50 @@
 """Type stubs of mcstereo: MC-Stereo stereo matching, NumPy in and out."""
 
 from os import PathLike
-from typing import Any, Callable, Dict, Literal, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Literal, Optional, Protocol, Sequence, Tuple, TypedDict, Union
 
 import numpy as np
 import numpy.typing as npt
 
+__version__: str
+
+class _SupportsArray(Protocol):
+    """What numpy.asarray reads through __array__ (NumPy arrays, torch tensors)."""
+
+    def __array__(self) -> npt.NDArray[Any]: ...
+
+class _ArrayInterface(Protocol):
+    """What numpy.asarray reads through __array_interface__ (PIL images)."""
+
+    @property
+    def __array_interface__(self) -> Dict[str, Any]: ...
+
 _Path = Union[str, PathLike[str]]
-_Image = npt.ArrayLike
+_Level = Union[int, float]
+# Not npt.ArrayLike, which takes str: a path or None is a TypeError at run time.
+_Image = Union[
+    _SupportsArray, _ArrayInterface, Sequence[Sequence[Union[_Level, Sequence[_Level]]]]
+]
+_Map = Union[_SupportsArray, Sequence[Sequence[float]]]
+_Mask = Union[_SupportsArray, Sequence[Sequence[bool]]]
 _Channels = Literal["rgb", "bgr"]
-_Callback = Callable[[int, int], Any]
+_Callback = Callable[[int, int], object]
+
+# What metrics() returns: the counts are ints, the metrics floats (NaN when
+# no pixel is scored).
+_Metrics = TypedDict(
+    "_Metrics",
+    {
+        "valid_pixels": int,
+        "non_finite_predictions": int,
+        "epe": float,
+        "bad1": float,
+        "bad2": float,
+        "bad3": float,
+        "bad4": float,
+        "d1_all": float,
+    },
+)
 
 class Error(RuntimeError):
     """A checkpoint, image or file mcstereo cannot use; the message names it."""
@@ -69,11 +104,11 @@ class Calibration:
         self, focal: float, baseline: float, cx: float, cy: float, doffs: float = 0.0
     ) -> None: ...
     @staticmethod
-    def from_file(path: _Path) -> Calibration: ...
-    def depth(self, disparity: npt.ArrayLike) -> npt.NDArray[np.float32]: ...
+    def from_file(path: _Path, *, rescale: bool = False) -> Calibration: ...
+    def depth(self, disparity: _Map) -> npt.NDArray[np.float32]: ...
     def point_cloud(
         self,
-        disparity: npt.ArrayLike,
+        disparity: _Map,
         image: _Image,
         max_depth: Optional[float] = None,
         *,
@@ -91,7 +126,5 @@ class Calibration:
     def doffs(self) -> float: ...
 
 def read_disparity(path: _Path) -> npt.NDArray[np.float32]: ...
-def write_disparity(path: _Path, disparity: npt.ArrayLike) -> None: ...
-def metrics(
-    disparity: npt.ArrayLike, gt: npt.ArrayLike, valid: Optional[npt.ArrayLike] = None
-) -> Dict[str, float]: ...
+def write_disparity(path: _Path, disparity: _Map) -> None: ...
+def metrics(disparity: _Map, gt: _Map, valid: Optional[_Mask] = None) -> _Metrics: ...

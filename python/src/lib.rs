@@ -5,10 +5,12 @@
 //! `mcstereo::io`'s, the metrics `mcstereo::eval`'s, so that Python and the
 //! `mcstereo` command give the same bits.
 
-use std::path::{Path, PathBuf};
+mod args;
+
+use std::path::PathBuf;
 use std::sync::Mutex;
 
-use mcstereo::geometry::{self, Calibration as RustCalibration};
+use mcstereo::geometry::{self, Calibration as RustCalibration, CalibrationFile};
 use mcstereo::io::{ChannelOrder, FloatMap, Size, StereoImage};
 use mcstereo::predict::{predict, Prediction, Request};
 use mcstereo::Precision;
@@ -19,7 +21,10 @@ use numpy::{
 };
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyString};
+
+/// The iterations of the released models, the default of `iters`.
+const DEFAULT_ITERS: usize = 32;
 
 pyo3::create_exception!(
     mcstereo,
@@ -68,6 +73,8 @@ impl Model {
     /// into the HF cache, `HF_HOME`; `HF_HUB_OFFLINE=1` reads the cache only).
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
+    /// A path that is not there, local-looking (`run/convx` beside a `run/`
+    /// folder, `./x`, `~/x`, `x.pth`), is a FileNotFoundError, never a hub id.
     /// precision: "f64" (default: keeps every top-K pick of the original) or
     /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
     /// volume).
@@ -78,10 +85,11 @@ impl Model {
     fn from_pretrained(
         py: Python<'_>,
         source: PathBuf,
-        threads: Option<usize>,
+        threads: Option<&Bound<'_, PyAny>>,
         precision: Option<&str>,
         allow_nonfinite: bool,
     ) -> PyResult<Self> {
+        let threads = threads.map(|t| args::count(t, "threads")).transpose()?;
         let precision = precision.map(str::parse::<Precision>).transpose().py()?;
         let text = source.to_string_lossy().into_owned();
         let model = py
@@ -95,7 +103,7 @@ impl Model {
                 }
                 builder.load(&source)
             })
-            .map_err(|e| missing_source(&source, e))?;
+            .py()?;
         Ok(Model {
             inner: model,
             source: text,
@@ -106,20 +114,23 @@ impl Model {
     ///
     /// left, right: arrays (H, W, 3) RGB, (H, W) gray or (H, W, 4) with alpha
     /// dropped; uint8, uint16 (divided by 257, as image files are) or float
-    /// in 0..255. Anything `numpy.asarray` takes (PIL images too), strided or
-    /// not. channels="bgr" for `cv2.imread` arrays.
-    /// callback: called as callback(iteration, total) before every iteration.
-    #[pyo3(signature = (left, right, iters=32, *, channels="rgb", callback=None))]
+    /// in 0..255 (a float image whose maximum is at most 1 is refused: scale
+    /// it by 255). Anything `numpy.asarray` takes (PIL images too), strided or
+    /// not; paths and None are a TypeError. channels="bgr" for `cv2.imread`
+    /// arrays.
+    /// callback: called as callback(i, n) after iteration i, for i = 1..=n.
+    #[pyo3(signature = (left, right, iters=None, *, channels="rgb", callback=None),
+           text_signature = "(self, left, right, iters=32, *, channels=\"rgb\", callback=None)")]
     fn disparity<'py>(
         &self,
         py: Python<'py>,
         left: &Bound<'py, PyAny>,
         right: &Bound<'py, PyAny>,
-        iters: usize,
+        iters: Option<&Bound<'py, PyAny>>,
         channels: &str,
         callback: Option<Py<PyAny>>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let request = Request::new(iters);
+        let request = Request::new(iters.map_or(Ok(DEFAULT_ITERS), |n| args::count(n, "iters"))?);
         let prediction = self.run(py, (left, right), channels, &request, callback)?;
         map_to_array(py, prediction.disparity)
     }
@@ -129,21 +140,22 @@ impl Model {
     /// check failed), `confidence` (float32 in [0, 1] or None) and `valid`
     /// (bool or None). lr_check: the tolerance in pixels (the CLI's 1.0 is
     /// usual); it runs the model a second time on the mirrored pair.
-    #[pyo3(signature = (left, right, iters=32, *, confidence=false, lr_check=None, channels="rgb", callback=None))]
+    #[pyo3(signature = (left, right, iters=None, *, confidence=false, lr_check=None, channels="rgb", callback=None),
+           text_signature = "(self, left, right, iters=32, *, confidence=False, lr_check=None, channels=\"rgb\", callback=None)")]
     #[allow(clippy::too_many_arguments)]
     fn infer<'py>(
         &self,
         py: Python<'py>,
         left: &Bound<'py, PyAny>,
         right: &Bound<'py, PyAny>,
-        iters: usize,
+        iters: Option<&Bound<'py, PyAny>>,
         confidence: bool,
         lr_check: Option<f32>,
         channels: &str,
         callback: Option<Py<PyAny>>,
     ) -> PyResult<Inference> {
         let request = Request {
-            iters,
+            iters: iters.map_or(Ok(DEFAULT_ITERS), |n| args::count(n, "iters"))?,
             confidence,
             lr_check,
         };
@@ -184,21 +196,21 @@ impl Model {
         self.inner.isa().name()
     }
 
-    fn __repr__(&self) -> String {
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
         let cfg = self.inner.config();
-        format!(
-            "MCStereo(source={:?}, threads={}, precision={:?}, isa={:?}, max_disp={}, peaks={}, cascade={:?})",
-            self.source,
+        Ok(format!(
+            "MCStereo(source={}, threads={}, precision={}, isa={}, max_disp={}, peaks={}, cascade={:?})",
+            py_repr(py, &self.source)?,
             self.threads(),
-            self.precision(),
-            self.isa(),
+            py_repr(py, self.precision())?,
+            py_repr(py, self.isa())?,
             cfg.max_disp,
             cfg.peaks,
             cfg.schedule
                 .iter()
                 .map(|s| (s.first_iteration, s.radius, s.peaks_kept))
                 .collect::<Vec<_>>()
-        )
+        ))
     }
 }
 
@@ -215,6 +227,7 @@ impl Model {
         callback: Option<Py<PyAny>>,
     ) -> PyResult<Prediction> {
         let order = channel_order(channels)?;
+        args::check_callable(callback.as_ref(), py)?;
         let fits = |h, w| self.inner.check_fits(h, w).py();
         let left = to_image(py, left, order, "left", fits)?;
         let right = to_image(py, right, order, "right", fits)?;
@@ -256,11 +269,13 @@ struct Inference {
 #[pymethods]
 impl Inference {
     fn __repr__(&self, py: Python<'_>) -> String {
-        let shape = self.disparity.bind(py).shape().to_vec();
+        let [height, width] = *self.disparity.bind(py).shape() else {
+            unreachable!("a disparity map has two axes")
+        };
         format!(
-            "Inference(shape={shape:?}, confidence={}, valid={})",
-            self.confidence.is_some(),
-            self.valid.is_some()
+            "Inference(shape=({height}, {width}), confidence={}, valid={})",
+            py_bool(self.confidence.is_some()),
+            py_bool(self.valid.is_some())
         )
     }
 }
@@ -269,9 +284,14 @@ impl Inference {
 type Points<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<u8>>);
 
 /// Pinhole intrinsics of the rectified left camera and the baseline: what
-/// turns a disparity into depth and points.
+/// turns a disparity into depth and points. One read from a file that gives
+/// its image size refuses maps of another size, as `mcstereo infer --calib`
+/// does, or rescales to them with `rescale=True` (`--calib-scale auto`).
 #[pyclass(name = "Calibration", module = "mcstereo", frozen)]
-struct Calibration(RustCalibration);
+struct Calibration {
+    file: CalibrationFile,
+    rescale: bool,
+}
 
 #[pymethods]
 impl Calibration {
@@ -289,13 +309,24 @@ impl Calibration {
             doffs,
         };
         calib.validate().py()?;
-        Ok(Calibration(calib))
+        let file = CalibrationFile {
+            calibration: calib,
+            image_size: None,
+        };
+        Ok(Calibration {
+            file,
+            rescale: false,
+        })
     }
 
     /// Reads a Middlebury 2014 `calib.txt` or a KITTI `calib_cam_to_cam.txt`.
+    /// rescale: scale it to maps of another size than the file's (f, cx, cy
+    /// and doffs by the ratio of the sizes) instead of refusing them.
     #[staticmethod]
-    fn from_file(path: PathBuf) -> PyResult<Self> {
-        RustCalibration::read(&path).py().map(Calibration)
+    #[pyo3(signature = (path, *, rescale=false))]
+    fn from_file(path: PathBuf, rescale: bool) -> PyResult<Self> {
+        let file = CalibrationFile::read(&path).py()?;
+        Ok(Calibration { file, rescale })
     }
 
     /// Depth of every pixel, float32 (H, W), in the baseline's unit; inf where
@@ -306,10 +337,11 @@ impl Calibration {
         disparity: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let map = to_map(py, disparity)?;
-        map_to_array(py, geometry::depth_map(&map, &self.0))
+        map_to_array(py, geometry::depth_map(&map, &self.for_size(map.size)?))
     }
 
-    /// The coloured points of every valid pixel no farther than max_depth:
+    /// The coloured points of every valid pixel no farther than max_depth
+    /// (finite and > 0):
     /// (xyz float32 (N, 3) in the left camera's frame, rgb uint8 (N, 3)),
     /// ready for open3d.utility.Vector3dVector.
     #[pyo3(signature = (disparity, image, max_depth=None, *, channels="rgb"))]
@@ -323,7 +355,8 @@ impl Calibration {
     ) -> PyResult<Points<'py>> {
         let map = to_map(py, disparity)?;
         let image = to_image(py, image, channel_order(channels)?, "image", |_, _| Ok(()))?;
-        let points = geometry::point_cloud(&map, &image, &self.0, max_depth).py()?;
+        let calib = self.for_size(map.size)?;
+        let points = geometry::point_cloud(&map, &image, &calib, max_depth).py()?;
         let xyz = points.iter().flat_map(|p| p.position).collect();
         let rgb = points.iter().flat_map(|p| p.color).collect();
         Ok((
@@ -334,31 +367,44 @@ impl Calibration {
 
     #[getter]
     fn focal(&self) -> f64 {
-        self.0.focal
+        self.file.calibration.focal
     }
     #[getter]
     fn baseline(&self) -> f64 {
-        self.0.baseline
+        self.file.calibration.baseline
     }
     #[getter]
     fn cx(&self) -> f64 {
-        self.0.cx
+        self.file.calibration.cx
     }
     #[getter]
     fn cy(&self) -> f64 {
-        self.0.cy
+        self.file.calibration.cy
     }
     #[getter]
     fn doffs(&self) -> f64 {
-        self.0.doffs
+        self.file.calibration.doffs
     }
 
     fn __repr__(&self) -> String {
-        let c = &self.0;
+        let c = &self.file.calibration;
         format!(
-            "Calibration(focal={}, baseline={}, cx={}, cy={}, doffs={})",
+            "Calibration(focal={:?}, baseline={:?}, cx={:?}, cy={:?}, doffs={:?})",
             c.focal, c.baseline, c.cx, c.cy, c.doffs
         )
+    }
+}
+
+impl Calibration {
+    /// The calibration for maps of `size`, by the CLI's rule.
+    fn for_size(&self, size: Size) -> PyResult<RustCalibration> {
+        self.file.for_image(size, self.rescale).map_err(|e| {
+            let hint = match self.rescale {
+                true => "",
+                false => " (Calibration.from_file(path, rescale=True) rescales it)",
+            };
+            to_py_err(mcstereo::Error::input(format!("{e}{hint}")))
+        })
     }
 }
 
@@ -379,7 +425,9 @@ fn write_disparity(py: Python<'_>, path: PathBuf, disparity: &Bound<'_, PyAny>) 
 
 /// EPE (px), bad-1..4 and D1-all (percent of scored pixels) of `disparity`
 /// against `gt`, as `mcstereo eval` defines them: pixels with a finite
-/// ground truth (and `valid`, if given) are scored.
+/// ground truth (and `valid`, if given) are scored, and those among them
+/// whose prediction is NaN or infinite are counted in
+/// `non_finite_predictions` (eval's JSON count) instead.
 #[pyfunction]
 #[pyo3(signature = (disparity, gt, valid=None))]
 fn metrics<'py>(
@@ -398,11 +446,11 @@ fn metrics<'py>(
             Ok::<_, PyErr>(v.as_array().iter().copied().collect())
         })
         .transpose()?;
-    let m = mcstereo::eval::error_counts(&pred, &gt, mask.as_deref())
-        .py()?
-        .metrics();
+    let counts = mcstereo::eval::error_counts(&pred, &gt, mask.as_deref()).py()?;
+    let m = counts.metrics();
     let out = PyDict::new(py);
     out.set_item("valid_pixels", m.valid_pixels)?;
+    out.set_item("non_finite_predictions", counts.non_finite_predictions)?;
     for (key, value) in m.named() {
         out.set_item(key, value)?;
     }
@@ -435,6 +483,7 @@ fn to_image(
     which: &str,
     fits: impl Fn(usize, usize) -> PyResult<()>,
 ) -> PyResult<StereoImage> {
+    args::check_array_like(obj, &format!("{which} image"), args::IMAGE_FORMS)?;
     let array = asarray(py, obj)?;
     let (height, width, channels) = match *array.shape() {
         [h, w] => (h, w, 1),
@@ -490,6 +539,7 @@ fn interleaved<T: mcstereo::io::Sample + numpy::Element>(
 
 /// A 2-D float array as a disparity map (any float dtype, any layout).
 fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<FloatMap> {
+    args::check_array_like(obj, "a disparity map", "a float array (H, W)")?;
     let array = asarray(py, obj)?;
     let [height, width] = *array.shape() else {
         return Err(PyValueError::new_err(format!(
@@ -518,18 +568,21 @@ fn array<T: numpy::Element>(
         .map_err(|e| Error::new_err(format!("internal shape error: {e}")))
 }
 
-/// `from_pretrained` of a path that is not there is a `FileNotFoundError`.
-fn missing_source(source: &Path, e: mcstereo::Error) -> PyErr {
-    match e {
-        mcstereo::Error::Weights { .. } if !source.exists() && source.extension().is_some() => {
-            PyFileNotFoundError::new_err(e.to_string())
-        }
-        e => to_py_err(e),
+/// Python's repr of a string: quoted as Python quotes it.
+fn py_repr(py: Python<'_>, text: &str) -> PyResult<String> {
+    Ok(PyString::new(py, text).repr()?.to_string())
+}
+
+fn py_bool(value: bool) -> &'static str {
+    match value {
+        true => "True",
+        false => "False",
     }
 }
 
 #[pymodule]
 fn _mcstereo(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("Error", m.py().get_type::<Error>())?;
     m.add_class::<Model>()?;
     m.add_class::<Inference>()?;

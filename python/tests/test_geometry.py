@@ -94,6 +94,7 @@ def test_metrics_match_mcstereo_eval(model, checkpoint, motorcycle, tmp_path):
     left, right = (np.asarray(Image.open(p).convert("RGB")) for p in motorcycle)
     gt = mcstereo.read_disparity(fixture_path(DATA, "middlebury/Motorcycle/disp0GT.pfm"))
     got = mcstereo.metrics(model.disparity(left, right, iters=1), gt)
-    assert got.keys() == pair["metrics"].keys()
+    assert got.keys() == pair["metrics"].keys() | {"non_finite_predictions"}
     for key, value in pair["metrics"].items():
         assert got[key] == value, key
+    assert got["non_finite_predictions"] == pair["counts"]["non_finite_predictions"]

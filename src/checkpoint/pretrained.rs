@@ -51,25 +51,49 @@ pub(crate) fn resolve(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
     if let Some(repo) = path.to_str().filter(|s| looks_like_hub_id(s)) {
         return hub::download(repo);
     }
-    Err(Error::weights(
-        path,
-        format!("does not exist; {WHERE_TO_GET_WEIGHTS}"),
-    ))
+    Err(not_found(path))
 }
 
+/// A source that is neither on disk nor a hub id: a `NotFound` I/O error
+/// naming it, with what it was taken for.
+fn not_found(path: &Path) -> Error {
+    let text = path.to_string_lossy();
+    let why = if has_model_extension(&text) {
+        format!("no such file; {WHERE_TO_GET_WEIGHTS}")
+    } else if text.starts_with('~') {
+        "no such file or folder (a leading ~ is not expanded: give the full path)".to_string()
+    } else {
+        "no such file or folder (a hub id is owner/name, and this is not one)".to_string()
+    };
+    Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, why))
+}
+
+/// Whether `source` is a hub id: `owner/name` of the hub's characters, each
+/// part starting with a letter, digit or `_` (so `./x` and `../x` are paths),
+/// not named like a model file, and whose owner is not a folder here (so that
+/// a mistyped `run/convx` beside a `run/` folder is a path).
 fn looks_like_hub_id(source: &str) -> bool {
-    let parts: Vec<&str> = source.split('/').collect();
-    parts.len() == 2
-        && parts.iter().all(|p| {
-            !p.is_empty()
-                && p.chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+    let [owner, name] = source.split('/').collect::<Vec<_>>()[..] else {
+        return false;
+    };
+    let valid = |part: &str| {
+        part.starts_with(|c: char| c.is_ascii_alphanumeric() || c == '_')
+            && part
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+    };
+    valid(owner) && valid(name) && !has_model_extension(name) && !Path::new(owner).is_dir()
+}
+
+/// Whether `name` ends as a weights file or a config does.
+fn has_model_extension(name: &str) -> bool {
+    Path::new(name)
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| {
+            e.eq_ignore_ascii_case("json")
+                || super::weights::WeightFormat::from_extension(e).is_some()
         })
-        && Path::new(source)
-            .extension()
-            .and_then(|e| e.to_str())
-            .and_then(super::weights::WeightFormat::from_extension)
-            .is_none()
 }
 
 #[cfg(feature = "hub")]
@@ -139,6 +163,16 @@ mod tests {
         // Every weights extension, in any case, is a file; other dots are not.
         assert!(!looks_like_hub_id("weights/kitti.CKPT"));
         assert!(looks_like_hub_id("someone/mc-stereo-v1.5"));
+        for local in [
+            "./x",
+            "../x",
+            "~/x",
+            ".hidden/x",
+            "someone/config.json",
+            "src/convx",
+        ] {
+            assert!(!looks_like_hub_id(local), "{local}");
+        }
     }
 
     #[test]

@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mcstereo::geometry::{depth_map, point_cloud, write_ply, Calibration, CalibrationFile};
+use mcstereo::geometry::{
+    check_max_depth, depth_map, point_cloud, write_ply, Calibration, CalibrationFile,
+};
 use mcstereo::io::{self, Colormap, MapKind, Size, StereoImage};
 use mcstereo::predict::Prediction;
 
@@ -188,9 +190,7 @@ impl Args {
             check_extension("--ply", p, "ply")?;
         }
         if let Some(m) = self.max_depth {
-            if !(m.is_finite() && m > 0.0) {
-                bail!("--max-depth must be finite and > 0, got {m}");
-            }
+            check_max_depth(m).context("--max-depth")?;
         }
         let camera = self.camera()?;
         if camera.is_none() && (self.depth.is_some() || self.ply.is_some()) {

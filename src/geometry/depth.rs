@@ -36,7 +36,7 @@ pub fn depth_map(disparity: &FloatMap, calib: &Calibration) -> FloatMap {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::io::Size;
 

@@ -10,4 +10,4 @@ pub mod ply;
 pub use calib::{Calibration, CalibrationFile};
 pub use depth::depth_map;
 pub use lr_check::{consistency_mask, invalidate};
-pub use ply::{point_cloud, write_ply, Point};
+pub use ply::{check_max_depth, point_cloud, write_ply, Point};

@@ -19,12 +19,14 @@ pub struct Point {
 /// The point of every pixel with a depth no farther than `max_depth`:
 /// `Z` from [`depth`], `X = (u - cx) Z / f`, `Y = (v - cy) Z / f`. A pixel
 /// with no depth, or with a coordinate that is not finite in f32, has no point.
+/// A `max_depth` that [`check_max_depth`] refuses is an error.
 pub fn point_cloud(
     disparity: &FloatMap,
     image: &StereoImage,
     calib: &Calibration,
     max_depth: Option<f64>,
 ) -> Result<Vec<Point>> {
+    max_depth.map_or(Ok(()), check_max_depth)?;
     if image.size != disparity.size {
         return Err(Error::input(format!(
             "image is {} but the disparity is {}",
@@ -52,6 +54,17 @@ pub fn point_cloud(
         }
     }
     Ok(points)
+}
+
+/// Refuses a farthest depth that would keep no point (0, negative or NaN)
+/// or is no limit (infinite).
+pub fn check_max_depth(max_depth: f64) -> Result<()> {
+    if max_depth.is_finite() && max_depth > 0.0 {
+        return Ok(());
+    }
+    Err(Error::input(format!(
+        "the maximum depth must be finite and > 0, got {max_depth}"
+    )))
 }
 
 /// Writes `points` as a binary little-endian PLY: one `vertex` element with
@@ -116,6 +129,24 @@ mod tests {
             ..image
         };
         assert!(point_cloud(&disp, &small, &calib, None).is_err());
+    }
+
+    /// A limit that keeps no point, or limits nothing, is refused, not an empty cloud.
+    #[test]
+    fn a_max_depth_that_is_no_distance_is_refused() {
+        let calib = crate::geometry::depth::tests::calib();
+        let disp = FloatMap::disparity(Size::new(1, 1), vec![3.0]).unwrap();
+        let image = StereoImage {
+            size: Size::new(1, 1),
+            data: vec![0.0; 3],
+        };
+        for m in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = point_cloud(&disp, &image, &calib, Some(m)).unwrap_err();
+            assert_eq!(
+                e.to_string(),
+                format!("the maximum depth must be finite and > 0, got {m}")
+            );
+        }
     }
 
     /// X = (u - cx) Z / f = (u - cx) baseline / (d + doffs) whatever f is:

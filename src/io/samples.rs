@@ -14,6 +14,8 @@ pub trait Sample: Copy {
     fn is_level(self) -> bool {
         true
     }
+    /// Floats can hold an image scaled to 0..1, which must be told apart.
+    const FLOAT: bool = false;
 }
 
 impl Sample for u8 {
@@ -35,6 +37,7 @@ impl Sample for f32 {
     fn is_level(self) -> bool {
         (0.0..=255.0).contains(&self)
     }
+    const FLOAT: bool = true;
 }
 
 /// Which order the colour channels of an interleaved image come in.
@@ -49,7 +52,8 @@ pub enum ChannelOrder {
 impl StereoImage {
     /// An image from interleaved samples, rows top to bottom, `channels` per
     /// pixel: 1 (gray, replicated), 3 (colour) or 4 (colour + alpha, dropped).
-    /// Float samples must lie in 0..=255.
+    /// Float samples must lie in 0..=255, and a float image whose brightest
+    /// sample is in (0, 1] is refused as one scaled to 0..1.
     pub fn from_interleaved<T: Sample>(
         size: Size,
         channels: usize,
@@ -81,6 +85,9 @@ impl StereoImage {
                 "sample {bad} is not a level in 0..=255 (NaN, infinite or out of range)"
             )));
         }
+        if T::FLOAT {
+            check_float_scale(samples)?;
+        }
         let mut data = to_planar(samples, channels, n, Sample::level).map_err(Error::Memory)?;
         if order == ChannelOrder::Bgr && channels >= 3 {
             let (red, rest) = data.split_at_mut(n);
@@ -88,6 +95,20 @@ impl StereoImage {
         }
         Ok(StereoImage { size, data })
     }
+}
+
+/// Refuses float samples that look scaled to 0..1: taken as 0..255 levels,
+/// such an image would be nearly black, with no error. An all-black image
+/// reads the same on both scales and is kept.
+fn check_float_scale<T: Sample>(samples: &[T]) -> Result<()> {
+    let brightest = samples.iter().map(|s| s.level()).fold(0.0, f32::max);
+    if brightest > 0.0 && brightest <= 1.0 {
+        return Err(Error::input(format!(
+            "float samples are levels in 0..=255, but the brightest is {brightest}: \
+             an image scaled to 0..1? multiply it by 255"
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -159,5 +180,22 @@ mod tests {
             &over
         ))
         .contains("sample 2"));
+    }
+
+    #[test]
+    fn float_images_scaled_to_0_1_are_refused() {
+        let image = |samples: &[f32]| {
+            StereoImage::from_interleaved(Size::new(1, 1), 3, ChannelOrder::Rgb, samples)
+        };
+        let e = image(&[0.25, 1.0, 0.5]).unwrap_err().to_string();
+        assert!(
+            e.contains("the brightest is 1") && e.contains("multiply it by 255"),
+            "{e}"
+        );
+        assert_eq!(image(&[0.0, 1.5, 0.5]).unwrap().data, [0.0, 1.5, 0.5]);
+        assert_eq!(image(&[0.0; 3]).unwrap().data, [0.0; 3]);
+        // Integer samples are levels whatever their values.
+        let dark = StereoImage::from_interleaved(Size::new(1, 1), 1, ChannelOrder::Rgb, &[1u8]);
+        assert_eq!(dark.unwrap().data, [1.0; 3]);
     }
 }
