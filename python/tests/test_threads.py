@@ -57,7 +57,7 @@ def test_two_threads_on_one_model_agree(model):
 def test_callback_sees_every_iteration(model):
     seen = []
     model.infer(*pair(), iters=3, lr_check=1.0, callback=lambda i, n: seen.append((i, n)))
-    assert seen == [(i, 6) for i in range(6)]
+    assert seen == [(i, 6) for i in range(1, 7)]
 
 
 def test_an_exception_in_the_callback_stops_the_run(model):

@@ -1,7 +1,7 @@
 //! PyTorch `torch.save` checkpoints: a zip holding `<name>/data.pkl` (the
 //! pickled dict) and one entry `<name>/data/<key>` per storage.
 //!
-//! The pickle is read by [`pickle`](super::pickle), which refuses anything but
+//! The pickle is read by [`pickle`], which refuses anything but
 //! a state dict. Every tensor it describes is then checked against the archive
 //! before a byte of it is allocated: its shape, stride and offset must fit its
 //! storage, and the bytes materialised in all stay within
