@@ -59,11 +59,13 @@ pub(crate) fn resolve(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
 fn not_found(path: &Path) -> Error {
     let text = path.to_string_lossy();
     let why = if has_model_extension(&text) {
-        format!("no such file; {WHERE_TO_GET_WEIGHTS}")
+        format!("does not exist; {WHERE_TO_GET_WEIGHTS}")
     } else if text.starts_with('~') {
-        "no such file or folder (a leading ~ is not expanded: give the full path)".to_string()
+        "does not exist (a leading ~ is not expanded: give the full path)".to_string()
     } else {
-        "no such file or folder (a hub id is owner/name, and this is not one)".to_string()
+        "does not exist (taken as a path: a hub id is owner/name, of letters, digits, \
+         '-', '_' and '.', with no folder named like the owner here)"
+            .to_string()
     };
     Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, why))
 }
