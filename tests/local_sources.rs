@@ -30,12 +30,15 @@ fn a_missing_local_path_is_not_found_and_named() {
     }
 }
 
+/// The CLI adds where to get weights; the library says why a name was a path.
 #[test]
-fn a_missing_model_file_says_where_to_get_weights() {
+fn a_missing_source_says_why_it_is_a_path() {
     let e = load_error("weights/nothing.pth");
-    assert!(e.to_string().contains("MiaoJieF/MC-Stereo"), "{e}");
+    assert_eq!(e.to_string(), "weights/nothing.pth: does not exist");
     let e = load_error("~/sceneflow");
     assert!(e.to_string().contains("~ is not expanded"), "{e}");
+    let e = load_error("src/convx");
+    assert!(e.to_string().contains("a hub id is owner/name"), "{e}");
 }
 
 fn load_error(source: &str) -> Error {

@@ -24,7 +24,8 @@ def test_a_missing_local_path_is_file_not_found_never_the_hub(tmp_path, monkeypa
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
     with pytest.raises(FileNotFoundError) as raised:
         mcstereo.MCStereo.from_pretrained(source)
-    assert str(raised.value).startswith(source), str(raised.value)
+    assert raised.value.filename == source, raised.value
+    assert "does not exist" in str(raised.value), raised.value
 
 
 @pytest.mark.parametrize("iters", [-1, 2**64, -(2**70)])

@@ -10,10 +10,6 @@ use crate::model::config::Config;
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
 
-/// Where the released checkpoints are, for error messages.
-pub const WHERE_TO_GET_WEIGHTS: &str = "download a released MC-Stereo checkpoint (sceneflow.pth, kitti.pth or eth3d.pth) \
-     from the links in github.com/MiaoJieF/MC-Stereo's README (see weights/README.md), then pass --weights FILE.pth";
-
 /// Reads and validates a config.json: a regular file of at most
 /// [`MAX_TEXT_BYTES`] (a folder, a FIFO or a link to a device is refused).
 pub fn read_config(path: &Path) -> Result<Config> {
@@ -58,14 +54,14 @@ pub(crate) fn resolve(path: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
 /// naming it, with what it was taken for.
 fn not_found(path: &Path) -> Error {
     let text = path.to_string_lossy();
-    let why = if has_model_extension(&text) {
-        format!("does not exist; {WHERE_TO_GET_WEIGHTS}")
-    } else if text.starts_with('~') {
-        "does not exist (a leading ~ is not expanded: give the full path)".to_string()
+    if has_model_extension(&text) {
+        return super::weights::missing(path);
+    }
+    let why = if text.starts_with('~') {
+        "does not exist (a leading ~ is not expanded: give the full path)"
     } else {
         "does not exist (taken as a path: a hub id is owner/name, of letters, digits, \
          '-', '_' and '.', with no folder named like the owner here)"
-            .to_string()
     };
     Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, why))
 }
@@ -145,7 +141,7 @@ mod hub {
     pub fn download(repo: &str) -> Result<(PathBuf, Option<PathBuf>)> {
         Err(Error::weights(
             repo,
-            "is neither a file nor a folder; hub ids need mcstereo built with `--features hub`",
+            "is neither a file nor a folder; hub ids need mcstereo built with its `hub` feature",
         ))
     }
 }
@@ -153,8 +149,6 @@ mod hub {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::MCStereo;
-    use candle_core::Device;
 
     #[test]
     fn hub_ids_are_told_apart_from_paths() {
@@ -175,16 +169,5 @@ mod tests {
         ] {
             assert!(!looks_like_hub_id(local), "{local}");
         }
-    }
-
-    #[test]
-    fn missing_source_says_where_to_get_weights() {
-        let e = MCStereo::from_pretrained("/no/such/file.pth", &Device::Cpu)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("/no/such/file.pth") && e.contains("MiaoJieF/MC-Stereo"),
-            "{e}"
-        );
     }
 }
