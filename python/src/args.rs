@@ -62,6 +62,17 @@ pub fn check_array_like(obj: &Bound<'_, PyAny>, what: &str, expected: &str) -> P
     Ok(())
 }
 
+/// A shape as Python prints it: `(2, 3)`, `(5,)`, `()`.
+pub fn shape(dims: &[usize]) -> String {
+    match dims {
+        [one] => format!("({one},)"),
+        _ => {
+            let dims: Vec<String> = dims.iter().map(usize::to_string).collect();
+            format!("({})", dims.join(", "))
+        }
+    }
+}
+
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
     if obj.is_none() {
         return "None".to_string();

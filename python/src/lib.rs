@@ -478,6 +478,13 @@ fn metrics<'py>(
     let mask: Option<Vec<bool>> = valid
         .map(|v| {
             let v = asarray(py, v)?;
+            if v.shape() != [pred.size.height, pred.size.width] {
+                return Err(PyValueError::new_err(format!(
+                    "valid has shape {} but the disparity {}: a mask is of the disparity's shape",
+                    args::shape(v.shape()),
+                    args::shape(&[pred.size.height, pred.size.width])
+                )));
+            }
             let v: PyReadonlyArrayDyn<'_, bool> = v.extract().map_err(|_| {
                 PyValueError::new_err("valid must be a bool array of the disparity's shape")
             })?;
@@ -528,7 +535,8 @@ fn to_image(
         [h, w, c] => (h, w, c),
         ref other => {
             return Err(PyValueError::new_err(format!(
-                "{which} image has shape {other:?}: expected (H, W), (H, W, 3) or (H, W, 4)"
+                "{which} image has shape {}: expected (H, W), (H, W, 3) or (H, W, 4)",
+                args::shape(other)
             )))
         }
     };
@@ -581,8 +589,8 @@ fn to_map(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<FloatMap> {
     let array = asarray(py, obj)?;
     let [height, width] = *array.shape() else {
         return Err(PyValueError::new_err(format!(
-            "a disparity map is (H, W), got shape {:?}",
-            array.shape()
+            "a disparity map is (H, W), got shape {}",
+            args::shape(array.shape())
         )));
     };
     let as_f32 = array.call_method1("astype", ("float32",))?;

@@ -68,8 +68,18 @@ def test_what_is_not_an_image_is_a_type_error_saying_what_is_expected(model, nam
 
 
 def test_an_array_of_another_rank_is_a_value_error_naming_its_shape(model):
-    with pytest.raises(ValueError, match=r"left image has shape \[2, 32, 48, 3\]"):
+    with pytest.raises(ValueError, match=r"left image has shape \(2, 32, 48, 3\): expected"):
         model.disparity(np.zeros((2, 32, 48, 3), np.uint8), GOOD)
+    with pytest.raises(ValueError, match=r"right image has shape \(48,\)"):
+        model.disparity(GOOD, GOOD[0, :, 0])
+    with pytest.raises(ValueError, match=r"a disparity map is \(H, W\), got shape \(\)"):
+        mcstereo.metrics(np.float32(3.0), np.zeros((2, 2), np.float32))
+
+
+def test_a_mask_of_another_shape_is_refused():
+    disp = np.zeros((2, 3), np.float32)
+    with pytest.raises(ValueError, match=r"valid has shape \(3, 2\) but the disparity \(2, 3\)"):
+        mcstereo.metrics(disp, disp, valid=np.ones((3, 2), bool))
 
 
 def test_a_float_image_scaled_to_0_1_is_refused_with_how_to_scale_it(model):
