@@ -37,12 +37,18 @@ pub fn check_callable(callback: Option<&Py<PyAny>>, py: Python<'_>) -> PyResult<
     }
 }
 
-/// Refuses what `numpy.asarray` would turn into a 0-d array: a path, None, a
-/// number. `what` names the argument ("left image"). Looked up on the type, as
+/// Refuses what `numpy.asarray` would turn into a 0-d array: a path, bytes,
+/// None, a number. `what` names the argument ("left image"). Looked up on the type, as
 /// a PIL image's `__array_interface__` copies its pixels when read.
 pub fn check_array_like(obj: &Bound<'_, PyAny>, what: &str, expected: &str) -> PyResult<()> {
     let is = |attr: &str| obj.get_type().hasattr(attr);
-    if obj.is_instance_of::<PyString>() || obj.is_instance_of::<PyBytes>() || is("__fspath__")? {
+    if obj.is_instance_of::<PyBytes>() {
+        return Err(PyTypeError::new_err(format!(
+            "{what} is bytes, not pixels: expected {expected}; decode an image file's \
+             bytes with PIL.Image.open(io.BytesIO(data))"
+        )));
+    }
+    if obj.is_instance_of::<PyString>() || is("__fspath__")? {
         return Err(PyTypeError::new_err(format!(
             "{what} is a path ({}), not pixels: expected {expected}; read files with \
              PIL.Image.open(path)",

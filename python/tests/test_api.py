@@ -51,6 +51,7 @@ def test_out_of_range_threads_are_a_value_error(checkpoint, threads):
 NOT_IMAGES = [
     ("a str path", "im0.png", "path"),
     ("a pathlib path", pathlib.Path("im0.png"), "path"),
+    ("bytes", b"\x89PNG\r\n", "io.BytesIO"),
     ("None", None, "None"),
     ("a number", 3.0, "float"),
 ]
