@@ -1,4 +1,4 @@
-//! Checkpoints that say what they hold (issue 35, items 3-6 and 10): NaN and
+//! Checkpoints that say what they hold: NaN and
 //! infinite weights refused by name, a zip that two readers would read apart
 //! refused, shared and deflated storages read as torch reads them, `convert`
 //! all-or-nothing and never over its input, and messages that name the file

@@ -1,6 +1,6 @@
 //! Numbers bounded where they are parsed, values that cannot run refused
 //! before they run, output streams that fail, and names that could rewrite
-//! the terminal (issue 35, items 7-10), run through the binary as a user does.
+//! the terminal, run through the binary as a user does.
 
 mod common;
 

@@ -1,4 +1,4 @@
-//! Issue 21 as a user meets it: the binary never destroys a file that is not
+//! A run as a user meets it: the binary never destroys a file that is not
 //! its output, refuses what it cannot do before the model loads, writes a
 //! pair's outputs all or not at all, and says exactly what is wrong.
 //!

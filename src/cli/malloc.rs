@@ -2,21 +2,16 @@
 //! kept on the heap for reuse.
 //!
 //! glibc gives each thread that allocates its own arena, and every arena keeps
-//! the memory freed into it. With the three encoders running at once on 2
-//! threads this kept the peak RSS of `bench --height 384 --width 1248 --iters
-//! 1 --threads 2` at 830-882 MiB (5 runs); with one arena it was 739-750 MiB
-//! (3 runs, `MALLOC_ARENA_MAX=1`), against PyTorch's 1670 MiB. The model
-//! allocates per tensor, not per element, so the shared arena's lock is rarely
-//! contended.
+//! the memory freed into it, so the peak RSS of a multi-threaded run grows
+//! with the threads. The model allocates per tensor, not per element, so the
+//! shared arena's lock is rarely contended.
 //!
 //! glibc also maps each large block (its threshold grows to at most 32 MiB)
 //! afresh and hands it back on free, and trims the heap's free top, so the
-//! layers' outputs of 10-60 MiB kept costing page faults, each a 4 KiB page
-//! the kernel zeroes. With every block on the heap and no trimming, a 1-thread
-//! `bench --height 384 --width 1248 --iters 1 --repeats 2` took 150 thousand
-//! minor faults instead of 1.47 million, `fnet` 8-11 % less time, and a peak
-//! RSS of 596 MiB instead of 611 (docs/performance.md, "KITTI size with one
-//! checkpoint for all tools").
+//! layers' outputs of 10-60 MiB would cost page faults on every pass, each a
+//! 4 KiB page the kernel zeroes. With every block on the heap and no trimming
+//! they are reused: docs/performance.md, "Memory", has the faults, time and
+//! peak RSS with and without.
 //!
 //! Library users get the same with `MALLOC_ARENA_MAX=1` and
 //! `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=1073741824:glibc.malloc.trim_threshold=4294967296`
@@ -46,8 +41,8 @@ pub fn tune() {
         }
         // The trim threshold only after the mmap threshold took: setting it
         // alone also freezes the mmap threshold at its initial 128 KiB, and
-        // every block above that is mapped afresh (with `GLIBC_TUNABLES`, a
-        // 1-run bench of the size above: 2.9 million faults, 12.5 s against 8.3).
+        // every block above that is mapped afresh, which costs more than
+        // glibc's defaults (docs/performance.md, "Memory").
         let both = tunables && unset("MALLOC_MMAP_THRESHOLD_") && unset("MALLOC_TRIM_THRESHOLD_");
         if both && set(M_MMAP_THRESHOLD, 1 << 30) {
             set(M_TRIM_THRESHOLD, i32::MAX);

@@ -13,8 +13,8 @@ use crate::kernels::{self, route, Route, Takes};
 
 /// The output tile of the f32 Winograd convolutions. F(4x4, 3x3) does 36
 /// products per 16 outputs against F(2x2)'s 16 per 4, for about 5x F(2x2)'s
-/// rounding error; every parity case keeps its picks with it (docs/performance.md,
-/// "Larger Winograd tiles").
+/// rounding error; every parity case keeps its picks with it
+/// (docs/journal/2026-12-22-winograd-f4x4.md, "Accuracy").
 const WINOGRAD_TILE: Tile = Tile::F4x4;
 
 /// A 2-D convolution with square kernel, as `nn.Conv2d(in, out, k, stride, padding)`.

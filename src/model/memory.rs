@@ -9,7 +9,8 @@ use crate::error::{Error, Result};
 use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
-/// the weights and the runtime. Measured with `mcstereo bench` (see docs/performance.md, "Memory").
+/// the weights and the runtime: an upper bound that `tests/memory.rs` checks
+/// against real runs (docs/reliability.md, "The memory budget").
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
 

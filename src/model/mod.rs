@@ -258,10 +258,9 @@ impl MCStereo {
     }
 
     /// [`MCStereo::prepare`], timing its stages on `clock`. The encoders run
-    /// one after the other, each on all threads: side by side they held
-    /// their activations at once, 140-170 MiB more peak memory at 384x1248
-    /// on two threads, where in turn takes 1-20 % more time
-    /// (docs/performance.md, "Filters on first use, encoders in turn").
+    /// one after the other, each on all threads: side by side they would hold
+    /// their activations at once, and the peak memory comes in the encoders
+    /// (docs/performance.md, "Memory", has the peak and time of both orders).
     fn prepare_here(
         &self,
         left: &Tensor,
@@ -531,8 +530,8 @@ impl MCStereo {
     /// `cnet` (with the `context_zqr_convs`), `volume` (with its pyramid and
     /// the initial top-k), then per iteration `lookup`, `update_block_N`,
     /// `refine`, and `upsample` for the last; `other` is the rest (padding,
-    /// normalising, cropping). The encoders run one after the other here, so
-    /// the total exceeds a plain run's by the overlap they have there.
+    /// normalising, cropping). The stages run as in a plain run, the encoders
+    /// one after the other, so the times add up to about a plain run's.
     pub fn profile(&self, left: &Tensor, right: &Tensor, iters: usize) -> Result<StageTimes> {
         let mut clock = Clock::start(&self.device)?;
         let hooks = Hooks {
