@@ -237,9 +237,9 @@ impl Network {
     /// Encoders, volume, pyramid and initial hypotheses for images in 0..255,
     /// (B, 3, H, W) with H and W multiples of 32, timing its stages on
     /// `clock`. The encoders run one after the other, each on all threads:
-    /// side by side they held their activations at once, which costs more
-    /// peak memory than it saves time (docs/performance.md, "Filters on first
-    /// use, encoders in turn").
+    /// side by side they would hold their activations at once, and the peak
+    /// memory comes in the encoders (docs/performance.md, "Memory", has the
+    /// peak and time of both orders).
     fn prepare(
         &self,
         left: &Tensor,
