@@ -26,9 +26,10 @@ pub use self::image::{
     decode_image, decode_image_header, is_input_image, load_image, read_image_header, ImageHeader,
     StereoImage,
 };
+pub(crate) use crate::bounded_read::check_len;
 pub use crate::bounded_read::{
-    check_len, check_regular_file, read_bytes, read_stream, read_text, MAX_DATA_FILE_BYTES,
-    MAX_IMAGE_FILE_BYTES, MAX_TEXT_BYTES,
+    check_regular_file, read_bytes, read_text, MAX_DATA_FILE_BYTES, MAX_IMAGE_FILE_BYTES,
+    MAX_TEXT_BYTES,
 };
 pub use colormap::{colorize, write_colormap_png, Colormap};
 pub use format::{decode_disparity, read_disparity, read_map, write_map, MapFormat};

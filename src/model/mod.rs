@@ -32,7 +32,7 @@ use self::features::FeatureEncoder;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
-use mcstereo_kernels::isa::{Isa, IsaError, Tier};
+use mcstereo_kernels::isa::{Isa, Tier};
 
 /// What the model hands an observer after each iteration (see [`crate::Options::observer`]).
 pub struct IterationTrace<'a> {
@@ -442,13 +442,6 @@ struct Unprobed;
 
 impl Probe for Unprobed {}
 
-/// A tier that cannot be used is a bad input (`MCSTEREO_ISA`, or a tier asked
-/// for that this CPU lacks).
-impl From<IsaError> for Error {
-    fn from(e: IsaError) -> Self {
-        Error::input(e.to_string())
-    }
-}
 
 /// The callbacks of one run.
 #[derive(Default)]
