@@ -358,6 +358,9 @@ fn jpeg_decoder<'a>(bytes: &'a [u8], path: &Path) -> Result<(ImageHeader, ZuneJp
         format: ImageFormat::Jpeg,
     };
     header.check().map_err(|m| Error::image(path, m))?;
+    if let Some(why) = super::jpeg_coded::too_short_for_its_size(bytes) {
+        return Err(Error::image(path, why));
+    }
     Ok((header, decoder))
 }
 

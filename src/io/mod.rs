@@ -12,6 +12,7 @@ pub mod colormap;
 mod format;
 mod ground_truth;
 pub mod image;
+mod jpeg_coded;
 mod map;
 pub mod npy;
 pub mod pairing;

@@ -442,7 +442,6 @@ struct Unprobed;
 
 impl Probe for Unprobed {}
 
-
 /// The callbacks of one run.
 #[derive(Default)]
 pub(crate) struct Hooks<'a, 'o, 'p> {
