@@ -45,3 +45,14 @@ fn readme_rust_example_is_the_crate_doctest() {
         "README.md's ```rust block differs from the doctest of src/lib.rs (hidden lines removed)"
     );
 }
+
+/// The README is read before anything else and docs/performance.md is the
+/// reference a reader looks a number up in: both stay short enough to read
+/// whole (history goes to docs/journal/).
+#[test]
+fn readme_and_performance_reference_stay_short() {
+    for (name, most) in [("README.md", 450), ("docs/performance.md", 300)] {
+        let lines = read(name).lines().count();
+        assert!(lines <= most, "{name} has {lines} lines, at most {most} are allowed");
+    }
+}
