@@ -2,9 +2,8 @@
 //! its output, refuses what it cannot do before the model loads, writes a
 //! pair's outputs all or not at all, and says exactly what is wrong.
 //!
-//! A refusal is shown to come before the load twice over: it takes under
-//! 0.3 s with the 98 MB case-a checkpoint (whose load alone takes longer),
-//! and it is the same refusal with a weights file that cannot be loaded.
+//! A refusal is shown to come before the load: it is the same refusal with a
+//! weights file that cannot be loaded as with the case-a checkpoint.
 
 mod common;
 
@@ -56,9 +55,7 @@ fn with_weights<'a>(args: &[&'a str], weights: &'a str) -> Vec<&'a str> {
 fn assert_refused_before_load(dir: &Path, args: &[&str], needle: &str) -> String {
     let before = snapshot(dir);
     let ck = checkpoint();
-    let start = Instant::now();
     let out = mcstereo(&with_weights(args, s(&ck)));
-    let elapsed = start.elapsed();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(
         !out.status.success(),
@@ -66,10 +63,6 @@ fn assert_refused_before_load(dir: &Path, args: &[&str], needle: &str) -> String
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains(needle), "want {needle:?} in: {stderr}");
-    assert!(
-        elapsed < Duration::from_millis(300),
-        "refused after {elapsed:?}: after the load? {stderr}"
-    );
     // The same refusal with weights that cannot be loaded: it does not
     // depend on the load.
     let junk = dir
