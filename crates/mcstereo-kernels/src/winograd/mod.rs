@@ -20,7 +20,7 @@
 //! [`Tile::F4x4`] is F(4x4, 3x3) with the transforms of `kernels::f43`: 36 products per 16
 //! outputs (1.78x fewer again), for 4.4e-6 on the same data (11x the direct convolution's).
 //! The model runs it (`model::layers`): every parity case keeps every pick with it, on
-//! every tier and precision (docs/performance.md, "Larger Winograd tiles"). Its input
+//! every tier and precision (docs/journal/2026-12-22-winograd-f4x4.md). Its input
 //! transform gathers each tile's 6x6 patch (by shuffles on AVX2, `windows`) and
 //! transforms 8 tiles at a time in plain Rust, compiled for each tier.
 //!
@@ -464,7 +464,7 @@ fn lane_runs(
 /// Channels ahead of the one being transformed whose pixels are asked for. Each
 /// channel's rows lie in other pages than the last one's, where the hardware
 /// prefetchers lose the stream: without this, the first load of each channel
-/// waits on memory (the gain is in docs/performance.md).
+/// waits on memory (the gain is in docs/journal/2026-12-22-winograd-f4x4.md).
 const PREFETCH_AHEAD: usize = 4;
 
 /// Asks for the cache lines of `data` to be brought into L1 (a no-op but on x86_64).
