@@ -53,6 +53,9 @@ fn readme_rust_example_is_the_crate_doctest() {
 fn readme_and_performance_reference_stay_short() {
     for (name, most) in [("README.md", 450), ("docs/performance.md", 300)] {
         let lines = read(name).lines().count();
-        assert!(lines <= most, "{name} has {lines} lines, at most {most} are allowed");
+        assert!(
+            lines <= most,
+            "{name} has {lines} lines, at most {most} are allowed"
+        );
     }
 }
