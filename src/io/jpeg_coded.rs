@@ -62,6 +62,7 @@ impl Layout {
             return None;
         }
         let (mut at, mut frame, mut coded_bytes) = (2, None, 0u64);
+        // The walk ends at the end-of-image marker or at the file's end.
         while let Some((marker, body)) = segment(bytes, at) {
             at = body.end;
             match marker {
@@ -81,14 +82,20 @@ impl Layout {
     }
 }
 
-/// The marker at `at` (fill bytes skipped) and the range of its segment's
-/// body; markers without a body (RSTn, SOI, EOI, TEM) have an empty one.
+/// The next marker from `at` and the range of its segment's body; markers
+/// without a body (RSTn, SOI, EOI, TEM) have an empty one. Stray bytes before
+/// a marker (FF 00 among them) and fill bytes are passed over, as libjpeg
+/// and the lenient decoder pass over them.
 fn segment(bytes: &[u8], mut at: usize) -> Option<(u8, std::ops::Range<usize>)> {
-    while bytes.get(at) == Some(&0xFF) && bytes.get(at + 1) == Some(&0xFF) {
-        at += 1;
-    }
-    if bytes.get(at) != Some(&0xFF) {
-        return None;
+    loop {
+        at += bytes.get(at..)?.iter().position(|&b| b == 0xFF)?;
+        while bytes.get(at + 1) == Some(&0xFF) {
+            at += 1;
+        }
+        match bytes.get(at + 1)? {
+            0x00 => at += 2,
+            _ => break,
+        }
     }
     let marker = *bytes.get(at + 1)?;
     if matches!(marker, 0x01 | 0xD0..=0xD9) {
@@ -177,6 +184,35 @@ mod tests {
         let why = too_short_for_its_size(&claiming(small, 10008, 12304)).expect("refused");
         assert!(why.contains("too few for 10008x12304 pixels"), "{why}");
         assert!(why.contains("cut or corrupt"), "{why}");
+    }
+
+    /// `bytes` with two stray bytes, FF 00 among them, before its first scan.
+    fn with_stray_bytes(file: &[u8]) -> Vec<u8> {
+        let sos = file
+            .windows(2)
+            .position(|w| w == [0xFF, 0xDA])
+            .expect("a scan");
+        [&file[..sos], b"\x32\xFF\x00", &file[sos..]].concat()
+    }
+
+    /// libjpeg passes over stray bytes between segments, and so does the walk:
+    /// a whole file with them passes, a relabelled one is still refused.
+    #[test]
+    fn stray_bytes_between_segments_are_passed_over() {
+        let small = jpeg(64, 48, |x, y| [x as u8, y as u8, 0]);
+        assert_eq!(too_short_for_its_size(&with_stray_bytes(&small)), None);
+        let big = with_stray_bytes(&claiming(small, 10008, 12304));
+        assert!(too_short_for_its_size(&big).is_some());
+    }
+
+    /// The image fuzz target's finding, as committed.
+    #[test]
+    fn the_fuzzers_slow_unit_is_refused() {
+        let file = include_bytes!(
+            "../../fuzz/crashes/image/slow-unit-1f7b6bf07a4fc89101c9ecd076604f2f90dd4463"
+        );
+        let why = too_short_for_its_size(file).expect("refused");
+        assert!(why.contains("too few for 10008x12304 pixels"), "{why}");
     }
 
     #[test]
