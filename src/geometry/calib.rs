@@ -37,7 +37,7 @@ pub struct CalibrationFile {
 
 /// The two layouts read, told apart by their lines: `key=value` or `key: value`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Format {
+pub(in crate::geometry) enum Format {
     Middlebury,
     Kitti,
 }
@@ -81,14 +81,19 @@ impl Format {
 }
 
 /// The `key<sep>value` lines of a calibration, each key once.
-struct Fields<'a> {
+/// Also the lines of a KITTI raw file, which `calib_formats` reads as a raw rig.
+pub(in crate::geometry) struct Fields<'a> {
     values: HashMap<&'a str, &'a str>,
     format: Format,
     path: &'a Path,
 }
 
 impl<'a> Fields<'a> {
-    fn parse(text: &'a str, format: Format, path: &'a Path) -> Result<Self> {
+    pub(in crate::geometry) fn parse(
+        text: &'a str,
+        format: Format,
+        path: &'a Path,
+    ) -> Result<Self> {
         let mut values = HashMap::new();
         let mut lines: HashMap<&str, usize> = HashMap::new();
         for (n, line) in text.lines().enumerate() {
@@ -115,7 +120,7 @@ impl<'a> Fields<'a> {
         })
     }
 
-    fn get(&self, key: &str) -> Result<&'a str> {
+    pub(in crate::geometry) fn get(&self, key: &str) -> Result<&'a str> {
         self.values.get(key).copied().ok_or_else(|| {
             Error::format(
                 self.path,
@@ -124,7 +129,12 @@ impl<'a> Fields<'a> {
         })
     }
 
-    fn numbers(&self, key: &str, count: usize, shape: &str) -> Result<Vec<f64>> {
+    pub(in crate::geometry) fn numbers(
+        &self,
+        key: &str,
+        count: usize,
+        shape: &str,
+    ) -> Result<Vec<f64>> {
         let m = numbers(self.get(key)?.trim_matches(['[', ']']), key, self.path)?;
         if m.len() != count {
             return Err(Error::format(
@@ -141,7 +151,11 @@ impl<'a> Fields<'a> {
     /// Two whole numbers `width height` from `width_key` (and `height_key`),
     /// each in 1..=[`MAX_IMAGE_SIDE`]; a refusal names the key and the text
     /// of the number it is about.
-    fn size(&self, width_key: &str, height_key: Option<&str>) -> Result<Option<Size>> {
+    pub(in crate::geometry) fn size(
+        &self,
+        width_key: &str,
+        height_key: Option<&str>,
+    ) -> Result<Option<Size>> {
         let mut parts = Vec::new();
         for key in std::iter::once(width_key).chain(height_key) {
             match self.values.get(key) {
@@ -272,6 +286,9 @@ impl CalibrationFile {
         // Editors on Windows start a UTF-8 file with a byte-order mark, which
         // would otherwise become part of the first key.
         let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        if super::calib_formats::is_rig_file(text) {
+            return super::calib_formats::rectified_calibration(bytes, path);
+        }
         let format = Format::detect(text, path)?;
         let fields = Fields::parse(text, format, path)?;
         let (calibration, image_size) = match format {
