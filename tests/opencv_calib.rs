@@ -6,7 +6,7 @@
 //! python is `MCSTEREO_OPENCV_PYTHON`, or `.venv-opencv/bin/python` in the
 //! repository. Without it the tests fail.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use mcstereo::geometry::{write_rectified_calib, Distortion, Rectification, Rig};
@@ -15,17 +15,9 @@ use mcstereo::testing::TempDir;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4};
 use serde_json::Value;
 
-fn python() -> PathBuf {
-    let path = std::env::var_os("MCSTEREO_OPENCV_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-opencv/bin/python"));
-    assert!(
-        path.exists(),
-        "{} is missing: run .ci/opencv, or set MCSTEREO_OPENCV_PYTHON to a python with cv2",
-        path.display()
-    );
-    path
-}
+#[path = "common/opencv.rs"]
+mod opencv;
+use opencv::python;
 
 fn script(args: &[&Path]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opencv/calib_files.py");

@@ -2,10 +2,11 @@
 //! rigs of every lens model, tests/opencv/rectify_oracle.py writes what
 //! `cv2.stereoRectify` / `cv2.fisheye.stereoRectify`,
 //! `cv2.initUndistortRectifyMap` and `cv2.remap` make of them; mcstereo must
-//! agree within issue 37's bounds. The Python is `MCSTEREO_OPENCV_PYTHON`
-//! (.ci/opencv makes one); without it the tests fail.
+//! agree within issue 37's bounds. Feature `opencv-tests`; the Python is
+//! that of tests/common/opencv.rs (.ci/opencv makes it), and without it the
+//! tests fail.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use mcstereo::geometry::{Camera, Distortion, Extrinsics, Rectification, Rectifier, Rig};
@@ -13,6 +14,9 @@ use mcstereo::io::{load_image, read_npy_f32, FloatMap, Size};
 use mcstereo::testing::TempDir;
 use nalgebra::{Matrix3, Matrix3x4, Vector3};
 use serde_json::Value;
+
+#[path = "common/opencv.rs"]
+mod opencv;
 
 const RIGS: [&str; 9] = [
     "radtan_a0",
@@ -28,19 +32,14 @@ const RIGS: [&str; 9] = [
 
 /// The oracle's outputs in a fresh folder.
 fn oracle() -> TempDir {
-    let python = std::env::var_os("MCSTEREO_OPENCV_PYTHON").unwrap_or_else(|| {
-        panic!(
-            "MCSTEREO_OPENCV_PYTHON is not set: it must name a Python with \
-             opencv-python-headless 5 and numpy (.ci/opencv makes one)"
-        )
-    });
+    let python = opencv::python();
     let dir = TempDir::new("rectify-opencv");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opencv/rectify_oracle.py");
     let out = Command::new(&python)
         .arg(&script)
         .arg(dir.path())
         .output()
-        .unwrap_or_else(|e| panic!("{}: {e}", PathBuf::from(&python).display()));
+        .unwrap_or_else(|e| panic!("{}: {e}", python.display()));
     assert!(
         out.status.success(),
         "the OpenCV oracle failed: {}",

@@ -3,6 +3,7 @@
 //! is done by `mcstereo::geometry`.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use mcstereo::geometry::{
@@ -12,6 +13,7 @@ use mcstereo::io::{self, Colormap, MapKind, Size, StereoImage};
 use mcstereo::predict::Prediction;
 
 use super::output::{self, check_extension};
+use super::rig::Rectify;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -30,9 +32,10 @@ pub struct Args {
     /// Write the --lr-check result as an 8-bit PNG: 255 valid, 0 invalid.
     #[arg(long, value_name = "OUT.png", requires = "lr_check")]
     pub mask: Option<PathBuf>,
-    /// Calibration file: Middlebury 2014 calib.txt or KITTI calib_cam_to_cam.txt.
-    /// Its `width`/`height` (KITTI: `S_rect_02`), when given, must be the
-    /// image's, unless --calib-scale auto.
+    /// Calibration file: Middlebury 2014 calib.txt or KITTI calib_cam_to_cam.txt
+    /// of rectified images; with --rectify, the raw rig's (OpenCV YAML/XML,
+    /// ROS camera_info, KITTI raw, Kalibr). Its image size, when given, must
+    /// be the image's, unless --calib-scale auto.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["focal", "baseline"])]
     pub calib: Option<PathBuf>,
     /// `auto`: rescale a --calib made for another image size (f, cx, cy and
@@ -131,6 +134,8 @@ pub enum Camera {
         cy: Option<f64>,
         doffs: f64,
     },
+    /// `--rectify`: the raw rig, whose rectified left camera gives depth.
+    Rig(Arc<Rectify>),
 }
 
 impl Camera {
@@ -138,6 +143,7 @@ impl Camera {
     /// refused, or rescaled with --calib-scale auto.
     pub fn for_image(&self, size: Size) -> Result<Calibration> {
         let calib = match self {
+            Camera::Rig(rig) => rig.calibration(size)?,
             Camera::File {
                 path,
                 file,
@@ -171,12 +177,20 @@ impl Camera {
         calib.validate().context("calibration")?;
         Ok(calib)
     }
+
+    /// The raw rig that --rectify rectifies with.
+    pub fn rig(&self) -> Option<&Rectify> {
+        match self {
+            Camera::Rig(rig) => Some(rig),
+            _ => None,
+        }
+    }
 }
 
 impl Args {
     /// Checks the flags, the extensions and the calibration before any work;
-    /// `color` is whether --color is given.
-    pub fn check(&self, color: bool) -> Result<Option<Camera>> {
+    /// `color` is whether --color is given, `rig` the --rectify rig.
+    pub fn check(&self, color: bool, rig: Option<Arc<Rectify>>) -> Result<Option<Camera>> {
         let maps = [("--confidence", &self.confidence), ("--depth", &self.depth)];
         for (flag, path) in maps {
             if let Some(p) = path {
@@ -192,7 +206,13 @@ impl Args {
         if let Some(m) = self.max_depth {
             check_max_depth(m).context("--max-depth")?;
         }
-        let camera = self.camera()?;
+        if rig.as_ref().is_some_and(|r| r.unrectifies()) && self.depth.is_none() {
+            bail!("--unrectify maps --depth onto the raw left image: add --depth, or drop --unrectify");
+        }
+        let camera = match rig {
+            Some(rig) => Some(Camera::Rig(rig)),
+            None => self.camera()?,
+        };
         if camera.is_none() && (self.depth.is_some() || self.ply.is_some()) {
             bail!("--depth and --ply need a calibration: --calib FILE, or --focal F --baseline B");
         }
@@ -204,7 +224,8 @@ impl Args {
                 bail!("--calib-scale auto: the --calib file gives no image size (width/height, S_rect_02) to scale from");
             }
         }
-        self.check_used(camera.is_some(), color)?;
+        let used_by_geometry = matches!(camera, Some(Camera::File { .. } | Camera::ByHand { .. }));
+        self.check_used(used_by_geometry, color)?;
         Ok(camera)
     }
 
@@ -296,6 +317,10 @@ pub fn write(
     let calib = camera.for_image(disparity.size)?;
     if let Some(path) = &paths.depth {
         let z = depth_map(disparity, &calib);
+        let z = match camera.rig() {
+            Some(rig) => rig.depth_frame(z)?,
+            None => z,
+        };
         let max = args.max_depth.map(|m| m as f32);
         output::write_map(path, &z, color.map(|c| (c, max)))?;
     }

@@ -18,7 +18,7 @@ use super::pair_outputs::{self, PairOutputs};
 use super::plan::Plan;
 use super::shard::{self, Shard};
 use super::stderr::errln;
-use super::{pairs, ModelArgs};
+use super::{pairs, rig, ModelArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -71,6 +71,8 @@ pub struct Args {
     max_pixels: Option<usize>,
     #[command(flatten)]
     extras: extras::Args,
+    #[command(flatten)]
+    rectify: rig::InferArgs,
     /// Only part I (from 0) of N of the sorted pairs: every N-th pair from the
     /// I-th on; the N parts are disjoint and together cover every pair.
     #[arg(long, value_name = "I/N", conflicts_with = "output")]
@@ -109,7 +111,9 @@ fn parse_positive(s: &str) -> Result<f32, String> {
 
 pub fn run(args: Args) -> Result<ExitCode> {
     args.model.check()?;
-    let camera = args.extras.check(args.color.is_some())?;
+    let calib = args.extras.calib.as_deref();
+    let rig = rig::Rectify::for_infer(&args.rectify, calib, args.extras.calib_scale.is_some())?;
+    let camera = args.extras.check(args.color.is_some(), rig)?;
     let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args, camera.as_ref())?
         .into_iter()
         .partition(|job| !(args.skip_existing && job.outputs.complete()));
@@ -262,6 +266,9 @@ fn check_options(args: &Args, jobs: &[Job]) -> Result<()> {
 /// Refuses a calibration of another size than a pair's images, reading only
 /// the images' headers (a pair whose header cannot be read fails on its own later).
 fn check_image_sizes(camera: &Camera, jobs: &[Job]) -> Result<()> {
+    if let Some(rig) = camera.rig() {
+        return rig.check_pairs(jobs.iter().map(|j| (j.left.as_path(), j.right.as_path())));
+    }
     let Camera::File { file, .. } = camera else {
         return Ok(());
     };
@@ -320,7 +327,7 @@ fn output_name(left: &Path, format: &str) -> OsString {
 }
 
 /// `--name-from-path`: the left image's path below `base`, `/` as `_`.
-fn name_from_path(left: &Path, base: &Path, format: &str) -> OsString {
+pub(super) fn name_from_path(left: &Path, base: &Path, format: &str) -> OsString {
     let relative = left.strip_prefix(base).unwrap_or(left);
     let mut name = OsString::new();
     for (i, part) in relative.components().enumerate() {
@@ -335,7 +342,7 @@ fn name_from_path(left: &Path, base: &Path, format: &str) -> OsString {
 }
 
 /// The deepest folder holding every one of `files`.
-fn common_folder(files: &[&Path]) -> PathBuf {
+pub(super) fn common_folder(files: &[&Path]) -> PathBuf {
     fn folder(f: &Path) -> Vec<Component<'_>> {
         f.parent()
             .map(|p| p.components().collect())
@@ -360,12 +367,22 @@ fn infer_pair(model: &MCStereo, job: &Job, cx: &Run) -> Result<()> {
     let args = cx.args;
     let iters = args.model.iters;
     let (left, right) = load_pair(&job.left, &job.right, args.max_pixels)?;
+    let rig = cx.camera.as_ref().and_then(Camera::rig);
+    let raw_size = left.size;
+    let (left, right) = match rig {
+        Some(rig) => rig.pair(&left, &right)?,
+        None => (left, right),
+    };
     let request = Request {
         iters,
         confidence: job.outputs.extras.confidence.is_some(),
         lr_check: args.extras.lr_check,
     };
     let prediction = predict(model, &left, &right, &request, &mut |_, _| Ok(()))?;
+    let (left, prediction) = match rig {
+        Some(rig) => rig.turn_back(raw_size, &left, prediction)?,
+        None => (left, prediction),
+    };
     job.outputs.write(|staged| {
         output::write_disparity(&staged.disparity, &prediction.disparity, cx.style)?;
         extras::write(

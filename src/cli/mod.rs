@@ -14,7 +14,9 @@ mod output;
 mod pair_outputs;
 mod pairs;
 mod plan;
+mod rectify;
 mod report;
+mod rig;
 mod shard;
 mod stage;
 pub mod stderr;
@@ -64,6 +66,8 @@ pub struct Cli {
 enum Command {
     /// Disparity maps for one stereo pair or many.
     Infer(Box<infer::Args>),
+    /// Rectify raw stereo pairs with their rig's calibration, as OpenCV does.
+    Rectify(Box<rectify::Args>),
     /// Convert a released .pth checkpoint to OUT_DIR/model.safetensors + config.json.
     Convert(convert::Args),
     /// Metrics (EPE, bad-N, D1) on Middlebury, KITTI 2015 or ETH3D.
@@ -77,6 +81,7 @@ enum Command {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Infer(a) => infer::run(*a),
+        Command::Rectify(a) => rectify::run(*a),
         Command::Convert(a) => convert::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),

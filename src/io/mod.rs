@@ -43,6 +43,7 @@ pub use npy::{
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
 pub use png::{
     decode_kitti_png, read_kitti_png, write_depth_png, write_kitti_png, write_png16, write_png8,
+    write_rgb_png,
 };
 pub use samples::{ChannelOrder, Sample};
 pub use size::Size;

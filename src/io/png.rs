@@ -12,7 +12,7 @@ use std::path::Path;
 use ::image::codecs::png::PngEncoder;
 use ::image::{DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageReader};
 
-use super::{write_atomic, FloatMap, MapKind, Size};
+use super::{write_atomic, FloatMap, MapKind, Size, StereoImage};
 use crate::error::{Error, Result};
 
 /// The KITTI encoding of one disparity: 0 for unknown (non-finite or <= 0),
@@ -75,6 +75,32 @@ pub fn write_png16(
 pub fn write_png8(path: impl AsRef<Path>, map: &FloatMap, value: impl Fn(f32) -> u8) -> Result<()> {
     let bytes: Vec<u8> = map.data.iter().map(|&d| value(d)).collect();
     write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L8)
+}
+
+/// Writes `image` as an 8-bit RGB PNG, each value rounded (ties to even)
+/// and clamped to 0..=255: lossless for whole grey levels, which
+/// rectification gives.
+pub fn write_rgb_png(path: impl AsRef<Path>, image: &StereoImage) -> Result<()> {
+    let path = path.as_ref();
+    let plane = image.size.pixels().unwrap_or(0);
+    if plane == 0 || image.data.len() != 3 * plane {
+        return Err(Error::bug(format!(
+            "a {} image holds {} values, not 3 per pixel",
+            image.size,
+            image.data.len()
+        )));
+    }
+    let byte = |v: f32| v.round_ties_even().clamp(0.0, 255.0) as u8;
+    let bytes: Vec<u8> = (0..plane)
+        .flat_map(|i| (0..3).map(move |c| byte(image.data[c * plane + i])))
+        .collect();
+    let side = |n: usize| u32::try_from(n).map_err(|_| Error::format(path, "too large for a PNG"));
+    let (w, h) = (side(image.size.width)?, side(image.size.height)?);
+    write_atomic(path, |out| {
+        PngEncoder::new(out)
+            .write_image(&bytes, w, h, ExtendedColorType::Rgb8)
+            .map_err(|e| Error::format(path, format!("cannot encode PNG: {e}")))
+    })
 }
 
 fn write_gray_png(

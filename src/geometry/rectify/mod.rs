@@ -44,6 +44,7 @@ impl Rectifier {
     /// source pixel). Refuses a rig whose rectification at alpha 0 leaves
     /// the centre of either rectified image without a source pixel.
     pub fn new(rig: &Rig, size: Size, alpha: f64) -> Result<Rectifier> {
+        rig.validate()?;
         if !(0.0..=1.0).contains(&alpha) {
             return Err(Error::input(format!(
                 "alpha must be in [0, 1], got {alpha}"
@@ -79,7 +80,11 @@ impl Rectifier {
         let right_map = map(&right, &rectification.r2, &rectification.p2)?;
         Ok(Rectifier {
             size,
-            baseline: baseline(rig.extrinsics.as_ref(), &rectification),
+            // |T| as the file gives it; from P1 and P2 where it gives only those.
+            baseline: rig.extrinsics.as_ref().map_or_else(
+                || rectification.translation().norm(),
+                |e| e.translation.norm(),
+            ),
             millimetres_per_unit: rig.millimetres_per_unit.unwrap_or(1.0),
             rectification,
             turn,
@@ -163,6 +168,28 @@ impl Rectifier {
         check_size(map, self.output_size(), "turned rectified")?;
         let data = self.turn.inverse().apply(map.size, &map.data);
         FloatMap::new(map.kind, self.size, data)
+    }
+
+    /// The network's left image (turned) in the rectified left camera's own
+    /// frame, for the colours of a point cloud.
+    pub fn turn_back_image(&self, image: &StereoImage) -> Result<StereoImage> {
+        if image.size != self.output_size() {
+            return Err(Error::input(format!(
+                "the image is {}, the turned rectified pair {}",
+                image.size,
+                self.output_size()
+            )));
+        }
+        let plane = image.size.height * image.size.width;
+        let data = image
+            .data
+            .chunks(plane)
+            .flat_map(|channel| self.turn.inverse().apply(image.size, channel))
+            .collect();
+        Ok(StereoImage {
+            size: self.size,
+            data,
+        })
     }
 
     /// A map of the rectified left camera (after [`Rectifier::turn_back`])
@@ -269,14 +296,4 @@ fn check_valid_centre(left: &Lens, right: &Lens, r: &Rectification, size: Size) 
         }
     }
     Ok(())
-}
-
-/// `|T|` where the file gives T, else the distance between the rectified
-/// camera centres that P1 and P2 encode.
-fn baseline(extrinsics: Option<&Extrinsics>, r: &Rectification) -> f64 {
-    if let Some(e) = extrinsics {
-        return e.translation.norm();
-    }
-    let offset = r.p2.column(3) - r.p1.column(3);
-    offset.fixed_rows::<2>(0).norm() / r.p2[(0, 0)]
 }

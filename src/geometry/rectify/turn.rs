@@ -21,13 +21,13 @@ pub enum Turn {
 
 impl Turn {
     /// The turn that puts the second camera of `rectification` at the right
-    /// of the first, from the sign and the axis of `P2`'s translation.
+    /// of the first, from the sign and the axis of the rectified pair's T.
     pub fn of(rectification: &Rectification) -> Result<Turn> {
-        let offset = rectification.p2.column(3) - rectification.p1.column(3);
-        let (along_x, along_y) = (offset.x, offset.y);
+        let t = rectification.translation();
+        let (along_x, along_y) = (t.x, t.y);
         if !(along_x.is_finite() && along_y.is_finite()) || (along_x == 0.0 && along_y == 0.0) {
             return Err(Error::input(format!(
-                "P2's translation ({along_x}, {along_y}) gives no baseline"
+                "P1 and P2 give no baseline: T of the rectified pair is ({along_x}, {along_y})"
             )));
         }
         Ok(if along_x.abs() >= along_y.abs() {
