@@ -50,14 +50,47 @@ impl Lens {
         matches!(self.model, Model::Fisheye(_))
     }
 
-    /// The raw pixel that sees the ray `(x, y, 1)`. Rays behind a fisheye
+    /// The raw pixels that see the rays `start + col * step` of one
+    /// rectified row, into `xs`, `ys`: [`Lens::project`] in a loop that the
+    /// compiler can vectorise.
+    pub fn project_row(&self, start: [f64; 3], step: [f64; 3], xs: &mut [f32], ys: &mut [f32]) {
+        let ray = |col: usize| {
+            let c = col as f64;
+            (
+                start[0] + step[0] * c,
+                start[1] + step[1] * c,
+                start[2] + step[2] * c,
+            )
+        };
+        match self.model {
+            Model::Pinhole(k) => {
+                for (col, (mx, my)) in xs.iter_mut().zip(ys.iter_mut()).enumerate() {
+                    let (x, y, w) = ray(col);
+                    let w = 1.0 / w;
+                    let (dx, dy) = distort_pinhole(&k, x * w, y * w);
+                    *mx = (self.fx * dx + self.cx) as f32;
+                    *my = (self.fy * dy + self.cy) as f32;
+                }
+            }
+            Model::Fisheye(_) => {
+                for (col, (mx, my)) in xs.iter_mut().zip(ys.iter_mut()).enumerate() {
+                    let (x, y, w) = ray(col);
+                    let (u, v) = self.project(x, y, w);
+                    (*mx, *my) = (u as f32, v as f32);
+                }
+            }
+        }
+    }
+
+    /// The raw pixel that sees the ray `(x, y, w)`. Rays behind a fisheye
     /// camera (`w <= 0` before the division) go to infinity, as in
     /// `cv2.fisheye`; the pinhole model divides whatever the sign.
     pub fn project(&self, x: f64, y: f64, w: f64) -> (f64, f64) {
         match self.model {
             Model::Pinhole(k) => {
-                let (x, y) = (x / w, y / w);
-                let (dx, dy) = distort_pinhole(&k, x, y);
+                // A reciprocal, then products: OpenCV's order, to its last bit.
+                let w = 1.0 / w;
+                let (dx, dy) = distort_pinhole(&k, x * w, y * w);
                 (self.fx * dx + self.cx, self.fy * dy + self.cy)
             }
             Model::Fisheye(k) => {

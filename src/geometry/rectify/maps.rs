@@ -2,10 +2,11 @@
 //! fisheye twin) as `CV_32FC1` pairs, and the bilinear remap of `cv2.remap`
 //! with `INTER_LINEAR` and a black constant border.
 
-use nalgebra::{Matrix3, Matrix3x4};
+use nalgebra::{Matrix3, Matrix3x4, Vector3};
 use rayon::prelude::*;
 
 use super::lens::Lens;
+use super::turn::Turn;
 use crate::error::{Error, Result};
 use crate::io::{Size, StereoImage};
 
@@ -15,16 +16,21 @@ pub struct PixelMap {
     pub size: Size,
     pub x: Vec<f32>,
     pub y: Vec<f32>,
+    /// The raw image's size, and each pixel's bilinear taps in it (padded).
+    source: Size,
+    taps: Vec<Tap>,
 }
 
 impl PixelMap {
     /// The map of a rectified camera `p` (3x4; its left 3x3 is used)
-    /// rotated by `rotation` from the raw camera `lens`.
+    /// rotated by `rotation` from the raw camera `lens`, for `size` raw
+    /// images and a rectified image of the same size laid out by `turn`.
     pub(super) fn build(
         lens: &Lens,
         rotation: &Matrix3<f64>,
         p: &Matrix3x4<f64>,
         size: Size,
+        turn: Turn,
     ) -> Result<PixelMap> {
         let to_ray = (p.fixed_view::<3, 3>(0, 0) * rotation)
             .try_inverse()
@@ -32,68 +38,67 @@ impl PixelMap {
         let pixels = size
             .pixels()
             .ok_or_else(|| Error::input(format!("{size} is too large")))?;
+        let padded = (size.width + 2).checked_mul(size.height + 2);
+        if padded.is_none_or(|n| n > u32::MAX as usize) {
+            return Err(Error::input(format!("{size} is too large to rectify")));
+        }
         let (mut x, mut y) = (vec![0f32; pixels], vec![0f32; pixels]);
+        let mut taps = vec![Tap::OUTSIDE; pixels];
         x.par_chunks_mut(size.width)
             .zip(y.par_chunks_mut(size.width))
+            .zip(taps.par_chunks_mut(size.width))
             .enumerate()
-            .for_each(|(row, (xs, ys))| {
-                let row = row as f64;
-                for (col, (mx, my)) in xs.iter_mut().zip(ys.iter_mut()).enumerate() {
-                    let ray = to_ray * nalgebra::Vector3::new(col as f64, row, 1.0);
-                    let (u, v) = lens.project(ray.x, ray.y, ray.z);
-                    (*mx, *my) = (u as f32, v as f32);
+            .for_each(|(row, ((xs, ys), ts))| {
+                let start = to_ray * Vector3::new(0.0, row as f64, 1.0);
+                let step = to_ray.column(0);
+                lens.project_row(start.into(), [step.x, step.y, step.z], xs, ys);
+                for ((t, &x), &y) in ts.iter_mut().zip(&*xs).zip(&*ys) {
+                    *t = Tap::at(x, y, size);
                 }
             });
-        Ok(PixelMap { size, x, y })
+        let (x, y, taps) = match turn {
+            Turn::None => (x, y, taps),
+            turn => (
+                turn.apply(size, &x),
+                turn.apply(size, &y),
+                turn.apply(size, &taps),
+            ),
+        };
+        Ok(PixelMap {
+            size: turn.size(size),
+            x,
+            y,
+            source: size,
+            taps,
+        })
     }
 
-    /// The map of the same rectified image laid out by `layout`, which
-    /// gives, for each pixel of the new layout, the index of its pixel here.
-    pub(super) fn relaid(&self, size: Size, layout: &[usize]) -> PixelMap {
-        PixelMap {
-            size,
-            x: layout.iter().map(|&i| self.x[i]).collect(),
-            y: layout.iter().map(|&i| self.y[i]).collect(),
-        }
-    }
-
-    /// Whether rectified pixel `i` samples inside a `size` raw image.
-    pub fn is_inside(&self, i: usize, size: Size) -> bool {
-        let (x, y) = (self.x[i], self.y[i]);
-        x >= 0.0 && y >= 0.0 && x <= (size.width - 1) as f32 && y <= (size.height - 1) as f32
-    }
-
-    /// `image` resampled through the map: bilinear, neighbours outside the
-    /// image count as black, and the result is rounded to the nearest whole
-    /// grey level (ties to even), as `cv2.remap` does on an 8-bit image. The
-    /// interpolation is OpenCV 5's, `v0 + ay (v1 - v0)` in `f32` with
-    /// `v0`, `v1` interpolated along the row, so that an 8-bit image comes
-    /// out bit for bit as OpenCV's where the maps agree.
+    /// `image` (of the raw size) resampled through the map: bilinear,
+    /// neighbours outside the image count as black, and the result is
+    /// rounded to the nearest whole grey level (ties to even), as
+    /// `cv2.remap` does on an 8-bit image. The interpolation is OpenCV 5's,
+    /// `v0 + ay (v1 - v0)` in `f32` with `v0`, `v1` interpolated along the
+    /// row, so that an 8-bit image comes out bit for bit as OpenCV's where
+    /// the maps agree.
     pub fn remap(&self, image: &StereoImage) -> StereoImage {
-        let plane = self.x.len();
-        let mut data = vec![0f32; 3 * plane];
-        let (red, rest) = data.split_at_mut(plane);
-        let (green, blue) = rest.split_at_mut(plane);
-        let width = self.size.width;
-        let source = image.size;
-        let source_plane = source.height * source.width;
-        red.par_chunks_mut(width)
-            .zip(green.par_chunks_mut(width))
-            .zip(blue.par_chunks_mut(width))
+        let (width, height) = (self.size.width, self.size.height);
+        let source_plane = self.source.width * self.source.height;
+        let mut data = vec![0f32; 3 * width * height];
+        let padded: Vec<Vec<f32>> = (0..3)
+            .into_par_iter()
+            .map(|c| {
+                padded(
+                    &image.data[c * source_plane..(c + 1) * source_plane],
+                    self.source,
+                )
+            })
+            .collect();
+        data.par_chunks_mut(width)
             .enumerate()
-            .for_each(|(row, ((r, g), b))| {
-                for col in 0..width {
-                    let i = row * width + col;
-                    let Some(taps) = Taps::at(self.x[i], self.y[i], source) else {
-                        continue;
-                    };
-                    for (c, out) in [&mut r[col], &mut g[col], &mut b[col]]
-                        .into_iter()
-                        .enumerate()
-                    {
-                        *out = taps.sample(&image.data[c * source_plane..(c + 1) * source_plane]);
-                    }
-                }
+            .for_each(|(row, out)| {
+                let (channel, y) = (row / height, row % height);
+                let taps = &self.taps[y * width..(y + 1) * width];
+                remap_row(&padded[channel], self.source.width + 2, taps, out);
             });
         StereoImage {
             size: self.size,
@@ -102,42 +107,81 @@ impl PixelMap {
     }
 }
 
-/// The four neighbours of a sampling point (`None` outside the image) and
-/// the point's fractional offsets from the top-left one.
-struct Taps {
-    index: [Option<usize>; 4],
+/// A plane with a border of one black pixel around it: every sampling
+/// point then has its four neighbours in it, black outside the image.
+fn padded(plane: &[f32], size: Size) -> Vec<f32> {
+    let w = size.width + 2;
+    let mut out = vec![0f32; w * (size.height + 2)];
+    for (row, src) in out.chunks_mut(w).skip(1).zip(plane.chunks(size.width)) {
+        row[1..=size.width].copy_from_slice(src);
+    }
+    out
+}
+
+/// One row of one channel from its taps into the `stride`-wide padded plane.
+fn remap_row(src: &[f32], stride: usize, taps: &[Tap], out: &mut [f32]) {
+    for (o, tap) in out.iter_mut().zip(taps) {
+        let top = tap.index as usize;
+        let (t, u) = (&src[top..top + 2], &src[top + stride..top + stride + 2]);
+        *o = lerp(t[0], t[1], u[0], u[1], tap.ax, tap.ay);
+    }
+}
+
+/// A sampling point's four neighbours in the padded raw plane (the
+/// top-left one's index) and its fractional offsets from it; a point none
+/// of whose neighbours is inside takes the black corner, unblended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Tap {
+    index: u32,
     ax: f32,
     ay: f32,
 }
 
-impl Taps {
-    /// `None` where no neighbour lies inside (and for non-finite points).
-    fn at(x: f32, y: f32, size: Size) -> Option<Taps> {
+impl Tap {
+    /// The black corner, unblended.
+    const OUTSIDE: Tap = Tap {
+        index: 0,
+        ax: 0.0,
+        ay: 0.0,
+    };
+
+    fn at(x: f32, y: f32, size: Size) -> Tap {
         let (w, h) = (size.width as f32, size.height as f32);
         if !(x > -1.0 && y > -1.0 && x < w && y < h) {
-            return None;
+            return Tap::OUTSIDE;
         }
-        let (x0, y0) = (x.floor(), y.floor());
-        let (ix, iy) = (x0 as isize, y0 as isize);
-        let inside = |dx: isize, dy: isize| {
-            let (px, py) = (ix + dx, iy + dy);
-            let fits =
-                px >= 0 && py >= 0 && (px as usize) < size.width && (py as usize) < size.height;
-            fits.then(|| py as usize * size.width + px as usize)
-        };
-        Some(Taps {
-            index: [inside(0, 0), inside(1, 0), inside(0, 1), inside(1, 1)],
+        let (x0, y0) = (floor(x), floor(y));
+        // In the padded plane, whose pixel (1, 1) is the image's (0, 0).
+        let (col, row) = ((x0 + 1.0) as usize, (y0 + 1.0) as usize);
+        Tap {
+            index: (row * (size.width + 2) + col) as u32,
             ax: x - x0,
             ay: y - y0,
-        })
+        }
     }
+}
 
-    fn sample(&self, plane: &[f32]) -> f32 {
-        let [p00, p01, p10, p11] = self.index.map(|i| i.map_or(0.0, |i| plane[i]));
-        let v0 = p00 + self.ax * (p01 - p00);
-        let v1 = p10 + self.ax * (p11 - p10);
-        (v0 + self.ay * (v1 - v0))
-            .round_ties_even()
-            .clamp(0.0, 255.0)
+/// OpenCV 5's bilinear blend of `p00 p01` (top row) and `p10 p11`, rounded.
+fn lerp(p00: f32, p01: f32, p10: f32, p11: f32, ax: f32, ay: f32) -> f32 {
+    let v0 = p00 + ax * (p01 - p00);
+    let v1 = p10 + ax * (p11 - p10);
+    round_ties_even_u8((v0 + ay * (v1 - v0)).clamp(0.0, 255.0))
+}
+
+/// `v.round_ties_even()` for `v` in [0, 255]: adding 2^23 leaves no
+/// fraction bits, so the addition rounds as the FPU does, to even. (The
+/// library call it replaces is the remap's bottleneck without SSE4.1.)
+fn round_ties_even_u8(v: f32) -> f32 {
+    const SHIFT: f32 = 8_388_608.0;
+    (v + SHIFT) - SHIFT
+}
+
+/// `x.floor()` for `x` > -2^31, without the library call.
+fn floor(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
     }
 }

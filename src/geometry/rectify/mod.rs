@@ -14,6 +14,8 @@ mod unrectify;
 
 use std::sync::OnceLock;
 
+use nalgebra::Vector3;
+
 use crate::error::{Error, Result};
 use crate::geometry::calib::Calibration;
 use crate::geometry::rig::{Extrinsics, Rectification, Rig};
@@ -72,12 +74,11 @@ impl Rectifier {
             };
         check_finite(&rectification)?;
         let turn = Turn::of(&rectification)?;
-        let map = |lens: &Lens, r, p| -> Result<PixelMap> {
-            let map = PixelMap::build(lens, r, p, size)?;
-            Ok(map.relaid(turn.size(size), &turn.layout(size)))
-        };
-        let left_map = map(&left, &rectification.r1, &rectification.p1)?;
-        let right_map = map(&right, &rectification.r2, &rectification.p2)?;
+        let (left_map, right_map) = rayon::join(
+            || PixelMap::build(&left, &rectification.r1, &rectification.p1, size, turn),
+            || PixelMap::build(&right, &rectification.r2, &rectification.p2, size, turn),
+        );
+        let (left_map, right_map) = (left_map?, right_map?);
         Ok(Rectifier {
             size,
             // |T| as the file gives it; from P1 and P2 where it gives only those.
@@ -278,20 +279,24 @@ fn check_finite(r: &Rectification) -> Result<()> {
 /// of each rectified image must see its raw image.
 fn check_valid_centre(left: &Lens, right: &Lens, r: &Rectification, size: Size) -> Result<()> {
     check_finite(r)?;
-    let centre = Size::new(1, 1);
     let (cx, cy) = ((size.width / 2) as f64, (size.height / 2) as f64);
     for (side, lens, rotation, p) in [("left", left, &r.r1, &r.p1), ("right", right, &r.r2, &r.p2)]
     {
-        let mut p = *p;
-        // A one-pixel map of the centre: the projection shifted onto it.
-        p[(0, 2)] -= cx;
-        p[(1, 2)] -= cy;
-        let map = PixelMap::build(lens, rotation, &p, centre)?;
-        if !map.is_inside(0, size) {
+        let to_ray = (p.fixed_view::<3, 3>(0, 0) * rotation)
+            .try_inverse()
+            .ok_or_else(|| {
+                Error::input(format!(
+                    "the {side} rectified projection P R has no inverse"
+                ))
+            })?;
+        let ray = to_ray * Vector3::new(cx, cy, 1.0);
+        let (u, v) = lens.project(ray.x, ray.y, ray.z);
+        let inside =
+            u >= 0.0 && v >= 0.0 && u <= (size.width - 1) as f64 && v <= (size.height - 1) as f64;
+        if !inside {
             return Err(Error::input(format!(
                 "the rectification leaves no valid pixel: the {side} camera's \
-                 rectified centre ({cx}, {cy}) samples ({:.1}, {:.1}), outside the {size} image",
-                map.x[0], map.y[0]
+                 rectified centre ({cx}, {cy}) samples ({u:.1}, {v:.1}), outside the {size} image"
             )));
         }
     }
