@@ -43,6 +43,7 @@ fn targets() -> Vec<(&'static str, Target)> {
         ("npy", readers::npy),
         ("kitti_png", readers::kitti_png),
         ("calib", readers::calib),
+        ("rig", readers::rig),
     ];
     #[cfg(feature = "cli")]
     targets.extend([

@@ -10,7 +10,7 @@ use std::io::{Cursor, Write};
 use candle_core::Device;
 use mcstereo::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
 use mcstereo::checkpoint::weights::decode_state_dict;
-use mcstereo::geometry::Calibration;
+use mcstereo::geometry::{Calibration, Rig};
 use mcstereo::io::{
     decode_image, decode_image_header, decode_kitti_png, decode_npy_f32, decode_npy_i64,
     decode_npy_map, decode_pfm,
@@ -120,5 +120,16 @@ pub fn kitti_png(data: &[u8]) {
 pub fn calib(data: &[u8]) {
     if let Err(e) = Calibration::decode(data, SOURCE) {
         assert_names(&e, SOURCE);
+    }
+}
+
+/// A raw rig's calibration (OpenCV FileStorage YAML or XML, KITTI raw,
+/// Kalibr): `geometry::Rig::decode`, alone and as both files of a ROS pair.
+pub fn rig(data: &[u8]) {
+    let source = std::path::Path::new(SOURCE);
+    for right in [None, Some((data, source))] {
+        if let Err(e) = Rig::decode(data, SOURCE, right) {
+            assert_names(&e, SOURCE);
+        }
     }
 }
