@@ -605,6 +605,46 @@ fn opencv_missing_keys_are_named_with_their_variants() {
     );
 }
 
+/// Shapes past `usize` and files of more values than a calibration holds
+/// are refused, not multiplied out or held.
+#[test]
+fn absurd_shapes_and_counts_are_refused() {
+    let dir = TempDir::new("opencv-absurd");
+    let side = 1_000_000_000u64;
+    let huge = opencv_file(|_| {}).replace(
+        "M1: !!opencv-matrix\n   rows: 3\n   cols: 3\n",
+        &format!("M1: !!opencv-nd-matrix\n   sizes: [ {side}, {side}, {side} ]\n"),
+    );
+    let e = Rig::read(write(&dir, "s.yml", &huge), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!(
+            "key 'M1': a {side}x{side}x{side} matrix with 9 numbers"
+        )),
+        "{e}"
+    );
+    let many = format!("%YAML:1.0\n---\nM1: [ {}0 ]\n", "0, ".repeat(1 << 20));
+    let e = Rig::read(write(&dir, "s.yml", &many), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("s.yml: more values than any calibration holds"),
+        "{e}"
+    );
+    let many = format!(
+        "<opencv_storage>{}</opencv_storage>",
+        "<a/>".repeat(1 << 20)
+    );
+    let e = Rig::read(write(&dir, "s.xml", &many), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("s.xml: not XML") && e.contains("nodes limit"),
+        "{e}"
+    );
+}
+
 /// `--calib-scale auto`: K scales with the image; otherwise another size is refused.
 #[test]
 fn another_image_size_is_refused_unless_rescaled() {

@@ -14,6 +14,10 @@ use crate::error::{Error, Result};
 /// that neither the tree nor its drop recurse without bound.
 const MAX_DEPTH: usize = 32;
 
+/// More values than any calibration holds (about a million) are refused
+/// while parsing, which bounds the tree's memory to some tens of MiB.
+const MAX_NODES: u32 = 1 << 20;
+
 /// A file's values: scalars as written, sequences, and maps in file order.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) enum Node {
@@ -47,7 +51,11 @@ impl Node {
     /// OpenCV's FileStorage writes one (`<opencv_storage>`); the root's name
     /// is returned beside it.
     pub(super) fn from_xml(text: &str, path: &Path) -> Result<(String, Node)> {
-        let doc = roxmltree::Document::parse(text)
+        let options = roxmltree::ParsingOptions {
+            nodes_limit: MAX_NODES,
+            ..Default::default()
+        };
+        let doc = roxmltree::Document::parse_with_options(text, options)
             .map_err(|e| Error::format(path, format!("not XML: {e}")))?;
         let root = doc.root_element();
         let node = xml_node(root, 0)
@@ -89,6 +97,7 @@ fn xml_node(element: roxmltree::Node, depth: usize) -> Option<Node> {
 #[derive(Default)]
 struct YamlBuilder {
     stack: Vec<Open>,
+    nodes: u32,
     root: Option<Node>,
     refusal: Option<String>,
 }
@@ -100,6 +109,10 @@ enum Open {
 
 impl YamlBuilder {
     fn push(&mut self, node: Node) {
+        self.nodes += 1;
+        if self.nodes > MAX_NODES {
+            return self.refuse("more values than any calibration holds");
+        }
         match self.stack.last_mut() {
             None if self.root.is_none() => self.root = Some(node),
             None => {}
@@ -260,7 +273,7 @@ impl<'a> Field<'a> {
                 _ => return Err(self.error("a matrix without 'rows' and 'cols' or 'sizes'")),
             };
             let data = data.numbers()?;
-            if shape.iter().product::<usize>() != data.len() {
+            if elements(&shape) != Some(data.len()) {
                 return Err(self.error(format_args!(
                     "a {} matrix with {} numbers",
                     shape_text(&shape),
@@ -315,7 +328,7 @@ impl<'a> Field<'a> {
         let shape_ok = match &m.shape {
             None => true,
             Some(s) => {
-                s.iter().product::<usize>() == rows * cols
+                elements(s) == Some(rows * cols)
                     && (s[..] == [rows, cols] || rows == 1 || cols == 1)
             }
         };
@@ -358,6 +371,13 @@ impl<'a> Field<'a> {
             _ => Err(self.error(format_args!("expected 3 numbers, got {}", v.len()))),
         }
     }
+}
+
+/// The number of elements of a matrix of `shape`; `None` past `usize`.
+fn elements(shape: &[usize]) -> Option<usize> {
+    shape
+        .iter()
+        .try_fold(1usize, |n, &side| n.checked_mul(side))
 }
 
 fn shape_text(shape: &[usize]) -> String {
