@@ -17,6 +17,11 @@ fn write(dir: &TempDir, name: &str, text: &str) -> PathBuf {
     path
 }
 
+/// The one-line refusal of `path`.
+fn refused(path: PathBuf) -> String {
+    Rig::read(path, None).unwrap_err().to_string()
+}
+
 fn list(values: &[f64]) -> String {
     let v: Vec<String> = values.iter().map(|v| format!("{v:?}")).collect();
     v.join(", ")
@@ -150,43 +155,33 @@ fn a_ros_file_alone_or_a_right_file_beside_another_format_is_refused() {
 #[test]
 fn ros_refusals_name_the_file_and_the_key() {
     let dir = TempDir::new("ros-bad");
-    let (left, right) = write_ros(
-        &dir,
-        ("plumb_bob", &PLUMB_BOB),
-        ("rational_polynomial", &PLUMB_BOB),
+    let edit = |path: &Path, from: &str, to: &str| {
+        let text = std::fs::read_to_string(path).unwrap().replace(from, to);
+        std::fs::write(path, text).unwrap();
+    };
+    type Case<'a> = (
+        (&'a str, &'a [f64]),
+        (&'a str, &'a [f64]),
+        bool,
+        (&'a str, &'a str),
+        &'a str,
     );
-    let e = Rig::read(&left, Some(&right)).unwrap_err().to_string();
-    assert!(
-        e.contains("right.yaml")
-            && e.contains("'distortion_coefficients'")
-            && e.contains("rational_polynomial distortion model takes 8"),
-        "{e}"
-    );
-    let (left, right) = write_ros(&dir, ("kannala", &PLUMB_BOB), ("plumb_bob", &PLUMB_BOB));
-    let e = Rig::read(&left, Some(&right)).unwrap_err().to_string();
-    assert!(
-        e.contains("left.yaml") && e.contains("unknown distortion model 'kannala'"),
-        "{e}"
-    );
-    let (left, right) = write_ros(&dir, ("plumb_bob", &PLUMB_BOB), ("plumb_bob", &PLUMB_BOB));
-    let text = std::fs::read_to_string(&right)
-        .unwrap()
-        .replace("image_width: 640", "image_width: 320");
-    std::fs::write(&right, text).unwrap();
-    let e = Rig::read(&left, Some(&right)).unwrap_err().to_string();
-    assert!(
-        e.contains("right.yaml") && e.contains("'image_width'") && e.contains("320x480"),
-        "{e}"
-    );
-    let text = std::fs::read_to_string(&left)
-        .unwrap()
-        .replace("projection_matrix:", "projection:");
-    std::fs::write(&left, text).unwrap();
-    let e = Rig::read(&left, Some(&right)).unwrap_err().to_string();
-    assert!(
-        e.contains("left.yaml") && e.contains("missing key 'projection_matrix'"),
-        "{e}"
-    );
+    let cases: [Case; 4] = [
+        (("plumb_bob", &PLUMB_BOB), ("rational_polynomial", &PLUMB_BOB), false, ("", ""),
+         "right.yaml: key 'distortion_coefficients': the rational_polynomial distortion model takes 8"),
+        (("kannala", &PLUMB_BOB), ("plumb_bob", &PLUMB_BOB), false, ("", ""),
+         "left.yaml: key 'distortion_model'"),
+        (("plumb_bob", &PLUMB_BOB), ("plumb_bob", &PLUMB_BOB), true, ("image_width: 640", "image_width: 320"),
+         "right.yaml: key 'image_width': the right camera's images are 320x480 but the left's are 640x480"),
+        (("plumb_bob", &PLUMB_BOB), ("plumb_bob", &PLUMB_BOB), false, ("projection_matrix:", "projection:"),
+         "left.yaml: missing key 'projection_matrix'"),
+    ];
+    for (left_model, right_model, in_right, (from, to), message) in cases {
+        let (left, right) = write_ros(&dir, left_model, right_model);
+        edit(if in_right { &right } else { &left }, from, to);
+        let e = Rig::read(&left, Some(&right)).unwrap_err().to_string();
+        assert!(e.contains(message), "expected «{message}» in: {e}");
+    }
 }
 
 // ---- Kalibr ----
@@ -258,36 +253,31 @@ fn kalibr_refusals_name_the_key() {
     let pose = rotation(0.002, 0.01, -0.003);
     let t = Vector3::new(-0.11, 0.0, 0.0);
     let five = [0.1, 0.01, 0.0, 0.0, 0.001];
-    let path = write(
-        &dir,
-        "camchain.yaml",
-        &kalibr_camchain("equidistant", &five, &pose, &t),
-    );
-    let e = Rig::read(&path, None).unwrap_err().to_string();
-    assert!(
-        e.contains("'cam0.distortion_coeffs'") && e.contains("takes 4"),
-        "{e}"
-    );
-    let text = kalibr_camchain("radtan", &five, &pose, &t)
-        .replace("camera_model: pinhole", "camera_model: omni");
-    let e = Rig::read(write(&dir, "omni.yaml", &text), None)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("'cam0.camera_model'") && e.contains("omni"),
-        "{e}"
-    );
-    let scaled = pose * 1.01;
-    let path = write(
-        &dir,
-        "scaled.yaml",
-        &kalibr_camchain("radtan", &five, &scaled, &t),
-    );
-    let e = Rig::read(&path, None).unwrap_err().to_string();
-    assert!(
-        e.contains("'cam1.T_cn_cnm1'") && e.contains("not a rotation"),
-        "{e}"
-    );
+    let cases = [
+        (
+            kalibr_camchain("equidistant", &five, &pose, &t),
+            "'cam0.distortion_coeffs'",
+            "takes 4",
+        ),
+        (
+            kalibr_camchain("radtan", &five, &pose, &t)
+                .replace("camera_model: pinhole", "camera_model: omni"),
+            "'cam0.camera_model'",
+            "'omni' is not read",
+        ),
+        (
+            kalibr_camchain("radtan", &five, &(pose * 1.01), &t),
+            "'cam1.T_cn_cnm1'",
+            "not a rotation",
+        ),
+    ];
+    for (text, key, message) in cases {
+        let e = refused(write(&dir, "camchain.yaml", &text));
+        assert!(
+            e.contains("camchain.yaml") && e.contains(key) && e.contains(message),
+            "{e}"
+        );
+    }
 }
 
 // ---- KITTI raw ----
@@ -398,25 +388,19 @@ fn kitti_raw_is_still_a_rectified_calibration_too() {
 fn kitti_raw_refusals_name_the_key() {
     let dir = TempDir::new("kitti-bad");
     let without = kitti_raw().replace("K_02:", "K_2:");
-    let e = Rig::read(write(&dir, "a.txt", &without), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "a.txt", &without));
     assert!(
         e.contains("a.txt") && e.contains("missing key 'K_02'"),
         "{e}"
     );
     let short = kitti_raw().replace("D_03: -3.639558e-01 ", "D_03: ");
-    let e = Rig::read(write(&dir, "b.txt", &short), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "b.txt", &short));
     assert!(
         e.contains("'D_03'") && e.contains("expected 5 numbers"),
         "{e}"
     );
     let fx = kitti_raw().replace("K_03: 9.037596e+02", "K_03: -9.037596e+02");
-    let e = Rig::read(write(&dir, "c.txt", &fx), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "c.txt", &fx));
     assert!(
         e.contains("'K_03'") && e.contains("fx = -903.7596 is not positive"),
         "{e}"
@@ -547,9 +531,7 @@ fn bad_calibrations_are_refused_naming_the_field() {
 fn opencv_missing_keys_are_named_with_their_variants() {
     let text = opencv_file(|_| {}).replace("M1:", "X1:");
     let dir = TempDir::new("opencv-missing");
-    let e = Rig::read(write(&dir, "s.yml", &text), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &text));
     assert!(
         e.contains("missing key 'M1' or 'K1' or 'cameraMatrix1'"),
         "{e}"
@@ -559,9 +541,7 @@ fn opencv_missing_keys_are_named_with_their_variants() {
         opencv_file(|_| {}),
         opencv_matrix("R1", 3, 3, &rows(&Matrix3::identity()))
     );
-    let e = Rig::read(write(&dir, "s.yml", &text), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &text));
     assert!(
         e.contains("missing key 'R2'") && e.contains("R1 R2 P1 P2 are read together"),
         "{e}"
@@ -577,9 +557,7 @@ fn opencv_missing_keys_are_named_with_their_variants() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("s.xml") && e.contains("<calib>"), "{e}");
-    let e = Rig::read(write(&dir, "s.yml", "%YAML:1.0\n---\nM1: [ 1, 2\n"), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", "%YAML:1.0\n---\nM1: [ 1, 2\n"));
     assert!(e.contains("s.yml") && e.contains("not YAML"), "{e}");
     let nested = |depth: usize| {
         format!(
@@ -588,17 +566,13 @@ fn opencv_missing_keys_are_named_with_their_variants() {
             "]".repeat(depth)
         )
     };
-    let e = Rig::read(write(&dir, "s.yml", &nested(40)), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &nested(40)));
     assert!(
         e.contains("s.yml: YAML nested deeper than any calibration"),
         "{e}"
     );
     // The parser's own limit comes first here.
-    let e = Rig::read(write(&dir, "s.yml", &nested(100_000)), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &nested(100_000)));
     assert!(
         e.contains("s.yml: not YAML: recursion limit exceeded"),
         "{e}"
@@ -615,9 +589,7 @@ fn absurd_shapes_and_counts_are_refused() {
         "M1: !!opencv-matrix\n   rows: 3\n   cols: 3\n",
         &format!("M1: !!opencv-nd-matrix\n   sizes: [ {side}, {side}, {side} ]\n"),
     );
-    let e = Rig::read(write(&dir, "s.yml", &huge), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &huge));
     assert!(
         e.contains(&format!(
             "key 'M1': a {side}x{side}x{side} matrix with 9 numbers"
@@ -625,9 +597,7 @@ fn absurd_shapes_and_counts_are_refused() {
         "{e}"
     );
     let many = format!("%YAML:1.0\n---\nM1: [ {}0 ]\n", "0, ".repeat(1 << 20));
-    let e = Rig::read(write(&dir, "s.yml", &many), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.yml", &many));
     assert!(
         e.contains("s.yml: more values than any calibration holds"),
         "{e}"
@@ -636,9 +606,7 @@ fn absurd_shapes_and_counts_are_refused() {
         "<opencv_storage>{}</opencv_storage>",
         "<a/>".repeat(1 << 20)
     );
-    let e = Rig::read(write(&dir, "s.xml", &many), None)
-        .unwrap_err()
-        .to_string();
+    let e = refused(write(&dir, "s.xml", &many));
     assert!(
         e.contains("s.xml: not XML") && e.contains("nodes limit"),
         "{e}"

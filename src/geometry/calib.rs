@@ -317,25 +317,39 @@ impl CalibrationFile {
         let Some(file) = self.image_size else {
             return Ok(self.calibration);
         };
-        if file == size {
-            return Ok(self.calibration);
-        }
-        if !rescale {
-            return Err(Error::input(format!(
-                "the calibration is for {file} images but this one is {size}: \
-                 every depth would be off by the scale"
-            )));
-        }
-        let sx = size.width as f64 / file.width as f64;
-        let sy = size.height as f64 / file.height as f64;
-        if (sx / sy - 1.0).abs() > 0.01 {
-            return Err(Error::input(format!(
-                "the calibration is for {file} images but this one is {size}, \
-                 another aspect ratio: not a rescaled image"
-            )));
-        }
-        Ok(self.calibration.scaled(sx, sy))
+        Ok(match rescale_factors(file, size, rescale)? {
+            Some((sx, sy)) => self.calibration.scaled(sx, sy),
+            None => self.calibration,
+        })
     }
+}
+
+/// The factors `(sx, sy)` from a calibration made for `file` images to
+/// `size`, `None` when the sizes are one. Another size is refused unless
+/// `rescale`, and then unless the aspect ratio agrees within 1 %.
+pub(in crate::geometry) fn rescale_factors(
+    file: Size,
+    size: Size,
+    rescale: bool,
+) -> Result<Option<(f64, f64)>> {
+    if file == size {
+        return Ok(None);
+    }
+    if !rescale {
+        return Err(Error::input(format!(
+            "the calibration is for {file} images but this one is {size}: \
+             every depth would be off by the scale"
+        )));
+    }
+    let sx = size.width as f64 / file.width as f64;
+    let sy = size.height as f64 / file.height as f64;
+    if (sx / sy - 1.0).abs() > 0.01 {
+        return Err(Error::input(format!(
+            "the calibration is for {file} images but this one is {size}, \
+             another aspect ratio: not a rescaled image"
+        )));
+    }
+    Ok(Some((sx, sy)))
 }
 
 /// Refuses a camera matrix whose focal lengths in x and y differ.

@@ -1,5 +1,7 @@
 //! Distortion models by the names calibration tools write.
 
+use super::tree::Field;
+use crate::error::Result;
 use crate::geometry::rig::Distortion;
 
 impl Distortion {
@@ -9,45 +11,14 @@ impl Distortion {
     /// Radial-tangential and rational coefficients that are all zero are
     /// [`Distortion::None`]; a fisheye lens stays one. The error is the
     /// message, for the reader to put behind the file and the key.
-    pub fn from_model(name: &str, coeffs: &[f64]) -> Result<Distortion, String> {
-        let all_zero = coeffs.iter().all(|&c| c == 0.0);
-        let wrong = |expected: &str| {
-            format!(
-                "the {name} distortion model takes {expected} coefficients, got {}",
-                coeffs.len()
-            )
-        };
-        match name.to_ascii_lowercase().as_str() {
-            "plumb_bob" | "radtan" | "radial-tangential" => match *coeffs {
-                _ if !(4..=5).contains(&coeffs.len()) => Err(wrong("4 or 5 (k1 k2 p1 p2 [k3])")),
-                _ if all_zero => Ok(Distortion::None),
-                [k1, k2, p1, p2] => Ok(Distortion::RadialTangential([k1, k2, p1, p2, 0.0])),
-                _ => Ok(Distortion::RadialTangential(fixed(coeffs))),
-            },
-            "rational_polynomial" => match coeffs.len() {
-                8 if all_zero => Ok(Distortion::None),
-                8 => Ok(Distortion::Rational(fixed(coeffs))),
-                _ => Err(wrong("8 (k1 k2 p1 p2 k3 k4 k5 k6)")),
-            },
-            "equidistant" | "fisheye" => match coeffs.len() {
-                4 => Ok(Distortion::Fisheye(fixed(coeffs))),
-                _ => Err(wrong("4 (k1 k2 k3 k4)")),
-            },
-            "none" | "" if all_zero => Ok(Distortion::None),
-            "none" | "" => Err(format!(
-                "no distortion model is named, but the coefficients {coeffs:?} are not zero"
-            )),
-            _ => Err(format!(
-                "unknown distortion model '{name}' (known: plumb_bob, radtan, \
-                 rational_polynomial, equidistant, fisheye, none)"
-            )),
-        }
+    pub fn from_model(name: &str, coeffs: &[f64]) -> std::result::Result<Distortion, String> {
+        Model::named(name)?.with(name, coeffs)
     }
 
     /// OpenCV's own reading of a coefficient vector, by its length: 4 or 5
     /// radial-tangential, 8 rational. OpenCV's 12 and 14 (thin prism,
     /// tilted sensor) are not modelled.
-    pub(super) fn from_opencv(coeffs: &[f64]) -> Result<Distortion, String> {
+    pub(super) fn from_opencv(coeffs: &[f64]) -> std::result::Result<Distortion, String> {
         match coeffs.len() {
             0 => Distortion::from_model("none", coeffs),
             4 | 5 => Distortion::from_model("plumb_bob", coeffs),
@@ -68,6 +39,72 @@ impl Distortion {
             Distortion::Fisheye(c) => c,
         }
     }
+}
+
+/// The models, by the names the tools write.
+#[derive(Clone, Copy)]
+enum Model {
+    RadialTangential,
+    Rational,
+    Fisheye,
+    None,
+}
+
+impl Model {
+    fn named(name: &str) -> std::result::Result<Model, String> {
+        match name.to_ascii_lowercase().as_str() {
+            "plumb_bob" | "radtan" | "radial-tangential" => Ok(Model::RadialTangential),
+            "rational_polynomial" => Ok(Model::Rational),
+            "equidistant" | "fisheye" => Ok(Model::Fisheye),
+            "none" | "" => Ok(Model::None),
+            _ => Err(format!(
+                "unknown distortion model '{name}' (known: plumb_bob, radtan, \
+                 rational_polynomial, equidistant, fisheye, none)"
+            )),
+        }
+    }
+
+    fn with(self, name: &str, coeffs: &[f64]) -> std::result::Result<Distortion, String> {
+        let all_zero = coeffs.iter().all(|&c| c == 0.0);
+        let wrong = |expected: &str| {
+            format!(
+                "the {name} distortion model takes {expected} coefficients, got {}",
+                coeffs.len()
+            )
+        };
+        match self {
+            Model::RadialTangential => match *coeffs {
+                _ if !(4..=5).contains(&coeffs.len()) => Err(wrong("4 or 5 (k1 k2 p1 p2 [k3])")),
+                _ if all_zero => Ok(Distortion::None),
+                [k1, k2, p1, p2] => Ok(Distortion::RadialTangential([k1, k2, p1, p2, 0.0])),
+                _ => Ok(Distortion::RadialTangential(fixed(coeffs))),
+            },
+            Model::Rational => match coeffs.len() {
+                8 if all_zero => Ok(Distortion::None),
+                8 => Ok(Distortion::Rational(fixed(coeffs))),
+                _ => Err(wrong("8 (k1 k2 p1 p2 k3 k4 k5 k6)")),
+            },
+            Model::Fisheye => match coeffs.len() {
+                4 => Ok(Distortion::Fisheye(fixed(coeffs))),
+                _ => Err(wrong("4 (k1 k2 k3 k4)")),
+            },
+            Model::None if all_zero => Ok(Distortion::None),
+            Model::None => Err(format!(
+                "no distortion model is named, but the coefficients {coeffs:?} are not zero"
+            )),
+        }
+    }
+}
+
+/// A file's lens: the model named under `model` with the coefficients
+/// under `coeffs`, each refusal under its own key.
+pub(super) fn lens(model: &Field, coeffs: &Field) -> Result<Distortion> {
+    let name = model.text()?;
+    let values = coeffs.vector()?;
+    Model::named(name)
+        .map_err(|m| model.error(m))?
+        .with(name, &values)
+        .map_err(|m| coeffs.error(m))
 }
 
 /// The first `N` coefficients; the caller has checked the length.

@@ -6,9 +6,9 @@ use std::path::Path;
 use nalgebra::{Matrix3, Matrix4};
 
 use super::tree::{Field, Node};
-use super::validate::{CameraNames, Names};
+use super::validate::Names;
 use crate::error::Result;
-use crate::geometry::rig::{Camera, Distortion, Extrinsics, Rig};
+use crate::geometry::rig::{Camera, Extrinsics, Rig};
 use crate::io::Size;
 
 pub(super) fn read(node: &Node, path: &Path) -> Result<Rig> {
@@ -38,16 +38,14 @@ pub(super) fn read(node: &Node, path: &Path) -> Result<Rig> {
         image_size: Some(left_size),
         millimetres_per_unit: Some(1000.0),
     };
-    let camera_names = |cam: &str| CameraNames {
-        matrix: format!("{cam}.intrinsics"),
-        distortion: format!("{cam}.distortion_coeffs"),
+    let camera = |i| {
+        (
+            format!("cam{i}.intrinsics"),
+            format!("cam{i}.distortion_coeffs"),
+        )
     };
-    let names = Names {
-        cameras: [camera_names("cam0"), camera_names("cam1")],
-        rotation: "cam1.T_cn_cnm1".into(),
-        translation: "cam1.T_cn_cnm1".into(),
-        ..Names::opencv()
-    };
+    let pose = "cam1.T_cn_cnm1";
+    let names = Names::new(camera, pose, pose, ["R1", "R2", "P1", "P2"]);
     super::checked(rig, &names, path)
 }
 
@@ -66,8 +64,7 @@ fn camera(cam: &Field) -> Result<(Camera, Size)> {
     };
     let coeffs = cam.require("distortion_coeffs", "the lens's coefficients")?;
     let model = cam.require("distortion_model", "radtan or equidistant")?;
-    let distortion =
-        Distortion::from_model(model.text()?, &coeffs.vector()?).map_err(|m| coeffs.error(m))?;
+    let distortion = super::distortion::lens(&model, &coeffs)?;
     let size = super::size_pair(&cam.require("resolution", "[width, height]")?)?;
     let matrix = Matrix3::new(fu, 0.0, pu, 0.0, fv, pv, 0.0, 0.0, 1.0);
     Ok((Camera { matrix, distortion }, size))

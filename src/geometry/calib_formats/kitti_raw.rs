@@ -7,10 +7,12 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Matrix3x4, Vector3};
 
-use super::validate::{CameraNames, Names};
+use super::validate::Names;
 use crate::error::{Error, Result};
 use crate::geometry::calib::{Fields, Format};
 use crate::geometry::rig::{Camera, Distortion, Extrinsics, Rectification, Rig};
+
+const RECTIFICATION_KEYS: [&str; 4] = ["R_rect_02", "R_rect_03", "P_rect_02", "P_rect_03"];
 
 pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
     let fields = Fields::parse(text, Format::Kitti, path)?;
@@ -43,16 +45,8 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
         image_size: fields.size("S_02", None)?,
         millimetres_per_unit: Some(1000.0),
     };
-    let camera_names = |i: &str| CameraNames {
-        matrix: format!("K_{i}"),
-        distortion: format!("D_{i}"),
-    };
-    let names = Names {
-        cameras: [camera_names("02"), camera_names("03")],
-        rotation: "R_03".into(),
-        translation: "T_03".into(),
-        rectification: ["R_rect_02", "R_rect_03", "P_rect_02", "P_rect_03"].map(String::from),
-    };
+    let camera = |i| (format!("K_0{}", i + 2), format!("D_0{}", i + 2));
+    let names = Names::new(camera, "R_03", "T_03", RECTIFICATION_KEYS);
     super::checked(rig, &names, path)
 }
 
@@ -60,8 +54,7 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
 /// offset; the left one's is moved into the right's, giving OpenCV's
 /// convention (`P1 = [K | 0]`, `P2[0][3] = -f * baseline`) for the same maps.
 fn rectification(fields: &Fields) -> Result<Option<Rectification>> {
-    let keys = ["R_rect_02", "R_rect_03", "P_rect_02", "P_rect_03"];
-    if !keys.iter().any(|k| fields.get(k).is_ok()) {
+    if !RECTIFICATION_KEYS.iter().any(|k| fields.get(k).is_ok()) {
         return Ok(None);
     }
     let rotation = |key| Ok::<_, Error>(Matrix3::from_row_slice(&fields.numbers(key, 9, "3x3")?));

@@ -23,7 +23,7 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
     let root = Field::root(&root, path);
     // Not a key of OpenCV's, but the only way an OpenCV file can say that
     // its four coefficients are a fisheye lens's rather than k1 k2 p1 p2.
-    let model = root.get("distortion_model").map(|f| f.text()).transpose()?;
+    let model = root.get("distortion_model");
     let mut names = Names::opencv();
     let mut camera = |i: usize| -> Result<Camera> {
         let matrix = root.first_of(&MATRIX_KEYS[i], "a camera matrix")?;
@@ -32,14 +32,13 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
             matrix: matrix.name().to_owned(),
             distortion: coeffs.name().to_owned(),
         };
-        let values = coeffs.vector()?;
-        let distortion = match model {
-            Some(name) => Distortion::from_model(name, &values),
-            None => Distortion::from_opencv(&values),
+        let distortion = match &model {
+            Some(model) => super::distortion::lens(model, &coeffs)?,
+            None => Distortion::from_opencv(&coeffs.vector()?).map_err(|m| coeffs.error(m))?,
         };
         Ok(Camera {
             matrix: matrix.matrix3()?,
-            distortion: distortion.map_err(|m| coeffs.error(m))?,
+            distortion,
         })
     };
     let (left, right) = (camera(0)?, camera(1)?);

@@ -10,7 +10,7 @@ use super::validate::{
     check_camera, check_projection, check_projection_baseline, check_rotation, CameraNames,
 };
 use crate::error::{Error, Result};
-use crate::geometry::rig::{Camera, Distortion, Rectification, Rig};
+use crate::geometry::rig::{Camera, Rectification, Rig};
 use crate::io::Size;
 
 /// One file's camera, its rectifying rotation and projection, and size.
@@ -56,8 +56,7 @@ fn side(text: &str, path: &Path) -> Result<Side> {
     let field = |key: &str| root.require(key, "a ROS camera_info key");
     let coeffs = field("distortion_coefficients")?;
     let model = field("distortion_model")?;
-    let distortion =
-        Distortion::from_model(model.text()?, &coeffs.vector()?).map_err(|m| coeffs.error(m))?;
+    let distortion = super::distortion::lens(&model, &coeffs)?;
     let side = Side {
         camera: Camera {
             matrix: field("camera_matrix")?.matrix3()?,

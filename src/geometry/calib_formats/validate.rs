@@ -4,6 +4,7 @@
 use nalgebra::{Matrix3, Matrix3x4};
 
 use crate::error::{Error, Result};
+use crate::geometry::calib::rescale_factors;
 use crate::geometry::rig::{Camera, Rectification, Rig};
 use crate::io::Size;
 
@@ -23,18 +24,29 @@ pub(super) struct CameraNames {
 }
 
 impl Names {
-    /// OpenCV's `stereo_calib` names, in which the rig's parts are known.
-    pub(super) fn opencv() -> Names {
-        let camera = |i| CameraNames {
-            matrix: format!("M{i}"),
-            distortion: format!("D{i}"),
+    /// `camera(i)` names camera i's matrix and coefficients (0 left, 1 right).
+    pub(super) fn new(
+        camera: impl Fn(usize) -> (String, String),
+        rotation: &str,
+        translation: &str,
+        rectification: [&str; 4],
+    ) -> Names {
+        let camera = |i| {
+            let (matrix, distortion) = camera(i);
+            CameraNames { matrix, distortion }
         };
         Names {
-            cameras: [camera(1), camera(2)],
-            rotation: "R".into(),
-            translation: "T".into(),
-            rectification: ["R1", "R2", "P1", "P2"].map(String::from),
+            cameras: [camera(0), camera(1)],
+            rotation: rotation.into(),
+            translation: translation.into(),
+            rectification: rectification.map(String::from),
         }
+    }
+
+    /// OpenCV's `stereo_calib` names, in which the rig's parts are known.
+    pub(super) fn opencv() -> Names {
+        let camera = |i: usize| (format!("M{}", i + 1), format!("D{}", i + 1));
+        Names::new(camera, "R", "T", ["R1", "R2", "P1", "P2"])
     }
 }
 
@@ -78,25 +90,10 @@ impl Rig {
     /// agree within 1 %). The principal points must lie in the image.
     pub fn for_image(&self, size: Size, rescale: bool) -> Result<Rig> {
         let mut rig = self.clone();
-        match self.image_size {
-            Some(file) if file != size => {
-                if !rescale {
-                    return Err(Error::input(format!(
-                        "the calibration is for {file} images but this one is {size}: \
-                         every depth would be off by the scale"
-                    )));
-                }
-                let sx = size.width as f64 / file.width as f64;
-                let sy = size.height as f64 / file.height as f64;
-                if (sx / sy - 1.0).abs() > 0.01 {
-                    return Err(Error::input(format!(
-                        "the calibration is for {file} images but this one is {size}, \
-                         another aspect ratio: not a rescaled image"
-                    )));
-                }
+        if let Some(file) = self.image_size {
+            if let Some((sx, sy)) = rescale_factors(file, size, rescale)? {
                 rig.scale(sx, sy);
             }
-            _ => {}
         }
         rig.image_size = Some(size);
         rig.validate()?;
