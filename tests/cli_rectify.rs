@@ -68,6 +68,27 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     path
 }
 
+/// `mcstereo rectify` of one pair into `left`, `right`, with `extra` flags.
+fn rectify_pair(
+    calib: &Path,
+    raw: &(PathBuf, PathBuf),
+    out: [&Path; 2],
+    extra: &[&str],
+) -> std::process::Output {
+    let mut args = vec![
+        "rectify",
+        "--calib",
+        s(calib),
+        "--left",
+        s(&raw.0),
+        "--right",
+        s(&raw.1),
+    ];
+    args.extend(["--output-left", s(out[0]), "--output-right", s(out[1])]);
+    args.extend(extra);
+    mcstereo(&args)
+}
+
 fn npy(path: &Path) -> Vec<f32> {
     read_npy_f32(path).unwrap_or_else(|e| panic!("{e}")).1
 }
@@ -83,68 +104,44 @@ fn infer_rectify_sees_what_rectify_writes() {
     );
     let (left, right, rectified_calib) =
         (dir.join("l.png"), dir.join("r.png"), dir.join("calib.txt"));
-    assert_ok(&mcstereo(&[
-        "rectify",
-        "--calib",
-        s(&calib),
-        "--left",
-        s(&raw_left),
-        "--right",
-        s(&raw_right),
-        "--output-left",
-        s(&left),
-        "--output-right",
-        s(&right),
-        "--write-calib",
-        s(&rectified_calib),
-    ]));
+    let raw = (raw_left.clone(), raw_right.clone());
+    let extra = ["--write-calib", s(&rectified_calib)];
+    assert_ok(&rectify_pair(&calib, &raw, [&left, &right], &extra));
     assert_eq!(load_image(&left).unwrap().size, Size::new(96, 160));
 
     let weights = checkpoint();
-    let common = [
-        "infer",
-        "--weights",
-        s(&weights),
-        "--iters",
-        "2",
-        "--threads",
-        "2",
-    ];
+    let infer = |left: &Path, right: &Path, out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "infer",
+            "--weights",
+            s(&weights),
+            "--iters",
+            "2",
+            "--threads",
+            "2",
+        ];
+        args.extend(["--left", s(left), "--right", s(right), "--output", s(out)]);
+        args.extend(extra);
+        assert_ok(&mcstereo(&args));
+    };
     let (plain, plain_depth) = (dir.join("plain.npy"), dir.join("plain_depth.npy"));
-    let mut args = common.to_vec();
-    args.extend([
-        "--left",
-        s(&left),
-        "--right",
-        s(&right),
-        "--output",
-        s(&plain),
-    ]);
-    args.extend(["--calib", s(&rectified_calib), "--depth", s(&plain_depth)]);
-    assert_ok(&mcstereo(&args));
-
-    let (rectified, depth, raw_depth) = (
-        dir.join("rect.npy"),
-        dir.join("depth.npy"),
-        dir.join("raw_depth.npy"),
+    infer(
+        &left,
+        &right,
+        &plain,
+        &["--calib", s(&rectified_calib), "--depth", s(&plain_depth)],
     );
-    let mut args = common.to_vec();
-    args.extend([
-        "--left",
-        s(&raw_left),
-        "--right",
-        s(&raw_right),
-        "--output",
-        s(&rectified),
-    ]);
-    args.extend(["--calib", s(&calib), "--rectify", "--depth", s(&depth)]);
-    assert_ok(&mcstereo(&args));
+    let (rectified, depth) = (dir.join("rect.npy"), dir.join("depth.npy"));
+    infer(
+        &raw_left,
+        &raw_right,
+        &rectified,
+        &["--calib", s(&calib), "--rectify", "--depth", s(&depth)],
+    );
+    let bits = |p: &Path| npy(p).iter().map(|v| v.to_bits()).collect::<Vec<_>>();
     assert_eq!(
-        npy(&plain).iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-        npy(&rectified)
-            .iter()
-            .map(|v| v.to_bits())
-            .collect::<Vec<_>>(),
+        bits(&plain),
+        bits(&rectified),
         "the disparity of infer --rectify is not that of infer on rectify's output"
     );
     // The written calib.txt holds the baseline in millimetres: here T's unit.
@@ -154,25 +151,16 @@ fn infer_rectify_sees_what_rectify_writes() {
             "depth {a} against {b}"
         );
     }
-
-    let mut args = common.to_vec();
-    args.extend([
-        "--left",
-        s(&raw_left),
-        "--right",
-        s(&raw_right),
-        "--output",
-        s(&rectified),
-    ]);
-    args.extend([
+    let raw_depth = dir.join("raw_depth.npy");
+    let unrectify = [
         "--calib",
         s(&calib),
         "--rectify",
         "--unrectify",
         "--depth",
         s(&raw_depth),
-    ]);
-    assert_ok(&mcstereo(&args));
+    ];
+    infer(&raw_left, &raw_right, &rectified, &unrectify);
     let raw = npy(&raw_depth);
     let valid = raw.iter().filter(|v| v.is_finite()).count();
     assert!(
@@ -192,19 +180,8 @@ fn a_vertical_rig_is_turned_for_the_network_and_back() {
         &opencv_rig(small_turn(), [1.0, -60.0, 0.5]),
     );
     let (left, right) = (dir.join("l.png"), dir.join("r.png"));
-    assert_ok(&mcstereo(&[
-        "rectify",
-        "--calib",
-        s(&calib),
-        "--left",
-        s(&raw_left),
-        "--right",
-        s(&raw_right),
-        "--output-left",
-        s(&left),
-        "--output-right",
-        s(&right),
-    ]));
+    let raw = (raw_left.clone(), raw_right.clone());
+    assert_ok(&rectify_pair(&calib, &raw, [&left, &right], &[]));
     // The pair the network sees: turned by 90 degrees.
     assert_eq!(load_image(&left).unwrap().size, Size::new(160, 96));
     let weights = checkpoint();
@@ -262,24 +239,19 @@ fn bad_rigs_are_refused_before_the_model_loads() {
     ];
     let missing = dir.join("no-such-weights.pth");
     let out = dir.join("out");
+    let (disparity, weights) = (out.join("d.npy"), s(&missing).to_owned());
+    let infer = |calib: &Path, extra: &[&str]| {
+        let mut args = vec!["infer", "--weights", &weights, "--left", s(&raw_left)];
+        args.extend(["--right", s(&raw_right), "--output", s(&disparity)]);
+        args.extend(["--calib", s(calib), "--rectify"]);
+        args.extend(extra);
+        mcstereo(&args)
+    };
     for (name, text, needle) in cases {
         let calib = write(&dir, name, &text);
-        let infer = mcstereo(&[
-            "infer",
-            "--weights",
-            s(&missing),
-            "--left",
-            s(&raw_left),
-            "--right",
-            s(&raw_right),
-            "--output",
-            s(&out.join("d.npy")),
-            "--calib",
-            s(&calib),
-            "--rectify",
-        ]);
-        assert_clean_failure(&infer, needle);
-        assert_clean_failure(&infer, name);
+        let refused = infer(&calib, &[]);
+        assert_clean_failure(&refused, needle);
+        assert_clean_failure(&refused, name);
         let rectify = mcstereo(&[
             "rectify",
             "--calib",
@@ -299,21 +271,7 @@ fn bad_rigs_are_refused_before_the_model_loads() {
         "good.yml",
         &opencv_rig(small_turn(), [-60.0, 0.0, 0.0]),
     );
-    let unused = mcstereo(&[
-        "infer",
-        "--weights",
-        s(&missing),
-        "--left",
-        s(&raw_left),
-        "--right",
-        s(&raw_right),
-        "--output",
-        s(&out.join("d.npy")),
-        "--calib",
-        s(&good),
-        "--rectify",
-        "--unrectify",
-    ]);
+    let unused = infer(&good, &["--unrectify"]);
     assert_clean_failure(&unused, "add --depth");
 }
 

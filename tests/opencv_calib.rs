@@ -7,54 +7,23 @@
 //! repository. Without it the tests fail.
 
 use std::path::Path;
-use std::process::Command;
 
 use mcstereo::geometry::{write_rectified_calib, Distortion, Rectification, Rig};
 use mcstereo::io::Size;
 use mcstereo::testing::TempDir;
-use nalgebra::{Matrix3, Matrix3x4, Matrix4};
+use nalgebra::Matrix4;
 use serde_json::Value;
 
 #[path = "common/opencv.rs"]
 mod opencv;
-use opencv::python;
-
-fn script(args: &[&Path]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opencv/calib_files.py");
-    let out = Command::new(python())
-        .arg(script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
+use opencv::{flat, matrix3, matrix3x4};
 
 /// The files and, per file, the values cv2.FileStorage was given.
 fn opencv_files() -> (TempDir, Value) {
     let dir = TempDir::new("opencv-calib");
-    script(&[Path::new("write"), dir.path()]);
+    opencv::script("calib_files.py", &[Path::new("write"), dir.path()]);
     let values = std::fs::read_to_string(dir.join("values.json")).unwrap();
     (dir, serde_json::from_str(&values).unwrap())
-}
-
-fn flat(v: &Value) -> Vec<f64> {
-    match v {
-        Value::Array(items) => items.iter().flat_map(flat).collect(),
-        v => vec![v.as_f64().unwrap()],
-    }
-}
-
-fn matrix3(v: &Value) -> Matrix3<f64> {
-    Matrix3::from_row_slice(&flat(v))
-}
-
-fn matrix3x4(v: &Value) -> Matrix3x4<f64> {
-    Matrix3x4::from_row_slice(&flat(v))
 }
 
 /// The rig's values are exactly those written: OpenCV writes 17 digits.
@@ -184,7 +153,11 @@ fn the_written_yaml_is_read_by_opencv() {
         let out = dir.join(format!("rectified-{file}"));
         let r = rectification(written);
         write_rectified_calib(&out, &r, Size::new(480, 640), 1000.0).unwrap();
-        let read: Value = serde_json::from_str(&script(&[Path::new("read"), &out])).unwrap();
+        let read: Value = serde_json::from_str(&opencv::script(
+            "calib_files.py",
+            &[Path::new("read"), &out],
+        ))
+        .unwrap();
         assert_eq!(matrix3x4(&read["P1"]), r.p1, "{file}");
         assert_eq!(matrix3x4(&read["P2"]), r.p2, "{file}");
         assert_eq!(

@@ -7,16 +7,16 @@
 //! tests fail.
 
 use std::path::Path;
-use std::process::Command;
 
 use mcstereo::geometry::{Camera, Distortion, Extrinsics, Rectification, Rectifier, Rig};
 use mcstereo::io::{load_image, read_npy_f32, FloatMap, Size};
 use mcstereo::testing::TempDir;
-use nalgebra::{Matrix3, Matrix3x4, Vector3};
+use nalgebra::Vector3;
 use serde_json::Value;
 
 #[path = "common/opencv.rs"]
 mod opencv;
+use opencv::{flat, matrix3, matrix3x4};
 
 const RIGS: [&str; 9] = [
     "radtan_a0",
@@ -32,40 +32,14 @@ const RIGS: [&str; 9] = [
 
 /// The oracle's outputs in a fresh folder.
 fn oracle() -> TempDir {
-    let python = opencv::python();
     let dir = TempDir::new("rectify-opencv");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/opencv/rectify_oracle.py");
-    let out = Command::new(&python)
-        .arg(&script)
-        .arg(dir.path())
-        .output()
-        .unwrap_or_else(|e| panic!("{}: {e}", python.display()));
-    assert!(
-        out.status.success(),
-        "the OpenCV oracle failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    opencv::script("rectify_oracle.py", &[dir.path()]);
     dir
 }
 
 fn json(path: &Path) -> Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap()
-}
-
-fn numbers(v: &Value) -> Vec<f64> {
-    match v {
-        Value::Array(items) => items.iter().flat_map(numbers).collect(),
-        n => vec![n.as_f64().unwrap()],
-    }
-}
-
-fn matrix3(v: &Value) -> Matrix3<f64> {
-    Matrix3::from_row_slice(&numbers(v))
-}
-
-fn matrix3x4(v: &Value) -> Matrix3x4<f64> {
-    Matrix3x4::from_row_slice(&numbers(v))
 }
 
 fn distortion(model: &str, coefficients: &[f64]) -> Distortion {
@@ -92,7 +66,7 @@ fn rig(rig: &Value) -> Rig {
         distortion: if rig[d].is_null() {
             Distortion::None
         } else {
-            distortion(model, &numbers(&rig[d]))
+            distortion(model, &flat(&rig[d]))
         },
     };
     Rig {
@@ -100,7 +74,7 @@ fn rig(rig: &Value) -> Rig {
         right: camera("K2", "D2"),
         extrinsics: Some(Extrinsics {
             rotation: matrix3(&rig["R"]),
-            translation: Vector3::from_row_slice(&numbers(&rig["T"])),
+            translation: Vector3::from_row_slice(&flat(&rig["T"])),
         }),
         rectification: None,
         image_size: Some(size(rig)),

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use mcstereo::io::{load_image, read_image_header, Colormap, MapFormat, StereoImage};
+use mcstereo::io::{load_image, read_image_header, Colormap, MapFormat, Size, StereoImage};
 use mcstereo::message::Escaped;
 use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
@@ -185,9 +185,7 @@ fn plan(args: &Args, camera: Option<&Camera>) -> Result<Vec<Job>> {
         plan.creates(dir);
     }
     for job in &jobs {
-        let pair = job.left.display().to_string();
-        plan.input(format!("the left image of {pair}"), &job.left);
-        plan.input(format!("the right image of {pair}"), &job.right);
+        let pair = plan.pair(&job.left, &job.right);
         job.outputs.plan(&mut plan, &pair)?;
     }
     plan.check()?;
@@ -403,6 +401,14 @@ pub fn load_pair(
     right: &Path,
     max_pixels: Option<usize>,
 ) -> Result<(StereoImage, StereoImage)> {
+    let size = pair_size(left, right)?;
+    super::memory::check_fits(size.height, size.width, max_pixels)
+        .with_context(|| format!("{}", left.display()))?;
+    Ok((load_image(left)?, load_image(right)?))
+}
+
+/// The size of a pair, from its headers; a pair of two sizes is refused.
+pub(super) fn pair_size(left: &Path, right: &Path) -> Result<Size> {
     let (l, r) = (read_image_header(left)?, read_image_header(right)?);
     if l.size != r.size {
         bail!(
@@ -413,9 +419,7 @@ pub fn load_pair(
             r.size
         );
     }
-    super::memory::check_fits(l.size.height, l.size.width, max_pixels)
-        .with_context(|| format!("{}", left.display()))?;
-    Ok((load_image(left)?, load_image(right)?))
+    Ok(l.size)
 }
 
 fn run_batch(jobs: &[Job], skipped: usize, cx: &Run) -> Result<ExitCode> {

@@ -34,6 +34,15 @@ impl Plan {
         self.inputs.push((what.into(), path.to_path_buf()));
     }
 
+    /// The two images of a pair as inputs; the pair's name for the outputs'
+    /// collision messages.
+    pub fn pair(&mut self, left: &Path, right: &Path) -> String {
+        let pair = left.display().to_string();
+        self.input(format!("the left image of {pair}"), left);
+        self.input(format!("the right image of {pair}"), right);
+        pair
+    }
+
     /// `--weights`: a file, or the files of a folder from `mcstereo convert`
     /// (a hub id names no local file).
     pub fn weights(&mut self, weights: Option<&str>) {

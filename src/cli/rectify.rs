@@ -129,9 +129,7 @@ fn plan(args: &Args, rectify: &Rectify) -> Result<Vec<Job>> {
         plan.creates(dir);
     }
     for job in &jobs {
-        let pair = job.left.display().to_string();
-        plan.input(format!("the left image of {pair}"), &job.left);
-        plan.input(format!("the right image of {pair}"), &job.right);
+        let pair = plan.pair(&job.left, &job.right);
         check_extension("--output-left", &job.output_left, "png")?;
         check_extension("--output-right", &job.output_right, "png")?;
         plan.output("--output-left", &job.output_left, pair.clone());

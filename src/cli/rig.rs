@@ -10,8 +10,10 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::{bail, Context, Result};
 use mcstereo::geometry::{Calibration, Rectifier, Rig};
-use mcstereo::io::{read_image_header, FloatMap, MapKind, Size, StereoImage};
+use mcstereo::io::{FloatMap, MapKind, Size, StereoImage};
 use mcstereo::predict::Prediction;
+
+use super::infer::pair_size;
 
 /// The flags of the rig besides `--calib`, in both commands.
 #[derive(Debug, clap::Args)]
@@ -130,17 +132,8 @@ impl Rectify {
         pairs: impl IntoIterator<Item = (&'a Path, &'a Path)>,
     ) -> Result<()> {
         for (left, right) in pairs {
-            let (l, r) = (read_image_header(left)?, read_image_header(right)?);
-            if l.size != r.size {
-                bail!(
-                    "{} is {} but {} is {}: a stereo pair must have one size",
-                    left.display(),
-                    l.size,
-                    right.display(),
-                    r.size
-                );
-            }
-            self.rectifier(l.size)
+            let size = pair_size(left, right)?;
+            self.rectifier(size)
                 .with_context(|| left.display().to_string())?;
         }
         Ok(())
