@@ -81,9 +81,9 @@ impl PixelMap {
     /// row, so that an 8-bit image comes out bit for bit as OpenCV's where
     /// the maps agree.
     pub fn remap(&self, image: &StereoImage) -> StereoImage {
-        let (width, height) = (self.size.width, self.size.height);
+        let width = self.size.width;
+        let plane = width * self.size.height;
         let source_plane = self.source.width * self.source.height;
-        let mut data = vec![0f32; 3 * width * height];
         let padded: Vec<Vec<f32>> = (0..3)
             .into_par_iter()
             .map(|c| {
@@ -93,12 +93,17 @@ impl PixelMap {
                 )
             })
             .collect();
-        data.par_chunks_mut(width)
-            .enumerate()
-            .for_each(|(row, out)| {
-                let (channel, y) = (row / height, row % height);
-                let taps = &self.taps[y * width..(y + 1) * width];
-                remap_row(&padded[channel], self.source.width + 2, taps, out);
+        let mut data = vec![0f32; 3 * plane];
+        let (red, rest) = data.split_at_mut(plane);
+        let (green, blue) = rest.split_at_mut(plane);
+        let stride = self.source.width + 2;
+        red.par_chunks_mut(width)
+            .zip(green.par_chunks_mut(width))
+            .zip(blue.par_chunks_mut(width))
+            .zip(self.taps.par_chunks(width))
+            .for_each(|(((r, g), b), taps)| {
+                let rows = [r, g, b];
+                remap_row(&padded, stride, taps, rows);
             });
         StereoImage {
             size: self.size,
@@ -118,12 +123,20 @@ fn padded(plane: &[f32], size: Size) -> Vec<f32> {
     out
 }
 
-/// One row of one channel from its taps into the `stride`-wide padded plane.
-fn remap_row(src: &[f32], stride: usize, taps: &[Tap], out: &mut [f32]) {
-    for (o, tap) in out.iter_mut().zip(taps) {
+/// One row of the three channels from its taps into the `stride`-wide
+/// padded planes: each tap read once for all three.
+fn remap_row(planes: &[Vec<f32>], stride: usize, taps: &[Tap], rows: [&mut [f32]; 3]) {
+    let [r, g, b] = rows;
+    let [pr, pg, pb] = [&planes[0][..], &planes[1][..], &planes[2][..]];
+    for (col, tap) in taps.iter().enumerate() {
         let top = tap.index as usize;
-        let (t, u) = (&src[top..top + 2], &src[top + stride..top + stride + 2]);
-        *o = lerp(t[0], t[1], u[0], u[1], tap.ax, tap.ay);
+        let sample = |src: &[f32]| {
+            let (t, u) = (&src[top..top + 2], &src[top + stride..top + stride + 2]);
+            lerp(t[0], t[1], u[0], u[1], tap.ax, tap.ay)
+        };
+        r[col] = sample(pr);
+        g[col] = sample(pg);
+        b[col] = sample(pb);
     }
 }
 
