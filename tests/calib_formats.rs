@@ -805,6 +805,15 @@ fn a_raw_rig_given_as_a_rectified_calibration_is_refused_clearly() {
         e.contains("stereo.yml") && e.contains("raw (not rectified) rig") && e.contains("rectify"),
         "{e}"
     );
+    // Also without OpenCV's header, as a YAML file written by hand.
+    let headless = opencv_file(|_| {}).replace("%YAML:1.0\n---\n", "");
+    let e = CalibrationFile::read(write(&dir, "hand.yml", &headless))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("hand.yml") && e.contains("raw (not rectified) rig"),
+        "{e}"
+    );
     let pose = rotation(0.0, 0.0, 0.0);
     let kalibr = kalibr_camchain("radtan", &[0.0; 4], &pose, &Vector3::new(-0.1, 0.0, 0.0));
     let e = CalibrationFile::read(write(&dir, "camchain.yaml", &kalibr))

@@ -13,6 +13,7 @@ from ._mcstereo import (
     MCStereo,
     metrics,
     read_disparity,
+    Rig,
     write_disparity,
 )
 
@@ -24,5 +25,6 @@ __all__ = [
     "MCStereo",
     "metrics",
     "read_disparity",
+    "Rig",
     "write_disparity",
 ]

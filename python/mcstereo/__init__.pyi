@@ -91,6 +91,7 @@ class MCStereo:
         lr_check: Optional[float] = None,
         channels: _Channels = "rgb",
         callback: Optional[_Callback] = None,
+        rig: Optional[Rig] = None,
     ) -> Inference: ...
     @property
     def threads(self) -> int: ...
@@ -126,6 +127,23 @@ class Calibration:
     def cy(self) -> float: ...
     @property
     def doffs(self) -> float: ...
+
+class Rig:
+    """A raw stereo rig's calibration: rectifies pairs as OpenCV does."""
+
+    @staticmethod
+    def from_file(
+        path: _File,
+        right: Optional[_File] = None,
+        *,
+        alpha: Optional[float] = None,
+        rescale: bool = False,
+    ) -> Rig: ...
+    def rectify(
+        self, left: _Image, right: _Image, *, channels: _Channels = "rgb"
+    ) -> Tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]: ...
+    @property
+    def calibration(self) -> Calibration: ...
 
 def read_disparity(path: _File) -> npt.NDArray[np.float32]: ...
 def write_disparity(path: _Path, disparity: _Map) -> None: ...

@@ -8,6 +8,7 @@
 #![deny(unsafe_code)]
 
 mod args;
+mod rig;
 
 use std::path::PathBuf;
 
@@ -198,8 +199,11 @@ impl Model {
     /// check failed), `confidence` (float32 in [0, 1] or None) and `valid`
     /// (bool or None). lr_check: the tolerance in pixels (the CLI's 1.0 is
     /// usual); it runs the model a second time on the mirrored pair.
-    #[pyo3(signature = (left, right, iters=None, *, confidence=false, lr_check=None, channels="rgb", callback=None),
-           text_signature = "(self, left, right, iters=32, *, confidence=False, lr_check=None, channels=\"rgb\", callback=None)")]
+    /// rig: a `Rig` to rectify the raw pair with first; every output is then
+    /// in the rectified left camera's frame (`rig.calibration` turns it into
+    /// depth), and the disparity is that of `infer` on `rig.rectify`'s pair.
+    #[pyo3(signature = (left, right, iters=None, *, confidence=false, lr_check=None, channels="rgb", callback=None, rig=None),
+           text_signature = "(self, left, right, iters=32, *, confidence=False, lr_check=None, channels=\"rgb\", callback=None, rig=None)")]
     #[allow(clippy::too_many_arguments)]
     fn infer<'py>(
         &self,
@@ -211,13 +215,26 @@ impl Model {
         lr_check: Option<f32>,
         channels: &str,
         callback: Option<Py<PyAny>>,
+        rig: Option<PyRef<'py, rig::Rig>>,
     ) -> PyResult<Inference> {
         let request = Request {
             iters: iters.map_or(Ok(DEFAULT_ITERS), |n| args::count(n, "iters"))?,
             confidence,
             lr_check,
         };
-        let p = self.run(py, (left, right), channels, &request, callback)?;
+        let p = match rig {
+            None => self.run(py, (left, right), channels, &request, callback)?,
+            Some(rig) => {
+                let rig: &rig::Rig = &rig;
+                let order = channel_order(channels)?;
+                let left = to_image(py, left, order, "left", |_, _| Ok(()))?;
+                let right = to_image(py, right, order, "right", |_, _| Ok(()))?;
+                let (l, r) = py.detach(|| rig.rectified(&left, &right))?;
+                self.check_fits(&l)?;
+                let p = self.run_images(py, (l, r), &request, callback)?;
+                rig.turned_back(left.size, p)?
+            }
+        };
         let Size { height, width } = p.disparity.size;
         Ok(Inference {
             disparity: map_to_array(py, p.disparity)?.unbind(),
@@ -285,6 +302,24 @@ impl Model {
         let fits = |h, w| self.inner.check_fits(h, w).py();
         let left = to_image(py, left, order, "left", fits)?;
         let right = to_image(py, right, order, "right", fits)?;
+        self.run_images(py, (left, right), request, callback)
+    }
+
+    fn check_fits(&self, image: &StereoImage) -> PyResult<()> {
+        self.inner
+            .check_fits(image.size.height, image.size.width)
+            .py()
+    }
+
+    /// Runs `request` on a converted pair with the GIL released (see `run`).
+    fn run_images(
+        &self,
+        py: Python<'_>,
+        (left, right): (StereoImage, StereoImage),
+        request: &Request,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Prediction> {
+        args::check_callable(callback.as_ref(), py)?;
         let result = py.detach(|| {
             let mut progress = |i: usize, n: usize| -> mcstereo::Result<()> {
                 Python::attach(|py| {
@@ -714,6 +749,7 @@ fn _mcstereo(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Model>()?;
     m.add_class::<Inference>()?;
     m.add_class::<Calibration>()?;
+    m.add_class::<rig::Rig>()?;
     m.add_function(wrap_pyfunction!(read_disparity, m)?)?;
     m.add_function(wrap_pyfunction!(write_disparity, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;

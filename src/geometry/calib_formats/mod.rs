@@ -59,7 +59,9 @@ impl Rig {
     ) -> Result<Rig> {
         let path = source.as_ref();
         let text = text(bytes, path)?;
-        match (detect(text), right) {
+        // A file of no known key is read as OpenCV's, whose reader names the
+        // keys it misses.
+        match (detect(text).unwrap_or(Format::OpenCv), right) {
             (Format::Ros, Some((right_bytes, right_path))) => {
                 ros::read(text, path, self::text(right_bytes, right_path)?, right_path)
             }
@@ -94,21 +96,22 @@ impl Format {
     }
 }
 
-/// The format by the first keys that only it has; a YAML file of none of
-/// them is read as OpenCV's, whose reader names the keys it misses.
-fn detect(text: &str) -> Format {
+/// The format by the first key that only it has; `None` where no line
+/// starts with one (an XML file, a file of none of them).
+fn detect(text: &str) -> Option<Format> {
     let line_keys = text
         .lines()
         .filter_map(|l| l.split_once(':').map(|(k, _)| k.trim()));
     for key in line_keys {
         match key {
-            "calib_time" | "K_02" | "P_rect_02" | "S_02" => return Format::KittiRaw,
-            "camera_matrix" | "projection_matrix" => return Format::Ros,
-            "cam0" => return Format::Kalibr,
+            "calib_time" | "K_02" | "P_rect_02" | "S_02" => return Some(Format::KittiRaw),
+            "camera_matrix" | "projection_matrix" => return Some(Format::Ros),
+            "cam0" => return Some(Format::Kalibr),
+            "M1" | "K1" | "cameraMatrix1" => return Some(Format::OpenCv),
             _ => {}
         }
     }
-    Format::OpenCv
+    None
 }
 
 /// Whether `text` is a calibration of a raw rig that [`Rig::read`] reads and
@@ -118,7 +121,10 @@ pub(crate) fn is_rig_file(text: &str) -> bool {
     let start = text.trim_start();
     start.starts_with('<')
         || start.starts_with("%YAML")
-        || matches!(detect(text), Format::Ros | Format::Kalibr)
+        || matches!(
+            detect(text),
+            Some(Format::OpenCv | Format::Ros | Format::Kalibr)
+        )
 }
 
 /// UTF-8 text of at most [`MAX_TEXT_BYTES`], without a byte-order mark.
