@@ -153,3 +153,33 @@ def test_the_stubs_type_the_rig(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     done = mypy(tmp_path, source + "rig.rectify('im0.png', right)\n")
     assert done.returncode == 1 and "example.py:10: error" in done.stdout, done.stdout
+
+
+def ros_yaml(name, k, r, p):
+    """One camera's file as ROS camera_calibration writes it."""
+    def block(key, values, rows, cols):
+        data = ", ".join(repr(float(v)) for v in np.ravel(values))
+        return f"{key}:\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]\n"
+    return (f"image_width: {WIDTH}\nimage_height: {HEIGHT}\ncamera_name: narrow_stereo/{name}\n"
+            + block("camera_matrix", k, 3, 3) + "distortion_model: plumb_bob\n"
+            + block("distortion_coefficients", [-0.05, 0.01, 0.0005, -0.0002, 0.0], 1, 5)
+            + block("rectification_matrix", r, 3, 3) + block("projection_matrix", p, 3, 4))
+
+
+def test_a_ros_pair_rectifies_as_the_cli_does(pair, tmp_path):
+    k = [[250.0, 0, 127.5], [0, 251.0, 63.25], [0, 0, 1]]
+    p1 = [[245.0, 0, 128.0, 0], [0, 245.0, 64.0, 0], [0, 0, 1, 0]]
+    p2 = [[245.0, 0, 128.0, -24.5], [0, 245.0, 64.0, 0], [0, 0, 1, 0]]
+    left, right = tmp_path / "left.yaml", tmp_path / "right.yaml"
+    left.write_text(ros_yaml("left", k, rotation(0.003, -0.004, 0.001), p1))
+    right.write_text(ros_yaml("right", k, rotation(0.002, 0.003, -0.001), p2))
+    cli("rectify", "--calib", left, "--calib-right", right, "--left", pair[0], "--right", pair[1],
+        "--output-left", tmp_path / "l.png", "--output-right", tmp_path / "r.png")
+    rig = mcstereo.Rig.from_file(left, right=right)
+    l, r = rig.rectify(crop("case-a", "left"), crop("case-a", "right"))
+    assert np.array_equal(l, png(tmp_path / "l.png")) and np.array_equal(r, png(tmp_path / "r.png"))
+    c = rig.calibration
+    assert (c.focal, c.cx, c.cy) == (245.0, 128.0, 64.0)
+    assert c.baseline == pytest.approx(0.1, rel=1e-12), "-P2[0][3] / f, in metres"
+    with pytest.raises(ValueError, match="its own rectification"):
+        mcstereo.Rig.from_file(left, right=right, alpha=0.5)
