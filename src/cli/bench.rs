@@ -3,9 +3,10 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
+use super::frames;
 use super::stdout::outln;
 use anyhow::{bail, Context, Result};
-use mcstereo::candle::{Device, Tensor};
+use mcstereo::candle::Device;
 use mcstereo::io::image::MAX_IMAGE_SIDE;
 use mcstereo::StageTimes;
 use mcstereo::{MCStereo, Precision};
@@ -56,6 +57,11 @@ pub struct Args {
     /// count, encoders one after the other; medians and shares of the total.
     #[arg(long)]
     stages: bool,
+    /// Instead of the repeats, run N consecutive pairs (2 to 1000, a new random
+    /// pair each) on one model without a warm-up, and report the first frame's
+    /// time, the median of the rest and their 99th percentile.
+    #[arg(long, value_name = "N", conflicts_with_all = ["stages", "repeats"])]
+    frames: Option<usize>,
 }
 
 /// The most timed rounds: hours of runs at the released size, far beyond a
@@ -84,11 +90,10 @@ pub fn run(args: Args) -> Result<ExitCode> {
             .map(|&n| model.clone().with_threads(n).context("--threads"))
             .collect::<Result<_>>()?,
     };
-    let image = |seed: f64| -> Result<Tensor> {
-        let t = Tensor::rand(0f32, 255f32, (1, 3, args.height, args.width), &device)?;
-        Ok((t + seed)?.clamp(0f32, 255f32)?)
-    };
-    let (left, right) = (image(0.0)?, image(3.0)?);
+    if let Some(count) = args.frames {
+        return run_frames(&args, &models[0], count, &device);
+    }
+    let (left, right) = frames::random_pair(args.height, args.width, &device)?;
     // A GPU runs ahead of the host: a time counts only the finished work.
     let times = time_rounds(&models, args.repeats, |model| {
         model.disparity(&left, &right, args.iters)?;
@@ -109,6 +114,19 @@ pub fn run(args: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_frames(args: &Args, model: &MCStereo, count: usize, device: &Device) -> Result<ExitCode> {
+    let (height, width, iters) = (args.height, args.width, args.iters);
+    let frames = frames::Frames {
+        height,
+        width,
+        iters,
+        count,
+    };
+    let times = frames::time_frames(model, &frames, device)?;
+    frames::report(&frames, model, &frames::FrameSummary::of(&times), args.json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Refuses, before anything is allocated, every number out of its range and
 /// a size that `infer` would refuse for memory.
 fn check_numbers(args: &Args) -> Result<()> {
@@ -123,6 +141,16 @@ fn check_numbers(args: &Args) -> Result<()> {
         MAX_REPEATS,
         "a median needs far fewer",
     )?;
+    if let Some(n) = args.frames {
+        if !(2..=MAX_REPEATS).contains(&n) {
+            bail!(
+                "--frames {n} is outside 2..={MAX_REPEATS} (the first frame and at least one more)"
+            );
+        }
+        if args.threads.len() > 1 {
+            bail!("--frames times one model: give --threads one count");
+        }
+    }
     if args.threads.len() > MAX_THREAD_COUNTS {
         bail!(
             "--threads lists {} counts, over {MAX_THREAD_COUNTS} (each runs its own copy of the model)",

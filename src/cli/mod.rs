@@ -5,6 +5,7 @@ mod convert;
 mod eval;
 mod extras;
 mod fault;
+mod frames;
 mod infer;
 mod leftovers;
 pub mod malloc;
