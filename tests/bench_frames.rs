@@ -2,22 +2,16 @@
 
 mod common;
 
-use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo};
+use common::bin::{assert_clean_failure, assert_ok, assert_usage_error, mcstereo, TINY_BENCH};
 
-const TINY: [&str; 8] = [
-    "bench",
-    "--random-weights",
-    "--height",
-    "16",
-    "--width",
-    "32",
-    "--iters",
-    "1",
-];
+/// The cheapest model run, one iteration.
+fn tiny(extra: &[&str]) -> std::process::Output {
+    mcstereo(&[&TINY_BENCH[..], &["--iters", "1"], extra].concat())
+}
 
 #[test]
 fn frames_report_the_first_the_median_and_the_p99_of_the_rest() {
-    let out = mcstereo(&[&TINY[..], &["--frames", "5", "--threads", "1", "--json"]].concat());
+    let out = tiny(&["--frames", "5", "--threads", "1", "--json"]);
     assert_ok(&out);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let json: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
@@ -39,7 +33,7 @@ fn frames_report_the_first_the_median_and_the_p99_of_the_rest() {
 
 #[test]
 fn frames_text_names_the_steady_state() {
-    let out = mcstereo(&[&TINY[..], &["--frames", "2"]].concat());
+    let out = tiny(&["--frames", "2"]);
     assert_ok(&out);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("2 frames"), "{stdout}");
@@ -48,15 +42,9 @@ fn frames_text_names_the_steady_state() {
 
 #[test]
 fn frames_refuse_a_count_without_a_steady_state_and_a_list_of_threads() {
-    assert_clean_failure(
-        &mcstereo(&[&TINY[..], &["--frames", "1"]].concat()),
-        "--frames 1",
-    );
+    assert_clean_failure(&tiny(&["--frames", "1"]), "--frames 1");
     let two_counts = ["--frames", "3", "--threads", "1,2"];
-    assert_clean_failure(
-        &mcstereo(&[&TINY[..], &two_counts].concat()),
-        "--threads one count",
-    );
-    let with_stages = mcstereo(&[&TINY[..], &["--frames", "3", "--stages"]].concat());
+    assert_clean_failure(&tiny(&two_counts), "--threads one count");
+    let with_stages = tiny(&["--frames", "3", "--stages"]);
     assert_usage_error(&with_stages, "--stages");
 }

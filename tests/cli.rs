@@ -280,15 +280,8 @@ fn tiny_bench() -> std::process::Command {
 /// `mcstereo bench --json` of random weights on a 16x32 image.
 fn bench_of_iterations(iters: &str) -> std::process::Command {
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_mcstereo"));
-    cmd.args([
-        "bench",
-        "--random-weights",
-        "--height",
-        "16",
-        "--width",
-        "32",
-    ])
-    .args(["--iters", iters, "--json"]);
+    cmd.args(common::bin::TINY_BENCH)
+        .args(["--iters", iters, "--json"]);
     cmd
 }
 

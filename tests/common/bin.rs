@@ -3,6 +3,16 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+/// `mcstereo bench` of random weights on a 16x32 image: the cheapest model run.
+pub const TINY_BENCH: [&str; 6] = [
+    "bench",
+    "--random-weights",
+    "--height",
+    "16",
+    "--width",
+    "32",
+];
+
 pub fn mcstereo(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mcstereo"))
         .args(args)
