@@ -108,6 +108,13 @@ fn later_frames_allocate_no_more_big_buffers_than_the_second() {
         println!("frame {}: {f:?}", i + 1);
     }
     let second = frames[1];
+    // The filter transforms come with each convolution's first call and are
+    // kept: a second frame that made them again would cost what the first did.
+    assert!(
+        second.bytes < frames[0].bytes,
+        "frame 1: {:?}, frame 2: {second:?}",
+        frames[0]
+    );
     for (i, f) in frames.iter().enumerate().skip(2) {
         let frame = i + 1;
         assert!(
