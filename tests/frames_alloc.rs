@@ -1,8 +1,9 @@
 //! Frame after frame, the model allocates its big buffers anew for every frame
-//! (candle makes a new tensor for every op), but no more of them, and no more
-//! bytes, than on the second frame: nothing piles up from one frame to the next,
-//! and what the first frame builds once (the transformed filters) is not built
-//! again. A counting global allocator sees every allocation of this process.
+//! (every op, ours or candle's, returns a tensor that owns a new buffer), but
+//! no more of them, and no more bytes, than on the second frame: nothing piles
+//! up from one frame to the next, and what the first frame builds once (the
+//! transformed filters) is not built again. A counting global allocator sees
+//! every allocation of this process.
 
 mod common;
 
