@@ -13,8 +13,13 @@ pub const WEIGHTS_FILE: &str = "model.safetensors";
 /// Reads and validates a config.json: a regular file of at most
 /// [`MAX_TEXT_BYTES`] (a folder, a FIFO or a link to a device is refused).
 pub fn read_config(path: &Path) -> Result<Config> {
-    let text = read_text(path, MAX_TEXT_BYTES)?;
-    let cfg: Config = serde_json::from_str(&text)
+    decode_config(&read_text(path, MAX_TEXT_BYTES)?, path)
+}
+
+/// [`read_config`] of a config.json's text; `source` names it in errors.
+pub fn decode_config(text: &str, source: impl AsRef<Path>) -> Result<Config> {
+    let path = source.as_ref();
+    let cfg: Config = serde_json::from_str(text)
         .map_err(|e| Error::config(path, format!("invalid JSON: {e}")))?;
     cfg.validate()
         .map_err(|e| Error::config(path, e.to_string()))?;

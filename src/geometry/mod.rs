@@ -11,5 +11,5 @@ pub mod rig;
 pub use calib::{Calibration, CalibrationFile};
 pub use depth::depth_map;
 pub use lr_check::{consistency_mask, invalidate};
-pub use ply::{check_max_depth, point_cloud, write_ply, Point};
+pub use ply::{check_max_depth, encode_ply, point_cloud, write_ply, Point};
 pub use rig::{Camera, Distortion, Extrinsics, Rectification, Rig};

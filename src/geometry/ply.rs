@@ -71,23 +71,27 @@ pub fn check_max_depth(max_depth: f64) -> Result<()> {
 /// `float x, y, z` and `uchar red, green, blue`.
 pub fn write_ply(path: impl AsRef<Path>, points: &[Point]) -> Result<()> {
     let path = path.as_ref();
+    let ply = encode_ply(points);
+    write_atomic(path, |w| write_all(w, &ply, path))
+}
+
+/// The bytes [`write_ply`] writes, for a caller without files (a browser).
+pub fn encode_ply(points: &[Point]) -> Vec<u8> {
     let header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment written by mcstereo\n\
          element vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
          property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
         points.len()
     );
-    let mut body = Vec::with_capacity(points.len() * 15);
+    let mut out = Vec::with_capacity(header.len() + points.len() * 15);
+    out.extend_from_slice(header.as_bytes());
     for p in points {
         p.position
             .iter()
-            .for_each(|c| body.extend_from_slice(&c.to_le_bytes()));
-        body.extend_from_slice(&p.color);
+            .for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
+        out.extend_from_slice(&p.color);
     }
-    write_atomic(path, |w| {
-        write_all(w, header.as_bytes(), path)?;
-        write_all(w, &body, path)
-    })
+    out
 }
 
 #[cfg(test)]

@@ -37,12 +37,13 @@ pub use format::{decode_disparity, read_disparity, read_map, write_map, MapForma
 pub use ground_truth::read_nocc_mask;
 pub use map::{FloatMap, MapKind};
 pub use npy::{
-    decode_npy_f32, decode_npy_i64, decode_npy_map, read_npy_f32, read_npy_i64, read_npy_map,
-    write_npy_f32, write_npy_map,
+    decode_npy_f32, decode_npy_i64, decode_npy_map, encode_npy_map, read_npy_f32, read_npy_i64,
+    read_npy_map, write_npy_f32, write_npy_map,
 };
 pub use pfm::{decode_pfm, read_pfm, write_pfm};
 pub use png::{
-    decode_kitti_png, read_kitti_png, write_depth_png, write_kitti_png, write_png16, write_png8,
+    decode_kitti_png, encode_kitti_png, read_kitti_png, write_depth_png, write_kitti_png,
+    write_png16, write_png8,
 };
 pub use samples::{ChannelOrder, Sample};
 pub use size::Size;

@@ -4,6 +4,7 @@
 //! a forged shape cannot make it allocate (or overflow) beyond what the file
 //! holds. Fortran-order arrays are returned in C order.
 
+use std::io::Write;
 use std::path::Path;
 
 use npyz::{DType, NpyFile, NpyHeader, Order, TypeChar, WriteOptions, WriterBuilder};
@@ -18,6 +19,27 @@ const MAX_HEADER_LEN: usize = 1 << 16;
 /// Writes `data` (C order) with the given shape as a float32 `.npy`.
 pub fn write_npy_f32(path: impl AsRef<Path>, shape: &[usize], data: &[f32]) -> Result<()> {
     let path = path.as_ref();
+    let shape = npy_shape(shape, data)?;
+    write_atomic(path, |w| npy_into(w, &shape, data, path))
+}
+
+/// Writes a float map as a (H, W) float32 `.npy`.
+pub fn write_npy_map(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
+    map.validate()?;
+    write_npy_f32(path, &[map.size.height, map.size.width], &map.data)
+}
+
+/// The bytes [`write_npy_map`] writes, for a caller without files (a browser).
+pub fn encode_npy_map(map: &FloatMap) -> Result<Vec<u8>> {
+    map.validate()?;
+    let shape = npy_shape(&[map.size.height, map.size.width], &map.data)?;
+    let mut out = Vec::new();
+    npy_into(&mut out, &shape, &map.data, Path::new("<bytes>"))?;
+    Ok(out)
+}
+
+/// The shape as npyz takes it, if it holds `data` exactly.
+fn npy_shape(shape: &[usize], data: &[f32]) -> Result<Vec<u64>> {
     let n = shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
     if n != Some(data.len()) {
         return Err(Error::input(format!(
@@ -25,23 +47,18 @@ pub fn write_npy_f32(path: impl AsRef<Path>, shape: &[usize], data: &[f32]) -> R
             data.len()
         )));
     }
-    let shape: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
-    write_atomic(path, |w| {
-        let mut writer = WriteOptions::<f32>::new()
-            .default_dtype()
-            .shape(&shape)
-            .writer(w)
-            .begin_nd()
-            .map_err(io_err(path))?;
-        writer.extend(data.iter().copied()).map_err(io_err(path))?;
-        writer.finish().map_err(io_err(path))
-    })
+    Ok(shape.iter().map(|&d| d as u64).collect())
 }
 
-/// Writes a float map as a (H, W) float32 `.npy`.
-pub fn write_npy_map(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
-    map.validate()?;
-    write_npy_f32(path, &[map.size.height, map.size.width], &map.data)
+fn npy_into(w: &mut impl Write, shape: &[u64], data: &[f32], path: &Path) -> Result<()> {
+    let mut writer = WriteOptions::<f32>::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(w)
+        .begin_nd()
+        .map_err(io_err(path))?;
+    writer.extend(data.iter().copied()).map_err(io_err(path))?;
+    writer.finish().map_err(io_err(path))
 }
 
 /// Reads a float array of any rank (float32, or float64 narrowed to f32):

@@ -30,6 +30,16 @@ pub fn write_kitti_png(path: impl AsRef<Path>, map: &FloatMap) -> Result<()> {
     write_png16(path, map, kitti_value)
 }
 
+/// The bytes [`write_kitti_png`] writes, for a caller without files (a browser).
+pub fn encode_kitti_png(map: &FloatMap) -> Result<Vec<u8>> {
+    encode_gray_png(
+        Path::new("<bytes>"),
+        map,
+        &png16_samples(map, kitti_value),
+        ExtendedColorType::L16,
+    )
+}
+
 /// Writes a depth map as a 16-bit PNG in whole millimetres, 0 = invalid;
 /// depths that round to more than 65535 mm cannot be stored and are 0 too.
 /// The map's kind must be [`MapKind::Depth`], which gives the unit.
@@ -62,13 +72,16 @@ pub fn write_png16(
     map: &FloatMap,
     value: impl Fn(f32) -> u16,
 ) -> Result<()> {
-    // PngEncoder takes 16-bit samples as native-endian bytes.
-    let bytes: Vec<u8> = map
-        .data
+    let bytes = png16_samples(map, value);
+    write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L16)
+}
+
+/// The 16-bit samples of `value(pixel)` as PngEncoder takes them: native-endian bytes.
+fn png16_samples(map: &FloatMap, value: impl Fn(f32) -> u16) -> Vec<u8> {
+    map.data
         .iter()
         .flat_map(|&d| value(d).to_ne_bytes())
-        .collect();
-    write_gray_png(path.as_ref(), map, &bytes, ExtendedColorType::L16)
+        .collect()
 }
 
 /// Writes `map` as an 8-bit grayscale PNG of `value(pixel)`.
@@ -83,13 +96,23 @@ fn write_gray_png(
     bytes: &[u8],
     color: ExtendedColorType,
 ) -> Result<()> {
+    let png = encode_gray_png(path, map, bytes, color)?;
+    write_atomic(path, |out| super::write_all(out, &png, path))
+}
+
+fn encode_gray_png(
+    path: &Path,
+    map: &FloatMap,
+    bytes: &[u8],
+    color: ExtendedColorType,
+) -> Result<Vec<u8>> {
     map.validate()?;
     let (w, h) = map.dims_u32()?;
-    write_atomic(path, |out| {
-        PngEncoder::new(out)
-            .write_image(bytes, w, h, color)
-            .map_err(|e| Error::format(path, format!("cannot encode PNG: {e}")))
-    })
+    let mut png = Vec::new();
+    PngEncoder::new(&mut png)
+        .write_image(bytes, w, h, color)
+        .map_err(|e| Error::format(path, format!("cannot encode PNG: {e}")))?;
+    Ok(png)
 }
 
 /// Reads a KITTI disparity PNG; invalid (0) pixels become NaN.

@@ -23,6 +23,8 @@ pub enum Limit {
     AddressSpace,
     /// `RLIMIT_DATA` (`ulimit -d`) less the data mapped now.
     Data,
+    /// The memory of a wasm32 module (a browser tab), which cannot grow past 4 GiB.
+    Wasm32,
 }
 
 impl fmt::Display for Limit {
@@ -32,6 +34,7 @@ impl fmt::Display for Limit {
             Limit::Cgroup => "the cgroup",
             Limit::AddressSpace => "the address-space limit (RLIMIT_AS, ulimit -v)",
             Limit::Data => "the data-size limit (RLIMIT_DATA, ulimit -d)",
+            Limit::Wasm32 => "the memory of a WebAssembly module",
         })
     }
 }
@@ -43,10 +46,23 @@ pub struct Budget {
     pub limit: Limit,
 }
 
-/// The budget of this process now; `None` where no limit can be read (not Linux).
+/// The budget of this process now; `None` where no limit can be read (not
+/// Linux, not wasm32).
 pub fn budget() -> Option<Budget> {
+    if cfg!(target_arch = "wasm32") {
+        return Some(Budget {
+            bytes: WASM32_BYTES,
+            limit: Limit::Wasm32,
+        });
+    }
     budget_under(Path::new("/"), malloc_free_bytes())
 }
+
+/// 3 of the 4 GiB a wasm32 module can address: the rest holds the copies the
+/// page keeps (the files, the outputs) and the allocator's slack. It is also
+/// below the estimate of a size too large to count in a 32-bit usize, which
+/// saturates at 4 GiB.
+const WASM32_BYTES: usize = 3 << 30;
 
 /// The least of the limits readable under `root` (a folder standing for `/`),
 /// where `free_heap` bytes of the mapped space are malloc's free memory: a

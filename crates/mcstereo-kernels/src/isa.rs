@@ -2,8 +2,8 @@
 //!
 //! [`Isa`] names a tier, as a user asks for one. [`Tier`] is a tier this CPU
 //! runs: only detection makes one ([`Tier::detect`]: the CPU's widest, capped
-//! by the environment variable `MCSTEREO_ISA` — `avx512`, `avx2`, `neon` or
-//! `portable` —, or [`Tier::try_new`] for a given one), so holding it proves
+//! by the environment variable `MCSTEREO_ISA` — `avx512`, `avx2`, `neon`,
+//! `simd128` or `portable` —, or [`Tier::try_new`] for a given one), so holding it proves
 //! the CPU has the tier and no kernel checks again. The model makes it once
 //! when it is built and passes it to every tiered kernel, as rav1e passes its
 //! CPU feature level. A kernel picks its code for the tier through
@@ -28,13 +28,24 @@ pub enum Isa {
     Avx2,
     /// aarch64 Advanced SIMD (4 f32 lanes), part of the aarch64 baseline.
     Neon,
+    /// wasm32 SIMD128 (4 f32 lanes). A WebAssembly engine cannot be asked
+    /// which instructions it runs: one without SIMD128 refuses to load a
+    /// module that has them (every browser since 2021 runs them), so on
+    /// wasm32 a module that runs has the tier.
+    Simd128,
     /// Plain Rust for the build target's baseline.
     Portable,
 }
 
 impl Isa {
     /// Every tier, widest first.
-    pub const ALL: [Isa; 4] = [Isa::Avx512, Isa::Avx2, Isa::Neon, Isa::Portable];
+    pub const ALL: [Isa; 5] = [
+        Isa::Avx512,
+        Isa::Avx2,
+        Isa::Neon,
+        Isa::Simd128,
+        Isa::Portable,
+    ];
 
     /// The name `MCSTEREO_ISA` and `mcstereo bench --json` use.
     pub fn name(self) -> &'static str {
@@ -42,6 +53,7 @@ impl Isa {
             Isa::Avx512 => "avx512",
             Isa::Avx2 => "avx2",
             Isa::Neon => "neon",
+            Isa::Simd128 => "simd128",
             Isa::Portable => "portable",
         }
     }
@@ -60,6 +72,7 @@ impl Isa {
             Isa::Avx512 => has_avx512(),
             Isa::Avx2 => has_avx2_fma(),
             Isa::Neon => cfg!(target_arch = "aarch64"),
+            Isa::Simd128 => cfg!(target_arch = "wasm32"),
             Isa::Portable => true,
         }
     }
@@ -174,7 +187,7 @@ impl fmt::Display for IsaError {
         match self {
             IsaError::Unknown(v) => write!(
                 f,
-                "{ENV_VAR}={v:?} is not a tier: use one of avx512, avx2, neon, portable (this CPU: {})",
+                "{ENV_VAR}={v:?} is not a tier: use one of avx512, avx2, neon, simd128, portable (this CPU: {})",
                 names.join(", ")
             ),
             IsaError::Unsupported(isa) => write!(
@@ -201,7 +214,8 @@ impl From<IsaError> for candle_core::Error {
 
 /// The tier the matmuls (candle's, through the `gemm` crate) run on. `gemm`
 /// picks it from the CPU by itself, so `MCSTEREO_ISA` does not cap it; its
-/// AVX-512 kernels are there only with the `gemm-avx512` feature (default).
+/// AVX-512 kernels are there only with the `gemm-avx512` feature (default);
+/// its SIMD128 ones are switched on for every wasm32 build (Cargo.toml).
 pub fn matmul_isa() -> Isa {
     if cfg!(feature = "gemm-avx512") && has_avx512() {
         Isa::Avx512
@@ -209,6 +223,8 @@ pub fn matmul_isa() -> Isa {
         Isa::Avx2
     } else if cfg!(target_arch = "aarch64") {
         Isa::Neon
+    } else if cfg!(target_arch = "wasm32") {
+        Isa::Simd128
     } else {
         Isa::Portable
     }
@@ -298,6 +314,7 @@ macro_rules! dispatch {
         avx512: $avx512:expr,
         avx2: $avx2:expr,
         neon: $neon:expr,
+        simd128: $simd128:expr,
         portable: $portable:expr $(,)?
     }) => {
         match $crate::isa::Tier::isa($tier) {
@@ -307,6 +324,8 @@ macro_rules! dispatch {
             $crate::isa::Isa::Avx2 => $avx2,
             #[cfg(target_arch = "aarch64")]
             $crate::isa::Isa::Neon => $neon,
+            #[cfg(target_arch = "wasm32")]
+            $crate::isa::Isa::Simd128 => $simd128,
             _ => $portable,
         }
     };
@@ -314,9 +333,10 @@ macro_rules! dispatch {
 pub(crate) use dispatch;
 
 /// `fn $pick(tier) -> unsafe fn(args)` (optionally generic): the function
-/// `$body` compiled once per x86_64 tier (`#[target_feature]`) and once for
-/// the build target's baseline, which serves NEON (the aarch64 baseline) and
-/// the portable tier, picked by [`dispatch!`]. Only the vector width the
+/// `$body` compiled once per x86_64 tier and for SIMD128 on wasm32
+/// (`#[target_feature]`), and once for the build target's baseline, which
+/// serves NEON (the aarch64 baseline) and the portable tier, picked by
+/// [`dispatch!`]. Only the vector width the
 /// compiler may use changes between the builds, not the arithmetic, so a
 /// body without FMA or reductions gives every tier the same bits.
 ///
@@ -338,6 +358,11 @@ macro_rules! tiered {
             fn avx2$(<$t: $bound>)?($($arg: $ty),*) {
                 $body($($arg),*)
             }
+            #[cfg(target_arch = "wasm32")]
+            #[target_feature(enable = "simd128")]
+            fn simd128$(<$t: $bound>)?($($arg: $ty),*) {
+                $body($($arg),*)
+            }
             fn baseline$(<$t: $bound>)?($($arg: $ty),*) {
                 $body($($arg),*)
             }
@@ -345,6 +370,7 @@ macro_rules! tiered {
                 avx512: avx512$(::<$t>)?,
                 avx2: avx2$(::<$t>)?,
                 neon: baseline$(::<$t>)?,
+                simd128: simd128$(::<$t>)?,
                 portable: baseline$(::<$t>)?,
             })
         }
@@ -419,6 +445,7 @@ mod tests {
         assert_eq!(Isa::Avx2.narrower(Isa::Avx512), Isa::Avx2);
         assert_eq!(Isa::Neon.narrower(Isa::Neon), Isa::Neon);
         assert_eq!(Isa::Neon.narrower(Isa::Avx2), Isa::Portable);
+        assert_eq!(Isa::Simd128.narrower(Isa::Neon), Isa::Portable);
         for isa in Isa::ALL {
             assert_eq!(isa.narrower(Isa::Portable), Isa::Portable);
         }

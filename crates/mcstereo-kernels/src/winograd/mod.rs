@@ -30,9 +30,11 @@
 //! tiles per call, the tier's width: 48 tiles for AVX-512, NEON and portable, 32 for AVX2),
 //! and the output transform adds the bias and writes straight into the output buffer.
 //! Each SIMD tier ([`Tier`]) has its own micro-kernel file (`avx512`, `avx2`, `neon`,
-//! `portable`); the kernels that have no hand-written transforms use the plain ones of
-//! `transforms`, compiled for their vector width. All tiers but `portable` accumulate with one
-//! FMA per product in the same order, so they give the same bits. The filter transform `U` is
+//! `simd128`, `portable`); the kernels that have no hand-written transforms use the plain
+//! ones of `transforms`, compiled for their vector width. The tiers with FMA (all but
+//! `simd128` and `portable`) accumulate with one FMA per product in the same order, so they
+//! give the same bits; `simd128` and `portable` multiply and add in that order, and give
+//! the same bits as each other. The filter transform `U` is
 //! computed once, on the first call (`filters`: in f64, rounded once to f32), and stored
 //! pre-packed for the kernel; every call runs on the tier given to [`Conv3x3::new`].
 
@@ -47,6 +49,8 @@ mod filters;
 #[cfg(target_arch = "aarch64")]
 mod neon;
 mod portable;
+#[cfg(target_arch = "wasm32")]
+mod simd128;
 #[cfg(test)]
 mod tests;
 mod transforms;
@@ -593,6 +597,7 @@ impl TierCode {
             avx512: &avx512::CODE,
             avx2: &avx2::CODE,
             neon: &neon::CODE,
+            simd128: &simd128::CODE,
             portable: &portable::CODE,
         })
     }

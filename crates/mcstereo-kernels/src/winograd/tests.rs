@@ -86,8 +86,9 @@ fn shapes_match(tier: Tier) {
     }
 }
 
-/// The SIMD tiers do the same operations in the same order (one FMA per product), so they
-/// must agree bit for bit; the portable tier rounds products separately. Each tier's bits are
+/// The SIMD tiers with FMA do the same operations in the same order (one FMA per product),
+/// so they must agree bit for bit; the portable and SIMD128 tiers (no FMA) round products
+/// separately, in that order too, and must agree with each other. Each tier's bits are
 /// checked against a committed CRC-32 of its class's output (F(2x2)'s made on an x86_64 CPU
 /// with AVX-512, AVX2 and portable, where both SIMD tiers agreed; F(4x4)'s on one with AVX2
 /// and portable, its transforms being the same plain Rust on every tier; the test prints
@@ -104,7 +105,8 @@ fn simd_tiers_give_the_same_bits() {
         .into_iter()
         .flat_map(|(tile, simd, portable)| {
             Tier::available().into_iter().filter_map(move |tier| {
-                let want = if tier == Tier::PORTABLE { portable } else { simd };
+                let fma = !matches!(tier.isa(), isa::Isa::Portable | isa::Isa::Simd128);
+                let want = if fma { simd } else { portable };
                 let got = three_shapes_digest(tier, tile);
                 println!(
                     "winograd simd_tiers_give_the_same_bits: tier {tier}, {tile:?}, digest {got:#010X}"
@@ -154,6 +156,8 @@ fn every_tier_code() -> Vec<(&'static str, &'static TierCode)> {
     codes.extend([("avx512", &avx512::CODE), ("avx2", &avx2::CODE)]);
     #[cfg(target_arch = "aarch64")]
     codes.push(("neon", &neon::CODE));
+    #[cfg(target_arch = "wasm32")]
+    codes.push(("simd128", &simd128::CODE));
     codes
 }
 

@@ -1,0 +1,158 @@
+"""The page in headless Chromium, against the native binary.
+
+Serves web/www from a local static server, feeds the page the case-b pair and
+the case-a checkpoint through its file pickers, saves the disparity through
+its .npy download link and compares it with `mcstereo infer` on the portable
+tier; then checks that a bad checkpoint and a pair of two sizes show the
+library's message on the page. Usage (what .ci/web runs):
+
+    python web/tests/browser_test.py --chromium /usr/bin/chromium --mcstereo target/release/mcstereo
+
+Exits non-zero, saying why, on any failure or missing piece.
+"""
+
+import argparse
+import functools
+import http.server
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from playwright.sync_api import sync_playwright
+
+ROOT = Path(__file__).resolve().parents[2]
+WWW = ROOT / "web" / "www"
+PARITY = ROOT.parent / "shared" / "parity"
+CASE_B_ITERS = 10  # as the case-b fixture was dumped
+RUN_TIMEOUT_MS = 600_000
+
+
+class Handler(http.server.SimpleHTTPRequestHandler):
+    extensions_map = {
+        **http.server.SimpleHTTPRequestHandler.extensions_map,
+        ".wasm": "application/wasm",
+        ".js": "text/javascript",
+    }
+
+    def log_message(self, *args):
+        pass
+
+
+def serve():
+    handler = functools.partial(Handler, directory=str(WWW))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, f"http://127.0.0.1:{server.server_address[1]}/"
+
+
+def need(path: Path, what: str) -> Path:
+    if not path.exists():
+        sys.exit(f"browser_test: missing {what}: {path}")
+    return path
+
+
+def run_page(page, left, right, weights, iters):
+    """Sets the files, runs, and waits for either a result or an error."""
+    page.set_input_files("#left", str(left))
+    page.set_input_files("#right", str(right))
+    page.set_input_files("#weights", [str(w) for w in weights])
+    page.fill("#iters", str(iters))
+    page.evaluate("document.getElementById('error').textContent = ''")
+    page.evaluate("document.getElementById('status').textContent = ''")
+    started = time.monotonic()
+    page.click("#run")
+    page.wait_for_function(
+        "document.getElementById('error').textContent !== '' || "
+        "document.getElementById('status').textContent.startsWith('done')",
+        timeout=RUN_TIMEOUT_MS,
+    )
+    return page.text_content("#error"), time.monotonic() - started
+
+
+def native(mcstereo, left, right, weights, iters, out, threads=None):
+    env = {**os.environ, "MCSTEREO_ISA": "portable"}
+    cmd = [str(mcstereo), "infer", "--weights", str(weights), "--left", str(left),
+           "--right", str(right), "--iters", str(iters), "--output", str(out)]
+    if threads:
+        cmd += ["--threads", str(threads)]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True)
+
+
+def compare(page, native_npy, tmp):
+    """The page's .npy download against the native one."""
+    with page.expect_download() as download:
+        page.click("#npy")
+    got_path = tmp / "page.npy"
+    download.value.save_as(got_path)
+    got, want = np.load(got_path), np.load(native_npy)
+    if got.shape != want.shape or got.dtype != np.float32:
+        sys.exit(f"browser_test: the page gave {got.dtype} {got.shape}, native {want.dtype} {want.shape}")
+    diff = np.abs(got.astype(np.float64) - want)
+    within = float(np.mean(diff <= 0.01))
+    identical = bool(np.array_equal(got, want))
+    print(f"case-b: max diff {diff.max():.3g} px, median {np.median(diff):.3g} px, "
+          f"{100 * within:.2f} % within 0.01 px, bit-identical: {identical}")
+    # tests/parity.rs's bound for case-b (F32_WITHIN_B): the arithmetic differs
+    # from the native portable tier (see docs/web.md), so not bit for bit.
+    if within < 0.995:
+        sys.exit(f"browser_test: only {100 * within:.2f} % within 0.01 px (bound 99.5 %)")
+
+
+def check_errors(page, mcstereo, tmp, left, right, other_size):
+    bad = tmp / "bad.pth"
+    bad.write_bytes(b"this is not a checkpoint\n" * 40)
+    message, _ = run_page(page, left, right, [bad], 1)
+    # The library's message, as the binary prints it for the same file.
+    cli = native(mcstereo, left, right, "bad.pth", 1, tmp / "x.npy")
+    subprocess_line = cli.stderr.strip().splitlines()[-1] if cli.stderr.strip() else ""
+    print(f"bad checkpoint on the page: {message!r}")
+    if not message or message not in subprocess_line:
+        sys.exit(f"browser_test: the page said {message!r}; the binary said {subprocess_line!r}")
+    weights = need(PARITY / "case-a" / "checkpoint.pth", "the case-a checkpoint")
+    message, _ = run_page(page, left, other_size, [weights], 1)
+    print(f"two sizes on the page: {message!r}")
+    want = "the left image is 160x96 but the right one is 256x128: a stereo pair has one size"
+    if message != want:
+        sys.exit(f"browser_test: the page said {message!r}, not {want!r}")
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--chromium", required=True)
+    parser.add_argument("--mcstereo", required=True)
+    args = parser.parse_args()
+    need(WWW / "pkg" / "mcstereo_web_bg.wasm", "the page's wasm (run web/build.sh)")
+    case_b, case_a = PARITY / "case-b", PARITY / "case-a"
+    left, right = need(case_b / "left.png", "case-b"), need(case_b / "right.png", "case-b")
+    weights = need(case_a / "checkpoint.pth", "the case-a checkpoint")
+    server, url = serve()
+    with tempfile.TemporaryDirectory() as t, sync_playwright() as p:
+        tmp = Path(t)
+        os.chdir(tmp)  # the binary's error names bad.pth as the page does
+        browser = p.chromium.launch(executable_path=args.chromium, headless=True)
+        page = browser.new_page(accept_downloads=True)
+        page.goto(url)
+        if "Nothing leaves this machine" not in page.text_content("#local"):
+            sys.exit("browser_test: the page does not say that nothing leaves the machine")
+        message, seconds = run_page(page, left, right, [weights], CASE_B_ITERS)
+        if message:
+            sys.exit(f"browser_test: the page failed on case-b: {message}")
+        print(f"case-b in the page: {seconds:.1f} s ({page.text_content('#status')})")
+        out = tmp / "native.npy"
+        cli = native(args.mcstereo, left, right, weights, CASE_B_ITERS, out)
+        if cli.returncode != 0:
+            sys.exit(f"browser_test: the native binary failed: {cli.stderr}")
+        compare(page, out, tmp)
+        check_errors(page, args.mcstereo, tmp, left, right, need(case_a / "right.png", "case-a"))
+        browser.close()
+    server.shutdown()
+    print("browser_test: ok")
+
+
+if __name__ == "__main__":
+    main()

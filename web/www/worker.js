@@ -1,0 +1,59 @@
+// The model's thread: loads the checkpoint (kept for the next run while the
+// same file is given), runs the pair and posts the outputs back, so that the
+// page never freezes. Every error is the library's one-line message.
+import init, { Input, Model } from "./pkg/mcstereo_web.js";
+
+const ready = init();
+let model = null;
+let modelKey = null;
+
+const post = (m, transfer = []) => self.postMessage(m, transfer);
+
+function load(job) {
+  if (model && modelKey === job.weightsKey) return model;
+  if (model) model.free();
+  model = null;
+  post({ type: "status", text: "loading the checkpoint…" });
+  model = new Model(job.weights.bytes, job.weights.name, job.config);
+  modelKey = job.weightsKey;
+  return model;
+}
+
+function outputs(result, job) {
+  const cloud = result.cloud(job.calib ? job.calib.bytes : undefined, job.calib ? job.calib.name : "");
+  const out = {
+    width: result.width(),
+    height: result.height(),
+    values: result.values(),
+    turbo: result.turbo(),
+    confidence: result.confidence(),
+    npy: result.npy(),
+    png: result.kitti_png(),
+    positions: cloud.positions(),
+    colors: cloud.colors(),
+    ply: cloud.ply(),
+  };
+  cloud.free();
+  return out;
+}
+
+self.onmessage = async ({ data: job }) => {
+  try {
+    await ready;
+    const left = new Input(job.left.bytes, job.left.name);
+    const right = new Input(job.right.bytes, job.right.name);
+    const m = load(job);
+    post({ type: "status", text: `running on the ${m.isa()} tier…` });
+    const started = performance.now();
+    const result = m.run(left, right, job.iters, (i, n) => post({ type: "progress", i, n }));
+    const ms = performance.now() - started;
+    left.free();
+    right.free();
+    const out = outputs(result, job);
+    result.free();
+    const buffers = Object.values(out).filter((v) => v && v.buffer).map((v) => v.buffer);
+    post({ type: "done", ms, iters: job.iters, isa: m.isa(), ...out }, buffers);
+  } catch (e) {
+    post({ type: "error", message: e instanceof Error ? e.message : String(e) });
+  }
+};
