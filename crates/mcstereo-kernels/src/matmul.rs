@@ -122,11 +122,7 @@ mod tests {
             (1, 64, 40),
             (300, 7, 1),
         ];
-        for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
+        for threads in crate::testing::thread_counts([1, 2]) {
             for dtype in [DType::F32, DType::F64] {
                 let randn = |dims| Tensor::randn(0f32, 1.0, dims, &Device::Cpu)?.to_dtype(dtype);
                 let mut cases = shapes
@@ -135,7 +131,7 @@ mod tests {
                     .collect::<Result<Vec<_>>>()?;
                 cases.push((randn((9, 30))?.t()?, randn((9, 4))?));
                 for (a, b) in &cases {
-                    let ours = pool.install(|| matmul(a, b))?;
+                    let ours = crate::testing::on_threads(threads, || matmul(a, b))?;
                     let want = matmul_reference(a, b)?;
                     assert_eq!(ours.dims(), want.dims());
                     assert!(

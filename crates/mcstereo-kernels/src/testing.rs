@@ -100,6 +100,28 @@ impl Rng {
     }
 }
 
+/// Of the thread counts a test compares, those this target runs: all of them,
+/// or only 1 on wasm32, which spawns no threads (no atomics); the tests that
+/// are about several threads are ignored there, saying so.
+pub fn thread_counts<const N: usize>(counts: [usize; N]) -> Vec<usize> {
+    let threads = !cfg!(target_family = "wasm");
+    counts.into_iter().filter(|&t| threads || t == 1).collect()
+}
+
+/// `f` on a rayon pool of `threads` threads (one of [`thread_counts`]); on
+/// wasm32, on the calling thread, as rayon's global pool runs there.
+pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    if cfg!(target_family = "wasm") {
+        assert_eq!(threads, 1, "wasm32 runs no threads");
+        return f();
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap_or_else(|e| panic!("a pool of {threads} threads: {e}"))
+        .install(f)
+}
+
 /// CRC-32 (IEEE, reflected 0xEDB88320), as PNG chunks and zip entries use it.
 pub fn crc32(bytes: &[u8]) -> u32 {
     let mut crc = !0u32;

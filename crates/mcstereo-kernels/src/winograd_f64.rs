@@ -275,18 +275,14 @@ mod tests {
             (1, 16, 24, 20, 33),
             (1, 5, 7, 4, 4),
         ];
-        for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
+        for threads in crate::testing::thread_counts([1, 2]) {
             for &(b, c_in, c_out, h, w) in &cases {
                 let x = Tensor::randn(0f64, 1.0, (b, c_in, h, w), &dev)?;
                 let weight = Tensor::randn(0f64, 1.0, (c_out, c_in, 3, 3), &dev)?;
                 let bias = Tensor::randn(0f64, 1.0, c_out, &dev)?;
                 for bias in [None, Some(&bias)] {
                     let conv = Conv3x3F64::new(&weight, bias)?;
-                    let ours = pool.install(|| conv.forward(&x))?;
+                    let ours = crate::testing::on_threads(threads, || conv.forward(&x))?;
                     let mut want = x.conv2d(&weight, 1, 1, 1, 1)?;
                     if let Some(bias) = bias {
                         want = want.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;

@@ -218,13 +218,8 @@ fn block_sizes_and_threads() {
         let conv = Conv3x3::new(&wt, None, tier, tile)
             .unwrap()
             .with_tiles_per_block(tpb);
-        for threads in [1, 2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let y = pool
-                .install(|| conv.forward(&x))
+        for threads in crate::testing::thread_counts([1, 2, 3]) {
+            let y = crate::testing::on_threads(threads, || conv.forward(&x))
                 .unwrap()
                 .flatten_all()
                 .unwrap()
@@ -381,6 +376,10 @@ fn accuracy_vs_f64_direct() {
 }
 
 #[test]
+#[cfg_attr(
+    target_family = "wasm",
+    ignore = "about several threads, which wasm32 has not"
+)]
 fn each_thread_gets_an_equal_share_of_tiles() {
     // The tile counts of the model's levels at 128x256 and 384x1248, and ragged ones.
     let wt = Tensor::zeros((8, 128, 3, 3), DType::F32, &Device::Cpu).unwrap();
@@ -461,6 +460,10 @@ fn filters_are_transformed_on_the_first_call() {
 /// takes up while a transform waits on it (as for callers sharing a model),
 /// neither deadlock nor give other bits than a lone first call.
 #[test]
+#[cfg_attr(
+    target_family = "wasm",
+    ignore = "about several threads, which wasm32 has not"
+)]
 fn racing_first_calls_give_a_lone_calls_bits() {
     let [x, wt, bias] = random_problem(&mut Rng::new(78), [1, 96, 64, 8, 8], 0.2);
     let pool = rayon::ThreadPoolBuilder::new()
