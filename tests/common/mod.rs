@@ -64,7 +64,8 @@ pub fn exclusive() -> MutexGuard<'static, ()> {
 /// The model of `case-a/checkpoint.pth` on `isa`, built once per tier and test
 /// binary.
 pub fn model_on(isa: Isa) -> &'static MCStereo {
-    static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] = [const { OnceLock::new() }; 4];
+    static MODELS: [OnceLock<MCStereo>; Isa::ALL.len()] =
+        [const { OnceLock::new() }; Isa::ALL.len()];
     let slot = Isa::ALL.iter().position(|&i| i == isa).expect("a tier");
     MODELS[slot].get_or_init(|| {
         let path = fixture_path("case-a", "checkpoint.pth");

@@ -3,6 +3,8 @@
 // page never freezes. Every error is the library's one-line message.
 import init, { Input, Model } from "./pkg/mcstereo_web.js";
 
+// The module's exports; its memory only grows, so its size after a run is
+// the peak of every run so far.
 const ready = init();
 let model = null;
 let modelKey = null;
@@ -39,7 +41,7 @@ function outputs(result, job) {
 
 self.onmessage = async ({ data: job }) => {
   try {
-    await ready;
+    const wasm = await ready;
     const left = new Input(job.left.bytes, job.left.name);
     const right = new Input(job.right.bytes, job.right.name);
     const m = load(job);
@@ -52,7 +54,8 @@ self.onmessage = async ({ data: job }) => {
     const out = outputs(result, job);
     result.free();
     const buffers = Object.values(out).filter((v) => v && v.buffer).map((v) => v.buffer);
-    post({ type: "done", ms, iters: job.iters, isa: m.isa(), ...out }, buffers);
+    const memory = wasm.memory.buffer.byteLength;
+    post({ type: "done", ms, memory, iters: job.iters, isa: m.isa(), ...out }, buffers);
   } catch (e) {
     post({ type: "error", message: e instanceof Error ? e.message : String(e) });
   }
