@@ -1,8 +1,11 @@
 //! The byte encoders a caller without files uses (the browser page, web/):
 //! each gives the bytes of the file its writer writes, so a download from the
-//! page is the file `mcstereo infer` would have written; the PLY is read back
-//! by a PLY reader that is not ours, and the .npy by NumPy's format as npyz
-//! reads it.
+//! page is the file `mcstereo infer` would have written. The PLY is read back
+//! by a PLY reader that is not ours; the .npy and the PNG by the library's
+//! readers, against values worked out by hand (the browser test reads the
+//! page's .npy with NumPy).
+
+use std::path::Path;
 
 use mcstereo::geometry::{encode_ply, write_ply, Point};
 use mcstereo::io::{encode_kitti_png, encode_npy_map, write_kitti_png, write_npy_map};
@@ -17,30 +20,35 @@ fn map() -> FloatMap {
     FloatMap::disparity(Size::new(3, 2), data).unwrap()
 }
 
+/// The bytes of `encode(map)`, checked to be those of the file `write` writes.
+fn encoded_as_written(
+    name: &str,
+    write: fn(&Path, &FloatMap) -> mcstereo::Result<()>,
+    encode: fn(&FloatMap) -> mcstereo::Result<Vec<u8>>,
+) -> Vec<u8> {
+    let dir = TempDir::new("encode");
+    let path = dir.join(name);
+    write(&path, &map()).unwrap();
+    let bytes = encode(&map()).unwrap();
+    assert_eq!(bytes, std::fs::read(&path).unwrap(), "{name}");
+    bytes
+}
+
 #[test]
 fn the_npy_bytes_are_the_written_file() {
-    let dir = TempDir::new("encode-npy");
-    let path = dir.join("d.npy");
-    write_npy_map(&path, &map()).unwrap();
-    assert_eq!(
-        encode_npy_map(&map()).unwrap(),
-        std::fs::read(&path).unwrap()
-    );
-    let (shape, values) =
-        mcstereo::io::decode_npy_f32(&encode_npy_map(&map()).unwrap(), "<bytes>").unwrap();
+    let bytes = encoded_as_written("d.npy", |p, m| write_npy_map(p, m), encode_npy_map);
+    let (shape, values) = mcstereo::io::decode_npy_f32(&bytes, "<bytes>").unwrap();
     assert_eq!(shape, [3, 2]);
     assert_eq!(values[..2], [0.5, 12.25]);
 }
 
 #[test]
 fn the_kitti_png_bytes_are_the_written_file() {
-    let dir = TempDir::new("encode-png");
-    let path = dir.join("d.png");
-    write_kitti_png(&path, &map()).unwrap();
-    assert_eq!(
-        encode_kitti_png(&map()).unwrap(),
-        std::fs::read(&path).unwrap()
-    );
+    let bytes = encoded_as_written("d.png", |p, m| write_kitti_png(p, m), encode_kitti_png);
+    let back = mcstereo::io::decode_kitti_png(&bytes, "<bytes>").unwrap();
+    // round(d * 256) clamped to 1..=65535, 0 (read back as NaN) for unknown.
+    let want = [0.5, 12.25, f32::NAN, 255.99609, 255.99609, 1.0 / 256.0];
+    assert_eq!(format!("{:?}", back.data), format!("{want:?}"));
 }
 
 #[test]

@@ -4,7 +4,8 @@ Serves web/www from a local static server, feeds the page the case-b pair and
 the case-a checkpoint through its file pickers, saves the disparity through
 its .npy download link and compares it with `mcstereo infer` on the portable
 tier; then checks that a bad checkpoint and a pair of two sizes show the
-library's message on the page. Usage (what .ci/web runs):
+library's message on the page, and that stop ends a run and the next one
+works. Usage (what .ci/web runs):
 
     python web/tests/browser_test.py --chromium /usr/bin/chromium --mcstereo target/release/mcstereo
 
@@ -121,6 +122,22 @@ def check_errors(page, mcstereo, tmp, left, right, other_size):
         sys.exit(f"browser_test: the page said {message!r}, not {want!r}")
 
 
+def check_stop(page, left, right, weights):
+    """Stop during a run ends it; the next run starts a new worker and finishes."""
+    for field, path in [("#left", left), ("#right", right), ("#weights", weights)]:
+        page.set_input_files(field, str(path))
+    page.fill("#iters", str(CASE_B_ITERS))
+    page.click("#run")
+    page.wait_for_function("document.getElementById('progress').value >= 1", timeout=RUN_TIMEOUT_MS)
+    page.click("#stop")
+    if page.text_content("#status") != "stopped" or page.is_disabled("#run"):
+        sys.exit(f"browser_test: stop left {page.text_content('#status')!r}")
+    message, _ = run_page(page, left, right, [weights], 2)
+    if message:
+        sys.exit(f"browser_test: the run after a stop failed: {message}")
+    print(f"after a stop: {page.text_content('#status')}")
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--chromium", required=True)
@@ -149,6 +166,8 @@ def main():
             sys.exit(f"browser_test: the native binary failed: {cli.stderr}")
         compare(page, out, tmp)
         check_errors(page, args.mcstereo, tmp, left, right, need(case_a / "right.png", "case-a"))
+        check_stop(page, left, right, weights)
+        page.screenshot(path=str(ROOT / "target" / "web-page.png"), full_page=True)
         browser.close()
     server.shutdown()
     print("browser_test: ok")

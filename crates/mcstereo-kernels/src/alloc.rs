@@ -63,11 +63,11 @@ pub fn malloc_free_bytes() -> usize {
     0
 }
 
-#[cfg(test)]
+// Only glibc answers; elsewhere both functions are constants.
+#[cfg(all(test, target_os = "linux", target_env = "gnu"))]
 mod tests {
     use super::*;
 
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
     #[test]
     fn glibc_answers() {
         // A freed block large enough to stay on the heap shows as free bytes.
