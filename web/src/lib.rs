@@ -98,14 +98,6 @@ impl Input {
         let image = decode_image(Cursor::new(bytes), name).map_err(message)?;
         Ok(Input { image })
     }
-
-    pub fn width(&self) -> usize {
-        self.image.size.width
-    }
-
-    pub fn height(&self) -> usize {
-        self.image.size.height
-    }
 }
 
 /// A run's outputs: the disparity, its confidence and the left image's colours.
@@ -124,11 +116,6 @@ impl Disparity {
 
     pub fn height(&self) -> usize {
         self.disparity.size.height
-    }
-
-    /// The disparity in pixels, row-major.
-    pub fn values(&self) -> Vec<f32> {
-        self.disparity.data.clone()
     }
 
     /// The disparity in turbo (near is red), as RGBA for an `ImageData`.

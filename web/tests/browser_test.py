@@ -57,11 +57,12 @@ def need(path: Path, what: str) -> Path:
     return path
 
 
-def run_page(page, left, right, weights, iters):
+def run_page(page, left, right, weights, iters, calib=None):
     """Sets the files, runs, and waits for either a result or an error."""
     page.set_input_files("#left", str(left))
     page.set_input_files("#right", str(right))
     page.set_input_files("#weights", [str(w) for w in weights])
+    page.set_input_files("#calib", [str(calib)] if calib else [])
     page.fill("#iters", str(iters))
     page.evaluate("document.getElementById('error').textContent = ''")
     page.evaluate("document.getElementById('status').textContent = ''")
@@ -75,21 +76,31 @@ def run_page(page, left, right, weights, iters):
     return page.text_content("#error"), time.monotonic() - started
 
 
-def native(mcstereo, left, right, weights, iters, out, threads=None):
+def native(mcstereo, left, right, weights, iters, out, extra=()):
     env = {**os.environ, "MCSTEREO_ISA": "portable"}
     cmd = [str(mcstereo), "infer", "--weights", str(weights), "--left", str(left),
-           "--right", str(right), "--iters", str(iters), "--output", str(out)]
-    if threads:
-        cmd += ["--threads", str(threads)]
+           "--right", str(right), "--iters", str(iters), "--output", str(out), *extra]
     return subprocess.run(cmd, env=env, capture_output=True, text=True)
+
+
+def download(page, link, path):
+    with page.expect_download() as d:
+        page.click(link)
+    d.value.save_as(path)
+    return path
+
+
+def read_ply(path):
+    """The vertices of a binary little-endian x, y, z float, r, g, b uchar PLY."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    vertex = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "u1", 3)])
+    return data[:end], np.frombuffer(data[end:], dtype=vertex)
 
 
 def compare(page, native_npy, tmp):
     """The page's .npy download against the native one."""
-    with page.expect_download() as download:
-        page.click("#npy")
-    got_path = tmp / "page.npy"
-    download.value.save_as(got_path)
+    got_path = download(page, "#npy", tmp / "page.npy")
     got, want = np.load(got_path), np.load(native_npy)
     if got.shape != want.shape or got.dtype != np.float32:
         sys.exit(f"browser_test: the page gave {got.dtype} {got.shape}, native {want.dtype} {want.shape}")
@@ -102,6 +113,40 @@ def compare(page, native_npy, tmp):
     # from the native portable tier (see docs/web.md), so not bit for bit.
     if within < 0.995:
         sys.exit(f"browser_test: only {100 * within:.2f} % within 0.01 px (bound 99.5 %)")
+    return got
+
+
+# f = 100 px, principal point (80, 48), doffs 2 px, baseline 50 mm, for 160x96.
+CALIB = "cam0=[100 0 80; 0 100 48; 0 0 1]\ncam1=[100 0 82; 0 100 48; 0 0 1]\ndoffs=2\nbaseline=50\nwidth=160\nheight=96\n"
+
+
+def check_converted_and_cloud(page, args, tmp, left, right, weights, first):
+    """A converted folder's two files give the .pth's disparity bit for bit; with
+    a calibration, the page's PLY has the native `--ply`'s header and points."""
+    folder = tmp / "converted"
+    subprocess.run([args.mcstereo, "convert", str(weights), str(folder)], check=True, capture_output=True)
+    calib = tmp / "calib.txt"
+    calib.write_text(CALIB)
+    files = [folder / "model.safetensors", folder / "config.json"]
+    message, _ = run_page(page, left, right, files, CASE_B_ITERS, calib)
+    if message:
+        sys.exit(f"browser_test: the converted folder failed: {message}")
+    again = np.load(download(page, "#npy", tmp / "converted.npy"))
+    if not np.array_equal(again, first):
+        sys.exit("browser_test: the converted folder gave another disparity than the .pth")
+    header, got = read_ply(download(page, "#ply", tmp / "page.ply"))
+    cli = native(args.mcstereo, left, right, weights, CASE_B_ITERS, tmp / "n.npy",
+                 ["--calib", str(calib), "--ply", str(tmp / "native.ply")])
+    if cli.returncode != 0:
+        sys.exit(f"browser_test: the native --ply failed: {cli.stderr}")
+    want_header, want = read_ply(tmp / "native.ply")
+    if header != want_header or not np.array_equal(got["rgb"], want["rgb"]):
+        sys.exit(f"browser_test: the PLY differs: {header!r} against {want_header!r}")
+    worst = max(float(np.max(np.abs(got[k] - want[k]) / np.maximum(np.abs(want[k]), 1))) for k in "xyz")
+    print(f"converted folder: bit-identical to the .pth; PLY of {len(got)} points, "
+          f"worst relative coordinate difference {worst:.2g} against native")
+    if worst > 1e-4:
+        sys.exit("browser_test: the PLY's points are off")
 
 
 def check_errors(page, mcstereo, tmp, left, right, other_size):
@@ -164,7 +209,8 @@ def main():
         cli = native(args.mcstereo, left, right, weights, CASE_B_ITERS, out)
         if cli.returncode != 0:
             sys.exit(f"browser_test: the native binary failed: {cli.stderr}")
-        compare(page, out, tmp)
+        first = compare(page, out, tmp)
+        check_converted_and_cloud(page, args, tmp, left, right, weights, first)
         check_errors(page, args.mcstereo, tmp, left, right, need(case_a / "right.png", "case-a"))
         check_stop(page, left, right, weights)
         page.screenshot(path=str(ROOT / "target" / "web-page.png"), full_page=True)

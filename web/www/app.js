@@ -121,8 +121,12 @@ function show(m) {
 for (const id of ["left", "right", "weights", "calib"]) {
   $(id).addEventListener("change", (e) => {
     const files = [...e.target.files];
-    if (id === "left" || id === "right") inputs[id] = files[0] || null;
-    else take(files);
+    // A picker's new choice replaces its old one, an empty one clears it.
+    if (id === "weights") {
+      inputs.weights = null;
+      inputs.config = null;
+      take(files);
+    } else inputs[id] = files[0] || null;
     showChosen();
   });
 }

@@ -26,7 +26,6 @@ function outputs(result, job) {
   const out = {
     width: result.width(),
     height: result.height(),
-    values: result.values(),
     turbo: result.turbo(),
     confidence: result.confidence(),
     npy: result.npy(),
