@@ -47,7 +47,8 @@ fn the_kitti_png_bytes_are_the_written_file() {
     let bytes = encoded_as_written("d.png", |p, m| write_kitti_png(p, m), encode_kitti_png);
     let back = mcstereo::io::decode_kitti_png(&bytes, "<bytes>").unwrap();
     // round(d * 256) clamped to 1..=65535, 0 (read back as NaN) for unknown.
-    let want = [0.5, 12.25, f32::NAN, 255.99609, 255.99609, 1.0 / 256.0];
+    let top = 65535.0 / 256.0;
+    let want = [0.5, 12.25, f32::NAN, top, top, 1.0 / 256.0];
     assert_eq!(format!("{:?}", back.data), format!("{want:?}"));
 }
 
