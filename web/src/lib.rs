@@ -13,6 +13,9 @@ use mcstereo::io::{FloatMap, StereoImage};
 use mcstereo::predict::{predict, Request};
 use mcstereo::MCStereo;
 use wasm_bindgen::prelude::*;
+/// `initThreadPool(n)` for the page: rayon's global pool on n Web Workers.
+#[cfg(feature = "threads")]
+pub use wasm_bindgen_rayon::init_thread_pool;
 
 /// The library's message as the page shows it.
 fn message(e: mcstereo::Error) -> JsError {

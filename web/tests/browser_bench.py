@@ -1,6 +1,7 @@
 """The README's browser numbers: the page in headless Chromium on the case-a
-pair (128x256) at 32 iterations, against `mcstereo bench` on one thread on
-the same machine. Prints the model's time in the worker for each run (the
+pair (128x256) at 32 iterations, served plainly (one thread) and cross-origin
+isolated (the threaded build, a thread per core), against `mcstereo bench`
+on one thread on the same machine. Prints the model's time in the worker for each run (the
 first one loads the checkpoint before it; the time covers the run alone),
 the WebAssembly memory after the runs (it only grows: the peak) and the
 Chromium processes' peak resident memory as Linux counts it.
@@ -44,19 +45,20 @@ def main():
     case = PARITY / "case-a"
     left, right = need(case / "left.png", "case-a"), need(case / "right.png", "case-a")
     weights = need(case / "checkpoint.pth", "the case-a checkpoint")
-    server, url = serve()
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=args.chromium, headless=True)
-        page = browser.new_page()
-        page.goto(url)
-        for run in range(RUNS):
-            message, _ = run_page(page, left, right, [weights], 32)
-            if message:
-                raise SystemExit(f"browser_bench: {message}")
-            print(f"page run {run + 1}: {page.text_content('#status')}")
-        print(f"largest Chromium process peak RSS: {chromium_peak_kib() / 1024:.0f} MiB")
-        browser.close()
-    server.shutdown()
+    for isolated in [False, True]:
+        server, url = serve(isolated)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=args.chromium, headless=True)
+            page = browser.new_page()
+            page.goto(url)
+            for run in range(RUNS):
+                message, _ = run_page(page, left, right, [weights], 32)
+                if message:
+                    raise SystemExit(f"browser_bench: {message}")
+                print(f"page run {run + 1}, isolated {isolated}: {page.text_content('#status')}")
+            print(f"largest Chromium process peak RSS: {chromium_peak_kib() / 1024:.0f} MiB")
+            browser.close()
+        server.shutdown()
     for isa in ["portable", ""]:
         env = {**os.environ, "MCSTEREO_ISA": isa}
         cmd = [args.mcstereo, "bench", "--weights", str(weights), "--height", "128",

@@ -44,8 +44,17 @@ class Handler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-def serve():
-    handler = functools.partial(Handler, directory=str(WWW))
+class IsolatedHandler(Handler):
+    """Serves the page cross-origin isolated, as shared memory (threads) needs."""
+
+    def end_headers(self):
+        self.send_header("Cross-Origin-Opener-Policy", "same-origin")
+        self.send_header("Cross-Origin-Embedder-Policy", "require-corp")
+        super().end_headers()
+
+
+def serve(isolated=False):
+    handler = functools.partial(IsolatedHandler if isolated else Handler, directory=str(WWW))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return server, f"http://127.0.0.1:{server.server_address[1]}/"
@@ -183,6 +192,27 @@ def check_stop(page, left, right, weights):
     print(f"after a stop: {page.text_content('#status')}")
 
 
+def check_threads(browser, left, right, weights, one_thread, tmp):
+    """Cross-origin isolated, the page runs the threaded build on several threads,
+    within tests/parity.rs's case-b bound of the one-thread page."""
+    need(WWW / "pkg-threads" / "mcstereo_web_bg.wasm", "the threaded build (web/build.sh threads)")
+    server, url = serve(isolated=True)
+    page = browser.new_page(accept_downloads=True)
+    page.goto(url)
+    message, _ = run_page(page, left, right, [weights], CASE_B_ITERS)
+    status = page.text_content("#status")
+    if message or " 1 thread(s)" in status:
+        sys.exit(f"browser_test: isolated, the page said {message or status!r}")
+    got = np.load(download(page, "#npy", tmp / "threads.npy"))
+    within = float(np.mean(np.abs(got.astype(np.float64) - one_thread) <= 0.01))
+    print(f"threads: {status}; {100 * within:.2f} % within 0.01 px of one thread, "
+          f"bit-identical: {bool(np.array_equal(got, one_thread))}")
+    if within < 0.995:
+        sys.exit("browser_test: the threaded page is off")
+    page.close()
+    server.shutdown()
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--chromium", required=True)
@@ -213,6 +243,7 @@ def main():
         check_converted_and_cloud(page, args, tmp, left, right, weights, first)
         check_errors(page, args.mcstereo, tmp, left, right, need(case_a / "right.png", "case-a"))
         check_stop(page, left, right, weights)
+        check_threads(browser, left, right, weights, first, tmp)
         page.screenshot(path=str(ROOT / "target" / "web-page.png"), full_page=True)
         browser.close()
     server.shutdown()

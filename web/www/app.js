@@ -114,7 +114,7 @@ function show(m) {
   $("downloads").hidden = false;
   showCloud($("cloud"), m.positions, m.colors);
   $("status").textContent = `done: ${m.width}x${m.height}, ${m.iters} iterations in ` +
-    `${(m.ms / 1000).toFixed(2)} s on the ${m.isa} tier, one thread; ` +
+    `${(m.ms / 1000).toFixed(2)} s on the ${m.isa} tier, ${m.threads} thread(s); ` +
     `memory of the module ${(m.memory / 2 ** 20).toFixed(0)} MiB`;
 }
 

@@ -1,22 +1,36 @@
 // The model's thread: loads the checkpoint (kept for the next run while the
 // same file is given), runs the pair and posts the outputs back, so that the
 // page never freezes. Every error is the library's one-line message.
-import init, { Input, Model } from "./pkg/mcstereo_web.js";
-
+// The threaded build (web/build.sh threads) where the page is cross-origin
+// isolated, which shared memory needs, and it was built; else one thread.
+let pkg = null;
+let threads = 1;
 // The module's exports; its memory only grows, so its size after a run is
 // the peak of every run so far.
-const ready = init();
+const ready = load();
 let model = null;
 let modelKey = null;
 
 const post = (m, transfer = []) => self.postMessage(m, transfer);
 
-function load(job) {
+async function load() {
+  const built = async () => (await fetch("pkg-threads/mcstereo_web.js", { method: "HEAD" })).ok;
+  const threaded = self.crossOriginIsolated && (await built());
+  pkg = await import(threaded ? "./pkg-threads/mcstereo_web.js" : "./pkg/mcstereo_web.js");
+  const wasm = await pkg.default();
+  if (threaded) {
+    threads = navigator.hardwareConcurrency;
+    await pkg.initThreadPool(threads);
+  }
+  return wasm;
+}
+
+function loadModel(job) {
   if (model && modelKey === job.weightsKey) return model;
   if (model) model.free();
   model = null;
   post({ type: "status", text: "loading the checkpoint…" });
-  model = new Model(job.weights.bytes, job.weights.name, job.config);
+  model = new pkg.Model(job.weights.bytes, job.weights.name, job.config);
   modelKey = job.weightsKey;
   return model;
 }
@@ -41,9 +55,9 @@ function outputs(result, job) {
 self.onmessage = async ({ data: job }) => {
   try {
     const wasm = await ready;
-    const left = new Input(job.left.bytes, job.left.name);
-    const right = new Input(job.right.bytes, job.right.name);
-    const m = load(job);
+    const left = new pkg.Input(job.left.bytes, job.left.name);
+    const right = new pkg.Input(job.right.bytes, job.right.name);
+    const m = loadModel(job);
     post({ type: "status", text: `running on the ${m.isa()} tier…` });
     const started = performance.now();
     const result = m.run(left, right, job.iters, (i, n) => post({ type: "progress", i, n }));
@@ -54,7 +68,7 @@ self.onmessage = async ({ data: job }) => {
     result.free();
     const buffers = Object.values(out).filter((v) => v && v.buffer).map((v) => v.buffer);
     const memory = wasm.memory.buffer.byteLength;
-    post({ type: "done", ms, memory, iters: job.iters, isa: m.isa(), ...out }, buffers);
+    post({ type: "done", ms, memory, threads, iters: job.iters, isa: m.isa(), ...out }, buffers);
   } catch (e) {
     post({ type: "error", message: e instanceof Error ? e.message : String(e) });
   }
