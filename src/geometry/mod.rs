@@ -14,6 +14,6 @@ pub use calib::{Calibration, CalibrationFile};
 pub use calib_formats::write_rectified_calib;
 pub use depth::depth_map;
 pub use lr_check::{consistency_mask, invalidate};
-pub use ply::{check_max_depth, point_cloud, write_ply, Point};
+pub use ply::{check_max_depth, encode_ply, point_cloud, write_ply, Point};
 pub use rectify::Rectifier;
 pub use rig::{Camera, Distortion, Extrinsics, Rectification, Rig};
