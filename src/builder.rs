@@ -7,7 +7,7 @@ use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 
 use crate::checkpoint::pretrained::{read_config, resolve};
-use crate::checkpoint::weights::{model_tensors, StateDict};
+use crate::checkpoint::weights::{inferred_model_tensors, model_tensors, StateDict};
 use crate::error::{Error, Result};
 use crate::model::config::{Config, Precision};
 use crate::model::{check_threads, Network};
@@ -87,8 +87,9 @@ impl Builder {
     }
 
     /// The architecture a single weights file is checked against, instead of
-    /// the released one ([`Config::default`]). A folder's config.json is its
-    /// own: giving both is an error.
+    /// the one read off its keys and shapes (the original's
+    /// `--feature_extractor`, `--n_gru_layers` and `--hidden_dims`; the rest
+    /// as released). A folder's config.json is its own: giving both is an error.
     pub fn config(mut self, config: Config) -> Self {
         self.config = Some(config);
         self
@@ -122,25 +123,22 @@ impl Builder {
                     "a model folder has its own config.json; a config was also given",
                 ))
             }
-            (Some(path), None) => read_config(path)?,
-            (None, Some(cfg)) => cfg.clone(),
-            (None, None) => Config::default(),
+            (Some(path), None) => Some(read_config(path)?),
+            (None, cfg) => cfg.clone(),
         };
-        let cfg = self.with_precision(cfg);
-        self.load_file(&weights, &cfg)
+        self.load_file(&weights, cfg)
             .map_err(|e| blame_config(e, config_file.as_deref()))
     }
 
     /// Loads the weights of a checkpoint's bytes (say, from the network): a
     /// `.pth` or a `.safetensors`, told apart by their first bytes, checked
-    /// against the config given with [`Builder::config`], else the released
-    /// one ([`Config::default`]), as a single weights file is. `source`
-    /// names them in errors (a file name, or `<bytes>`).
+    /// against the config given with [`Builder::config`], else the one read
+    /// off them, as a single weights file is. `source` names them in errors
+    /// (a file name, or `<bytes>`).
     pub fn load_bytes(self, bytes: &[u8], source: impl AsRef<Path>) -> Result<MCStereo> {
         self.check_options()?;
-        let cfg = self.with_precision(self.config.clone().unwrap_or_default());
         let source = source.as_ref();
-        self.load_tensors(source, &cfg, || {
+        self.load_tensors(source, self.config.clone(), || {
             crate::checkpoint::weights::decode_state_dict(bytes, source, &self.device)
         })
     }
@@ -153,24 +151,32 @@ impl Builder {
         self.finish(&cfg, vb)
     }
 
-    fn load_file(&self, weights: &Path, cfg: &Config) -> Result<MCStereo> {
+    fn load_file(&self, weights: &Path, cfg: Option<Config>) -> Result<MCStereo> {
         self.load_tensors(weights, cfg, || {
             crate::checkpoint::weights::read_state_dict(weights, &self.device)
         })
     }
 
-    /// The model of `cfg` with the tensors `read` gives, of `source`.
+    /// The model of `cfg`, or of the architecture the tensors show without
+    /// one, with the tensors `read` gives, of `source`.
     fn load_tensors(
         &self,
         source: &Path,
-        cfg: &Config,
+        cfg: Option<Config>,
         read: impl FnOnce() -> Result<StateDict>,
     ) -> Result<MCStereo> {
-        // Before the weights: a config that describes no model has no schema to check.
-        cfg.validate()?;
-        let tensors = model_tensors(source, read()?, cfg, self.allow_nonfinite)?;
+        let (cfg, tensors) = match cfg {
+            Some(cfg) => {
+                // Before the weights: a config that describes no model has no schema to check.
+                cfg.validate()?;
+                let tensors = model_tensors(source, read()?, &cfg, self.allow_nonfinite)?;
+                (cfg, tensors)
+            }
+            None => inferred_model_tensors(source, read()?, self.allow_nonfinite)?,
+        };
+        let cfg = self.with_precision(cfg);
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &self.device);
-        self.finish(cfg, vb)
+        self.finish(&cfg, vb)
     }
 
     fn finish(&self, cfg: &Config, vb: VarBuilder) -> Result<MCStereo> {

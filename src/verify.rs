@@ -239,11 +239,9 @@ fn stages(model: &MCStereo, dump: &Dump) -> Result<Vec<StageError>> {
         "init_topk_index",
     )?);
     let load = |l: usize, j: usize| dump.load(&format!("cnet_{l}_{j}"));
-    let dumped_cnet = [
-        [load(0, 0)?, load(0, 1)?],
-        [load(1, 0)?, load(1, 1)?],
-        [load(2, 0)?, load(2, 1)?],
-    ];
+    let dumped_cnet = (0..model.config().n_gru_layers)
+        .map(|l| Ok([load(l, 0)?, load(l, 1)?]))
+        .collect::<Result<_>>()?;
     rows.extend(iterations(model, dump, &dumped_volume, &dumped_cnet)?);
     Ok(rows)
 }
@@ -266,7 +264,9 @@ fn iterations(
     for i in dump.full_iterations() {
         let disp_topk = dump.load(&it(i, "in_disp_topk"))?;
         let load_net = |l: usize| dump.load(&it(i, &format!("in_net{l}")));
-        let mut hidden = [load_net(0)?, load_net(1)?, load_net(2)?];
+        let mut hidden = (0..model.config().n_gru_layers)
+            .map(load_net)
+            .collect::<Result<Vec<_>>>()?;
         let step = Step {
             index: i,
             gates: &mut block_gates,
@@ -319,7 +319,7 @@ impl Probe for DumpProbe<'_> {
         self.swap("lookup", corr, "in_corr")
     }
 
-    fn hidden(&mut self, net: &[Tensor; 3]) -> Result<()> {
+    fn hidden(&mut self, net: &[Tensor]) -> Result<()> {
         for (l, h) in net.iter().enumerate() {
             let (stage, name) = (format!("net{l}"), format!("out_net{l}"));
             let row = compare(it(self.i, &stage), h, self.dump, &it(self.i, &name))?;
@@ -390,9 +390,10 @@ fn count_differing(ours: &Tensor, theirs: &Tensor) -> Result<usize> {
         .count())
 }
 
-/// The number of iterations the dump ran (its highest `itNN_disp_up` + 1).
+/// The number of iterations the dump ran (its highest `itNN_in_disp_topk`
+/// + 1; a lean dump keeps `itNN_disp_up` only where it keeps everything).
 pub fn dumped_iterations(dump: &Dump) -> usize {
     (0..10_000)
-        .take_while(|&i| dump.has(&it(i, "disp_up")))
+        .take_while(|&i| dump.has(&it(i, "in_disp_topk")))
         .count()
 }

@@ -16,7 +16,7 @@ use sha2::{Digest, Sha256};
 
 use crate::atomic::{in_place, write_atomic};
 use crate::checkpoint::pretrained::{CONFIG_FILE, WEIGHTS_FILE};
-use crate::checkpoint::weights::read_model_tensors;
+use crate::checkpoint::weights::{inferred_model_tensors, read_model_tensors, read_state_dict};
 use crate::error::{Error, Result};
 use crate::model::config::Config;
 
@@ -33,26 +33,39 @@ pub struct ConvertSummary {
 }
 
 /// Validates `input` strictly against `cfg`, then writes `out_dir/model.safetensors`
-/// (only the tensors the model reads, keys without `module.`) and
+/// (the tensors of the original's modules, keys without `module.`) and
 /// `out_dir/config.json`, both or neither. NaN or infinite weights are refused.
 pub fn convert(input: &Path, out_dir: &Path, cfg: &Config) -> Result<ConvertSummary> {
-    convert_with(input, out_dir, cfg, false)
+    convert_with(input, out_dir, Some(cfg), false)
 }
 
-/// [`convert`], copying NaN or infinite weights when `allow_nonfinite`.
+/// [`convert`] against `cfg`, or without one against the architecture read
+/// off the checkpoint's keys and shapes, which config.json then holds;
+/// copies NaN or infinite weights when `allow_nonfinite`.
 pub fn convert_with(
     input: &Path,
     out_dir: &Path,
-    cfg: &Config,
+    cfg: Option<&Config>,
     allow_nonfinite: bool,
 ) -> Result<ConvertSummary> {
-    cfg.validate()?;
+    if let Some(cfg) = cfg {
+        cfg.validate()?;
+    }
     refuse_overwriting_input(input, out_dir)?;
-    let tensors = read_model_tensors(input, cfg, &Device::Cpu, allow_nonfinite)?;
+    let (cfg, tensors) = match cfg {
+        Some(cfg) => {
+            let tensors = read_model_tensors(input, cfg, &Device::Cpu, allow_nonfinite)?;
+            (cfg.clone(), tensors)
+        }
+        None => {
+            let tensors = read_state_dict(input, &Device::Cpu)?;
+            inferred_model_tensors(input, tensors, allow_nonfinite)?
+        }
+    };
     let sorted: BTreeMap<String, Tensor> = tensors.into_iter().collect();
     let bytes = safetensors::tensor::serialize(sorted.iter(), None)
         .map_err(|e| Error::weights(input, format!("cannot serialise: {e}")))?;
-    let json = serde_json::to_string_pretty(cfg)
+    let json = serde_json::to_string_pretty(&cfg)
         .map_err(|e| Error::config(out_dir.join(CONFIG_FILE), e.to_string()))?;
     let files = [
         (WEIGHTS_FILE, bytes.as_slice()),

@@ -4,6 +4,7 @@
 //! weights, the converter ([`convert`]), and where a model's files are, the
 //! hub included ([`pretrained`]).
 
+mod architecture;
 pub mod convert;
 mod finite;
 mod pickle;

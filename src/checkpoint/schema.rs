@@ -3,13 +3,17 @@
 //! the config. Worked out from the config alone, so checking a file costs no
 //! model construction (building one just to record what it asks for spent a
 //! third of the load time transforming weights). A test builds the model with a
-//! recording VarBuilder and checks that it asks for exactly these tensors.
+//! recording VarBuilder and checks that it asks for exactly these tensors, but
+//! for those the original builds and never runs with fewer than 3 GRU levels
+//! (gru16, gru32, the ResNet `cnet`'s deeper layers), which a checkpoint holds.
 
 use std::collections::BTreeMap;
 
 use candle_core::Shape;
 
-use crate::model::config::{Config, UpdateBlockConfig};
+use crate::model::config::{Config, FeatureExtractor, UpdateBlockConfig};
+use crate::model::resnet::{self, FEATURE_WIDTH, LAYER_WIDTHS, STEM_WIDTH};
+use crate::model::update::gru_inputs;
 
 /// Widths the original fixes in `core/update.py` rather than deriving from its
 /// arguments (mirrored in `model::update`).
@@ -28,9 +32,17 @@ pub fn expected_tensors(cfg: &Config) -> BTreeMap<String, Shape> {
         tensors: &mut tensors,
         prefix: String::new(),
     };
-    s.sub("fnet", |s| fnet(s, cfg));
-    s.sub("cnet", |s| cnet(s, cfg));
-    for (l, &h) in cfg.hidden_dims.iter().enumerate() {
+    match cfg.feature_extractor {
+        FeatureExtractor::ConvNext => {
+            s.sub("fnet", |s| fnet(s, cfg));
+            s.sub("cnet", |s| cnet(s, cfg));
+        }
+        FeatureExtractor::ResNet => {
+            s.sub("fnet", basic_encoder);
+            s.sub("cnet", |s| multi_basic_encoder(s, cfg));
+        }
+    }
+    for (l, &h) in cfg.hidden_dims[..cfg.n_gru_layers].iter().enumerate() {
         s.sub(&format!("context_zqr_convs.{l}"), |s| {
             s.conv(h, 3 * h, 3, true)
         });
@@ -136,36 +148,97 @@ fn cnet(s: &mut Schema, cfg: &Config) {
     let [h0, h1, h2] = cfg.hidden_dims;
     s.sub("backbone", |s| backbone(s, cfg));
     s.sub("conv1", |s| s.conv(d1, h1, 3, true));
-    s.sub("layer.0", |s| residual_block(s, d1, h2));
-    s.sub("layer.1", |s| residual_block(s, h2, h2));
-    for (name, dim) in [("outputs04", h0), ("outputs08", h1)] {
-        for j in 0..2 {
-            s.sub(&format!("{name}.{j}.0"), |s| residual_block(s, dim, dim));
-            s.sub(&format!("{name}.{j}.1"), |s| s.conv(dim, dim, 3, true));
-        }
-    }
+    s.sub("layer.0", |s| residual_block(s, (d1, h2, 2), true));
+    s.sub("layer.1", |s| residual_block(s, (h2, h2, 1), true));
+    output_heads(s, "outputs04", (h0, h0), true);
+    output_heads(s, "outputs08", (h1, h1), true);
+    output_heads(s, "outputs16", (h2, h2), false);
+}
+
+/// `{name}.{0,1}`: a batch-norm ResidualBlock (`c_in` wide) when
+/// `with_block`, then a 3x3 conv to `c_out`.
+fn output_heads(s: &mut Schema, name: &str, (c_in, c_out): (usize, usize), with_block: bool) {
     for j in 0..2 {
-        s.sub(&format!("outputs16.{j}"), |s| s.conv(h2, h2, 3, true));
+        if with_block {
+            s.sub(&format!("{name}.{j}.0"), |s| {
+                residual_block(s, (c_in, c_in, 1), true)
+            });
+            s.sub(&format!("{name}.{j}.1"), |s| s.conv(c_in, c_out, 3, true));
+        } else {
+            s.sub(&format!("{name}.{j}"), |s| s.conv(c_in, c_out, 3, true));
+        }
     }
 }
 
-/// RAFT's ResidualBlock with batch norm; a projection when the width changes.
-/// Its `norm3` is stored again as `downsample.1` and is not listed here.
-fn residual_block(s: &mut Schema, c_in: usize, c_out: usize) {
+/// RAFT's ResidualBlock, with batch norm (`batch`) or with instance norm,
+/// which has no tensors; a projection when the shape changes. Its `norm3` is
+/// stored again as `downsample.1` and is not listed here.
+fn residual_block(s: &mut Schema, (c_in, c_out, stride): (usize, usize, usize), batch: bool) {
+    let norm = |s: &mut Schema, name: &str| {
+        if batch {
+            s.sub(name, |s| s.batch_norm(c_out));
+        }
+    };
     s.sub("conv1", |s| s.conv(c_in, c_out, 3, true));
-    s.sub("norm1", |s| s.batch_norm(c_out));
+    norm(s, "norm1");
     s.sub("conv2", |s| s.conv(c_out, c_out, 3, true));
-    s.sub("norm2", |s| s.batch_norm(c_out));
-    if c_in != c_out {
+    norm(s, "norm2");
+    if c_in != c_out || stride != 1 {
         s.sub("downsample.0", |s| s.conv(c_in, c_out, 1, true));
-        s.sub("downsample.1", |s| s.batch_norm(c_out));
+        norm(s, "downsample.1");
     }
+}
+
+/// The stem and `layer1..layer3` that both ResNet encoders start with.
+fn resnet_trunk(s: &mut Schema, batch: bool) {
+    s.sub("conv1", |s| {
+        s.conv(3, STEM_WIDTH, resnet::STEM_KERNEL, true)
+    });
+    if batch {
+        s.sub("norm1", |s| s.batch_norm(STEM_WIDTH));
+    }
+    let mut c_in = STEM_WIDTH;
+    for (i, &dim) in LAYER_WIDTHS.iter().enumerate() {
+        let stride = resnet::layer_stride(i);
+        s.sub(&format!("layer{}.0", i + 1), |s| {
+            residual_block(s, (c_in, dim, stride), batch)
+        });
+        s.sub(&format!("layer{}.1", i + 1), |s| {
+            residual_block(s, (dim, dim, 1), batch)
+        });
+        c_in = dim;
+    }
+}
+
+/// The ResNet `fnet`: `BasicEncoder` with instance norm.
+fn basic_encoder(s: &mut Schema) {
+    resnet_trunk(s, false);
+    s.sub("conv2", |s| s.conv(LAYER_WIDTHS[2], FEATURE_WIDTH, 1, true));
+}
+
+/// The ResNet `cnet`: `MultiBasicEncoder` with batch norm, every layer and
+/// head the original builds (it runs those of the first `n_gru_layers` levels).
+fn multi_basic_encoder(s: &mut Schema, cfg: &Config) {
+    let width = LAYER_WIDTHS[2];
+    let [h0, h1, h2] = cfg.hidden_dims;
+    resnet_trunk(s, true);
+    for layer in ["layer4", "layer5"] {
+        s.sub(&format!("{layer}.0"), |s| {
+            residual_block(s, (width, width, 2), true)
+        });
+        s.sub(&format!("{layer}.1"), |s| {
+            residual_block(s, (width, width, 1), true)
+        });
+    }
+    output_heads(s, "outputs08", (width, h0), true);
+    output_heads(s, "outputs16", (width, h1), true);
+    output_heads(s, "outputs32", (width, h2), false);
 }
 
 fn update_block(s: &mut Schema, cfg: &Config, block: UpdateBlockConfig) {
     let [h0, h1, h2] = cfg.hidden_dims;
     let window = (2 * block.radius + 1) * block.peaks;
-    let motion = MOTION_OUT + h0;
+    let [gru08_in, gru16_in, gru32_in] = gru_inputs(cfg);
     s.sub("encoder", |s| {
         s.sub("convc1", |s| {
             s.conv(cfg.corr_levels * window, CORR_HIDDEN, 1, true)
@@ -178,9 +251,9 @@ fn update_block(s: &mut Schema, cfg: &Config, block: UpdateBlockConfig) {
         });
     });
     for (name, hidden, input) in [
-        ("gru08", h0, motion + h1),
-        ("gru16", h1, h0 + h2),
-        ("gru32", h2, h1),
+        ("gru08", h0, gru08_in),
+        ("gru16", h1, gru16_in),
+        ("gru32", h2, gru32_in),
     ] {
         for gate in ["convz", "convr", "convq"] {
             s.sub(&format!("{name}.{gate}"), |s| {
@@ -250,6 +323,55 @@ mod tests {
             expected_tensors(&Config::default()),
             asked_for(&Config::default())
         );
+    }
+
+    /// With fewer GRU levels, or the ResNet encoders, the model reads what
+    /// the schema lists but for the modules the original builds and never
+    /// runs: gru16 and gru32 past the levels, and the ResNet `cnet`'s deeper
+    /// layers and heads.
+    #[test]
+    fn the_model_reads_the_schema_but_the_modules_the_original_never_runs() {
+        use crate::model::config::FeatureExtractor::{ConvNext, ResNet};
+        let unused = |extractor, levels: usize| -> Vec<&str> {
+            let mut unused = Vec::new();
+            if levels < 3 {
+                unused.push(".gru32.");
+                unused.push(match extractor {
+                    ResNet => "cnet.layer5.",
+                    ConvNext => "cnet.layer.",
+                });
+                unused.push(match extractor {
+                    ResNet => "cnet.outputs32.",
+                    ConvNext => "cnet.outputs16.",
+                });
+            }
+            if levels < 2 {
+                unused.push(".gru16.");
+                unused.push(match extractor {
+                    ResNet => "cnet.layer4.",
+                    ConvNext => "cnet.conv1.",
+                });
+                unused.push(match extractor {
+                    ResNet => "cnet.outputs16.",
+                    ConvNext => "cnet.outputs08.",
+                });
+            }
+            unused
+        };
+        for extractor in [ConvNext, ResNet] {
+            for levels in 1..=3 {
+                let cfg = Config {
+                    feature_extractor: extractor,
+                    n_gru_layers: levels,
+                    hidden_dims: [128, 64, 128],
+                    ..Config::default()
+                };
+                let mut schema = expected_tensors(&cfg);
+                let prefixes = unused(extractor, levels);
+                schema.retain(|k, _| !prefixes.iter().any(|p| format!(".{k}").contains(p)));
+                assert_eq!(schema, asked_for(&cfg), "{extractor:?}, {levels} levels");
+            }
+        }
     }
 
     #[test]

@@ -195,9 +195,59 @@ fn check_safetensors_header(file: &mut impl Read, len: u64) -> std::result::Resu
     Ok(())
 }
 
+/// The architecture of `tensors` ([`super::architecture::infer`]) and the
+/// tensors its model reads, validated as [`validate`] does (its error names
+/// the architecture read), and checked to be finite unless
+/// `allow_nonfinite`. A state dict that shows no architecture of the
+/// original is refused in one line naming the first key or shape that does not fit.
+pub fn inferred_model_tensors(
+    source: &Path,
+    tensors: StateDict,
+    allow_nonfinite: bool,
+) -> Result<(Config, StateDict)> {
+    let refuse = |reason: String| {
+        Error::weights(
+            source,
+            format!("matches no architecture of MC-Stereo: it {reason}"),
+        )
+    };
+    let cfg = super::architecture::infer(&tensors).map_err(refuse)?;
+    cfg.validate()
+        .map_err(|e| refuse(format!("reads as {e}")))?;
+    let model = format!(
+        "the MC-Stereo model it reads as ({})",
+        describe_architecture(&cfg)
+    );
+    let tensors = validate_as(source, tensors, &cfg, &model)?;
+    if !allow_nonfinite {
+        super::finite::check_finite(source, &tensors)?;
+    }
+    Ok((cfg, tensors))
+}
+
+/// "resnet, 2 GRU levels, hidden dims 128/64/128" (1/4 level first).
+pub fn describe_architecture(cfg: &Config) -> String {
+    let [h0, h1, h2] = cfg.hidden_dims;
+    format!(
+        "{}, {} GRU levels, hidden dims {h0}/{h1}/{h2}",
+        cfg.feature_extractor.name(),
+        cfg.n_gru_layers
+    )
+}
+
 /// Checks `tensors` against what the model needs and drops the known extras.
 /// The error lists every problem: missing, unexpected, wrong shape, wrong dtype.
-pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<StateDict> {
+pub fn validate(path: &Path, tensors: StateDict, cfg: &Config) -> Result<StateDict> {
+    validate_as(path, tensors, cfg, "the MC-Stereo model")
+}
+
+/// [`validate`], its error saying the state dict does not match `model`.
+fn validate_as(
+    path: &Path,
+    mut tensors: StateDict,
+    cfg: &Config,
+    model: &str,
+) -> Result<StateDict> {
     let expected = expected_tensors(cfg);
     let mut problems = Vec::new();
     let missing: Vec<&String> = expected
@@ -234,10 +284,7 @@ pub fn validate(path: &Path, mut tensors: StateDict, cfg: &Config) -> Result<Sta
     if !problems.is_empty() {
         return Err(Error::weights(
             path,
-            format!(
-                "does not match the MC-Stereo model: {}",
-                cut_list(&problems, "; ")
-            ),
+            format!("does not match {model}: {}", cut_list(&problems, "; ")),
         ));
     }
     tensors.retain(|k, _| expected.contains_key(k));

@@ -1,11 +1,12 @@
-//! `mcstereo convert IN.pth OUT_DIR`.
+//! `mcstereo convert IN.pth OUT_DIR`: the architecture is read off the
+//! checkpoint (ConvNeXt or ResNet, 1 to 3 GRU levels, hidden widths) and
+//! written into config.json.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use super::stdout::outln;
 use anyhow::Result;
-use mcstereo::Config;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -22,7 +23,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let s = mcstereo::checkpoint::convert::convert_with(
         &args.input,
         &args.out_dir,
-        &Config::default(),
+        None,
         args.finite.allow_nonfinite,
     )
     .map_err(super::with_nonfinite_advice)?;

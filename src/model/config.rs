@@ -83,6 +83,28 @@ impl From<Precision> for &'static str {
     }
 }
 
+/// The feature and context encoders, as the original's `--feature_extractor`
+/// names them: `convnext` (timm ConvNeXt stages, the released models) or
+/// `resnet` (RAFT-Stereo's `BasicEncoder` with instance norm for `fnet` and
+/// `MultiBasicEncoder` with batch norm for `cnet`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FeatureExtractor {
+    #[default]
+    ConvNext,
+    ResNet,
+}
+
+impl FeatureExtractor {
+    /// The name the original's flag and config.json use.
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureExtractor::ConvNext => "convnext",
+            FeatureExtractor::ResNet => "resnet",
+        }
+    }
+}
+
 /// The range `max_disp` must lie in: at least 4 (one disparity value at
 /// 1/4 resolution), at most 1024 (5x the released 192; the volume grows with it).
 pub const MAX_DISP_RANGE: RangeInclusive<usize> = 4..=1024;
@@ -94,6 +116,8 @@ pub const PEAKS_RANGE: RangeInclusive<usize> = 1..=16;
 /// The range of every channel width (`hidden_dims`, `backbone_dims`; the
 /// released model uses 128 and 256).
 pub const WIDTH_RANGE: RangeInclusive<usize> = 1..=1024;
+/// The range of `n_gru_layers`, as the original's update block allows.
+pub const GRU_LEVELS_RANGE: RangeInclusive<usize> = 1..=3;
 /// The range of `backbone_depths` (ConvNeXt blocks per stage; released: 3).
 pub const DEPTH_RANGE: RangeInclusive<usize> = 1..=64;
 /// The range of the lookup `radius` of update blocks and schedule rows
@@ -120,16 +144,23 @@ pub struct Config {
     /// [`PEAKS_RANGE`] and at most `max_disp / 4`.
     pub peaks: usize,
     /// Hidden state channels of the GRUs at 1/4, 1/8 and 1/16 resolution,
-    /// each in [`WIDTH_RANGE`].
+    /// each in [`WIDTH_RANGE`]: the original's `--hidden_dims` in reverse
+    /// (it lists the 1/16 level first). Levels past `n_gru_layers` only
+    /// shape GRU weights that the original builds and never runs.
     pub hidden_dims: [usize; 3],
-    /// Number of GRU levels (only the released 3 is supported).
+    /// Number of GRU levels, in [`GRU_LEVELS_RANGE`]: 1 runs gru08 alone, 2
+    /// adds gru16 at 1/8, 3 (released) adds gru32 at 1/16.
     pub n_gru_layers: usize,
-    /// log2 of the feature stride: 2 means 1/4 resolution (only 2 is supported).
+    /// log2 of the feature stride: 2 means 1/4 resolution, the only value the
+    /// original's correlation volume (`max_disp // 4` values) supports.
     pub n_downsample: usize,
+    /// The encoders; config.json files without it get ConvNeXt.
+    #[serde(default)]
+    pub feature_extractor: FeatureExtractor,
     /// Levels of the disparity-axis pyramid read by the lookup (only 2 is supported).
     pub corr_levels: usize,
     /// ConvNeXt stage widths ([`WIDTH_RANGE`]) and depths ([`DEPTH_RANGE`])
-    /// of the two backbone stages kept.
+    /// of the two backbone stages kept (read by the ConvNeXt encoders only).
     pub backbone_dims: [usize; 2],
     pub backbone_depths: [usize; 2],
     /// [`UPDATE_BLOCKS_RANGE`] blocks, each with a radius in
@@ -158,6 +189,7 @@ impl Default for Config {
             hidden_dims: [128, 128, 128],
             n_gru_layers: 3,
             n_downsample: 2,
+            feature_extractor: FeatureExtractor::ConvNext,
             corr_levels: 2,
             backbone_dims: [128, 256],
             backbone_depths: [3, 3],
@@ -213,15 +245,11 @@ impl Config {
     /// that block was built for.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::input(format!("invalid config: {m}")));
-        if self.n_gru_layers != 3 {
-            return bad(format!(
-                "n_gru_layers = {} (only 3 is supported)",
-                self.n_gru_layers
-            ));
-        }
+        in_range("n_gru_layers", self.n_gru_layers, GRU_LEVELS_RANGE)?;
         if self.n_downsample != 2 {
             return bad(format!(
-                "n_downsample = {} (only 2 is supported: features at 1/4)",
+                "n_downsample = {} is not supported: the original's correlation volume holds \
+                 max_disp // 4 values, so its features must be at 1/4 (n_downsample = 2)",
                 self.n_downsample
             ));
         }
@@ -423,6 +451,36 @@ mod tests {
             assert!(e.contains("must be at least 16"), "{e}");
         }
         validate_with("max_disp", 16.into()).unwrap();
+    }
+
+    /// The original's flags: 1 to 3 GRU levels, either extractor; files
+    /// without `feature_extractor` are the released ConvNeXt ones.
+    #[test]
+    fn architecture_flags_are_checked_and_default_to_the_released_model() {
+        use serde_json::json;
+        for levels in [1, 2, 3] {
+            validate_with("n_gru_layers", json!(levels)).unwrap();
+        }
+        for levels in [0, 4] {
+            let e = validate_with("n_gru_layers", json!(levels)).unwrap_err();
+            let says = format!("n_gru_layers = {levels} is outside 1..=3");
+            assert!(e.to_string().contains(&says), "{e}");
+        }
+        let e = validate_with("n_downsample", json!(3))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("n_downsample = 3 is not supported"), "{e}");
+        assert!(e.contains("max_disp // 4"), "{e}");
+        validate_with("feature_extractor", json!("resnet")).unwrap();
+        let mut json = serde_json::to_value(Config::default()).unwrap();
+        json.as_object_mut().unwrap().remove("feature_extractor");
+        let cfg: Config = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(cfg.feature_extractor, FeatureExtractor::ConvNext);
+        json["feature_extractor"] = json!("vgg");
+        let e = serde_json::from_value::<Config>(json)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("convnext") && e.contains("resnet"), "{e}");
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! The network, one module per stage of the original: `fnet` ([`features`]),
-//! `cnet` ([`context`]), the cost volume and its pyramid ([`correlation`]), the
+//! `cnet` ([`context`]) or both from ResNets ([`resnet`], chosen in
+//! [`extractor`]), the cost volume and its pyramid ([`correlation`]), the
 //! multi-peak lookup ([`lookup`]), the update blocks ([`update`]) and the convex
 //! upsampling ([`upsample`]). [`Network`] runs them as the cascade, with
 //! every tiered kernel on the SIMD tier chosen when the model is built; the
@@ -10,11 +11,13 @@ pub mod clock;
 pub mod config;
 pub mod context;
 pub mod correlation;
+pub mod extractor;
 pub mod features;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
 pub mod padding;
+pub mod resnet;
 pub mod update;
 pub mod upsample;
 
@@ -26,9 +29,9 @@ use rayon::prelude::*;
 
 use self::clock::{lap, Clock};
 use self::config::{Config, Precision, Stage};
-use self::context::{ContextEncoder, ContextOutputs, ContextZqrConvs, GateContext};
+use self::context::{ContextOutputs, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
-use self::features::FeatureEncoder;
+use self::extractor::{Cnet, Fnet};
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
@@ -59,8 +62,8 @@ pub(crate) struct Network {
     // The schedule in `config` indexes `update_blocks`, so neither may change
     // after `new` checked them together.
     config: Config,
-    fnet: FeatureEncoder,
-    cnet: ContextEncoder,
+    fnet: Fnet,
+    cnet: Cnet,
     context_zqr_convs: ContextZqrConvs,
     update_blocks: Vec<UpdateBlock>,
     device: Device,
@@ -73,7 +76,8 @@ pub(crate) struct Network {
 
 /// Everything computed once per pair, before the iterations.
 struct Prepared {
-    net: [Tensor; 3],
+    /// One hidden state per GRU level, fine to coarse.
+    net: Vec<Tensor>,
     gates: Vec<GateContext>,
     /// `net[0]` before the first update: the motion encoder's constant context.
     context: Tensor,
@@ -161,8 +165,8 @@ impl Network {
         };
         let encoders = || {
             rayon::join(
-                || FeatureEncoder::new(cfg, tier, feature_vb),
-                || ContextEncoder::new(cfg, tier, vb.pp("cnet")),
+                || Fnet::new(cfg, tier, feature_vb),
+                || Cnet::new(cfg, tier, vb.pp("cnet")),
             )
         };
         let ((fnet, cnet), update_blocks) = rayon::join(encoders, update_blocks);
@@ -263,9 +267,9 @@ impl Network {
         let disp_topk = initial_hypotheses(&volume, self.config.peaks)?;
         let pyramid = CostPyramid::new(&volume, self.config.corr_levels)?;
         lap(&mut clock, "volume")?;
-        let net: [Tensor; 3] = net
-            .try_into()
-            .map_err(|_| Error::bug("the context encoder must give 3 GRU levels"))?;
+        if net.len() != self.config.n_gru_layers {
+            return Err(Error::bug("the context encoder must give every GRU level"));
+        }
         Ok(Prepared {
             context: net[0].clone(),
             net,
@@ -346,7 +350,7 @@ impl Network {
     pub(crate) fn step(
         &self,
         step: Step,
-        net: &mut [Tensor; 3],
+        net: &mut [Tensor],
         mut clock: Option<&mut Clock>,
         probe: &mut dyn Probe,
     ) -> Result<(Tensor, Option<Output>)> {
@@ -424,7 +428,7 @@ pub(crate) trait Probe {
         Ok(corr)
     }
     /// The GRU hidden states after the update.
-    fn hidden(&mut self, _net: &[Tensor; 3]) -> Result<()> {
+    fn hidden(&mut self, _net: &[Tensor]) -> Result<()> {
         Ok(())
     }
     /// The update block's cost change.

@@ -172,13 +172,14 @@ pub struct UpdateOutput {
     pub mask: Option<Tensor>,
 }
 
-/// `BasicMultiUpdateBlock` with 3 GRU levels.
+/// `BasicMultiUpdateBlock` with 1, 2 or 3 GRU levels. The original builds
+/// gru16 and gru32 whatever `n_gru_layers` is; only those it runs are built here.
 #[derive(Debug, Clone)]
 pub struct UpdateBlock {
     encoder: MotionEncoder,
     gru08: ConvGru,
-    gru16: ConvGru,
-    gru32: ConvGru,
+    gru16: Option<ConvGru>,
+    gru32: Option<ConvGru>,
     local_cost_head: Head,
     mask: Head,
 }
@@ -186,6 +187,7 @@ pub struct UpdateBlock {
 impl UpdateBlock {
     pub fn new(cfg: &Config, block: UpdateBlockConfig, tier: Tier, vb: VarBuilder) -> Result<Self> {
         let [h0, h1, h2] = cfg.hidden_dims;
+        let levels = cfg.n_gru_layers;
         let window = (2 * block.radius + 1) * block.peaks;
         let corr_channels = cfg.corr_levels * window;
         // Encoder features and hypotheses (128), then the context (h0).
@@ -193,14 +195,18 @@ impl UpdateBlock {
         // gru08 reads [h, encoder features and hypotheses, context, coarse]:
         // the context's channels hold the same values at every iteration.
         let context = h0 + 128..h0 + motion;
+        let [gru08_in, gru16_in, _] = gru_inputs(cfg);
         let mask_channels = 9 * cfg.factor() * cfg.factor();
         let cost = vb.pp("local_cost_head");
         let mask = vb.pp("mask");
+        let gru = |hidden, input, name| ConvGru::new(hidden, input, tier, vb.pp(name));
         Ok(Self {
             encoder: MotionEncoder::new(corr_channels, block.peaks, tier, vb.pp("encoder"))?,
-            gru08: ConvGru::with_constant_input(h0, motion + h1, context, tier, vb.pp("gru08"))?,
-            gru16: ConvGru::new(h1, h0 + h2, tier, vb.pp("gru16"))?,
-            gru32: ConvGru::new(h2, h1, tier, vb.pp("gru32"))?,
+            gru08: ConvGru::with_constant_input(h0, gru08_in, context, tier, vb.pp("gru08"))?,
+            gru16: (levels >= 2)
+                .then(|| gru(h1, gru16_in, "gru16"))
+                .transpose()?,
+            gru32: (levels >= 3).then(|| gru(h2, h1, "gru32")).transpose()?,
             local_cost_head: Head::new(
                 Conv2d::same3x3(h0, 256, tier, cost.pp("conv1"))?,
                 Conv2d::same3x3(256, window, tier, cost.pp("conv2"))?,
@@ -225,34 +231,36 @@ impl UpdateBlock {
             .collect())
     }
 
-    /// Updates `net` (1/4, 1/8, 1/16) coarse to fine, then predicts the cost change
-    /// and, if `want_mask`, the upsampling mask. `gates` come from
-    /// [`UpdateBlock::gates`] of this block.
+    /// Updates `net` (1/4, 1/8, 1/16, as many as the block has GRU levels)
+    /// coarse to fine, then predicts the cost change and, if `want_mask`, the
+    /// upsampling mask. `gates` come from [`UpdateBlock::gates`] of this block.
     pub fn forward(
         &self,
-        net: &mut [Tensor; 3],
+        net: &mut [Tensor],
         gates: &[GateContext],
         corr: &Tensor,
         disp_topk: &Tensor,
         want_mask: bool,
     ) -> Result<UpdateOutput> {
-        let [net08, net16, net32] = net;
+        let levels = 1 + usize::from(self.gru16.is_some()) + usize::from(self.gru32.is_some());
+        if net.len() != levels || gates.len() != levels {
+            candle_core::bail!(
+                "the update block has {levels} GRU levels, given {} hidden states and {} gate biases",
+                net.len(),
+                gates.len()
+            );
+        }
+        let (net08, coarser) = net.split_first_mut().expect("checked: at least one level");
+        let fine = &*net08;
         // The motion encoder does not read the hidden states: it runs beside the
-        // two coarse GRUs, filling each other's serial stretches.
+        // coarse GRUs, filling each other's serial stretches.
         let (motion, coarse) = rayon::join(
             || self.encoder.forward(disp_topk, corr),
-            || -> Result<()> {
-                *net32 = self.gru32.forward(net32, &gates[2], &[&pool2x(net16)?])?;
-                let coarse = interp(net32, net16)?;
-                *net16 = self
-                    .gru16
-                    .forward(net16, &gates[1], &[&pool2x(net08)?, &coarse])?;
-                Ok(())
-            },
+            || self.coarse_levels(coarser, fine, gates),
         );
-        coarse?;
-        let coarse = interp(net16, net08)?;
-        *net08 = self.gru08.forward(net08, &gates[0], &[&motion?, &coarse])?;
+        let (motion, coarse) = (motion?, coarse?);
+        let inputs: Vec<&Tensor> = std::iter::once(&motion).chain(coarse.as_ref()).collect();
+        *net08 = self.gru08.forward(net08, &gates[0], &inputs)?;
         let h = &*net08;
         let (delta_cost, mask) = rayon::join(
             || self.local_cost_head.forward(h),
@@ -261,6 +269,47 @@ impl UpdateBlock {
         let (delta_cost, mask) = (delta_cost?, mask.transpose()?);
         Ok(UpdateOutput { delta_cost, mask })
     }
+}
+
+impl UpdateBlock {
+    /// gru32 (on the old 1/8 state), then gru16 (on the 1/4 state `fine` and
+    /// the new 1/16 one), as far as the block has levels; gives the new 1/8
+    /// state resized to `fine`, what gru08 reads, or nothing with one level.
+    fn coarse_levels(
+        &self,
+        coarser: &mut [Tensor],
+        fine: &Tensor,
+        gates: &[GateContext],
+    ) -> Result<Option<Tensor>> {
+        let (Some(gru16), Some((net16, rest))) = (&self.gru16, coarser.split_first_mut()) else {
+            return Ok(None);
+        };
+        let mut inputs = vec![pool2x(fine)?];
+        if let (Some(gru32), Some(net32)) = (&self.gru32, rest.first_mut()) {
+            *net32 = gru32.forward(net32, &gates[2], &[&pool2x(net16)?])?;
+            inputs.push(interp(net32, net16)?);
+        }
+        let inputs: Vec<&Tensor> = inputs.iter().collect();
+        *net16 = gru16.forward(net16, &gates[1], &inputs)?;
+        Ok(Some(interp(net16, fine)?))
+    }
+}
+
+/// The input channels (beyond the hidden state) of gru08, gru16 and gru32
+/// with `cfg.n_gru_layers` levels, as the original sizes them: gru08 reads
+/// the motion features (128 + the context, h0) and the 1/8 state when there
+/// is one; gru16 the pooled 1/4 state and the 1/16 state when there is one;
+/// gru32 the pooled 1/8 state. The original builds all three whatever the
+/// number of levels, so a checkpoint holds all three.
+pub fn gru_inputs(cfg: &Config) -> [usize; 3] {
+    let [h0, h1, h2] = cfg.hidden_dims;
+    let levels = cfg.n_gru_layers;
+    let motion = 128 + h0;
+    [
+        motion + if levels > 1 { h1 } else { 0 },
+        h0 + if levels > 2 { h2 } else { 0 },
+        h1,
+    ]
 }
 
 /// `avg_pool2d(k=3, s=2, p=1)`, zero padding counted in the average.

@@ -4,6 +4,7 @@
 
 pub mod bin;
 pub mod pickle;
+pub mod seeded;
 
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard, OnceLock};

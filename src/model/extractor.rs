@@ -1,0 +1,76 @@
+//! The two encoders as `feature_extractor` picks them (the original's
+//! `MCStereo.__init__` does the same): ConvNeXt ([`features`], [`context`])
+//! or ResNet ([`resnet`]).
+//!
+//! [`features`]: crate::model::features
+//! [`context`]: crate::model::context
+//! [`resnet`]: crate::model::resnet
+
+use candle_core::{DType, Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use crate::model::config::{Config, FeatureExtractor};
+use crate::model::context::{ContextEncoder, ContextOutputs};
+use crate::model::features::FeatureEncoder;
+use crate::model::resnet::{BasicEncoder, MultiBasicEncoder};
+use mcstereo_kernels::isa::Tier;
+
+/// `fnet`: 256 channels at 1/4 from an image normalised to -1..1.
+#[derive(Debug, Clone)]
+pub enum Fnet {
+    ConvNext(Box<FeatureEncoder>),
+    ResNet(BasicEncoder),
+}
+
+impl Fnet {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+        Ok(match cfg.feature_extractor {
+            FeatureExtractor::ConvNext => {
+                Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb)?))
+            }
+            FeatureExtractor::ResNet => Fnet::ResNet(BasicEncoder::new(tier, vb)?),
+        })
+    }
+
+    /// The dtype the encoder computes in (its weights').
+    pub fn dtype(&self) -> DType {
+        match self {
+            Fnet::ConvNext(fnet) => fnet.dtype(),
+            Fnet::ResNet(fnet) => fnet.dtype(),
+        }
+    }
+}
+
+impl Module for Fnet {
+    fn forward(&self, image: &Tensor) -> Result<Tensor> {
+        match self {
+            Fnet::ConvNext(fnet) => fnet.forward(image),
+            Fnet::ResNet(fnet) => fnet.forward(image),
+        }
+    }
+}
+
+/// `cnet`: the raw outputs of every GRU level from the normalised left image.
+#[derive(Debug, Clone)]
+pub enum Cnet {
+    ConvNext(Box<ContextEncoder>),
+    ResNet(MultiBasicEncoder),
+}
+
+impl Cnet {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+        Ok(match cfg.feature_extractor {
+            FeatureExtractor::ConvNext => {
+                Cnet::ConvNext(Box::new(ContextEncoder::new(cfg, tier, vb)?))
+            }
+            FeatureExtractor::ResNet => Cnet::ResNet(MultiBasicEncoder::new(cfg, tier, vb)?),
+        })
+    }
+
+    pub fn forward(&self, image: &Tensor) -> Result<ContextOutputs> {
+        match self {
+            Cnet::ConvNext(cnet) => cnet.forward(image),
+            Cnet::ResNet(cnet) => cnet.forward(image),
+        }
+    }
+}
