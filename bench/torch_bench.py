@@ -29,6 +29,11 @@ def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--repo", required=True)
     p.add_argument("--weights", help=".pth checkpoint; random weights if omitted")
+    p.add_argument("--feature_extractor", choices=["convnext", "resnet"], default="convnext",
+                   help="the original's flag; with --n_gru_layers and --hidden_dims, the "
+                        "architecture of --weights")
+    p.add_argument("--n_gru_layers", type=int, choices=[1, 2, 3], default=3)
+    p.add_argument("--hidden_dims", type=int, nargs=3, default=[128] * 3)
     p.add_argument("--height", type=int, default=128)
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--iters", type=int, default=32)
@@ -41,7 +46,14 @@ def main():
     counts = [int(t) for t in a.threads.split(",")]
     torch.manual_seed(0)
     device = torch.device(a.device)
-    model = dump_reference.build_model(a.repo, a.weights) if a.weights else dump_reference.random_model(a.repo)
+    flags = {"feature_extractor": a.feature_extractor, "n_gru_layers": a.n_gru_layers,
+             "hidden_dims": a.hidden_dims}
+    if a.weights:
+        model = dump_reference.build_model(a.repo, a.weights, flags)
+    elif flags["feature_extractor"] == "convnext" and flags["n_gru_layers"] == 3:
+        model = dump_reference.random_model(a.repo)
+    else:
+        sys.exit("give --weights for an architecture other than the released one")
     model = model.to(device)
     left = (torch.rand(1, 3, a.height, a.width) * 255).to(device)
     right = (torch.rand(1, 3, a.height, a.width) * 255 + 3).clamp(0, 255).to(device)

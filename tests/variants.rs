@@ -362,3 +362,64 @@ fn the_loader_refuses_another_network_in_one_line() {
         "{e}"
     );
 }
+
+/// A Middlebury scene folder of case-b's pair with a constant ground truth
+/// (PFM: header, then rows of little-endian float32).
+fn middlebury_scene(root: &Path) {
+    let scene = root.join("Pair");
+    std::fs::create_dir_all(&scene).unwrap();
+    for (side, name) in [("left", "im0.png"), ("right", "im1.png")] {
+        let png = common::fixture_path("case-b", &format!("{side}.png"));
+        std::fs::copy(png, scene.join(name)).unwrap();
+    }
+    let mut pfm = b"Pf\n160 96\n-1.0\n".to_vec();
+    pfm.extend((0..96 * 160).flat_map(|_| 20f32.to_le_bytes()));
+    std::fs::write(scene.join("disp0GT.pfm"), pfm).unwrap();
+}
+
+/// The commands a user runs on a checkpoint of another architecture take it
+/// as they take the released one: convert reads its architecture, verify
+/// passes it on the original's dump, infer, eval and bench run it.
+#[test]
+fn the_cli_converts_verifies_and_runs_a_resnet_checkpoint() {
+    use common::bin::{assert_ok, mcstereo, s};
+    let variant = &VARIANTS[3];
+    let pth = checkpoint(variant);
+    let dir = common::bin::scratch("cli-resnet");
+    let folder = dir.join("model");
+    assert_ok(&mcstereo(&["convert", s(&pth), s(&folder)]));
+    let written = std::fs::read_to_string(folder.join("config.json")).unwrap();
+    assert!(
+        written.contains("\"feature_extractor\": \"resnet\""),
+        "{written}"
+    );
+    let dumps = fixture(variant);
+    let o = mcstereo(&["verify", "--dumps", s(&dumps), "--weights", s(&folder)]);
+    assert_ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("end to end (17 iterations)"), "{stdout}");
+    assert_ok(&common::bin::infer_case_b(
+        &folder,
+        &dir.join("d.npy"),
+        "2",
+        &[],
+    ));
+    let root = dir.join("middlebury");
+    middlebury_scene(&root);
+    let eval = common::bin::eval_middlebury_args(&root, &folder);
+    let o = mcstereo(&eval);
+    assert_ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"images\":1"));
+    let bench = [
+        "bench",
+        "--weights",
+        s(&pth),
+        "--height",
+        "64",
+        "--width",
+        "96",
+    ];
+    assert_ok(&mcstereo(
+        &[&bench[..], &["--iters", "2", "--repeats", "1"]].concat(),
+    ));
+}

@@ -248,8 +248,8 @@ impl Config {
         in_range("n_gru_layers", self.n_gru_layers, GRU_LEVELS_RANGE)?;
         if self.n_downsample != 2 {
             return bad(format!(
-                "n_downsample = {} is not supported: the original's correlation volume holds \
-                 max_disp // 4 values, so its features must be at 1/4 (n_downsample = 2)",
+                "n_downsample = {} (only 2 is supported: the original's correlation volume \
+                 holds max_disp // 4 values, so its features must be at 1/4)",
                 self.n_downsample
             ));
         }
@@ -469,7 +469,7 @@ mod tests {
         let e = validate_with("n_downsample", json!(3))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("n_downsample = 3 is not supported"), "{e}");
+        assert!(e.contains("n_downsample = 3 (only 2 is supported"), "{e}");
         assert!(e.contains("max_disp // 4"), "{e}");
         validate_with("feature_extractor", json!("resnet")).unwrap();
         let mut json = serde_json::to_value(Config::default()).unwrap();
