@@ -36,31 +36,37 @@ struct Variant {
     hidden_dims: [usize; 3],
 }
 
+const fn variant(
+    name: &'static str,
+    extractor: FeatureExtractor,
+    levels: usize,
+    hidden_dims: [usize; 3],
+) -> Variant {
+    Variant {
+        name,
+        extractor,
+        levels,
+        hidden_dims,
+    }
+}
+
+impl Variant {
+    /// Its config: the flags, the rest as released.
+    fn config(&self) -> Config {
+        Config {
+            feature_extractor: self.extractor,
+            n_gru_layers: self.levels,
+            hidden_dims: self.hidden_dims,
+            ..Config::default()
+        }
+    }
+}
+
 const VARIANTS: [Variant; 4] = [
-    Variant {
-        name: "resnet-3",
-        extractor: FeatureExtractor::ResNet,
-        levels: 3,
-        hidden_dims: [128, 128, 128],
-    },
-    Variant {
-        name: "convnext-2",
-        extractor: FeatureExtractor::ConvNext,
-        levels: 2,
-        hidden_dims: [128, 128, 128],
-    },
-    Variant {
-        name: "convnext-1",
-        extractor: FeatureExtractor::ConvNext,
-        levels: 1,
-        hidden_dims: [128, 128, 128],
-    },
-    Variant {
-        name: "resnet-2-h64",
-        extractor: FeatureExtractor::ResNet,
-        levels: 2,
-        hidden_dims: [128, 64, 128],
-    },
+    variant("resnet-3", FeatureExtractor::ResNet, 3, [128; 3]),
+    variant("convnext-2", FeatureExtractor::ConvNext, 2, [128; 3]),
+    variant("convnext-1", FeatureExtractor::ConvNext, 1, [128; 3]),
+    variant("resnet-2-h64", FeatureExtractor::ResNet, 2, [128, 64, 128]),
 ];
 
 fn fixture(variant: &Variant) -> PathBuf {
@@ -88,13 +94,12 @@ fn assert_architecture(variant: &Variant, cfg: &Config) {
     assert_eq!(cfg.feature_extractor, variant.extractor, "{}", variant.name);
     assert_eq!(cfg.n_gru_layers, variant.levels, "{}", variant.name);
     assert_eq!(cfg.hidden_dims, variant.hidden_dims, "{}", variant.name);
-    let rest = Config {
-        feature_extractor: variant.extractor,
-        n_gru_layers: variant.levels,
-        hidden_dims: variant.hidden_dims,
-        ..Config::default()
-    };
-    assert_eq!(*cfg, rest, "{}: the rest as released", variant.name);
+    assert_eq!(
+        *cfg,
+        variant.config(),
+        "{}: the rest as released",
+        variant.name
+    );
 }
 
 #[test]
@@ -256,13 +261,7 @@ fn zeros_of(variant: &Variant) -> HashMap<String, Tensor> {
 #[test]
 fn the_schema_of_every_variant_is_the_original_state_dict() {
     for variant in &VARIANTS {
-        let cfg = Config {
-            feature_extractor: variant.extractor,
-            n_gru_layers: variant.levels,
-            hidden_dims: variant.hidden_dims,
-            ..Config::default()
-        };
-        let schema: BTreeMap<String, Vec<usize>> = expected_tensors(&cfg)
+        let schema: BTreeMap<String, Vec<usize>> = expected_tensors(&variant.config())
             .into_iter()
             .map(|(k, s)| (k, s.dims().to_vec()))
             .collect();
