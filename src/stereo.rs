@@ -179,7 +179,8 @@ impl MCStereo {
         held: usize,
     ) -> Result<()> {
         let allocated = memory::pair_bytes(height, width, held);
-        memory::check_fits_after(height, width, self.max_pixels, allocated).map(drop)
+        let need = memory::estimate_for(self.config(), height, width);
+        memory::check_fits_after(need, (height, width), self.max_pixels, allocated).map(drop)
     }
 
     /// This model on a pool of `threads` threads of its own (see

@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::budget::{budget, release_free_heap, Budget};
 use crate::error::{Error, Result};
+use crate::model::config::{Config, FeatureExtractor};
 use crate::model::padding::InputPadder;
 
 /// Bytes of peak resident memory per padded input pixel, plus a fixed part for
@@ -13,6 +14,12 @@ use crate::model::padding::InputPadder;
 /// against real runs (docs/reliability.md, "The memory budget").
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
+/// The same for the ResNet encoders (`feature_extractor = "resnet"`), whose
+/// stem and `layer1` hold 64-channel maps at full resolution: 2.25 GB peak
+/// RSS was measured at 384x1248 (f64 features, 8 iterations), about 3.85 kB
+/// a pixel past the fixed part; the bound adds a quarter. One measurement,
+/// not yet checked by `tests/memory.rs`'s ulimit runs.
+const RESNET_BYTES_PER_PIXEL: usize = 4800;
 
 /// Bytes per input pixel of one copy of a pair as f32 planes (2 images, 3 channels).
 const PAIR_BYTES_PER_PIXEL: usize = 2 * 3 * 4;
@@ -28,16 +35,28 @@ pub struct Estimate {
     pub peak_bytes: usize,
 }
 
-/// The padded size and peak memory of a forward pass on an H x W pair.
+/// The padded size and peak memory of a forward pass of the released
+/// (ConvNeXt) model on an H x W pair.
 pub fn estimate(height: usize, width: usize) -> Estimate {
+    estimate_per_pixel(height, width, BYTES_PER_PIXEL)
+}
+
+/// [`estimate`] for the model of `cfg`.
+pub fn estimate_for(cfg: &Config, height: usize, width: usize) -> Estimate {
+    let per_pixel = match cfg.feature_extractor {
+        FeatureExtractor::ConvNext => BYTES_PER_PIXEL,
+        FeatureExtractor::ResNet => RESNET_BYTES_PER_PIXEL,
+    };
+    estimate_per_pixel(height, width, per_pixel)
+}
+
+fn estimate_per_pixel(height: usize, width: usize, per_pixel: usize) -> Estimate {
     let padded = InputPadder::new(height, width).padded();
     let pixels = padded.0.saturating_mul(padded.1);
     Estimate {
         padded,
         pixels,
-        peak_bytes: pixels
-            .saturating_mul(BYTES_PER_PIXEL)
-            .saturating_add(FIXED_BYTES),
+        peak_bytes: pixels.saturating_mul(per_pixel).saturating_add(FIXED_BYTES),
     }
 }
 
@@ -45,19 +64,19 @@ pub fn estimate(height: usize, width: usize) -> Estimate {
 /// exceeds `max_pixels`, or, without a cap, whose estimated peak exceeds the
 /// budget of this process now; gives the estimate otherwise.
 pub fn check_fits(height: usize, width: usize, max_pixels: Option<usize>) -> Result<Estimate> {
-    check_fits_after(height, width, max_pixels, 0)
+    check_fits_after(estimate(height, width), (height, width), max_pixels, 0)
 }
 
 /// [`check_fits`] by a caller that already allocated `allocated` bytes of
 /// what the estimate counts (the pair, caches made by earlier runs): they are
-/// in the address space the budget is measured after, and must not count twice.
+/// in the address space the budget is measured after, and must not count
+/// twice. `need` is the estimate of the model at hand for the pair (height, width).
 pub(crate) fn check_fits_after(
-    height: usize,
-    width: usize,
+    need: Estimate,
+    (height, width): (usize, usize),
     max_pixels: Option<usize>,
     allocated: usize,
 ) -> Result<Estimate> {
-    let need = estimate(height, width);
     let allocated = allocated.saturating_add(KEPT_BYTES.load(Ordering::Relaxed));
     let still = Estimate {
         peak_bytes: need.peak_bytes.saturating_sub(allocated),

@@ -243,14 +243,13 @@ impl UpdateBlock {
         want_mask: bool,
     ) -> Result<UpdateOutput> {
         let levels = 1 + usize::from(self.gru16.is_some()) + usize::from(self.gru32.is_some());
-        if net.len() != levels || gates.len() != levels {
+        let (given, gate_levels) = (net.len(), gates.len());
+        let matching = given == levels && gate_levels == levels;
+        let Some((net08, coarser)) = net.split_first_mut().filter(|_| matching) else {
             candle_core::bail!(
-                "the update block has {levels} GRU levels, given {} hidden states and {} gate biases",
-                net.len(),
-                gates.len()
+                "the update block has {levels} GRU levels, given {given} hidden states and {gate_levels} gate biases"
             );
-        }
-        let (net08, coarser) = net.split_first_mut().expect("checked: at least one level");
+        };
         let fine = &*net08;
         // The motion encoder does not read the hidden states: it runs beside the
         // coarse GRUs, filling each other's serial stretches.
