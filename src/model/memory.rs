@@ -15,10 +15,10 @@ use crate::model::padding::InputPadder;
 const BYTES_PER_PIXEL: usize = 1600;
 const FIXED_BYTES: usize = 400 << 20;
 /// The same for the ResNet encoders (`feature_extractor = "resnet"`), whose
-/// stem and `layer1` hold 64-channel maps at full resolution: 2.25 GB peak
-/// RSS was measured at 384x1248 (f64 features, 8 iterations), about 3.85 kB
-/// a pixel past the fixed part; the bound adds a quarter. One measurement,
-/// not yet checked by `tests/memory.rs`'s ulimit runs.
+/// stem and `layer1` hold 64-channel maps at full resolution. Peak RSS with
+/// f64 features (`mcstereo bench`, 2 threads): 0.75 GB at 256x448, 1.49 GB
+/// at 480x640, 2.25 GB at 384x1248, about 3.9 kB a pixel past 0.3 GB; the
+/// bound adds a fifth. Not yet checked by `tests/memory.rs`'s ulimit runs.
 const RESNET_BYTES_PER_PIXEL: usize = 4800;
 
 /// Bytes per input pixel of one copy of a pair as f32 planes (2 images, 3 channels).
