@@ -336,6 +336,11 @@ fn kitti_raw_is_read_as_a_raw_rig_of_cameras_02_and_03() {
         Some(Size::new(512, 1392)),
         "S_02, the raw size"
     );
+    assert_eq!(
+        rig.rectified_size,
+        Some(Size::new(375, 1242)),
+        "S_rect_02, the size P_rect_02 is for"
+    );
     assert_eq!(rig.millimetres_per_unit, Some(1000.0));
     // The two colour cameras of KITTI's rig are 0.54 m apart (the devkit's
     // figure), as far as the rectified projections say (0.5327 m).

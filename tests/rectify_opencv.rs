@@ -18,7 +18,7 @@ use serde_json::Value;
 mod opencv;
 use opencv::{flat, matrix3, matrix3x4};
 
-const RIGS: [&str; 9] = [
+const RIGS: [&str; 10] = [
     "radtan_a0",
     "radtan_a1",
     "rational_a0",
@@ -28,6 +28,8 @@ const RIGS: [&str; 9] = [
     "vertical_a0",
     "vertical_a1",
     "kitti_a0",
+    // OpenCV's rectification for a smaller size, given as a file gives it.
+    "resized_given",
 ];
 
 /// The oracle's outputs in a fresh folder.
@@ -78,8 +80,23 @@ fn rig(rig: &Value) -> Rig {
         }),
         rectification: None,
         image_size: Some(size(rig)),
+        rectified_size: None,
         millimetres_per_unit: None,
     }
+}
+
+/// The rig as the Rectifier takes it: with OpenCV's rectification given
+/// where the oracle made it for another size than the raw one (as KITTI
+/// raw's `S_rect_02` is), else with R and T only.
+fn rectifier_rig(spec: &Value) -> Rig {
+    let mut rig = rig(spec);
+    if let Some(width) = spec["rectified_width"].as_u64() {
+        let height = spec["rectified_height"].as_u64().unwrap();
+        rig.extrinsics = None;
+        rig.rectification = Some(opencv_rectification(spec));
+        rig.rectified_size = Some(Size::new(height as usize, width as usize));
+    }
+    rig
 }
 
 fn opencv_rectification(rig: &Value) -> Rectification {
@@ -153,14 +170,16 @@ fn rectification_maps_and_images_match_opencv() {
         assert!(spec["opencv"].as_str().unwrap().starts_with('5'), "{spec}");
         let size = size(&spec);
         let alpha = spec["alpha"].as_f64().unwrap();
-        let rectifier = Rectifier::new(&rig(&spec), size, alpha).unwrap();
+        let given = rectifier_rig(&spec);
+        let rectifier = Rectifier::new(&given, size, alpha).unwrap();
         let theirs = opencv_rectification(&spec);
         let projection_error = assert_rectification_close(name, rectifier.rectification(), &theirs);
         let turned = spec["rot90"].as_i64().unwrap() % 2 != 0;
+        let unturned = given.rectified_size.unwrap_or(size);
         let expected_size = if turned {
-            Size::new(size.width, size.height)
+            Size::new(unturned.width, unturned.height)
         } else {
-            size
+            unturned
         };
         assert_eq!(rectifier.output_size(), expected_size, "{name}");
 
@@ -258,22 +277,28 @@ fn the_files_rectification_is_used_as_given() {
 #[test]
 fn unrectify_follows_opencvs_rays_and_a_rig_without_valid_pixels_is_refused() {
     let out = oracle();
-    for name in ["radtan_a1", "fisheye_a0", "vertical_a0"] {
+    for name in ["radtan_a1", "fisheye_a0", "vertical_a0", "resized_given"] {
         let dir = out.path().join(name);
         let spec = json(&dir.join("rig.json"));
         let size = size(&spec);
-        let rectifier = Rectifier::new(&rig(&spec), size, spec["alpha"].as_f64().unwrap()).unwrap();
+        let alpha = spec["alpha"].as_f64().unwrap();
+        let rectifier = Rectifier::new(&rectifier_rig(&spec), size, alpha).unwrap();
+        let rectified = rectifier.rectified_size();
         let label = |x: usize, y: usize| (x + 4096 * y) as f32;
-        let labels = (0..size.height)
-            .flat_map(|y| (0..size.width).map(move |x| label(x, y)))
+        let labels = (0..rectified.height)
+            .flat_map(|y| (0..rectified.width).map(move |x| label(x, y)))
             .collect();
-        let map = FloatMap::disparity(size, labels).unwrap();
+        let map = FloatMap::disparity(rectified, labels).unwrap();
         let back = rectifier.unrectify(&map).unwrap();
+        assert_eq!(back.size, size, "{name}: unrectified onto the raw image");
         let rays = npy(&dir, "left_rays.npy");
         let agree = (0..size.pixels().unwrap())
             .filter(|&i| {
                 let (x, y) = (rays[2 * i].round(), rays[2 * i + 1].round());
-                let fits = x >= 0.0 && y >= 0.0 && x < size.width as f32 && y < size.height as f32;
+                let fits = x >= 0.0
+                    && y >= 0.0
+                    && x < rectified.width as f32
+                    && y < rectified.height as f32;
                 let expected = fits.then(|| label(x as usize, y as usize));
                 expected.map_or(back.data[i].is_nan(), |e| back.data[i] == e)
             })

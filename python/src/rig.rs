@@ -107,9 +107,10 @@ impl Rig {
                 ))
             })?,
         };
+        let rectifier = self.rectifier(size)?;
         let file = CalibrationFile {
-            calibration: self.rectifier(size)?.calibration(),
-            image_size: Some(size),
+            calibration: rectifier.calibration(),
+            image_size: Some(rectifier.rectified_size()),
         };
         Ok(Calibration {
             file,

@@ -148,9 +148,23 @@ impl Rectify {
         Ok(self.rectifier(left.size)?.rectify(left, right)?)
     }
 
-    /// The rectified left camera of raw `size` images, for depth.
-    pub fn calibration(&self, size: Size) -> Result<Calibration> {
-        Ok(self.rectifier(size)?.calibration())
+    /// The rectified left camera of `rectified` images, for depth.
+    pub fn calibration(&self, rectified: Size) -> Result<Calibration> {
+        Ok(self.of_rectified(rectified)?.calibration())
+    }
+
+    /// The rectifier whose rectified images (before any turn) are of
+    /// `size`: the outputs are in that frame, and a file's rectification
+    /// may be for another size than the raw one (KITTI's S_rect_02). The
+    /// pair's own rectifier is built by then; a size none has is a raw one.
+    fn of_rectified(&self, size: Size) -> Result<Arc<Rectifier>> {
+        let by_size = self.by_size.lock().unwrap_or_else(|e| e.into_inner());
+        let built = by_size
+            .values()
+            .find(|r| r.rectified_size() == size)
+            .cloned();
+        drop(by_size);
+        built.map_or_else(|| self.rectifier(size), Ok)
     }
 
     /// The network's outputs for a raw `size` pair, and its left image,
@@ -183,7 +197,7 @@ impl Rectify {
     /// image's with --unrectify, else the rectified left camera's.
     pub fn depth_frame(&self, depth: FloatMap) -> Result<FloatMap> {
         match self.unrectify {
-            true => Ok(self.rectifier(depth.size)?.unrectify(&depth)?),
+            true => Ok(self.of_rectified(depth.size)?.unrectify(&depth)?),
             false => Ok(depth),
         }
     }

@@ -59,6 +59,10 @@ pub struct Rig {
     pub rectification: Option<Rectification>,
     /// The image size the calibration was made for, where the file says.
     pub image_size: Option<Size>,
+    /// The size of the rectified images that the file's `rectification` is
+    /// for, where it differs from the raw size (KITTI's `S_rect_02`);
+    /// `None`: the raw size.
+    pub rectified_size: Option<Size>,
     /// Millimetres per unit of the translation (1000 for metres), where the
     /// format fixes the unit; `None` where it is the calibration target's.
     pub millimetres_per_unit: Option<f64>,

@@ -38,7 +38,9 @@ RATIONAL = (
 )
 FISHEYE = ([0.05, -0.01, 0.002, -0.001], [0.03, 0.01, -0.003, 0.0005])
 
-# name, model, size (w, h), T, alpha
+# name, model, size (w, h), T, alpha[, the rectified size given to
+# stereoRectify and the maps: a file's rectification for another size, as
+# KITTI raw's S_rect_02 is]
 RIGS = [
     ("radtan_a0", "radtan", (320, 240), [-0.12, 0.004, 0.01], 0.0),
     ("radtan_a1", "radtan", (320, 240), [-0.12, 0.004, 0.01], 1.0),
@@ -49,6 +51,7 @@ RIGS = [
     ("vertical_a0", "radtan", (320, 240), [0.004, -0.1, 0.005], 0.0),
     ("vertical_a1", "radtan", (320, 240), [0.004, -0.1, 0.005], 1.0),
     ("kitti_a0", "radtan", (1242, 375), [-0.54, 0.006, 0.003], 0.0),
+    ("resized_given", "radtan", (1392, 512), [-0.54, 0.006, 0.003], 0.0, (1242, 375)),
 ]
 
 
@@ -69,13 +72,15 @@ def texture(w, h, seed):
     return image
 
 
-def rectify(model, k1, d1, k2, d2, size, r, t, alpha):
+def rectify(model, k1, d1, k2, d2, size, r, t, alpha, new_size):
     if model == "fisheye":
         out = cv2.fisheye.stereoRectify(
-            k1, d1, k2, d2, size, r, t, flags=cv2.CALIB_ZERO_DISPARITY, balance=alpha
+            k1, d1, k2, d2, size, r, t, flags=cv2.CALIB_ZERO_DISPARITY, balance=alpha,
+            newImageSize=new_size,
         )
         return out[:4]
-    out = cv2.stereoRectify(k1, d1, k2, d2, size, r, t, flags=cv2.CALIB_ZERO_DISPARITY, alpha=alpha)
+    out = cv2.stereoRectify(k1, d1, k2, d2, size, r, t, flags=cv2.CALIB_ZERO_DISPARITY, alpha=alpha,
+                            newImageSize=new_size)
     return out[:4]
 
 
@@ -103,7 +108,7 @@ def turns(p2):
     return 1 if along_y < 0 else -1
 
 
-def write_rig(out, name, model, size, t, alpha):
+def write_rig(out, name, model, size, t, alpha, new_size=None):
     folder = out / name
     folder.mkdir(parents=True)
     w, h = size
@@ -111,10 +116,11 @@ def write_rig(out, name, model, size, t, alpha):
     d1, d2 = (np.array(d) for d in {"radtan": RADTAN, "rational": RATIONAL, "fisheye": FISHEYE}[model])
     r = cv2.Rodrigues(ROTATION)[0]
     t = np.array(t, dtype=np.float64).reshape(3, 1)
-    r1, r2, p1, p2 = rectify(model, k1, d1, k2, d2, size, r, t, alpha)
+    rect_size = new_size or size
+    r1, r2, p1, p2 = rectify(model, k1, d1, k2, d2, size, r, t, alpha, rect_size)
     k = turns(p2)
     for side, (cam, dist, rr, pp, seed) in {"left": (k1, d1, r1, p1, 1), "right": (k2, d2, r2, p2, 2)}.items():
-        mx, my = maps(model, cam, dist, rr, pp, size)
+        mx, my = maps(model, cam, dist, rr, pp, rect_size)
         raw = texture(w, h, seed)
         rect = cv2.remap(raw, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         np.save(folder / f"{side}_x.npy", np.ascontiguousarray(np.rot90(mx, k)))
@@ -122,6 +128,10 @@ def write_rig(out, name, model, size, t, alpha):
         cv2.imwrite(str(folder / f"{side}.png"), raw)
         cv2.imwrite(str(folder / f"{side}_rect.png"), np.ascontiguousarray(np.rot90(rect, k)))
     np.save(folder / "left_rays.npy", rays(model, k1, d1, r1, p1, size))
+    if new_size:
+        rig_extra = {"rectified_width": new_size[0], "rectified_height": new_size[1]}
+    else:
+        rig_extra = {}
     rig = {
         "opencv": cv2.__version__,
         "model": model,
@@ -139,6 +149,7 @@ def write_rig(out, name, model, size, t, alpha):
         "P1": p1.tolist(),
         "P2": p2.tolist(),
         "rot90": k,
+        **rig_extra,
     }
     (folder / "rig.json").write_text(json.dumps(rig))
 

@@ -217,6 +217,8 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--chromium", required=True)
     parser.add_argument("--mcstereo", required=True)
+    parser.add_argument("--one-thread-only", action="store_true",
+                        help="leave out the threaded page (.ci/run: its build needs nightly's std)")
     args = parser.parse_args()
     need(WWW / "pkg" / "mcstereo_web_bg.wasm", "the page's wasm (run web/build.sh)")
     case_b, case_a = PARITY / "case-b", PARITY / "case-a"
@@ -243,7 +245,10 @@ def main():
         check_converted_and_cloud(page, args, tmp, left, right, weights, first)
         check_errors(page, args.mcstereo, tmp, left, right, need(case_a / "right.png", "case-a"))
         check_stop(page, left, right, weights)
-        check_threads(browser, left, right, weights, first, tmp)
+        if args.one_thread_only:
+            print("threads: NOT TESTED in this run (--one-thread-only); .ci/web page tests them")
+        else:
+            check_threads(browser, left, right, weights, first, tmp)
         page.screenshot(path=str(ROOT / "target" / "web-page.png"), full_page=True)
         browser.close()
     server.shutdown()

@@ -36,6 +36,7 @@ pub(super) fn read(node: &Node, path: &Path) -> Result<Rig> {
         }),
         rectification: None,
         image_size: Some(left_size),
+        rectified_size: None,
         millimetres_per_unit: Some(1000.0),
     };
     let camera = |i| {

@@ -43,6 +43,7 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
         }),
         rectification: rectification(&fields)?,
         image_size: fields.size("S_02", None)?,
+        rectified_size: fields.size("S_rect_02", None)?,
         millimetres_per_unit: Some(1000.0),
     };
     let camera = |i| (format!("K_0{}", i + 2), format!("D_0{}", i + 2));

@@ -55,6 +55,7 @@ pub(super) fn read(text: &str, path: &Path) -> Result<Rig> {
         }),
         rectification: rectification(&root)?,
         image_size: image_size(&root)?,
+        rectified_size: None,
         millimetres_per_unit: None,
     };
     super::checked(rig, &names, path)

@@ -46,6 +46,7 @@ pub(super) fn read(left: &str, left_path: &Path, right: &str, right_path: &Path)
         extrinsics: None,
         rectification: Some(rectification),
         image_size: Some(l.size),
+        rectified_size: None,
         millimetres_per_unit: Some(1000.0),
     })
 }

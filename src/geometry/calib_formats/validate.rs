@@ -109,6 +109,10 @@ impl Rig {
             r.p1 = s * r.p1;
             r.p2 = s * r.p2;
         }
+        self.rectified_size = self.rectified_size.map(|r| {
+            let side = |n: usize, scale: f64| ((n as f64 * scale).round() as usize).max(1);
+            Size::new(side(r.height, sy), side(r.width, sx))
+        });
     }
 }
 

@@ -23,12 +23,13 @@ pub struct PixelMap {
 
 impl PixelMap {
     /// The map of a rectified camera `p` (3x4; its left 3x3 is used)
-    /// rotated by `rotation` from the raw camera `lens`, for `size` raw
-    /// images and a rectified image of the same size laid out by `turn`.
+    /// rotated by `rotation` from the raw camera `lens`, for `raw` images
+    /// and a rectified image of `size` laid out by `turn`.
     pub(super) fn build(
         lens: &Lens,
         rotation: &Matrix3<f64>,
         p: &Matrix3x4<f64>,
+        raw: Size,
         size: Size,
         turn: Turn,
     ) -> Result<PixelMap> {
@@ -38,9 +39,9 @@ impl PixelMap {
         let pixels = size
             .pixels()
             .ok_or_else(|| Error::input(format!("{size} is too large")))?;
-        let padded = (size.width + 2).checked_mul(size.height + 2);
+        let padded = (raw.width + 2).checked_mul(raw.height + 2);
         if padded.is_none_or(|n| n > u32::MAX as usize) {
-            return Err(Error::input(format!("{size} is too large to rectify")));
+            return Err(Error::input(format!("{raw} is too large to rectify")));
         }
         let (mut x, mut y) = (vec![0f32; pixels], vec![0f32; pixels]);
         let mut taps = vec![Tap::OUTSIDE; pixels];
@@ -53,7 +54,7 @@ impl PixelMap {
                 let step = to_ray.column(0);
                 lens.project_row(start.into(), [step.x, step.y, step.z], xs, ys);
                 for ((t, &x), &y) in ts.iter_mut().zip(&*xs).zip(&*ys) {
-                    *t = Tap::at(x, y, size);
+                    *t = Tap::at(x, y, raw);
                 }
             });
         let (x, y, taps) = match turn {
@@ -68,7 +69,7 @@ impl PixelMap {
             size: turn.size(size),
             x,
             y,
-            source: size,
+            source: raw,
             taps,
         })
     }

@@ -28,6 +28,8 @@ use turn::Turn;
 /// ready to rectify any number of pairs.
 #[derive(Debug)]
 pub struct Rectifier {
+    /// The raw images' size, and the rectified ones' before any turn.
+    raw: Size,
     size: Size,
     rectification: Rectification,
     turn: Turn,
@@ -61,10 +63,17 @@ impl Rectifier {
             )));
         }
         let (left, right) = (Lens::new(&rig.left), Lens::new(&rig.right));
+        let raw = size;
+        // A given rectification may be for another size (KITTI's S_rect_02).
+        let size = rig
+            .rectification
+            .as_ref()
+            .and(rig.rectified_size)
+            .unwrap_or(raw);
         let rectification =
             match (&rig.rectification, &rig.extrinsics) {
                 (Some(given), _) => {
-                    check_valid_centre(&left, &right, given, size)?;
+                    check_valid_centre(&left, &right, given, raw, size)?;
                     given.clone()
                 }
                 (None, Some(extrinsics)) => compute(&left, &right, size, extrinsics, alpha)?,
@@ -75,11 +84,21 @@ impl Rectifier {
         check_finite(&rectification)?;
         let turn = Turn::of(&rectification)?;
         let (left_map, right_map) = rayon::join(
-            || PixelMap::build(&left, &rectification.r1, &rectification.p1, size, turn),
-            || PixelMap::build(&right, &rectification.r2, &rectification.p2, size, turn),
+            || PixelMap::build(&left, &rectification.r1, &rectification.p1, raw, size, turn),
+            || {
+                PixelMap::build(
+                    &right,
+                    &rectification.r2,
+                    &rectification.p2,
+                    raw,
+                    size,
+                    turn,
+                )
+            },
         );
         let (left_map, right_map) = (left_map?, right_map?);
         Ok(Rectifier {
+            raw,
             size,
             // |T| as the file gives it; from P1 and P2 where it gives only those.
             baseline: rig.extrinsics.as_ref().map_or_else(
@@ -106,10 +125,10 @@ impl Rectifier {
         right: &StereoImage,
     ) -> Result<(StereoImage, StereoImage)> {
         for (side, image) in [("left", left), ("right", right)] {
-            if image.size != self.size {
+            if image.size != self.raw {
                 return Err(Error::input(format!(
                     "the rectification is for {} images, the {side} image is {}",
-                    self.size, image.size
+                    self.raw, image.size
                 )));
             }
         }
@@ -150,6 +169,12 @@ impl Rectifier {
     /// [`Rectifier::rectify`] returns (turned with it).
     pub fn maps(&self) -> [&PixelMap; 2] {
         [&self.left_map, &self.right_map]
+    }
+
+    /// The size of the rectified images before any turn: the raw size,
+    /// or the one the file's rectification is for.
+    pub fn rectified_size(&self) -> Size {
+        self.size
     }
 
     /// The size of the pair [`Rectifier::rectify`] returns.
@@ -200,13 +225,13 @@ impl Rectifier {
         check_size(map, self.size, "rectified")?;
         let index = self.unrectify_index.get_or_init(|| {
             let r = &self.rectification;
-            unrectify::nearest_rectified(&self.left_lens, &r.r1, &r.p1, self.size, self.size)
+            unrectify::nearest_rectified(&self.left_lens, &r.r1, &r.p1, self.raw, self.size)
         });
         let data = index
             .iter()
             .map(|i| i.map_or(f32::NAN, |i| map.data[i]))
             .collect();
-        FloatMap::new(map.kind, self.size, data)
+        FloatMap::new(map.kind, self.raw, data)
     }
 }
 
@@ -250,7 +275,7 @@ fn compute(
         }
         (true, true) => {
             let at_zero = fisheye::stereo_rectify(left, right, size, extrinsics, 0.0)?;
-            check_valid_centre(left, right, &at_zero, size)?;
+            check_valid_centre(left, right, &at_zero, size, size)?;
             fisheye::stereo_rectify(left, right, size, extrinsics, alpha)
         }
         _ => Err(Error::input(
@@ -276,10 +301,16 @@ fn check_finite(r: &Rectification) -> Result<()> {
 }
 
 /// The refusal of a rectification that leaves the images black: the centre
-/// of each rectified image must see its raw image.
-fn check_valid_centre(left: &Lens, right: &Lens, r: &Rectification, size: Size) -> Result<()> {
+/// of each `rectified` image must see its `raw` image.
+fn check_valid_centre(
+    left: &Lens,
+    right: &Lens,
+    r: &Rectification,
+    raw: Size,
+    rectified: Size,
+) -> Result<()> {
     check_finite(r)?;
-    let (cx, cy) = ((size.width / 2) as f64, (size.height / 2) as f64);
+    let (cx, cy) = ((rectified.width / 2) as f64, (rectified.height / 2) as f64);
     for (side, lens, rotation, p) in [("left", left, &r.r1, &r.p1), ("right", right, &r.r2, &r.p2)]
     {
         let to_ray = (p.fixed_view::<3, 3>(0, 0) * rotation)
@@ -292,11 +323,11 @@ fn check_valid_centre(left: &Lens, right: &Lens, r: &Rectification, size: Size) 
         let ray = to_ray * Vector3::new(cx, cy, 1.0);
         let (u, v) = lens.project(ray.x, ray.y, ray.z);
         let inside =
-            u >= 0.0 && v >= 0.0 && u <= (size.width - 1) as f64 && v <= (size.height - 1) as f64;
+            u >= 0.0 && v >= 0.0 && u <= (raw.width - 1) as f64 && v <= (raw.height - 1) as f64;
         if !inside {
             return Err(Error::input(format!(
                 "the rectification leaves no valid pixel: the {side} camera's \
-                 rectified centre ({cx}, {cy}) samples ({u:.1}, {v:.1}), outside the {size} image"
+                 rectified centre ({cx}, {cy}) samples ({u:.1}, {v:.1}), outside the {raw} image"
             )));
         }
     }
