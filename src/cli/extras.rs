@@ -225,7 +225,7 @@ impl Args {
         Ok(())
     }
 
-    fn camera(&self) -> Result<Option<Camera>> {
+    pub fn camera(&self) -> Result<Option<Camera>> {
         if let Some(path) = &self.calib {
             return Ok(Some(Camera::File {
                 path: path.clone(),

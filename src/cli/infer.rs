@@ -25,12 +25,12 @@ pub struct Args {
     #[command(flatten)]
     model: ModelArgs,
     /// Left image(s): a file, a folder, or a quoted glob such as 'data/*/im0.png'.
-    #[arg(long, required_unless_present = "pairs")]
+    #[arg(long, required_unless_present_any = ["pairs", "bag"])]
     left: Option<String>,
     /// Right image(s), paired with the left ones by name: the same path below
     /// the folder (or the glob's folders), with the last left/right marker
     /// (im0/im1, image_2/image_3, left/right, _L/_R, cam0/cam1) set aside.
-    #[arg(long, required_unless_present = "pairs")]
+    #[arg(long, required_unless_present_any = ["pairs", "bag"])]
     right: Option<String>,
     /// Run the pairs found even when some images have no partner by name
     /// (they are still listed); without it they are an error.
@@ -79,6 +79,8 @@ pub struct Args {
     /// whole, its disparity last, so such a pair is complete).
     #[arg(long)]
     skip_existing: bool,
+    #[command(flatten)]
+    bag: super::bag::Args,
 }
 
 struct Job {
@@ -108,6 +110,15 @@ fn parse_positive(s: &str) -> Result<f32, String> {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
+    if let (Some(_), Some(output)) = (&args.bag.bag, &args.output) {
+        return super::bag::run(
+            &args.bag,
+            &args.model,
+            &args.extras,
+            output,
+            args.max_pixels,
+        );
+    }
     args.model.check()?;
     let camera = args.extras.check(args.color.is_some())?;
     let (jobs, skipped): (Vec<Job>, Vec<Job>) = plan(&args, camera.as_ref())?

@@ -1,5 +1,7 @@
 //! Subcommands of the `mcstereo` binary.
 
+mod bag;
+mod bag_read;
 mod bench;
 mod convert;
 mod eval;

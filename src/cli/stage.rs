@@ -17,7 +17,7 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use anyhow::{Context, Result};
@@ -184,6 +184,22 @@ impl Drop for Stage {
     }
 }
 
+/// Set by a run that stops by itself on a signal, finishing its output
+/// first (`infer --bag`): the handler then only records the signal.
+static DEFERRED: AtomicBool = AtomicBool::new(false);
+static RECEIVED: AtomicI32 = AtomicI32::new(0);
+
+/// From now on SIGINT and SIGTERM are recorded for [`signal_received`]
+/// instead of exiting; a second signal still exits at once.
+pub fn defer_signals() {
+    DEFERRED.store(true, Ordering::SeqCst);
+}
+
+/// The signal received since [`defer_signals`], if any.
+pub fn signal_received() -> Option<i32> {
+    Some(RECEIVED.load(Ordering::SeqCst)).filter(|&s| s != 0)
+}
+
 /// On SIGINT or SIGTERM: wait for the stage being written (which commits or
 /// removes its staging folders), then exit with 128 + the signal.
 pub fn exit_cleanly_on_signals() -> Result<()> {
@@ -191,7 +207,11 @@ pub fn exit_cleanly_on_signals() -> Result<()> {
     let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
         .context("cannot install the SIGINT/SIGTERM handler")?;
     std::thread::spawn(move || {
-        if let Some(signal) = signals.forever().next() {
+        for signal in signals.forever() {
+            if DEFERRED.load(Ordering::SeqCst) && signal_received().is_none() {
+                RECEIVED.store(signal, Ordering::SeqCst);
+                continue;
+            }
             let _writing = IN_FLIGHT.lock().unwrap_or_else(PoisonError::into_inner);
             std::process::exit(128 + signal);
         }
