@@ -220,7 +220,7 @@ impl State<'_> {
             return Ok(None);
         };
         self.paired += 1;
-        if (self.paired - 1) % self.config.every != 0 {
+        if !(self.paired - 1).is_multiple_of(self.config.every) {
             self.reading.skipped_every += 1;
             return Ok(None);
         }

@@ -220,7 +220,7 @@ mod tests {
         let mut expected = vec![
             0, 1, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0, 3, 0, 0, 0, b'a', b'b', 0,
         ];
-        expected.extend([0; 5]); // 15 body bytes, padded to 16 for the float64
+        expected.push(0); // 15 body bytes, padded to 16 for the float64
         expected.extend(0.5f64.to_le_bytes());
         assert_eq!(bytes, expected);
         let mut r = CdrReader::new(&bytes).unwrap();

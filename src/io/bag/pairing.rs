@@ -121,12 +121,15 @@ mod tests {
         assert_eq!(p.push(View::Right, 99, "r99"), None);
         assert_eq!(p.push(View::Left, 100, "l100"), Some((100, "l100", "r99")));
         assert_eq!(p.dropped.no_partner, 1); // r96
-        for (i, s) in [200, 300, 400].into_iter().enumerate() {
-            assert_eq!(p.push(View::Left, s, i), None);
+        for (s, name) in [(200, "l200"), (300, "l300"), (400, "l400")] {
+            assert_eq!(p.push(View::Left, s, name), None);
         }
         assert_eq!(p.dropped.window_full, 1);
-        assert_eq!(p.push(View::Right, 306, 9), None); // 6 ns off: too far
-        assert_eq!(p.push(View::Right, 404, 8), Some((400, 2, 8)));
+        assert_eq!(p.push(View::Right, 306, "r306"), None); // 6 ns off: too far
+        assert_eq!(
+            p.push(View::Right, 404, "r404"),
+            Some((400, "l400", "r404"))
+        );
         assert_eq!(p.dropped.total(), 1 + 1 + 2); // r96, l200, l300 and r306
     }
 }

@@ -5,6 +5,7 @@ use std::io::Cursor;
 use std::path::Path;
 
 use super::msg::{CompressedImage, Header, Image};
+use crate::error::Result;
 use crate::io::image::{to_planar, MAX_IMAGE_SIDE};
 use crate::io::{decode_image, FloatMap, Size, StereoImage};
 
@@ -83,7 +84,7 @@ fn checked_size(width: u32, height: u32) -> Result<Size, String> {
 
 /// The image of a `CompressedImage`, through the bounded decoder of image
 /// files (format told by content); `source` names it in errors.
-pub fn compressed_image(image: &CompressedImage, source: &Path) -> crate::Result<StereoImage> {
+pub fn compressed_image(image: &CompressedImage, source: &Path) -> Result<StereoImage> {
     decode_image(Cursor::new(&image.data[..]), source)
 }
 

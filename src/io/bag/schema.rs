@@ -189,9 +189,17 @@ impl Read {
     }
 }
 
-/// `pkg/Type[]` -> `Type[]`.
+/// `pkg/Type[]` -> `Type[]`, and bounds dropped (`string<=8` -> `string`,
+/// `uint8[<=10]` -> `uint8[]`): a bound does not change the CDR.
 fn unqualified(ty: &str) -> String {
-    ty.rsplit('/').next().unwrap_or(ty).to_owned()
+    let ty = ty.rsplit('/').next().unwrap_or(ty);
+    let (base, array) = ty.split_once('[').map_or((ty, None), |(b, a)| (b, Some(a)));
+    let base = base.split_once("<=").map_or(base, |(b, _)| b);
+    match array {
+        None => base.to_owned(),
+        Some(a) if a.starts_with("<=") => format!("{base}[]"),
+        Some(a) => format!("{base}[{a}"),
+    }
 }
 
 /// The (type, name) fields of one section, its constants and `MSG:` line
