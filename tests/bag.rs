@@ -327,30 +327,24 @@ fn a_chunk_with_a_bad_crc_gives_none_of_its_messages() {
     );
 }
 
+/// The run on a bag made with `options`, whose fault `needle` comes after `pairs` pairs.
+fn assert_bag_fault(tag: &str, options: &[&str], pairs: usize, needle: &str) {
+    let dir = scratch(tag);
+    let bag = make_bag(&dir, options);
+    let out = dir.join("out.mcap");
+    assert_fault(&infer_bag(&bag, &out, &[]), &out, pairs, needle);
+}
+
 #[test]
 fn a_schema_that_does_not_parse_is_a_fault() {
-    let dir = scratch("bag-schema");
-    let bag = make_bag(&dir, &["--frames", "3", "--bad-schema-at", "2"]);
-    let out = dir.join("out.mcap");
-    assert_fault(
-        &infer_bag(&bag, &out, &[]),
-        &out,
-        2,
-        "schema does not parse",
-    );
+    let options = ["--frames", "3", "--bad-schema-at", "2"];
+    assert_bag_fault("bag-schema", &options, 2, "schema does not parse");
 }
 
 #[test]
 fn a_message_shorter_than_declared_is_a_fault() {
-    let dir = scratch("bag-short");
-    let bag = make_bag(&dir, &["--frames", "3", "--short-at", "1"]);
-    let out = dir.join("out.mcap");
-    assert_fault(
-        &infer_bag(&bag, &out, &[]),
-        &out,
-        1,
-        "shorter than declared",
-    );
+    let options = ["--frames", "3", "--short-at", "1"];
+    assert_bag_fault("bag-short", &options, 1, "shorter than declared");
 }
 
 #[test]
@@ -466,4 +460,22 @@ fn raw_images_need_the_rectification_of_the_camera_issue() {
         last.contains("camera issue") && last.contains("topic /stereo/left/image_raw"),
         "{last}"
     );
+}
+
+/// Images logged from 1700000000.1 s to 1700000000.2 s: frame 1's (logged
+/// 1 and 2 ms after its stamp).
+#[test]
+fn start_and_end_take_bag_times() {
+    let dir = scratch("bag-times");
+    let bag = make_bag(&dir, &["--frames", "3"]);
+    let out = dir.join("out.mcap");
+    let range = ["--start", "1700000000.1", "--end", "1700000000.2"];
+    assert_ok(&infer_bag(&bag, &out, &range));
+    let (written, _) = read_bag(&out);
+    let stamps: Vec<&Value> = messages(&written, "/mcstereo/disparity")
+        .map(|m| &m["fields"]["header"]["stamp"]["nanosec"])
+        .collect();
+    assert_eq!(stamps, [100_000_000]);
+    let bad = infer_bag(&bag, &out, &["--start", "1.5e9"]);
+    common::bin::assert_usage_error(&bad, "is not a bag time in seconds");
 }

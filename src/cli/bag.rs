@@ -54,10 +54,10 @@ pub struct Args {
     /// Keep only every N-th pair.
     #[arg(long, value_name = "N", requires = "bag", value_parser = super::parse_count)]
     pub every: Option<usize>,
-    /// Skip the messages logged before this bag time (seconds, as `ros2 bag info` shows).
+    /// Skip the images logged before this bag time (seconds, as `ros2 bag info` shows).
     #[arg(long, value_name = "SECONDS", requires = "bag", value_parser = parse_bag_time)]
     pub start: Option<u64>,
-    /// Skip the messages logged after this bag time (seconds).
+    /// Skip the images logged after this bag time (seconds).
     #[arg(long, value_name = "SECONDS", requires = "bag", value_parser = parse_bag_time)]
     pub end: Option<u64>,
     /// The namespace of the topics written.
@@ -335,44 +335,36 @@ fn write_pair(
     pair: &Pair,
     prediction: &Prediction,
 ) -> mcstereo::Result<()> {
-    let (header, calib, time) = (&pair.header, &pair.calibration, pair.log_time);
+    let (header, calib) = (&pair.header, &pair.calibration);
     let disparity = &prediction.disparity;
-    let message = outputs::disparity_image(header, disparity, calib);
-    writer.write(
-        &args.topic("disparity"),
-        &schema::DISPARITY_IMAGE_MSG,
-        time,
-        &message.encode(),
-    )?;
-    let depth = outputs::depth_image(header, disparity, calib);
-    writer.write(
-        &args.topic("depth"),
-        &schema::IMAGE_MSG,
-        time,
-        &depth.encode(),
-    )?;
-    let cloud = outputs::point_cloud(header, disparity, &pair.left, calib);
-    writer.write(
-        &args.topic("points"),
-        &schema::POINT_CLOUD2_MSG,
-        time,
-        &cloud.encode(),
-    )?;
-    let info = outputs::camera_info(header, disparity.size, calib);
-    writer.write(
-        &args.topic("camera_info"),
-        &schema::CAMERA_INFO_MSG,
-        time,
-        &info.encode(),
-    )?;
+    let mut messages = vec![
+        (
+            "disparity",
+            &schema::DISPARITY_IMAGE_MSG,
+            outputs::disparity_image(header, disparity, calib).encode(),
+        ),
+        (
+            "depth",
+            &schema::IMAGE_MSG,
+            outputs::depth_image(header, disparity, calib).encode(),
+        ),
+        (
+            "points",
+            &schema::POINT_CLOUD2_MSG,
+            outputs::point_cloud(header, disparity, &pair.left, calib).encode(),
+        ),
+        (
+            "camera_info",
+            &schema::CAMERA_INFO_MSG,
+            outputs::camera_info(header, disparity.size, calib).encode(),
+        ),
+    ];
     if let Some(confidence) = &prediction.confidence {
         let image = mcstereo::io::bag::pixels::float_image(confidence, header, f32::NAN);
-        writer.write(
-            &args.topic("confidence"),
-            &schema::IMAGE_MSG,
-            time,
-            &image.encode(),
-        )?;
+        messages.push(("confidence", &schema::IMAGE_MSG, image.encode()));
+    }
+    for (name, ty, data) in messages {
+        writer.write(&args.topic(name), ty, pair.log_time, &data)?;
     }
     Ok(())
 }

@@ -162,12 +162,14 @@ impl State<'_> {
         copies: Option<&SyncSender<Write>>,
     ) -> Result<bool> {
         let c = self.config;
-        if message.log_time < c.start || message.log_time > c.end {
-            return Ok(true);
-        }
         let Some(role) = self.role(message.topic()) else {
             return Ok(true);
         };
+        // camera_info counts whenever it was logged: a bag may hold it once, at its start.
+        let outside = message.log_time < c.start || message.log_time > c.end;
+        if outside && matches!(role, Role::Image(_)) {
+            return Ok(true);
+        }
         let copy = copies.map(|_| message.clone());
         match role {
             Role::Info(view) => {

@@ -7,6 +7,7 @@
 //! complete new one, never a truncated one.
 //! Every reader returns a typed [`Error`] naming the file on malformed input.
 
+#[cfg(feature = "bag")]
 pub mod bag;
 mod bmp_header;
 pub mod colormap;

@@ -75,6 +75,7 @@ def main():
     p.add_argument("left")
     p.add_argument("right")
     p.add_argument("--frames", type=int, default=3)
+    p.add_argument("--tile", default="1x1", help="ROWSxCOLUMNS copies of the images (bench/bag: 5x4 is 480x640)")
     p.add_argument("--encoding", default="rgb8")
     p.add_argument("--right-encoding", default="bgr8")
     p.add_argument("--pad", type=int, default=4, help="bytes of padding after each row")
@@ -88,7 +89,8 @@ def main():
     p.add_argument("--bad-schema-at", type=int, help="the right image of this frame on a channel whose schema does not parse")
     p.add_argument("--short-at", type=int, help="the left image of this frame cut short of its declared size")
     a = p.parse_args()
-    left, right = hwc(a.left), hwc(a.right)
+    rows, columns = map(int, a.tile.split("x"))
+    left, right = (np.tile(hwc(side), (rows, columns, 1)) for side in (a.left, a.right))
     h, w, _ = left.shape
     compression = CompressionType.ZSTD if a.compression == "zstd" else CompressionType.NONE
     with open(a.out, "wb") as f:

@@ -151,24 +151,26 @@ impl CdrWriter {
         self.u8(u8::from(v));
     }
 
+    /// A value of N bytes, aligned to N.
+    fn put<const N: usize>(&mut self, bytes: [u8; N]) {
+        self.align(N);
+        self.out.extend_from_slice(&bytes);
+    }
+
     pub fn u32(&mut self, v: u32) {
-        self.align(4);
-        self.out.extend_from_slice(&v.to_le_bytes());
+        self.put(v.to_le_bytes());
     }
 
     pub fn i32(&mut self, v: i32) {
-        self.align(4);
-        self.out.extend_from_slice(&v.to_le_bytes());
+        self.put(v.to_le_bytes());
     }
 
     pub fn f32(&mut self, v: f32) {
-        self.align(4);
-        self.out.extend_from_slice(&v.to_le_bytes());
+        self.put(v.to_le_bytes());
     }
 
     pub fn f64(&mut self, v: f64) {
-        self.align(8);
-        self.out.extend_from_slice(&v.to_le_bytes());
+        self.put(v.to_le_bytes());
     }
 
     /// A length or count; a message over 4 GiB cannot be written in CDR.
