@@ -448,17 +448,93 @@ fn sigint_and_sigterm_leave_an_indexed_bag_of_the_pairs_done() {
     }
 }
 
+/// A ROS `camera_info` file (as `camera_calibration` writes it) of
+/// make_bag.py's raw camera: k1 = 0.05, identity R, P with `tx`.
+fn camera_info_yaml(path: &Path, tx: f64) {
+    let text = format!(
+        "image_width: 160\nimage_height: 96\ncamera_name: cam\n\
+         camera_matrix:\n  rows: 3\n  cols: 3\n  data: [120, 0, 80, 0, 120, 48, 0, 0, 1]\n\
+         distortion_model: plumb_bob\n\
+         distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [0.05, 0, 0, 0, 0]\n\
+         rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n\
+         projection_matrix:\n  rows: 3\n  cols: 4\n  data: [120, 0, 80, {tx}, 0, 120, 48, 0, 0, 0, 1, 0]\n"
+    );
+    std::fs::write(path, text).unwrap();
+}
+
+/// A binary PPM (an input format of `infer`) of a planar RGB image.
+fn write_ppm(path: &Path, image: &mcstereo::io::StereoImage) {
+    let (h, w) = (image.size.height, image.size.width);
+    let mut bytes = format!("P6\n{w} {h}\n255\n").into_bytes();
+    for y in 0..h {
+        for x in 0..w {
+            bytes.extend((0..3).map(|c| image.at(c, y, x) as u8));
+        }
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// Raw (distorted) images with their camera_info: the bag's disparity is
+/// `infer`'s on the same frames rectified from the same calibration given
+/// as ROS camera_info files, and its depth uses the rectified focal length.
 #[test]
-fn raw_images_need_the_rectification_of_the_camera_issue() {
+fn raw_images_are_rectified_by_their_camera_info() {
+    use mcstereo::geometry::{Rectifier, Rig};
     let dir = scratch("bag-raw");
     let bag = make_bag(&dir, &["--frames", "1", "--info", "raw"]);
     let out = dir.join("out.mcap");
-    let run = infer_bag(&bag, &out, &[]);
-    let last = stderr(&run).lines().last().unwrap_or_default().to_owned();
-    assert_eq!(run.status.code(), Some(1));
-    assert!(
-        last.contains("camera issue") && last.contains("topic /stereo/left/image_raw"),
-        "{last}"
+    assert_ok(&infer_bag(&bag, &out, &[]));
+    let (left_yaml, right_yaml) = (dir.join("left.yaml"), dir.join("right.yaml"));
+    camera_info_yaml(&left_yaml, 0.0);
+    camera_info_yaml(&right_yaml, -FOCAL * BASELINE);
+    let rig = Rig::read(&left_yaml, Some(&right_yaml)).unwrap();
+    let load = |side: &str| {
+        mcstereo::io::load_image(fixture_path("case-b", &format!("{side}.png"))).unwrap()
+    };
+    let (left, right) = (load("left"), load("right"));
+    let rectifier = Rectifier::new(&rig, left.size, 0.0).unwrap();
+    let (left, right) = rectifier.rectify(&left, &right).unwrap();
+    assert_ne!(left, load("left"), "the distortion changes the image");
+    let (l, r, reference) = (
+        dir.join("l.ppm"),
+        dir.join("r.ppm"),
+        dir.join("reference.npy"),
+    );
+    write_ppm(&l, &left);
+    write_ppm(&r, &right);
+    let weights = fixture_path("case-a", "checkpoint.pth");
+    let infer = [
+        "infer",
+        "--weights",
+        s(&weights),
+        "--iters",
+        "2",
+        "--left",
+        s(&l),
+        "--right",
+        s(&r),
+    ];
+    assert_ok(&mcstereo(
+        &[&infer[..], &["--output", s(&reference)]].concat(),
+    ));
+    let (written, arrays) = read_bag(&out);
+    let disparity = messages(&written, "/mcstereo/disparity").next().unwrap();
+    assert_eq!(
+        array(&arrays, disparity),
+        read_npy_f32(&reference).unwrap().1
+    );
+    let focal = rectifier.calibration().focal;
+    assert_eq!(disparity["fields"]["f"].as_f64(), Some(focal as f32 as f64));
+    let info = messages(&written, "/mcstereo/camera_info").next().unwrap();
+    assert_eq!(info["fields"]["p"][0].as_f64(), Some(focal));
+    assert_eq!(
+        info["fields"]["d"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| d.as_f64() != Some(0.0))
+            .count(),
+        0
     );
 }
 

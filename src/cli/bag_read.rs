@@ -8,7 +8,8 @@ use std::sync::mpsc::SyncSender;
 
 use anyhow::{anyhow, bail, Result};
 use indicatif::ProgressBar;
-use mcstereo::io::bag::camera_info::rectified_calibration;
+use mcstereo::geometry::{Calibration, Rectifier};
+use mcstereo::io::bag::camera_info::{is_rectified, raw_rig, rectified_calibration};
 use mcstereo::io::bag::msg::{CameraInfo, CompressedImage, Header, Image};
 use mcstereo::io::bag::pixels::{compressed_image, raw_image};
 use mcstereo::io::bag::{BagMessage, BagReader, Dropped, MessageKind, StampPairer};
@@ -91,6 +92,8 @@ struct State<'a> {
     reader: BagReader,
     pairer: StampPairer<Frame>,
     infos: [Option<CameraInfo>; 2],
+    /// The maps of raw images, built for the camera_info pair they hold.
+    rectifier: Option<([CameraInfo; 2], Rectifier)>,
     paired: usize,
     reading: Reading,
 }
@@ -116,6 +119,7 @@ pub fn read(
         reader,
         pairer: StampPairer::new(config.max_skew_ns, WINDOW),
         infos: [None, None],
+        rectifier: None,
         paired: 0,
         reading: Reading::default(),
     };
@@ -231,12 +235,24 @@ impl State<'_> {
 
     fn decode_pair(&mut self, left: Frame, right: Frame) -> Result<Option<Pair>> {
         let (l, r) = (self.pixels(&left)?, self.pixels(&right)?);
-        let calibration = match (&self.config.camera, &self.infos) {
-            (Some(camera), _) => camera
-                .for_image(l.size)
-                .map_err(|e| anyhow!("{}: {}: {e:#}", self.reader.path().display(), left.place))?,
-            (None, [Some(li), Some(ri)]) => rectified_calibration(li, ri, l.size)
-                .map_err(|e| anyhow::Error::from(self.reader.fault(&left.place, &e)))?,
+        let (l, r, calibration) = match (&self.config.camera, self.infos.clone()) {
+            (Some(camera), _) => {
+                let calibration = camera.for_image(l.size).map_err(|e| {
+                    anyhow!("{}: {}: {e:#}", self.reader.path().display(), left.place)
+                })?;
+                (l, r, calibration)
+            }
+            (None, [Some(li), Some(ri)]) if is_rectified(&li) && is_rectified(&ri) => {
+                let calibration = rectified_calibration(&li, &ri, l.size)
+                    .map_err(|e| self.reader.fault(&left.place, &e))?;
+                (l, r, calibration)
+            }
+            (None, [Some(li), Some(ri)]) => {
+                let (l, r, calibration) = self
+                    .rectify([li, ri], &l, &r)
+                    .map_err(|e| self.reader.fault(&left.place, &e))?;
+                (l, r, calibration)
+            }
             (None, _) => {
                 self.reading.without_info += 1;
                 return Ok(None);
@@ -250,6 +266,33 @@ impl State<'_> {
             calibration,
             place: left.place,
         }))
+    }
+
+    /// A raw pair rectified by its camera_info (D, R and P of each side), the
+    /// maps built again only when the camera_info changes.
+    fn rectify(
+        &mut self,
+        infos: [CameraInfo; 2],
+        left: &StereoImage,
+        right: &StereoImage,
+    ) -> std::result::Result<(StereoImage, StereoImage, Calibration), String> {
+        if self
+            .rectifier
+            .as_ref()
+            .is_none_or(|(used, _)| *used != infos)
+        {
+            let rig = raw_rig(&infos[0], &infos[1])?;
+            let rectifier = Rectifier::new(&rig, left.size, 0.0)
+                .map_err(|e| format!("the camera_info pair: {e}"))?;
+            if rectifier.is_turned() {
+                return Err("the camera_info pair is of a vertical rig, or of one whose right camera is on the left: \
+                            not rectified for bags yet".to_owned());
+            }
+            self.rectifier = Some((infos, rectifier));
+        }
+        let (_, rectifier) = self.rectifier.as_ref().expect("built above");
+        let (l, r) = rectifier.rectify(left, right).map_err(|e| e.to_string())?;
+        Ok((l, r, rectifier.calibration()))
     }
 
     fn pixels(&self, frame: &Frame) -> Result<StereoImage> {

@@ -1,7 +1,9 @@
 //! The calibration a pair of `camera_info` messages gives.
 
+use nalgebra::{Matrix3, Matrix3x4};
+
 use super::msg::CameraInfo;
-use crate::geometry::Calibration;
+use crate::geometry::{Calibration, Camera, Distortion, Rectification, Rig};
 use crate::io::Size;
 
 const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
@@ -19,7 +21,8 @@ pub fn is_rectified(info: &CameraInfo) -> bool {
 
 /// The depth calibration of an already rectified pair from `P` of each side
 /// (`P_right[3] = -fx * baseline`, metres in ROS). Raw images (distortion or
-/// a rectification rotation) are refused: they need rectifying first.
+/// a rectification rotation) are refused: they need rectifying first, by
+/// the [`raw_rig`] of the pair.
 pub fn rectified_calibration(
     left: &CameraInfo,
     right: &CameraInfo,
@@ -37,8 +40,7 @@ pub fn rectified_calibration(
         if !is_rectified(info) {
             return Err(format!(
                 "the {side} camera_info has distortion d = {:?} or a rectification r that is not the identity: \
-                 these are raw images, and rectifying the images of a bag needs the rectification of the camera issue (#37), \
-                 not in this build; give rectified image topics or --calib for rectified images",
+                 its images are raw, and need rectifying first (see raw_rig)",
                 info.d
             ));
         }
@@ -61,6 +63,42 @@ pub fn rectified_calibration(
         millimetres_per_unit: 1000.0,
         doffs: rp[2] - lp[2],
     })
+}
+
+/// The raw rig of a camera_info pair, as a ROS `camera_info` pair of files
+/// gives it: K and D of each camera, and the rectification R and P that
+/// `stereo_image_proc` applies. Checked as [`Rig::validate`] checks a file's.
+pub fn raw_rig(left: &CameraInfo, right: &CameraInfo) -> Result<Rig, String> {
+    let camera = |side: &str, info: &CameraInfo| -> Result<Camera, String> {
+        let distortion = Distortion::from_model(&info.distortion_model, &info.d)
+            .map_err(|e| format!("the {side} camera_info's distortion: {e}"))?;
+        Ok(Camera {
+            matrix: Matrix3::from_row_slice(&info.k),
+            distortion,
+        })
+    };
+    if (left.width, left.height) != (right.width, right.height) {
+        return Err(format!(
+            "the left camera_info is for {}x{} images, the right one for {}x{}",
+            left.width, left.height, right.width, right.height
+        ));
+    }
+    let rig = Rig {
+        left: camera("left", left)?,
+        right: camera("right", right)?,
+        extrinsics: None,
+        rectification: Some(Rectification {
+            r1: Matrix3::from_row_slice(&left.r),
+            r2: Matrix3::from_row_slice(&right.r),
+            p1: Matrix3x4::from_row_slice(&left.p),
+            p2: Matrix3x4::from_row_slice(&right.p),
+        }),
+        image_size: Some(Size::new(left.height as usize, left.width as usize)),
+        millimetres_per_unit: Some(1000.0),
+    };
+    rig.validate()
+        .map_err(|e| format!("the camera_info pair: {e}"))?;
+    Ok(rig)
 }
 
 #[cfg(test)]
