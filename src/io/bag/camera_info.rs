@@ -110,6 +110,7 @@ mod tests {
             width: 4,
             height: 2,
             d: vec![0.0; 5],
+            k: [100.0, 0.0, 2.0, 0.0, 100.0, 1.0, 0.0, 0.0, 1.0],
             r: IDENTITY,
             p: [
                 100.0, 0.0, 2.0, tx, 0.0, 100.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0,
@@ -132,8 +133,26 @@ mod tests {
         raw.d[0] = 0.1;
         let e = rectified_calibration(&info(0.0), &raw, Size::new(2, 4)).unwrap_err();
         assert!(
-            e.contains("right camera_info") && e.contains("camera issue"),
+            e.contains("right camera_info") && e.contains("rectifying first"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_raw_rig_takes_k_d_r_p_and_refuses_a_bad_distortion() {
+        let mut left = info(0.0);
+        left.distortion_model = "plumb_bob".to_owned();
+        left.d = vec![0.05, 0.0, 0.0, 0.0, 0.0];
+        let rig = raw_rig(&left, &info(-12.0)).unwrap();
+        assert_eq!(
+            rig.left.distortion,
+            Distortion::RadialTangential([0.05, 0.0, 0.0, 0.0, 0.0])
+        );
+        assert_eq!(rig.image_size, Some(Size::new(2, 4)));
+        let given = rig.rectification.unwrap();
+        assert_eq!((given.p2[(0, 3)], given.r1[(1, 1)]), (-12.0, 1.0));
+        left.d = vec![0.05, 0.0, 0.0];
+        let e = raw_rig(&left, &info(-12.0)).unwrap_err();
+        assert!(e.starts_with("the left camera_info's distortion"), "{e}");
     }
 }
