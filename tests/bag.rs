@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use common::bin::{assert_ok, mcstereo, s, scratch};
 use common::fixture_path;
 use mcstereo::io::read_npy_f32;
+use mcstereo::testing::TempDir;
 use serde_json::Value;
 
 const LEFT: &str = "/stereo/left/image_raw";
@@ -276,55 +277,43 @@ fn assert_fault(out: &Output, bag: &Path, pairs: usize, needle: &str) {
     );
 }
 
+/// A 4-frame bag, each message its own uncompressed chunk, its bytes
+/// changed by `damage`, and the output to write.
+fn damaged_bag(tag: &str, damage: impl FnOnce(&mut Vec<u8>)) -> (TempDir, PathBuf, PathBuf) {
+    let dir = scratch(tag);
+    let options = [
+        "--frames",
+        "4",
+        "--compression",
+        "none",
+        "--chunk-size",
+        "1",
+    ];
+    let bag = make_bag(&dir, &options);
+    let mut bytes = std::fs::read(&bag).unwrap();
+    damage(&mut bytes);
+    std::fs::write(&bag, &bytes).unwrap();
+    let out = dir.join("out.mcap");
+    (dir, bag, out)
+}
+
 #[test]
 fn a_truncated_bag_keeps_the_pairs_before_the_cut() {
-    let dir = scratch("bag-truncated");
-    let bag = make_bag(
-        &dir,
-        &[
-            "--frames",
-            "4",
-            "--compression",
-            "none",
-            "--chunk-size",
-            "1",
-        ],
-    );
-    let bytes = std::fs::read(&bag).unwrap();
-    std::fs::write(&bag, &bytes[..bytes.len() * 6 / 10]).unwrap();
-    let out = dir.join("out.mcap");
-    let run = infer_bag(&bag, &out, &[]);
-    assert_fault(&run, &out, 2, "truncated");
+    let (_dir, bag, out) = damaged_bag("bag-truncated", |b| b.truncate(b.len() * 6 / 10));
+    assert_fault(&infer_bag(&bag, &out, &[]), &out, 2, "truncated");
 }
 
 #[test]
 fn a_chunk_with_a_bad_crc_gives_none_of_its_messages() {
-    let dir = scratch("bag-crc");
-    let bag = make_bag(
-        &dir,
-        &[
-            "--frames",
-            "4",
-            "--compression",
-            "none",
-            "--chunk-size",
-            "1",
-        ],
-    );
-    let mut bytes = std::fs::read(&bag).unwrap();
-    // Inside the pixels of frame 3's left image, each message its own
-    // chunk: frames 0 to 2 pair, and the fault comes after frame 3's camera_info.
-    let at = bytes.len() * 75 / 100;
-    bytes[at] ^= 0x55;
-    std::fs::write(&bag, &bytes).unwrap();
-    let out = dir.join("out.mcap");
-    let run = infer_bag(&bag, &out, &[]);
-    assert_fault(
-        &run,
-        &out,
-        3,
-        "after topic /stereo/right/camera_info at log time 1700000000.300000000: Chunk CRC failed",
-    );
+    // Inside the pixels of frame 3's left image: frames 0 to 2 pair, and
+    // the fault comes after frame 3's camera_info.
+    let (_dir, bag, out) = damaged_bag("bag-crc", |b| {
+        let at = b.len() * 75 / 100;
+        b[at] ^= 0x55;
+    });
+    let needle =
+        "after topic /stereo/right/camera_info at log time 1700000000.300000000: Chunk CRC failed";
+    assert_fault(&infer_bag(&bag, &out, &[]), &out, 3, needle);
 }
 
 /// The run on a bag made with `options`, whose fault `needle` comes after `pairs` pairs.
