@@ -451,21 +451,9 @@ fn camera_info_yaml(path: &Path, tx: f64) {
     std::fs::write(path, text).unwrap();
 }
 
-/// A binary PPM (an input format of `infer`) of a planar RGB image.
-fn write_ppm(path: &Path, image: &mcstereo::io::StereoImage) {
-    let (h, w) = (image.size.height, image.size.width);
-    let mut bytes = format!("P6\n{w} {h}\n255\n").into_bytes();
-    for y in 0..h {
-        for x in 0..w {
-            bytes.extend((0..3).map(|c| image.at(c, y, x) as u8));
-        }
-    }
-    std::fs::write(path, bytes).unwrap();
-}
-
-/// Raw (distorted) images with their camera_info: the bag's disparity is
-/// `infer`'s on the same frames rectified from the same calibration given
-/// as ROS camera_info files, and its depth uses the rectified focal length.
+/// Raw (distorted) images with their camera_info: the bag's disparity and
+/// depth are `infer --rectify`'s on the same frames with the same
+/// calibration given as ROS camera_info files.
 #[test]
 fn raw_images_are_rectified_by_their_camera_info() {
     use mcstereo::geometry::{Rectifier, Rig};
@@ -477,41 +465,54 @@ fn raw_images_are_rectified_by_their_camera_info() {
     camera_info_yaml(&left_yaml, 0.0);
     camera_info_yaml(&right_yaml, -FOCAL * BASELINE);
     let rig = Rig::read(&left_yaml, Some(&right_yaml)).unwrap();
-    let load = |side: &str| {
-        mcstereo::io::load_image(fixture_path("case-b", &format!("{side}.png"))).unwrap()
-    };
-    let (left, right) = (load("left"), load("right"));
-    let rectifier = Rectifier::new(&rig, left.size, 0.0).unwrap();
-    let (left, right) = rectifier.rectify(&left, &right).unwrap();
+    let raw = |side: &str| fixture_path("case-b", &format!("{side}.png"));
+    let load = |side: &str| mcstereo::io::load_image(raw(side)).unwrap();
+    let rectifier = Rectifier::new(&rig, load("left").size, 0.0).unwrap();
+    let (left, _) = rectifier.rectify(&load("left"), &load("right")).unwrap();
     assert_ne!(left, load("left"), "the distortion changes the image");
-    let (l, r, reference) = (
-        dir.join("l.ppm"),
-        dir.join("r.ppm"),
-        dir.join("reference.npy"),
-    );
-    write_ppm(&l, &left);
-    write_ppm(&r, &right);
+    // The same raw frames through `infer --rectify` with the same camera_info
+    // as ROS's YAML files.
+    let (reference, reference_depth) = (dir.join("reference.npy"), dir.join("depth.npy"));
     let weights = fixture_path("case-a", "checkpoint.pth");
-    let infer = [
+    let (left_raw, right_raw) = (raw("left"), raw("right"));
+    assert_ok(&mcstereo(&[
         "infer",
         "--weights",
         s(&weights),
         "--iters",
         "2",
+        "--calib",
+        s(&left_yaml),
+        "--calib-right",
+        s(&right_yaml),
+        "--rectify",
         "--left",
-        s(&l),
+        s(&left_raw),
         "--right",
-        s(&r),
-    ];
-    assert_ok(&mcstereo(
-        &[&infer[..], &["--output", s(&reference)]].concat(),
-    ));
+        s(&right_raw),
+        "--output",
+        s(&reference),
+        "--depth",
+        s(&reference_depth),
+    ]));
     let (written, arrays) = read_bag(&out);
     let disparity = messages(&written, "/mcstereo/disparity").next().unwrap();
     assert_eq!(
         array(&arrays, disparity),
         read_npy_f32(&reference).unwrap().1
     );
+    // Depth in metres (ROS's unit): infer's where it is finite, NaN where
+    // infer writes inf (REP 118).
+    let depth = messages(&written, "/mcstereo/depth").next().unwrap();
+    let expected = read_npy_f32(&reference_depth).unwrap().1;
+    let got = array(&arrays, depth);
+    assert_eq!(got.len(), expected.len());
+    for (g, e) in got.iter().zip(&expected) {
+        assert!(
+            if e.is_finite() { g == e } else { g.is_nan() },
+            "bag depth {g}, infer --rectify depth {e}"
+        );
+    }
     let focal = rectifier.calibration().focal;
     assert_eq!(disparity["fields"]["f"].as_f64(), Some(focal as f32 as f64));
     let info = messages(&written, "/mcstereo/camera_info").next().unwrap();

@@ -94,6 +94,7 @@ pub fn raw_rig(left: &CameraInfo, right: &CameraInfo) -> Result<Rig, String> {
             p2: Matrix3x4::from_row_slice(&right.p),
         }),
         image_size: Some(Size::new(left.height as usize, left.width as usize)),
+        rectified_size: None,
         millimetres_per_unit: Some(1000.0),
     };
     rig.validate()
