@@ -65,6 +65,9 @@ pub mod verify;
 pub use candle_core as candle;
 /// Candle's `VarBuilder`, for [`Builder::build`].
 pub use candle_nn;
+/// The matrices of [`geometry::Rig`] and [`geometry::Rectification`]:
+/// `mcstereo::nalgebra::{Matrix3, Matrix3x4, Vector3}`.
+pub use nalgebra;
 
 pub use builder::Builder;
 pub use error::{Error, ErrorKind, Result};
