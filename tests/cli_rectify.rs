@@ -273,6 +273,24 @@ fn bad_rigs_are_refused_before_the_model_loads() {
     );
     let unused = infer(&good, &["--unrectify"]);
     assert_clean_failure(&unused, "add --depth");
+    // Without --rectify, a raw rig is no rectified calibration: the line
+    // says which flag rectifies with it.
+    let unrectified = mcstereo(&[
+        "infer",
+        "--weights",
+        &weights,
+        "--left",
+        s(&raw_left),
+        "--right",
+        s(&raw_right),
+        "--output",
+        s(&disparity),
+        "--calib",
+        s(&good),
+    ]);
+    assert_clean_failure(&unrectified, "raw (not rectified) rig");
+    assert_clean_failure(&unrectified, "add --rectify");
+    assert!(!out.exists(), "a refusal wrote {}", out.display());
 }
 
 #[test]

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
+use mcstereo::geometry::calib_formats::RECTIFY_FIRST;
 use mcstereo::geometry::{
     check_max_depth, depth_map, point_cloud, write_ply, Calibration, CalibrationFile,
 };
@@ -250,7 +251,7 @@ impl Args {
         if let Some(path) = &self.calib {
             return Ok(Some(Camera::File {
                 path: path.clone(),
-                file: CalibrationFile::read(path)?,
+                file: CalibrationFile::read(path).map_err(with_rectify_advice)?,
                 rescale: self.calib_scale.is_some(),
             }));
         }
@@ -336,4 +337,16 @@ pub fn write(
         write_ply(path, &points)?;
     }
     Ok(())
+}
+
+/// A raw or vertical rig given where a rectified calibration is read, with
+/// the flags that rectify with it.
+fn with_rectify_advice(e: mcstereo::Error) -> anyhow::Error {
+    match e.to_string().contains(RECTIFY_FIRST) {
+        true => anyhow::anyhow!(
+            "{e}: add --rectify (and --calib-right for a ROS pair), or write the rectified pair \
+             with `mcstereo rectify`"
+        ),
+        false => e.into(),
+    }
 }

@@ -23,6 +23,7 @@ use crate::io::{Size, MAX_TEXT_BYTES};
 use tree::{Field, Node};
 
 pub(crate) use rectified::rectified_calibration;
+pub use rectified::RECTIFY_FIRST;
 pub use write::write_rectified_calib;
 
 /// The formats, as content tells them apart.

@@ -9,6 +9,10 @@ use crate::error::{Error, Result};
 use crate::geometry::calib::{Calibration, CalibrationFile};
 use crate::geometry::rig::{Distortion, Rectification, Rig};
 
+/// The end of a refusal of a raw or vertical rig where a rectified one is
+/// needed; the binary adds its flags to it.
+pub const RECTIFY_FIRST: &str = "rectify the images with it first";
+
 impl Rectification {
     /// `T` of the rectified pair: `X_right = X_left + T` in the rectified
     /// frames, from `P = K [I | t]` (`(-baseline, 0, 0)` for a horizontal
@@ -60,8 +64,7 @@ pub(crate) fn rectified_calibration(bytes: &[u8], path: &Path) -> Result<Calibra
     let Some(rectification) = rig.rectification.as_ref().filter(rectified) else {
         return Err(Error::format(
             path,
-            "the calibration of a raw (not rectified) rig: rectify the images with it \
-             first (`mcstereo rectify`, or `infer --rectify`)",
+            format!("the calibration of a raw (not rectified) rig: {RECTIFY_FIRST}"),
         ));
     };
     let calibration = rectification
@@ -69,7 +72,7 @@ pub(crate) fn rectified_calibration(bytes: &[u8], path: &Path) -> Result<Calibra
         .ok_or_else(|| {
             Error::format(
                 path,
-                "a vertical rig: rectify it with `--rectify`, which turns it",
+                format!("a vertical rig: {RECTIFY_FIRST}, which turns the pair"),
             )
         })?;
     calibration
