@@ -195,7 +195,7 @@ fn check_safetensors_header(file: &mut impl Read, len: u64) -> std::result::Resu
     Ok(())
 }
 
-/// The architecture of `tensors` ([`super::architecture::infer`]) and the
+/// The architecture of `tensors` (read off its keys and shapes) and the
 /// tensors its model reads, validated as [`validate`] does (its error names
 /// the architecture read), and checked to be finite unless
 /// `allow_nonfinite`. A state dict that shows no architecture of the

@@ -148,7 +148,7 @@ pub struct Config {
     /// (it lists the 1/16 level first). Levels past `n_gru_layers` only
     /// shape GRU weights that the original builds and never runs.
     pub hidden_dims: [usize; 3],
-    /// Number of GRU levels, in [`GRU_LEVELS_RANGE`]: 1 runs gru08 alone, 2
+    /// Number of GRU levels, in 1..=3: 1 runs gru08 alone, 2
     /// adds gru16 at 1/8, 3 (released) adds gru32 at 1/16.
     pub n_gru_layers: usize,
     /// log2 of the feature stride: 2 means 1/4 resolution, the only value the
