@@ -281,7 +281,7 @@ impl State<'_> {
             .as_ref()
             .is_none_or(|(used, _)| *used != infos)
         {
-            let rig = raw_rig(&infos[0], &infos[1])?;
+            let rig = raw_rig(&infos[0], &infos[1], left.size)?;
             let rectifier = Rectifier::new(&rig, left.size, 0.0)
                 .map_err(|e| format!("the camera_info pair: {e}"))?;
             if rectifier.is_turned() {

@@ -3,7 +3,8 @@
 use nalgebra::{Matrix3, Matrix3x4};
 
 use super::msg::CameraInfo;
-use crate::geometry::{Calibration, Camera, Distortion, Rectification, Rig};
+use crate::geometry::calib_formats::{ros_rig, RosCamera};
+use crate::geometry::{Calibration, Camera, Distortion, Rig};
 use crate::io::Size;
 
 const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
@@ -19,24 +20,16 @@ pub fn is_rectified(info: &CameraInfo) -> bool {
             .all(|(a, b)| (a - b).abs() < 1e-12)
 }
 
-/// The depth calibration of an already rectified pair from `P` of each side
-/// (`P_right[3] = -fx * baseline`, metres in ROS). Raw images (distortion or
-/// a rectification rotation) are refused: they need rectifying first, by
-/// the [`raw_rig`] of the pair.
+/// The depth calibration of an already rectified pair of `size` from `P` of
+/// each side (`P_right[3] = -fx * baseline`, metres in ROS). Raw images
+/// (distortion or a rectification rotation) are refused: they need
+/// rectifying first, by the [`raw_rig`] of the pair.
 pub fn rectified_calibration(
     left: &CameraInfo,
     right: &CameraInfo,
     size: Size,
 ) -> Result<Calibration, String> {
     for (side, info) in [("left", left), ("right", right)] {
-        if (info.width, info.height) != (0, 0)
-            && (info.width as usize, info.height as usize) != (size.width, size.height)
-        {
-            return Err(format!(
-                "the {side} camera_info is for {}x{} images, the images are {size}",
-                info.width, info.height
-            ));
-        }
         if !is_rectified(info) {
             return Err(format!(
                 "the {side} camera_info has distortion d = {:?} or a rectification r that is not the identity: \
@@ -45,58 +38,46 @@ pub fn rectified_calibration(
             ));
         }
     }
-    let (lp, rp) = (&left.p, &right.p);
-    let focal = lp[0];
-    let baseline = -rp[3] / rp[0];
-    let values = [focal, lp[2], lp[6], baseline, rp[2]];
-    if !(values.iter().all(|v| v.is_finite()) && focal > 0.0 && baseline > 0.0) {
-        return Err(format!(
-            "the camera_info projections give focal length {focal} and baseline {baseline}: \
-             both must be finite and > 0 (P_right[3] = -fx * baseline)"
-        ));
-    }
-    Ok(Calibration {
-        focal,
-        cx: lp[2],
-        cy: lp[6],
-        baseline,
-        millimetres_per_unit: 1000.0,
-        doffs: rp[2] - lp[2],
-    })
+    let rig = raw_rig(left, right, size)?;
+    let calibration = rig
+        .rectification
+        .and_then(|r| r.calibration(1000.0))
+        .ok_or(
+            "the camera_info projections are of a vertical rig, whose disparities run along y",
+        )?;
+    calibration
+        .validate()
+        .map_err(|e| format!("the camera_info projections (P_right[3] = -fx * baseline): {e}"))?;
+    Ok(calibration)
 }
 
-/// The raw rig of a camera_info pair, as a ROS `camera_info` pair of files
-/// gives it: K and D of each camera, and the rectification R and P that
-/// `stereo_image_proc` applies. Checked as [`Rig::validate`] checks a file's.
-pub fn raw_rig(left: &CameraInfo, right: &CameraInfo) -> Result<Rig, String> {
-    let camera = |side: &str, info: &CameraInfo| -> Result<Camera, String> {
+/// The raw rig of a camera_info pair for images of `size`, as a ROS
+/// `camera_info` pair of files gives it: K and D of each camera, and the
+/// rectification R and P that `stereo_image_proc` applies. Checked as
+/// [`Rig::validate`] checks a file's. A camera_info of 0x0 (size not set)
+/// takes the images' size.
+pub fn raw_rig(left: &CameraInfo, right: &CameraInfo, size: Size) -> Result<Rig, String> {
+    let camera = |side: &str, info: &CameraInfo| -> Result<RosCamera, String> {
+        let given = Size::new(info.height as usize, info.width as usize);
+        if (info.width, info.height) != (0, 0) && given != size {
+            return Err(format!(
+                "the {side} camera_info is for {given} images, the images are {size}"
+            ));
+        }
         let distortion = Distortion::from_model(&info.distortion_model, &info.d)
             .map_err(|e| format!("the {side} camera_info's distortion: {e}"))?;
-        Ok(Camera {
-            matrix: Matrix3::from_row_slice(&info.k),
-            distortion,
+        Ok(RosCamera {
+            camera: Camera {
+                matrix: Matrix3::from_row_slice(&info.k),
+                distortion,
+            },
+            rotation: Matrix3::from_row_slice(&info.r),
+            projection: Matrix3x4::from_row_slice(&info.p),
+            size,
         })
     };
-    if (left.width, left.height) != (right.width, right.height) {
-        return Err(format!(
-            "the left camera_info is for {}x{} images, the right one for {}x{}",
-            left.width, left.height, right.width, right.height
-        ));
-    }
-    let rig = Rig {
-        left: camera("left", left)?,
-        right: camera("right", right)?,
-        extrinsics: None,
-        rectification: Some(Rectification {
-            r1: Matrix3::from_row_slice(&left.r),
-            r2: Matrix3::from_row_slice(&right.r),
-            p1: Matrix3x4::from_row_slice(&left.p),
-            p2: Matrix3x4::from_row_slice(&right.p),
-        }),
-        image_size: Some(Size::new(left.height as usize, left.width as usize)),
-        rectified_size: None,
-        millimetres_per_unit: Some(1000.0),
-    };
+    let rig = ros_rig(camera("left", left)?, camera("right", right)?)
+        .map_err(|e| format!("the camera_info pair: {e}"))?;
     rig.validate()
         .map_err(|e| format!("the camera_info pair: {e}"))?;
     Ok(rig)
@@ -144,7 +125,7 @@ mod tests {
         let mut left = info(0.0);
         left.distortion_model = "plumb_bob".to_owned();
         left.d = vec![0.05, 0.0, 0.0, 0.0, 0.0];
-        let rig = raw_rig(&left, &info(-12.0)).unwrap();
+        let rig = raw_rig(&left, &info(-12.0), Size::new(2, 4)).unwrap();
         assert_eq!(
             rig.left.distortion,
             Distortion::RadialTangential([0.05, 0.0, 0.0, 0.0, 0.0])
@@ -152,8 +133,13 @@ mod tests {
         assert_eq!(rig.image_size, Some(Size::new(2, 4)));
         let given = rig.rectification.unwrap();
         assert_eq!((given.p2[(0, 3)], given.r1[(1, 1)]), (-12.0, 1.0));
+        let e = raw_rig(&left, &info(-12.0), Size::new(4, 8)).unwrap_err();
+        assert!(
+            e.contains("left camera_info is for 4x2 images, the images are 8x4"),
+            "{e}"
+        );
         left.d = vec![0.05, 0.0, 0.0];
-        let e = raw_rig(&left, &info(-12.0)).unwrap_err();
+        let e = raw_rig(&left, &info(-12.0), Size::new(2, 4)).unwrap_err();
         assert!(e.starts_with("the left camera_info's distortion"), "{e}");
     }
 }
