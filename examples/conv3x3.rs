@@ -1,8 +1,9 @@
 //! 3x3 / stride 1 / padding 1 convolution: candle's conv2d against the Winograd kernel.
 //!
-//!     MCSTEREO_ISA=avx2 cargo run --release --example conv3x3 [-- THREADS[,THREADS..] [RUNS]]
+//!     MCSTEREO_ISA=avx2 cargo run --release --example conv3x3 [-- THREADS[,THREADS..] [RUNS] [SHAPES]]
 //! The Winograd kernel runs on the tier `MCSTEREO_ISA` names (default: the widest the CPU has).
 //! Each shape runs with both output tiles (`tile`: 2 for F(2x2, 3x3), 4 for F(4x4, 3x3)).
+//! SHAPES is a comma list of `CINxCOUTxHxW` (default: the shapes below, from 128x256 frames).
 //! Default threads "1,2", 10 timed runs (after warm-up); prints the median time and the
 //! "effective" GFLOP/s of a direct convolution (2 * Cout * Cin * 9 * H * W per conv) for both,
 //! plus the Winograd GFLOP/s of the fastest run ("best") and its relative L2 error against
@@ -34,6 +35,18 @@ fn time_ms(runs: usize, mut f: impl FnMut()) -> (f64, f64) {
     (t[t.len() / 2], t[0])
 }
 
+/// `CINxCOUTxHxW`, e.g. `384x256x120x160`.
+fn parse_shape(text: &str) -> (usize, usize, usize, usize) {
+    let sides: Vec<usize> = text
+        .split('x')
+        .map(|s| s.trim().parse().expect("a shape is CINxCOUTxHxW"))
+        .collect();
+    match sides[..] {
+        [cin, cout, h, w] => (cin, cout, h, w),
+        _ => panic!("a shape is CINxCOUTxHxW, got {text}"),
+    }
+}
+
 fn main() -> mcstereo::candle::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let threads: Vec<usize> = args
@@ -41,13 +54,18 @@ fn main() -> mcstereo::candle::Result<()> {
         .map(|s| s.split(',').filter_map(|t| t.trim().parse().ok()).collect())
         .unwrap_or_else(|| vec![1, 2]);
     let runs: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
-    let shapes = [
-        (512, 128, 32, 64),
-        (384, 128, 16, 32),
-        (128, 256, 32, 64),
-        (256, 75, 32, 64),
-        (512, 128, 64, 128),
-    ];
+    let shapes = args.get(3).map_or_else(
+        || {
+            vec![
+                (512, 128, 32, 64),
+                (384, 128, 16, 32),
+                (128, 256, 32, 64),
+                (256, 75, 32, 64),
+                (512, 128, 64, 128),
+            ]
+        },
+        |list| list.split(',').map(parse_shape).collect(),
+    );
     let dev = Device::Cpu;
     let tier = isa::Tier::detect().map_err(|e| mcstereo::candle::Error::Msg(e.to_string()))?;
     println!("isa = {tier}");
