@@ -1,6 +1,6 @@
 //! The convolutions that are not 3x3 stride-1 (those are Winograd's, in f32
-//! and f64): the ConvNeXt stems and downsamples and cnet's stride-2
-//! convolutions.
+//! and f64): the ConvNeXt stems and downsamples, cnet's stride-2
+//! convolutions, the motion encoder's 7x7 and the 1x1 ones.
 //!
 //! candle's CPU conv2d first copies the input to NHWC on one thread, then
 //! builds each im2col tile element by element, one tap row after another per
@@ -22,7 +22,7 @@ use super::{route, with_cpu_slices, Route, SendPtr, Takes};
 const TILE: usize = 512;
 
 /// `F.conv2d(x, weight, stride=stride, padding=padding)` for a square kernel
-/// larger than 1x1 (1x1 kernels, other devices and dtypes go to candle), with
+/// (1x1 kernels with a stride or padding, other devices and dtypes go to candle), with
 /// the weight laid out once, when the model loads, as the GEMM's rows of
 /// (ky, kx, c) taps, candle's im2col order. Rearranged at every call, it was a
 /// strided copy on one thread: 4.7 MiB in f64 for fnet's `conv1`, per image.
@@ -38,7 +38,8 @@ pub struct Im2colConv {
 impl Im2colConv {
     pub fn new(weight: Tensor, stride: usize, padding: usize) -> Result<Self> {
         let (c_out, c_in, kh, kw) = weight.dims4()?;
-        let rows = if kh == kw && kh >= 2 && stride > 0 {
+        let pointwise = kh == 1 && kw == 1 && stride == 1 && padding == 0;
+        let rows = if kh == kw && (kh >= 2 && stride > 0 || pointwise) {
             Some(
                 weight
                     .permute((0, 2, 3, 1))?
@@ -75,6 +76,9 @@ impl Im2colConv {
             return reference();
         }
         let x = x.contiguous()?;
+        if k == 1 {
+            return pointwise(&x, rows);
+        }
         let out = match route {
             Route::F64 => convolve::<f64>(&x, rows, &geo, b)?,
             _ => convolve::<f32>(&x, rows, &geo, b)?,
@@ -172,6 +176,23 @@ fn convolve<T: WithDType>(x: &Tensor, rows: &Tensor, geo: &Geometry, b: usize) -
     Tensor::from_vec(out, (b, c_out, pixels), x.device())
 }
 
+/// A 1x1 convolution (stride 1, no padding) of the contiguous `x`: each image's
+/// (Cin, H W) planes times the (Cout, Cin) weight rows, the product candle's
+/// `conv2d_1x1` computes (so its bits), without its copies of the input and
+/// output element by element on one thread per image (3 % of the update
+/// blocks' samples at 480x640 for the motion encoder's `convc1`).
+fn pointwise(x: &Tensor, rows: &Tensor) -> Result<Tensor> {
+    let (b, c_in, h, w) = x.dims4()?;
+    let images = (0..b)
+        .map(|bi| super::matmul(rows, &x.get(bi)?.reshape((c_in, h * w))?))
+        .collect::<Result<Vec<_>>>()?;
+    let out = match images.as_slice() {
+        [one] => one.clone(),
+        _ => Tensor::stack(&images, 0)?,
+    };
+    out.reshape((b, rows.dim(0)?, h, w))
+}
+
 /// The (taps, len) im2col matrix of output pixels `start..start + len` of one
 /// image: row (ky * k + kx) * Cin + c holds input channel c at tap (ky, kx),
 /// zero where the tap falls in the padding.
@@ -239,7 +260,7 @@ mod tests {
     }
 
     /// The network's shapes (stem 4x4/4, downsample 2x2/2, fnet's 3x3 conv1,
-    /// cnet's 3x3/2 with padding), odd sizes whose tiles end mid-row, more
+    /// cnet's 3x3/2 with padding, the update blocks' 1x1), odd sizes whose tiles end mid-row, more
     /// than one tile and image, a strided input: candle's bits in f32 and f64.
     #[test]
     fn gives_candles_bits() {
@@ -250,6 +271,8 @@ mod tests {
             ((1, 7, 23, 29), (4, 3), 1, 1),
             ((2, 5, 15, 17), (6, 3), 2, 1),
             ((1, 4, 9, 9), (3, 5), 1, 2),
+            ((2, 150, 7, 9), (32, 1), 1, 0),
+            ((1, 6, 5, 8), (144, 1), 1, 0),
         ];
         for dtype in [DType::F32, DType::F64] {
             for ((b, c, h, w), (c_out, k), stride, padding) in cases {
