@@ -125,9 +125,11 @@ impl MotionEncoder {
         })
     }
 
-    /// `cat(relu(conv(cat(c, d))), disp_topk)`: 128 channels. The original
-    /// appends the context too; gru08 holds its share of the gates in the
-    /// block's gate biases instead ([`UpdateBlock::gates`]).
+    /// `relu(conv(cat(c, d)))`: 128 - K channels. The original appends
+    /// `disp_topk` and the context; gru08 reads `disp_topk` beside these
+    /// features (not copied into one tensor with them first) and holds the
+    /// context's share of its gates in the block's gate biases
+    /// ([`UpdateBlock::gates`]).
     pub fn forward(&self, disp_topk: &Tensor, corr: &Tensor) -> Result<Tensor> {
         let c = kernels::relu(
             &self
@@ -139,8 +141,7 @@ impl MotionEncoder {
                 .convd2
                 .forward(&kernels::relu(&self.convd1.forward(disp_topk)?)?)?,
         )?;
-        let out = kernels::relu(&self.conv.forward(&kernels::cat_channels(&[&c, &d])?)?)?;
-        kernels::cat_channels(&[&out, disp_topk])
+        kernels::relu(&self.conv.forward(&kernels::cat_channels(&[&c, &d])?)?)
     }
 }
 
@@ -258,7 +259,10 @@ impl UpdateBlock {
             || self.coarse_levels(coarser, fine, gates),
         );
         let (motion, coarse) = (motion?, coarse?);
-        let inputs: Vec<&Tensor> = std::iter::once(&motion).chain(coarse.as_ref()).collect();
+        let inputs: Vec<&Tensor> = [&motion, disp_topk]
+            .into_iter()
+            .chain(coarse.as_ref())
+            .collect();
         *net08 = self.gru08.forward(net08, &gates[0], &inputs)?;
         let h = &*net08;
         let (delta_cost, mask) = rayon::join(
