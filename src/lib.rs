@@ -75,6 +75,7 @@ pub use error::{Error, ErrorKind, Result};
 pub use mcstereo_kernels::isa::{matmul_isa, Isa};
 pub use model::clock::StageTimes;
 pub use model::config::{Config, FeatureExtractor, Precision, Stage, UpdateBlockConfig};
+pub use model::fnet_split::{FnetLayer, FnetSplit};
 pub use model::{
     check_iters, check_threads, max_threads, IterationTrace, Observer, Output, Progress, MAX_ITERS,
     MAX_THREADS_PER_CPU,

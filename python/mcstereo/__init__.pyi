@@ -68,7 +68,7 @@ class MCStereo:
     def from_pretrained(
         source: _File,
         threads: Optional[int] = None,
-        precision: Optional[Literal["f64", "f32", "mixed"]] = None,
+        precision: Optional[str] = None,  # "f64", "f32", "mixed" or "split:LAYER,..."
         *,
         allow_nonfinite: bool = False,
     ) -> MCStereo: ...
@@ -96,7 +96,7 @@ class MCStereo:
     @property
     def threads(self) -> int: ...
     @property
-    def precision(self) -> Literal["f64", "f32", "mixed"]: ...
+    def precision(self) -> str: ...
     @property
     def isa(self) -> str: ...
 

@@ -132,7 +132,7 @@ impl Model {
     /// threads: worker threads of this model (default: one per logical CPU).
     /// precision: "f64" (default: keeps every top-K pick of the original) or
     /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
-    /// volume).
+    /// volume) or "split:LAYER,..." (the fnet layers named in f64).
     /// allow_nonfinite: load weights that hold NaN or infinite values, which
     /// are refused by default (the CLI's --allow-nonfinite).
     #[staticmethod]
@@ -255,9 +255,10 @@ impl Model {
         self.inner.threads()
     }
 
-    /// "f64", "f32" or "mixed": the precision of the feature encoder and the volume.
+    /// "f64", "f32", "mixed" or "split:LAYER,...": the precision of the
+    /// feature encoder and the volume.
     #[getter]
-    fn precision(&self) -> &'static str {
+    fn precision(&self) -> String {
         self.inner.config().feature_precision.name()
     }
 
@@ -273,7 +274,7 @@ impl Model {
             "MCStereo(source={}, threads={}, precision={}, isa={}, max_disp={}, peaks={}, cascade={:?})",
             py_repr(py, &self.source)?,
             self.threads(),
-            py_repr(py, self.precision())?,
+            py_repr(py, &self.precision())?,
             py_repr(py, self.isa())?,
             cfg.max_disp,
             cfg.peaks,

@@ -105,9 +105,10 @@ pub struct ModelArgs {
     /// Worker threads, 1 to 16 per logical CPU (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Feature precision: f64 (matches the original), f32 (faster) or mixed
-    /// (f32 features, f64 volume) [default: the checkpoint config's, f64 for a .pth].
-    #[arg(long, value_name = "f64|f32|mixed")]
+    /// Feature precision: f64 (matches the original), f32 (faster), mixed
+    /// (f32 features, f64 volume) or split:LAYER,... (the fnet layers named in
+    /// f64, see docs/parity.md) [default: the checkpoint config's, f64 for a .pth].
+    #[arg(long, value_name = "f64|f32|mixed|split:LAYER,...")]
     pub precision: Option<Precision>,
     /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.
     #[arg(long, default_value = "cpu", value_parser = parse_device)]

@@ -5,6 +5,7 @@ use std::ops::RangeInclusive;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::model::fnet_split::{FnetLayer, FnetSplit};
 
 /// One row of the cascade schedule: from `first_iteration` on (0-based), look up
 /// windows of `radius` around each hypothesis, run update block `update_block`,
@@ -27,8 +28,9 @@ pub struct UpdateBlockConfig {
 
 /// The precision of the feature encoder `fnet` and the correlation volume on
 /// the CPU (other devices always use f32). The rest of the network is f32.
+/// Each is a set of float64 layers ([`Precision::split`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(try_from = "String", into = "&'static str")]
+#[serde(try_from = "String", into = "String")]
 pub enum Precision {
     /// Keeps every top-k pick of the parity cases (see docs/parity.md, "Float64 features").
     #[default]
@@ -38,19 +40,36 @@ pub enum Precision {
     /// `fnet` in f32, the volume formed from its output in f64: most of
     /// `F32`'s speed, with the costs the picks compare summed in f64.
     Mixed,
+    /// The layers named in f64, the others in f32; `split:LAYER,...` (see
+    /// docs/parity.md, "Precision split, layer by layer").
+    Split(FnetSplit),
 }
 
+/// What a split's name starts with, before its comma-separated layers.
+const SPLIT_PREFIX: &str = "split:";
+
 impl Precision {
-    /// Every precision, in the order their names are listed.
+    /// Every precision with a name of its own, in the order their names are listed.
     pub const ALL: [Precision; 3] = [Precision::F64, Precision::F32, Precision::Mixed];
 
     /// The one name of a precision in config.json, on the command line and
-    /// in Python: `f64`, `f32` or `mixed`.
-    pub fn name(self) -> &'static str {
+    /// in Python: `f64`, `f32`, `mixed` or `split:` and the float64 layers.
+    pub fn name(self) -> String {
         match self {
-            Precision::F64 => "f64",
-            Precision::F32 => "f32",
-            Precision::Mixed => "mixed",
+            Precision::F64 => "f64".into(),
+            Precision::F32 => "f32".into(),
+            Precision::Mixed => "mixed".into(),
+            Precision::Split(split) => format!("{SPLIT_PREFIX}{}", split.list()),
+        }
+    }
+
+    /// The layers that compute in float64 on the CPU.
+    pub fn split(self) -> FnetSplit {
+        match self {
+            Precision::F64 => FnetSplit::ALL,
+            Precision::F32 => FnetSplit::NONE,
+            Precision::Mixed => FnetSplit::NONE.with(FnetLayer::Volume),
+            Precision::Split(split) => split,
         }
     }
 }
@@ -59,12 +78,17 @@ impl std::str::FromStr for Precision {
     type Err = Error;
 
     fn from_str(s: &str) -> Result<Self> {
+        if let Some(list) = s.strip_prefix(SPLIT_PREFIX) {
+            return Ok(Precision::Split(FnetSplit::parse(list)?));
+        }
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 let names = Self::ALL.map(Precision::name).join(", ");
-                Error::input(format!("precision must be one of {names}, got '{s}'"))
+                Error::input(format!(
+                    "precision must be one of {names} or {SPLIT_PREFIX}LAYER,..., got '{s}'"
+                ))
             })
     }
 }
@@ -77,7 +101,7 @@ impl TryFrom<String> for Precision {
     }
 }
 
-impl From<Precision> for &'static str {
+impl From<Precision> for String {
     fn from(precision: Precision) -> Self {
         precision.name()
     }
@@ -260,6 +284,7 @@ impl Config {
             ));
         }
         self.check_ranges()?;
+        self.check_precision()?;
         self.check_pyramid()?;
         if self.volume_depth() < self.peaks {
             return bad(format!(
@@ -270,6 +295,31 @@ impl Config {
             ));
         }
         self.check_schedule()
+    }
+
+    /// A split names only blocks the encoder has, and splits the ResNet
+    /// encoder (which runs in one dtype) only from its volume.
+    fn check_precision(&self) -> Result<()> {
+        let Precision::Split(split) = self.feature_precision else {
+            return Ok(());
+        };
+        let depths = self.backbone_depths;
+        if let Some(block) = split.missing_blocks(depths).first() {
+            return Err(Error::input(format!(
+                "invalid config: feature_precision names {}, but backbone_depths is {depths:?}",
+                block.name()
+            )));
+        }
+        let fnet_layers = split.layers(depths);
+        let one_dtype = split.has_all_of_fnet(depths)
+            || fnet_layers.iter().all(|&layer| layer == FnetLayer::Volume);
+        if self.feature_extractor == FeatureExtractor::ResNet && !one_dtype {
+            return Err(Error::input(
+                "invalid config: the resnet fnet runs in one dtype: a split may name \
+                 all of its ConvNeXt layers or none (the volume either way)",
+            ));
+        }
+        Ok(())
     }
 
     /// The lookup interpolates between neighbouring costs of every pyramid

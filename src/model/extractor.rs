@@ -11,7 +11,8 @@ use candle_nn::VarBuilder;
 
 use crate::model::config::{Config, FeatureExtractor};
 use crate::model::context::{ContextEncoder, ContextOutputs};
-use crate::model::features::FeatureEncoder;
+use crate::model::features::{FeatureEncoder, LayerDtypes};
+use crate::model::fnet_split::FnetLayer;
 use crate::model::resnet::{BasicEncoder, MultiBasicEncoder};
 use mcstereo_kernels::isa::Tier;
 
@@ -23,16 +24,21 @@ pub enum Fnet {
 }
 
 impl Fnet {
-    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+    /// Each layer in the dtype `dtypes` gives it; the ResNet, which the
+    /// config allows only one dtype, in its stem's.
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder, dtypes: LayerDtypes) -> Result<Self> {
         Ok(match cfg.feature_extractor {
             FeatureExtractor::ConvNext => {
-                Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb)?))
+                Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb, dtypes)?))
             }
-            FeatureExtractor::ResNet => Fnet::ResNet(BasicEncoder::new(tier, vb)?),
+            FeatureExtractor::ResNet => {
+                let vb = vb.set_dtype(dtypes(FnetLayer::Stem));
+                Fnet::ResNet(BasicEncoder::new(tier, vb)?)
+            }
         })
     }
 
-    /// The dtype the encoder computes in (its weights').
+    /// The dtype of the encoder's output.
     pub fn dtype(&self) -> DType {
         match self {
             Fnet::ConvNext(fnet) => fnet.dtype(),

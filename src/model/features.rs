@@ -1,10 +1,11 @@
 //! The ConvNeXt backbone (first two stages of timm's `convnext_base`) and the
 //! feature encoder `fnet`, which turns each image into 256 channels at 1/4.
 
-use candle_core::{Module, Result, Tensor};
+use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::model::config::Config;
+use crate::model::fnet_split::FnetLayer;
 use crate::model::layers::{ChannelLayerNorm, Conv2d, Linear};
 use mcstereo_kernels as kernels;
 use mcstereo_kernels::isa::Tier;
@@ -12,6 +13,10 @@ use mcstereo_kernels::isa::Tier;
 const LN_EPS: f64 = 1e-6;
 const IN_EPS: f64 = 1e-5;
 const LEAKY_SLOPE: f64 = 0.01;
+
+/// The dtype each layer computes in; its weights load in it, and it casts
+/// its input to it.
+pub type LayerDtypes<'a> = &'a dyn Fn(FnetLayer) -> DType;
 
 /// timm `ConvNeXtBlock`: depthwise 7x7, LayerNorm, MLP (x4, exact GELU), layer scale, residual.
 #[derive(Debug, Clone)]
@@ -55,6 +60,7 @@ impl ConvNextBlock {
     /// row would take gemm's matrix-vector path, whose sums differ in the last
     /// bit on aarch64.
     fn forward_in_passes(&self, x: &Tensor, max_pixels: usize) -> Result<Tensor> {
+        let x = &x.to_dtype(self.gamma.dtype())?;
         let y = kernels::depthwise_conv2d(x, &self.conv_dw_weight, &self.conv_dw_bias, self.tier)?;
         let (b, c, h, w) = y.dims4()?;
         let rows = kernels::channels_last(&y)?.reshape((b * h * w, c))?;
@@ -88,25 +94,37 @@ impl Module for ConvNextBlock {
 /// timm `ConvNeXtStage`: an optional (LayerNorm, 2x2 stride-2 conv) downsample, then blocks.
 #[derive(Debug, Clone)]
 pub struct ConvNextStage {
-    downsample: Option<(ChannelLayerNorm, Conv2d)>,
+    /// Its norm, its conv and the dtype both compute in.
+    downsample: Option<(ChannelLayerNorm, Conv2d, DType)>,
     blocks: Vec<ConvNextBlock>,
 }
 
 impl ConvNextStage {
-    fn new(c_in: usize, dim: usize, depth: usize, tier: Tier, vb: VarBuilder) -> Result<Self> {
+    /// Stage `stage` of `depth` blocks, from `c_in` channels to `dim`.
+    fn new(
+        (c_in, dim, depth): (usize, usize, usize),
+        stage: usize,
+        tier: Tier,
+        vb: VarBuilder,
+        dtypes: LayerDtypes,
+    ) -> Result<Self> {
         let downsample = if c_in == dim {
             None
         } else {
-            let ds = vb.pp("downsample");
+            let dtype = dtypes(FnetLayer::Downsample);
+            let ds = vb.pp("downsample").set_dtype(dtype);
             // Stage 0's output is channels-last in memory, which sends timm to its
             // unbiased-variance fallback here.
             let norm = ChannelLayerNorm::new(c_in, LN_EPS, true, ds.pp("0"))?;
             let conv = Conv2d::new((c_in, dim, 2), 2, 0, true, tier, ds.pp("1"))?;
-            Some((norm, conv))
+            Some((norm, conv, dtype))
         };
-        let blocks = (0..depth)
-            .map(|i| ConvNextBlock::new(dim, tier, vb.pp(format!("blocks.{i}"))))
-            .collect::<Result<_>>()?;
+        let block = |index| {
+            let dtype = dtypes(FnetLayer::Block { stage, index });
+            let vb = vb.pp(format!("blocks.{index}")).set_dtype(dtype);
+            ConvNextBlock::new(dim, tier, vb)
+        };
+        let blocks = (0..depth).map(block).collect::<Result<_>>()?;
         Ok(Self { downsample, blocks })
     }
 }
@@ -114,7 +132,7 @@ impl ConvNextStage {
 impl Module for ConvNextStage {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut x = match &self.downsample {
-            Some((norm, conv)) => conv.forward(&norm.forward(x)?)?,
+            Some((norm, conv, dtype)) => conv.forward(&norm.forward(&x.to_dtype(*dtype)?)?)?,
             None => x.clone(),
         };
         for block in &self.blocks {
@@ -127,28 +145,46 @@ impl Module for ConvNextStage {
 /// The two ConvNeXt stages both encoders share in structure (not in weights).
 #[derive(Debug, Clone)]
 pub struct Backbone {
+    /// The dtype of both stem layers.
+    stem_dtype: DType,
     stem_0: Conv2d,
     stem_1: ChannelLayerNorm,
     stages: [ConvNextStage; 2],
 }
 
 impl Backbone {
+    /// Every layer in the dtype of `vb`.
     pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+        let dtype = vb.dtype();
+        Self::with_dtypes(cfg, tier, vb, &|_| dtype)
+    }
+
+    /// Each layer in the dtype `dtypes` gives it.
+    pub fn with_dtypes(
+        cfg: &Config,
+        tier: Tier,
+        vb: VarBuilder,
+        dtypes: LayerDtypes,
+    ) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
         let [n0, n1] = cfg.backbone_depths;
+        let stem_dtype = dtypes(FnetLayer::Stem);
+        let stem = vb.clone().set_dtype(stem_dtype);
         Ok(Self {
-            stem_0: Conv2d::new((3, d0, 4), 4, 0, true, tier, vb.pp("stem_0"))?,
-            stem_1: ChannelLayerNorm::new(d0, LN_EPS, false, vb.pp("stem_1"))?,
+            stem_dtype,
+            stem_0: Conv2d::new((3, d0, 4), 4, 0, true, tier, stem.pp("stem_0"))?,
+            stem_1: ChannelLayerNorm::new(d0, LN_EPS, false, stem.pp("stem_1"))?,
             stages: [
-                ConvNextStage::new(d0, d0, n0, tier, vb.pp("stages_0"))?,
-                ConvNextStage::new(d0, d1, n1, tier, vb.pp("stages_1"))?,
+                ConvNextStage::new((d0, d0, n0), 0, tier, vb.pp("stages_0"), dtypes)?,
+                ConvNextStage::new((d0, d1, n1), 1, tier, vb.pp("stages_1"), dtypes)?,
             ],
         })
     }
 
     /// Returns the stage outputs at 1/4 and 1/8 resolution.
     pub fn forward(&self, image: &Tensor) -> Result<(Tensor, Tensor)> {
-        let x = self.stem_1.forward(&self.stem_0.forward(image)?)?;
+        let image = image.to_dtype(self.stem_dtype)?;
+        let x = self.stem_1.forward(&self.stem_0.forward(&image)?)?;
         let x4 = self.stages[0].forward(&x)?;
         let x8 = self.stages[1].forward(&x4)?;
         Ok((x4, x8))
@@ -166,25 +202,27 @@ pub struct FeatureEncoder {
     backbone: Backbone,
     deconv8_4: kernels::ConvTranspose4x4S2,
     conv1: Conv2d,
+    /// The dtype of `conv1`, the encoder's output.
+    conv1_dtype: DType,
 }
 
 impl FeatureEncoder {
-    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder, dtypes: LayerDtypes) -> Result<Self> {
         let [d0, d1] = cfg.backbone_dims;
+        let deconv = vb.pp("deconv8_4.0").set_dtype(dtypes(FnetLayer::Deconv8_4));
+        let conv1_dtype = dtypes(FnetLayer::Conv1);
+        let conv1 = vb.pp("conv1.0").set_dtype(conv1_dtype);
         Ok(Self {
-            backbone: Backbone::new(cfg, tier, vb.pp("backbone"))?,
-            deconv8_4: kernels::ConvTranspose4x4S2::new(
-                vb.pp("deconv8_4.0").get((d1, d0, 4, 4), "weight")?,
-            )?,
-            conv1: Conv2d::new((2 * d0, d1, 3), 1, 1, false, tier, vb.pp("conv1.0"))?,
+            backbone: Backbone::with_dtypes(cfg, tier, vb.pp("backbone"), dtypes)?,
+            deconv8_4: kernels::ConvTranspose4x4S2::new(deconv.get((d1, d0, 4, 4), "weight")?)?,
+            conv1: Conv2d::new((2 * d0, d1, 3), 1, 1, false, tier, conv1)?,
+            conv1_dtype,
         })
     }
-}
 
-impl FeatureEncoder {
-    /// The dtype the encoder computes in (its weights' dtype).
-    pub fn dtype(&self) -> candle_core::DType {
-        self.deconv8_4.weight().dtype()
+    /// The dtype of the encoder's output.
+    pub fn dtype(&self) -> DType {
+        self.conv1_dtype
     }
 }
 
@@ -195,8 +233,10 @@ impl Module for FeatureEncoder {
     fn forward(&self, image: &Tensor) -> Result<Tensor> {
         let both = {
             let (x4, x8) = self.backbone.forward(image)?;
+            let x8 = x8.to_dtype(self.deconv8_4.weight().dtype())?;
             let up = norm_act(&self.deconv8_4.forward(&x8)?)?;
             drop(x8);
+            let (x4, up) = (x4.to_dtype(self.dtype())?, up.to_dtype(self.dtype())?);
             kernels::cat_channels(&[&x4, &up])?
         };
         let fused = self.conv1.forward(&both)?;

@@ -13,6 +13,7 @@ pub mod context;
 pub mod correlation;
 pub mod extractor;
 pub mod features;
+pub mod fnet_split;
 pub mod layers;
 pub mod lookup;
 pub mod memory;
@@ -32,6 +33,7 @@ use self::config::{Config, Precision, Stage};
 use self::context::{ContextOutputs, ContextZqrConvs, GateContext};
 use self::correlation::{correlation_volume, initial_hypotheses, CostPyramid};
 use self::extractor::{Cnet, Fnet};
+use self::fnet_split::FnetLayer;
 use self::update::{refine, UpdateBlock};
 use self::upsample::upsample_disparity;
 use crate::error::{Error, Result};
@@ -150,8 +152,8 @@ impl Network {
     /// one).
     pub(crate) fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
-        let (feature_dtype, _) = precision_dtypes(vb.device(), cfg.feature_precision);
-        let feature_vb = vb.pp("fnet").set_dtype(feature_dtype);
+        let device = vb.device().clone();
+        let dtypes = |layer| layer_dtype(&device, cfg.feature_precision, layer);
         // Built concurrently: loading is mostly copying weights, layer by
         // layer, with serial stretches in each (the Winograd filters are
         // transformed on their first call).
@@ -165,7 +167,7 @@ impl Network {
         };
         let encoders = || {
             rayon::join(
-                || Fnet::new(cfg, tier, feature_vb),
+                || Fnet::new(cfg, tier, vb.pp("fnet"), &dtypes),
                 || Cnet::new(cfg, tier, vb.pp("cnet")),
             )
         };
@@ -260,7 +262,11 @@ impl Network {
         let (fmap_left, fmap_right) = (features(&left)?, features(&right)?);
         lap(&mut clock, "fnet")?;
         let depth = self.config.volume_depth();
-        let (_, sums) = precision_dtypes(&self.device, self.config.feature_precision);
+        let sums = layer_dtype(
+            &self.device,
+            self.config.feature_precision,
+            FnetLayer::Volume,
+        );
         let (fmap_left, fmap_right) = (fmap_left.to_dtype(sums)?, fmap_right.to_dtype(sums)?);
         let volume = correlation_volume(&fmap_left, &fmap_right, depth, self.tier)?
             .to_dtype(left.dtype())?;
@@ -516,20 +522,21 @@ fn upsample_confidence(conf: &Tensor, mask: &Tensor, factor: usize) -> candle_co
     upsample_disparity(&(conf / factor as f64)?, mask, factor)?.clamp(0f32, 1f32)
 }
 
-/// The dtypes of `fnet` and of the volume, in that order. The initial top-k
+/// The dtype of one layer of `fnet` or of the volume. The initial top-k
 /// and every later pick compare costs that can differ by less than 1e-7:
 /// float32 features send a few of those picks the other way from the
 /// original's, and the flip spreads (0.5 % of case-a's pixels off by up to 1.8
 /// px). Float64 features agree with the original's float32 ones better than
 /// our own float32 ones do (relative L2 6.3e-7 against 8.3e-7) and keep every
 /// pick of the parity cases. `Precision::Mixed` keeps only the volume's sums
-/// in float64. Other devices keep float32, where float64 is slow or missing.
-fn precision_dtypes(device: &Device, precision: Precision) -> (DType, DType) {
-    match precision {
-        _ if !device.is_cpu() => (DType::F32, DType::F32),
-        Precision::F64 => (DType::F64, DType::F64),
-        Precision::F32 => (DType::F32, DType::F32),
-        Precision::Mixed => (DType::F32, DType::F64),
+/// in float64, and a split the layers it names (docs/parity.md, "Precision
+/// split, layer by layer"). Other devices keep float32, where float64 is
+/// slow or missing.
+fn layer_dtype(device: &Device, precision: Precision, layer: FnetLayer) -> DType {
+    if device.is_cpu() && precision.split().is_f64(layer) {
+        DType::F64
+    } else {
+        DType::F32
     }
 }
 
