@@ -100,7 +100,7 @@ def main():
     for name in ("--repo", "--checkpoint", "--pair", "--mcstereo"):
         p.add_argument(name, required=True)
     p.add_argument("--precisions", nargs="+", default=["f64", "mixed", "f32"])
-    p.add_argument("--crops", nargs="+", type=parse_crop, default=CROPS,
+    p.add_argument("--crops", nargs="*", type=parse_crop, default=CROPS,
                    help="TOP,LEFT,H,W,ITERS each (default: the list in this file)")
     p.add_argument("--cases", nargs="*", default=[], help="parity case folders")
     p.add_argument("--cache", help="folder for the original's outputs")

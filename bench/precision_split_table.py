@@ -9,8 +9,8 @@ original's float32 output on case-a, case-b and every stable crop (a crop
 whose original float32 and float64 outputs agree on every pixel), the largest
 difference in px where some pixel is off, and whether the row passes issue
 42's bar (100 % on both cases, >= 99.9 % on every stable crop). The optional
-pre-screen file holds {"precision", "isa", "volume_rel_l2"} lines and fills a
-last column."""
+pre-screen file (bench/precision_prescreen.py) fills the last column: the
+relative L2 error of fnet against the original's float32 dump of case-a."""
 import argparse
 import json
 
@@ -28,20 +28,19 @@ def main():
     if a.prescreen:
         for line in open(a.prescreen):
             r = json.loads(line)
-            prescreen[(r["precision"], r["isa"])] = r["volume_rel_l2"]
+            prescreen[(r["precision"], r["isa"])] = f"{r['fnet_rel_l2']:.3e}"
     inputs = [i for i in ordered({r["input"] for r in rows}, rows) if is_judged(i, rows)]
     results = {}  # (precision, isa) -> {input: agreement}
     for r in rows:
         for key, value in r.items():
             if isinstance(value, dict) and "within" in value and "_vs_" not in key and key != "original_f32_vs_f64":
                 results.setdefault((key, r["isa"]), {})[r["input"]] = value
-    print("| f64 layers (precision) | tier | " + " | ".join(inputs) + " | passes | volume rel L2 |")
+    print("| f64 layers (precision) | tier | " + " | ".join(inputs) + " | passes | fnet rel L2 |")
     print("|---" * (len(inputs) + 4) + "|")
     for (precision, isa), got in results.items():
         cells = [cell(got.get(i)) for i in inputs]
         verdict = passes(got, inputs)
-        screen = prescreen.get((precision, isa))
-        screen = f"{screen:.2e}" if screen is not None else ""
+        screen = prescreen.get((precision, isa), "")
         print(f"| {precision} | {isa} | " + " | ".join(cells) + f" | {verdict} | {screen} |")
 
 
