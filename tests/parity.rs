@@ -142,7 +142,7 @@ fn batch_of_two(model: &MCStereo) {
 
 /// Float32 features (`Precision::F32`, the fast mode, and `Precision::Mixed`,
 /// which forms the volume from them in float64) run and stay close to the
-/// original, though not as close as the default float64 path: near-tied top-k
+/// original, though not as close as the float64 path: near-tied top-k
 /// picks can go the other way. The bounds are what was measured for F32 (see
 /// docs/parity.md, "Precision") less a margin for rounding differences between
 /// machines; Mixed gave 100 % on both cases where it was measured (EPYCs with

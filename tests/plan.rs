@@ -737,7 +737,7 @@ fn dataset_runs_survive_bad_scenes_and_merge_only_one_run() {
     let run = &last["run"];
     assert_eq!(run["iterations"], 1);
     assert_eq!(run["dataset"], "middlebury");
-    assert_eq!(run["precision"], "f64");
+    assert_eq!(run["precision"], "split:conv1");
     assert_eq!(run["weights_sha256"].as_str().unwrap().len(), 64);
     assert_eq!(run["pair_list_sha256"].as_str().unwrap().len(), 64);
     assert_eq!(run["root"], s(&root.canonicalize().unwrap()));

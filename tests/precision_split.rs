@@ -8,6 +8,7 @@ mod common;
 
 use common::{fixture_path, load};
 use mcstereo::candle::Tensor;
+use mcstereo::verify::{end_to_end, END_TO_END_MAX_PX};
 use mcstereo::{Config, FnetLayer, MCStereo, Precision};
 
 fn model(precision: &str) -> MCStereo {
@@ -89,4 +90,30 @@ fn a_split_names_itself_and_refuses_blocks_the_encoder_lacks() {
     assert!(e.contains("names stages_1.blocks.3"), "{e}");
     let e = "split:stem_0".parse::<Precision>().unwrap_err().to_string();
     assert!(e.contains("unknown fnet layer 'stem_0'"), "{e}");
+}
+
+/// tests/parity.rs holds the default precision to the original on every
+/// tier; f64, which stays selectable, must keep every pick there too.
+#[test]
+fn f64_keeps_every_pick_of_both_cases_on_every_tier() {
+    let _alone = common::exclusive();
+    let path = fixture_path("case-a", "checkpoint.pth");
+    for isa in mcstereo::Isa::available() {
+        let builder = MCStereo::builder().isa(isa).precision(Precision::F64);
+        let model = builder.load(&path).unwrap();
+        for (case, iters) in [("case-a", 32), ("case-b", 10)] {
+            let e2e = end_to_end(&model, &common::dump(case), iters).unwrap();
+            let differing = &e2e.hypotheses_differing;
+            assert!(
+                differing.iter().all(|&n| n == 0),
+                "{isa} {case}: {differing:?}"
+            );
+            assert!(
+                e2e.max_abs <= END_TO_END_MAX_PX,
+                "{isa} {case}: {}",
+                e2e.max_abs
+            );
+            assert!(e2e.passes(), "{isa} {case}");
+        }
+    }
 }

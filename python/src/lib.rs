@@ -130,9 +130,10 @@ impl Model {
     /// sent to the hub.
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
-    /// precision: "f64" (default: keeps every top-K pick of the original) or
-    /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
-    /// volume) or "split:LAYER,..." (the fnet layers named in f64).
+    /// precision: "split:conv1" (default: fnet's conv1 in f64, the rest in
+    /// f32; keeps every top-K pick of the parity cases), "f64", "f32" (faster;
+    /// near-tied picks can flip), "mixed" (f32 features, f64 volume) or
+    /// "split:LAYER,..." (the fnet layers named in f64).
     /// allow_nonfinite: load weights that hold NaN or infinite values, which
     /// are refused by default (the CLI's --allow-nonfinite).
     #[staticmethod]

@@ -91,7 +91,7 @@ def test_infer_without_options_is_disparity(model, reference):
 
 def test_repr_names_the_settings(model):
     text = repr(model)
-    for part in ("threads=", "precision='f64'", f"isa='{model.isa}'", "max_disp=192"):
+    for part in ("threads=", "precision='split:conv1'", f"isa='{model.isa}'", "max_disp=192"):
         assert part in text, text
 
 

@@ -39,7 +39,7 @@ pub struct Args {
     /// ratios, so that a load change on a shared machine hits both sides of a ratio.
     #[arg(long, value_delimiter = ',')]
     threads: Vec<usize>,
-    /// Feature precision, f64 (default), f32, mixed or split:LAYER,... (see `infer`).
+    /// Feature precision, f64, f32, mixed or split:LAYER,... (see `infer`; default split:conv1).
     #[arg(long, value_name = "f64|f32|mixed|split:LAYER,...")]
     precision: Option<Precision>,
     /// Timed runs (rounds, with a list of thread counts) after one warm-up

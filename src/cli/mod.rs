@@ -107,7 +107,7 @@ pub struct ModelArgs {
     pub threads: Option<usize>,
     /// Feature precision: f64 (matches the original), f32 (faster), mixed
     /// (f32 features, f64 volume) or split:LAYER,... (the fnet layers named in
-    /// f64, see docs/parity.md) [default: the checkpoint config's, f64 for a .pth].
+    /// f64, see docs/parity.md) [default: the checkpoint config's, split:conv1 for a .pth].
     #[arg(long, value_name = "f64|f32|mixed|split:LAYER,...")]
     pub precision: Option<Precision>,
     /// Where the model runs: cpu, or cuda / cuda:N with the `cuda` feature.

@@ -28,12 +28,13 @@ pub struct UpdateBlockConfig {
 
 /// The precision of the feature encoder `fnet` and the correlation volume on
 /// the CPU (other devices always use f32). The rest of the network is f32.
-/// Each is a set of float64 layers ([`Precision::split`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// Each is a set of float64 layers ([`Precision::split`]). The default is
+/// the split of [`DEFAULT_F64_LAYERS`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum Precision {
-    /// Keeps every top-k pick of the parity cases (see docs/parity.md, "Float64 features").
-    #[default]
+    /// Every layer in float64: follows the original's float64 on every crop
+    /// measured (see docs/parity.md, "Float64 features").
     F64,
     /// Faster; a few near-tied picks can go the other way (see docs/parity.md, "Precision").
     F32,
@@ -47,6 +48,20 @@ pub enum Precision {
 
 /// What a split's name starts with, before its comma-separated layers.
 const SPLIT_PREFIX: &str = "split:";
+
+/// The layers the default precision runs in float64: with `conv1` in
+/// float64, fnet's error against the original is f64's (6.1e-7 against
+/// 6.4e-7; 2.3e-6 all in float32), and it kept every pick of the parity
+/// cases and the stable crops on AVX-512, AVX2 and NEON, where float32 lost
+/// case-a on NEON (docs/parity.md, "Precision split, layer by layer").
+pub const DEFAULT_F64_LAYERS: [FnetLayer; 1] = [FnetLayer::Conv1];
+
+impl Default for Precision {
+    fn default() -> Self {
+        let split = DEFAULT_F64_LAYERS.iter();
+        Precision::Split(split.fold(FnetSplit::NONE, |split, &layer| split.with(layer)))
+    }
+}
 
 impl Precision {
     /// Every precision with a name of its own, in the order their names are listed.
@@ -194,7 +209,8 @@ pub struct Config {
     /// Iterations past the last row keep the last row. [`SCHEDULE_ROWS_RANGE`]
     /// rows, `first_iteration` in [`FIRST_ITERATION_RANGE`].
     pub schedule: Vec<Stage>,
-    /// Feature precision; config.json files without it get f64.
+    /// Feature precision; config.json files without it get the default
+    /// (`split:conv1`; f64 before 2026-12-24).
     #[serde(default)]
     pub feature_precision: Precision,
 }
@@ -238,7 +254,7 @@ impl Default for Config {
                 stage(15, 4, 1, 1),
                 stage(16, 2, 1, 2),
             ],
-            feature_precision: Precision::F64,
+            feature_precision: Precision::default(),
         }
     }
 }
@@ -297,8 +313,7 @@ impl Config {
         self.check_schedule()
     }
 
-    /// A split names only blocks the encoder has, and splits the ResNet
-    /// encoder (which runs in one dtype) only from its volume.
+    /// A split names only blocks the encoder has.
     fn check_precision(&self) -> Result<()> {
         let Precision::Split(split) = self.feature_precision else {
             return Ok(());
@@ -309,15 +324,6 @@ impl Config {
                 "invalid config: feature_precision names {}, but backbone_depths is {depths:?}",
                 block.name()
             )));
-        }
-        let fnet_layers = split.layers(depths);
-        let one_dtype = split.has_all_of_fnet(depths)
-            || fnet_layers.iter().all(|&layer| layer == FnetLayer::Volume);
-        if self.feature_extractor == FeatureExtractor::ResNet && !one_dtype {
-            return Err(Error::input(
-                "invalid config: the resnet fnet runs in one dtype: a split may name \
-                 all of its ConvNeXt layers or none (the volume either way)",
-            ));
         }
         Ok(())
     }
@@ -460,11 +466,12 @@ mod tests {
     }
 
     #[test]
-    fn config_without_precision_loads_as_f64() {
+    fn config_without_precision_loads_as_conv1_in_f64() {
         let mut json = serde_json::to_value(Config::default()).unwrap();
         json.as_object_mut().unwrap().remove("feature_precision");
         let cfg: Config = serde_json::from_value(json).unwrap();
-        assert_eq!(cfg.feature_precision, Precision::F64);
+        assert_eq!(cfg.feature_precision.name(), "split:conv1");
+        assert_eq!(cfg.feature_precision, "split:conv1".parse().unwrap());
         assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
         assert!("f16".parse::<Precision>().is_err());
     }

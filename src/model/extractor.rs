@@ -24,15 +24,19 @@ pub enum Fnet {
 }
 
 impl Fnet {
-    /// Each layer in the dtype `dtypes` gives it; the ResNet, which the
-    /// config allows only one dtype, in its stem's.
+    /// Each layer in the dtype `dtypes` gives it; the ResNet, whose layers
+    /// the split does not name, all in float64 when any of the ConvNeXt
+    /// layers is (so `f64` and the default run it in float64, `f32` and
+    /// `mixed` in float32).
     pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder, dtypes: LayerDtypes) -> Result<Self> {
         Ok(match cfg.feature_extractor {
             FeatureExtractor::ConvNext => {
                 Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb, dtypes)?))
             }
             FeatureExtractor::ResNet => {
-                let vb = vb.set_dtype(dtypes(FnetLayer::Stem));
+                let mut layers = FnetLayer::all(cfg.backbone_depths).into_iter();
+                let any_f64 = layers.any(|l| l != FnetLayer::Volume && dtypes(l) == DType::F64);
+                let vb = vb.set_dtype(if any_f64 { DType::F64 } else { DType::F32 });
                 Fnet::ResNet(BasicEncoder::new(tier, vb)?)
             }
         })

@@ -527,9 +527,10 @@ fn upsample_confidence(conf: &Tensor, mask: &Tensor, factor: usize) -> candle_co
 /// float32 features send a few of those picks the other way from the
 /// original's, and the flip spreads (0.5 % of case-a's pixels off by up to 1.8
 /// px). Float64 features agree with the original's float32 ones better than
-/// our own float32 ones do (relative L2 6.3e-7 against 8.3e-7) and keep every
-/// pick of the parity cases. `Precision::Mixed` keeps only the volume's sums
-/// in float64, and a split the layers it names (docs/parity.md, "Precision
+/// our own float32 ones do (relative L2 6.4e-7 against 2.3e-6), and `conv1`
+/// alone in float64 (the default) brings them to 6.1e-7 and keeps every pick
+/// of the parity cases. `Precision::Mixed` keeps only the volume's sums in
+/// float64, and a split the layers it names (docs/parity.md, "Precision
 /// split, layer by layer"). Other devices keep float32, where float64 is
 /// slow or missing.
 fn layer_dtype(device: &Device, precision: Precision, layer: FnetLayer) -> DType {
