@@ -33,8 +33,8 @@ pub struct UpdateBlockConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum Precision {
-    /// Every layer in float64: follows the original's float64 on every crop
-    /// measured (see docs/parity.md, "Float64 features").
+    /// Every layer in float64: follows the original's float64 on every
+    /// stable crop measured (see docs/parity.md, "Float64 features").
     F64,
     /// Faster; a few near-tied picks can go the other way (see docs/parity.md, "Precision").
     F32,

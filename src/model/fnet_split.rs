@@ -137,13 +137,6 @@ impl FnetSplit {
         beyond(0).chain(beyond(1)).collect()
     }
 
-    /// Whether every layer of `fnet` itself (the volume aside) is in the set.
-    pub fn has_all_of_fnet(self, depths: [usize; 2]) -> bool {
-        let fnet = FnetLayer::all(depths).into_iter();
-        fnet.filter(|&l| l != FnetLayer::Volume)
-            .all(|l| self.is_f64(l))
-    }
-
     /// The set named by a comma-separated list of layer names (empty: none).
     pub fn parse(list: &str) -> Result<Self> {
         let mut names = list.split(',').filter(|name| !name.is_empty());
@@ -183,8 +176,7 @@ mod tests {
         let names: Vec<String> = every.iter().map(|l| l.name()).collect();
         let all = FnetSplit::parse(&names.join(",")).unwrap();
         assert_eq!(all.layers(released), every);
-        assert!(all.has_all_of_fnet(released));
-        assert!(FnetSplit::ALL.has_all_of_fnet([64, 64]));
+        assert_eq!(FnetSplit::ALL.layers(released), every);
         assert_eq!(FnetSplit::parse("").unwrap(), FnetSplit::NONE);
     }
 
