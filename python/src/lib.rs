@@ -130,9 +130,10 @@ impl Model {
     /// sent to the hub.
     ///
     /// threads: worker threads of this model (default: one per logical CPU).
-    /// precision: "f64" (default: keeps every top-K pick of the original) or
-    /// "f32" (faster; near-tied picks can flip) or "mixed" (f32 features, f64
-    /// volume).
+    /// precision: "split:conv1" (default: fnet's conv1 in f64, the rest in
+    /// f32; keeps every top-K pick of the parity cases), "f64", "f32" (faster;
+    /// near-tied picks can flip), "mixed" (f32 features, f64 volume) or
+    /// "split:LAYER,..." (the fnet layers named in f64).
     /// allow_nonfinite: load weights that hold NaN or infinite values, which
     /// are refused by default (the CLI's --allow-nonfinite).
     #[staticmethod]
@@ -255,9 +256,10 @@ impl Model {
         self.inner.threads()
     }
 
-    /// "f64", "f32" or "mixed": the precision of the feature encoder and the volume.
+    /// "f64", "f32", "mixed" or "split:LAYER,...": the precision of the
+    /// feature encoder and the volume.
     #[getter]
-    fn precision(&self) -> &'static str {
+    fn precision(&self) -> String {
         self.inner.config().feature_precision.name()
     }
 
@@ -273,7 +275,7 @@ impl Model {
             "MCStereo(source={}, threads={}, precision={}, isa={}, max_disp={}, peaks={}, cascade={:?})",
             py_repr(py, &self.source)?,
             self.threads(),
-            py_repr(py, self.precision())?,
+            py_repr(py, &self.precision())?,
             py_repr(py, self.isa())?,
             cfg.max_disp,
             cfg.peaks,

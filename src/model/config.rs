@@ -5,6 +5,7 @@ use std::ops::RangeInclusive;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::model::fnet_split::{FnetLayer, FnetSplit};
 
 /// One row of the cascade schedule: from `first_iteration` on (0-based), look up
 /// windows of `radius` around each hypothesis, run update block `update_block`,
@@ -27,30 +28,63 @@ pub struct UpdateBlockConfig {
 
 /// The precision of the feature encoder `fnet` and the correlation volume on
 /// the CPU (other devices always use f32). The rest of the network is f32.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(try_from = "String", into = "&'static str")]
+/// Each is a set of float64 layers ([`Precision::split`]). The default is
+/// the split of [`DEFAULT_F64_LAYERS`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum Precision {
-    /// Keeps every top-k pick of the parity cases (see docs/parity.md, "Float64 features").
-    #[default]
+    /// Every layer in float64: follows the original's float64 on every
+    /// stable crop measured (see docs/parity.md, "Float64 features").
     F64,
     /// Faster; a few near-tied picks can go the other way (see docs/parity.md, "Precision").
     F32,
     /// `fnet` in f32, the volume formed from its output in f64: most of
     /// `F32`'s speed, with the costs the picks compare summed in f64.
     Mixed,
+    /// The layers named in f64, the others in f32; `split:LAYER,...` (see
+    /// docs/parity.md, "Precision split, layer by layer").
+    Split(FnetSplit),
+}
+
+/// What a split's name starts with, before its comma-separated layers.
+const SPLIT_PREFIX: &str = "split:";
+
+/// The layers the default precision runs in float64: with `conv1` in
+/// float64, fnet's error against the original is f64's (6.1e-7 against
+/// 6.4e-7; 2.3e-6 all in float32), and it kept every pick of the parity
+/// cases and the stable crops on AVX-512, AVX2 and NEON, where float32 lost
+/// case-a on NEON (docs/parity.md, "Precision split, layer by layer").
+pub const DEFAULT_F64_LAYERS: [FnetLayer; 1] = [FnetLayer::Conv1];
+
+impl Default for Precision {
+    fn default() -> Self {
+        let split = DEFAULT_F64_LAYERS.iter();
+        Precision::Split(split.fold(FnetSplit::NONE, |split, &layer| split.with(layer)))
+    }
 }
 
 impl Precision {
-    /// Every precision, in the order their names are listed.
+    /// Every precision with a name of its own, in the order their names are listed.
     pub const ALL: [Precision; 3] = [Precision::F64, Precision::F32, Precision::Mixed];
 
     /// The one name of a precision in config.json, on the command line and
-    /// in Python: `f64`, `f32` or `mixed`.
-    pub fn name(self) -> &'static str {
+    /// in Python: `f64`, `f32`, `mixed` or `split:` and the float64 layers.
+    pub fn name(self) -> String {
         match self {
-            Precision::F64 => "f64",
-            Precision::F32 => "f32",
-            Precision::Mixed => "mixed",
+            Precision::F64 => "f64".into(),
+            Precision::F32 => "f32".into(),
+            Precision::Mixed => "mixed".into(),
+            Precision::Split(split) => format!("{SPLIT_PREFIX}{}", split.list()),
+        }
+    }
+
+    /// The layers that compute in float64 on the CPU.
+    pub fn split(self) -> FnetSplit {
+        match self {
+            Precision::F64 => FnetSplit::ALL,
+            Precision::F32 => FnetSplit::NONE,
+            Precision::Mixed => FnetSplit::NONE.with(FnetLayer::Volume),
+            Precision::Split(split) => split,
         }
     }
 }
@@ -59,12 +93,17 @@ impl std::str::FromStr for Precision {
     type Err = Error;
 
     fn from_str(s: &str) -> Result<Self> {
+        if let Some(list) = s.strip_prefix(SPLIT_PREFIX) {
+            return Ok(Precision::Split(FnetSplit::parse(list)?));
+        }
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 let names = Self::ALL.map(Precision::name).join(", ");
-                Error::input(format!("precision must be one of {names}, got '{s}'"))
+                Error::input(format!(
+                    "precision must be one of {names} or {SPLIT_PREFIX}LAYER,..., got '{s}'"
+                ))
             })
     }
 }
@@ -77,7 +116,7 @@ impl TryFrom<String> for Precision {
     }
 }
 
-impl From<Precision> for &'static str {
+impl From<Precision> for String {
     fn from(precision: Precision) -> Self {
         precision.name()
     }
@@ -170,7 +209,8 @@ pub struct Config {
     /// Iterations past the last row keep the last row. [`SCHEDULE_ROWS_RANGE`]
     /// rows, `first_iteration` in [`FIRST_ITERATION_RANGE`].
     pub schedule: Vec<Stage>,
-    /// Feature precision; config.json files without it get f64.
+    /// Feature precision; config.json files without it get the default
+    /// (`split:conv1`; f64 before 2026-12-24).
     #[serde(default)]
     pub feature_precision: Precision,
 }
@@ -214,7 +254,7 @@ impl Default for Config {
                 stage(15, 4, 1, 1),
                 stage(16, 2, 1, 2),
             ],
-            feature_precision: Precision::F64,
+            feature_precision: Precision::default(),
         }
     }
 }
@@ -260,6 +300,7 @@ impl Config {
             ));
         }
         self.check_ranges()?;
+        self.check_precision()?;
         self.check_pyramid()?;
         if self.volume_depth() < self.peaks {
             return bad(format!(
@@ -270,6 +311,21 @@ impl Config {
             ));
         }
         self.check_schedule()
+    }
+
+    /// A split names only blocks the encoder has.
+    fn check_precision(&self) -> Result<()> {
+        let Precision::Split(split) = self.feature_precision else {
+            return Ok(());
+        };
+        let depths = self.backbone_depths;
+        if let Some(block) = split.missing_blocks(depths).first() {
+            return Err(Error::input(format!(
+                "invalid config: feature_precision names {}, but backbone_depths is {depths:?}",
+                block.name()
+            )));
+        }
+        Ok(())
     }
 
     /// The lookup interpolates between neighbouring costs of every pyramid
@@ -410,11 +466,12 @@ mod tests {
     }
 
     #[test]
-    fn config_without_precision_loads_as_f64() {
+    fn config_without_precision_loads_as_conv1_in_f64() {
         let mut json = serde_json::to_value(Config::default()).unwrap();
         json.as_object_mut().unwrap().remove("feature_precision");
         let cfg: Config = serde_json::from_value(json).unwrap();
-        assert_eq!(cfg.feature_precision, Precision::F64);
+        assert_eq!(cfg.feature_precision.name(), "split:conv1");
+        assert_eq!(cfg.feature_precision, "split:conv1".parse().unwrap());
         assert_eq!("f32".parse::<Precision>().unwrap(), Precision::F32);
         assert!("f16".parse::<Precision>().is_err());
     }

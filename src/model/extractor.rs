@@ -11,7 +11,8 @@ use candle_nn::VarBuilder;
 
 use crate::model::config::{Config, FeatureExtractor};
 use crate::model::context::{ContextEncoder, ContextOutputs};
-use crate::model::features::FeatureEncoder;
+use crate::model::features::{FeatureEncoder, LayerDtypes};
+use crate::model::fnet_split::FnetLayer;
 use crate::model::resnet::{BasicEncoder, MultiBasicEncoder};
 use mcstereo_kernels::isa::Tier;
 
@@ -23,16 +24,25 @@ pub enum Fnet {
 }
 
 impl Fnet {
-    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder) -> Result<Self> {
+    /// Each layer in the dtype `dtypes` gives it; the ResNet, whose layers
+    /// the split does not name, all in float64 when any of the ConvNeXt
+    /// layers is (so `f64` and the default run it in float64, `f32` and
+    /// `mixed` in float32).
+    pub fn new(cfg: &Config, tier: Tier, vb: VarBuilder, dtypes: LayerDtypes) -> Result<Self> {
         Ok(match cfg.feature_extractor {
             FeatureExtractor::ConvNext => {
-                Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb)?))
+                Fnet::ConvNext(Box::new(FeatureEncoder::new(cfg, tier, vb, dtypes)?))
             }
-            FeatureExtractor::ResNet => Fnet::ResNet(BasicEncoder::new(tier, vb)?),
+            FeatureExtractor::ResNet => {
+                let mut layers = FnetLayer::all(cfg.backbone_depths).into_iter();
+                let any_f64 = layers.any(|l| l != FnetLayer::Volume && dtypes(l) == DType::F64);
+                let vb = vb.set_dtype(if any_f64 { DType::F64 } else { DType::F32 });
+                Fnet::ResNet(BasicEncoder::new(tier, vb)?)
+            }
         })
     }
 
-    /// The dtype the encoder computes in (its weights').
+    /// The dtype of the encoder's output.
     pub fn dtype(&self) -> DType {
         match self {
             Fnet::ConvNext(fnet) => fnet.dtype(),
