@@ -24,6 +24,7 @@ use tree::{Field, Node};
 
 pub(crate) use rectified::rectified_calibration;
 pub use rectified::RECTIFY_FIRST;
+#[cfg(feature = "bag")]
 pub(crate) use ros::{ros_rig, RosCamera};
 pub use write::write_rectified_calib;
 
