@@ -118,12 +118,46 @@ fn simd_tiers_give_the_same_bits() {
     assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
 }
 
+/// As [`simd_tiers_give_the_same_bits`], on rows of more than 16 tiles, where a
+/// chunk of 16 lanes is one run inside the image: the transforms' whole-chunk paths.
+/// The digests were taken before those paths had code of their own.
+#[test]
+fn wide_rows_give_the_same_bits() {
+    // (tile, SIMD tiers' digest, portable digest)
+    const DIGESTS: [(Tile, u32, u32); 2] = [
+        (Tile::F2x2, 0x9558_532C, 0x7796_C9E8),
+        (Tile::F4x4, 0xA3DE_952C, 0xF112_1840),
+    ];
+    let shapes = [(8, 16, 9, 161), (24, 9, 13, 130), (5, 3, 4, 256)];
+    let wrong: Vec<String> = DIGESTS
+        .into_iter()
+        .flat_map(|(tile, simd, portable)| {
+            Tier::available().into_iter().filter_map(move |tier| {
+                let fma = !matches!(tier.isa(), isa::Isa::Portable | isa::Isa::Simd128);
+                let want = if fma { simd } else { portable };
+                let got = shapes_digest(tier, tile, &shapes);
+                println!(
+                    "winograd wide_rows_give_the_same_bits: tier {tier}, {tile:?}, digest {got:#010X}"
+                );
+                (got != want).then(|| format!("{tier} {tile:?}: {got:#010X}, committed {want:#010X}"))
+            })
+        })
+        .collect();
+    assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
+}
+
 /// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
 /// ragged tiles, panels and channel blocks.
 fn three_shapes_digest(tier: Tier, tile: Tile) -> u32 {
+    shapes_digest(tier, tile, &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)])
+}
+
+/// CRC-32 of the little-endian output bits of convolutions with bias of
+/// `(cin, cout, h, w)`, batch 2, weights of up to 0.2.
+fn shapes_digest(tier: Tier, tile: Tile, shapes: &[(usize, usize, usize, usize)]) -> u32 {
     let mut rng = Rng::new(12345);
     let mut bytes = Vec::new();
-    for &(cin, cout, h, w) in &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)] {
+    for &(cin, cout, h, w) in shapes {
         let [x, wt, bias] = random_problem(&mut rng, [2, cin, cout, h, w], 0.2);
         let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
         let y = conv.forward(&x).unwrap().flatten_all().unwrap();
