@@ -52,7 +52,7 @@ impl Arith for f32 {
 
 /// `B^T d` of six values.
 #[inline(always)]
-pub(crate) fn input_1d<T: Arith>(d: [T; PATCH]) -> [T; PATCH] {
+fn input_1d<T: Arith>(d: [T; PATCH]) -> [T; PATCH] {
     let c = T::splat;
     [
         c(4.0) * d[0] - c(5.0) * d[2] + d[4],
@@ -66,7 +66,7 @@ pub(crate) fn input_1d<T: Arith>(d: [T; PATCH]) -> [T; PATCH] {
 
 /// `A^T m` of six values.
 #[inline(always)]
-pub(crate) fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
+fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
     let c = T::splat;
     [
         m[0] + m[1] + m[2] + m[3] + m[4],
@@ -76,25 +76,52 @@ pub(crate) fn output_1d<T: Arith>(m: [T; PATCH]) -> [T; TILE] {
     ]
 }
 
-/// A 1-D transform `one_d` (six values to `N`) applied to each column of the
+/// A 1-D transform of six values to `N`. A trait, not an `impl Fn` argument:
+/// a function item passed as `impl Fn` was called through a `Fn::call` shim,
+/// too large to inline and compiled without the caller's `#[target_feature]`
+/// (128-bit SSE in the AVX-512 transforms).
+trait OneD<const N: usize> {
+    fn apply<T: Arith>(x: [T; PATCH]) -> [T; N];
+}
+
+/// `B^T d`.
+struct InputOneD;
+
+impl OneD<PATCH> for InputOneD {
+    #[inline(always)]
+    fn apply<T: Arith>(x: [T; PATCH]) -> [T; PATCH] {
+        input_1d(x)
+    }
+}
+
+/// `A^T m`.
+struct OutputOneD;
+
+impl OneD<TILE> for OutputOneD {
+    #[inline(always)]
+    fn apply<T: Arith>(x: [T; PATCH]) -> [T; TILE] {
+        output_1d(x)
+    }
+}
+
+/// The 1-D transform `D` (six values to `N`) applied to each column of the
 /// 6x6 `x(row, col)`, then to each row of the result: `put(i, j, value)` for
 /// each of the N x N values. Loops and callbacks rather than returned arrays,
 /// because a returned array of vectors was copied with `memmove`.
 #[inline(always)]
-fn separable<T: Arith, const N: usize>(
-    one_d: impl Fn([T; PATCH]) -> [T; N],
+fn separable<T: Arith, const N: usize, D: OneD<N>>(
     x: impl Fn(usize, usize) -> T,
     mut put: impl FnMut(usize, usize, T),
 ) {
     let mut rows = [[T::splat(0.0); PATCH]; N];
     for j in 0..PATCH {
-        let column = one_d([x(0, j), x(1, j), x(2, j), x(3, j), x(4, j), x(5, j)]);
+        let column = D::apply([x(0, j), x(1, j), x(2, j), x(3, j), x(4, j), x(5, j)]);
         for i in 0..N {
             rows[i][j] = column[i];
         }
     }
     for (i, row) in rows.iter().enumerate() {
-        for (j, value) in one_d(*row).into_iter().enumerate() {
+        for (j, value) in D::apply(*row).into_iter().enumerate() {
             put(i, j, value);
         }
     }
@@ -107,7 +134,7 @@ pub(crate) fn patch_transform<T: Arith>(
     d: impl Fn(usize, usize) -> T,
     mut put: impl FnMut(usize, T),
 ) {
-    separable(input_1d, d, |i, j, value| put(i * PATCH + j, value));
+    separable::<T, PATCH, InputOneD>(d, |i, j, value| put(i * PATCH + j, value));
 }
 
 /// `A^T m A` of the 6x6 products whose value at position (i, j) is `m(i, j)`:
@@ -117,7 +144,7 @@ pub(crate) fn tile_transform<T: Arith>(
     m: impl Fn(usize, usize) -> T,
     put: impl FnMut(usize, usize, T),
 ) {
-    separable(output_1d, m, put);
+    separable::<T, TILE, OutputOneD>(m, put);
 }
 
 /// `G g G^T` of a 3x3 filter (row-major), row-major 6x6, in f64.

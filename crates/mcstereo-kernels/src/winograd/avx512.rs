@@ -7,7 +7,7 @@ use super::{chunk_runs, kernel_table, panel_slot, Geometry, TierCode, LANES, MR}
 use std::arch::x86_64::*;
 
 /// Tiles per full panel: 3 registers.
-const PANEL: usize = 48;
+pub(super) const PANEL: usize = 48;
 
 pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
@@ -16,18 +16,15 @@ pub(super) static CODE: TierCode = TierCode {
         input: input_transform,
         output: output_transform,
     },
-    f4x4: super::transforms::plain_transforms!(
-        super::transforms::input_4x4,
-        super::transforms::output_4x4,
-        PANEL,
-        super::transforms::windows;
-        "avx512f"
-    ),
+    f4x4: super::Transforms {
+        input: super::avx512_f4x4::input,
+        output: super::avx512_f4x4::output,
+    },
 };
 
 /// Bits `e` of 16 where `lo <= s + e < hi`.
 #[inline(always)]
-fn range_mask(s: isize, lo: isize, hi: isize) -> __mmask16 {
+pub(super) fn range_mask(s: isize, lo: isize, hi: isize) -> __mmask16 {
     let a = (lo - s).clamp(0, 16);
     let b = (hi - s).clamp(0, 16);
     if b <= a {
@@ -40,7 +37,7 @@ fn range_mask(s: isize, lo: isize, hi: isize) -> __mmask16 {
 /// A vector of `f(0) .. f(15)`, for the permutes.
 #[inline]
 #[target_feature(enable = "avx512f")]
-fn idx(f: impl Fn(i32) -> i32) -> __m512i {
+pub(super) fn idx(f: impl Fn(i32) -> i32) -> __m512i {
     let v: [i32; 16] = std::array::from_fn(|e| f(e as i32));
     // SAFETY: reads the 16 values of `v`.
     unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }

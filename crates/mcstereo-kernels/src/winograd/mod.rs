@@ -22,7 +22,8 @@
 //! The model runs it (`model::layers`): every parity case keeps every pick with it, on
 //! every tier and precision (docs/journal/2026-12-22-winograd-f4x4.md). Its input
 //! transform gathers each tile's 6x6 patch (by shuffles on AVX2, `windows`) and
-//! transforms 8 tiles at a time in plain Rust, compiled for each tier.
+//! transforms 8 tiles at a time in plain Rust, compiled for each tier; AVX-512 has
+//! its own (`avx512_f4x4`), 16 tiles to a register, with the same arithmetic.
 //!
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
 //! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the
@@ -45,6 +46,8 @@
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512_f4x4;
 mod filters;
 #[cfg(target_arch = "aarch64")]
 mod neon;

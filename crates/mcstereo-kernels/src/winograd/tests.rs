@@ -149,7 +149,11 @@ fn wide_rows_give_the_same_bits() {
 /// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
 /// ragged tiles, panels and channel blocks.
 fn three_shapes_digest(tier: Tier, tile: Tile) -> u32 {
-    shapes_digest(tier, tile, &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)])
+    shapes_digest(
+        tier,
+        tile,
+        &[(3, 5, 7, 33), (32, 64, 8, 8), (130, 13, 33, 7)],
+    )
 }
 
 /// CRC-32 of the little-endian output bits of convolutions with bias of

@@ -1,5 +1,5 @@
 //! The input and output transforms in plain Rust: F(2x2, 3x3)'s for the tiers
-//! without hand-written ones, F(4x4, 3x3)'s for all. They are `#[inline(always)]` so that each tier's
+//! without hand-written ones, F(4x4, 3x3)'s for all but AVX-512 (`avx512_f4x4`). They are `#[inline(always)]` so that each tier's
 //! `#[target_feature]` wrapper compiles them for its own vector width; Rust
 //! never contracts a multiply and an add into an FMA, so every compilation
 //! gives the same bits as the hand-written AVX-512 transforms (additions and
