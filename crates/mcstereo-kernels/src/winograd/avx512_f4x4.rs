@@ -15,6 +15,7 @@ use super::LANES;
 use super::{chunk_runs, panel_slot, Geometry, PREFETCH_AHEAD};
 use crate::f43::{self, Arith, Lanes};
 use std::arch::x86_64::*;
+use std::mem::MaybeUninit;
 
 /// 16 f32, one per tile of a chunk: plain Rust arithmetic, which the
 /// `#[target_feature(enable = "avx512f")]` functions here compile to one
@@ -179,34 +180,57 @@ unsafe fn chunk_patches(
     ahead: usize,
     geo: &Geometry,
 ) -> [[__m512; f43::PATCH]; f43::PATCH] {
+    // Row by row into uninitialised memory: a zeroed array was a `memset` per
+    // chunk and channel.
+    let mut d = MaybeUninit::<[[__m512; f43::PATCH]; f43::PATCH]>::uninit();
+    let rows = d.as_mut_ptr().cast::<[__m512; f43::PATCH]>();
+    for r in 0..f43::PATCH {
+        // SAFETY: `r` < PATCH rows; the caller's guarantees are `chunk_row`'s.
+        unsafe {
+            rows.add(r)
+                .write(chunk_row(cutter, chunk, xc, ahead, geo, r))
+        };
+    }
+    // SAFETY: every row was written above.
+    unsafe { d.assume_init() }
+}
+
+/// Row `r` of the chunk's patches (see [`chunk_patches`], whose contract this shares).
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn chunk_row(
+    cutter: &Cutter,
+    chunk: &InChunk,
+    xc: *const f32,
+    ahead: usize,
+    geo: &Geometry,
+    r: usize,
+) -> [__m512; f43::PATCH] {
     let (h, w) = (geo.h as isize, geo.w as isize);
-    let mut d = [[_mm512_setzero_ps(); f43::PATCH]; f43::PATCH];
+    let mut row = [_mm512_setzero_ps(); f43::PATCH];
     for run in &chunk.runs {
-        for (r, dr) in d.iter_mut().enumerate() {
-            let iy = run.row0 + r as isize;
-            if iy < 0 || iy >= h {
-                continue;
-            }
-            let p = xc.wrapping_offset(iy * w + run.col0);
-            let pn = p.wrapping_add(ahead).cast::<i8>();
-            for line in 0..5 {
-                _mm_prefetch::<_MM_HINT_T0>(pn.wrapping_add(64 * line));
-            }
-            // SAFETY: each load is masked to the columns of row `iy` that the run
-            // reads, all inside the plane; masked-off lanes are not accessed.
-            let l =
-                |k: usize| unsafe { _mm512_maskz_loadu_ps(run.loads[k], p.wrapping_add(16 * k)) };
-            let columns = cutter.columns([l(0), l(1), l(2), l(3)], l(4));
-            if chunk.single {
-                *dr = columns;
-            } else {
-                for (dk, ck) in dr.iter_mut().zip(columns) {
-                    *dk = _mm512_mask_mov_ps(*dk, run.lanes, ck);
-                }
+        let iy = run.row0 + r as isize;
+        if iy < 0 || iy >= h {
+            continue;
+        }
+        let p = xc.wrapping_offset(iy * w + run.col0);
+        let pn = p.wrapping_add(ahead).cast::<i8>();
+        for line in 0..5 {
+            _mm_prefetch::<_MM_HINT_T0>(pn.wrapping_add(64 * line));
+        }
+        // SAFETY: each load is masked to the columns of row `iy` that the run
+        // reads, all inside the plane; masked-off lanes are not accessed.
+        let l = |k: usize| unsafe { _mm512_maskz_loadu_ps(run.loads[k], p.wrapping_add(16 * k)) };
+        let columns = cutter.columns([l(0), l(1), l(2), l(3)], l(4));
+        if chunk.single {
+            row = columns;
+        } else {
+            for (dk, ck) in row.iter_mut().zip(columns) {
+                *dk = _mm512_mask_mov_ps(*dk, run.lanes, ck);
             }
         }
     }
-    d
+    row
 }
 
 /// One run of a chunk for the output transform: where lane 0's first pixel of
@@ -280,27 +304,49 @@ pub(super) unsafe fn output(
         for co in 0..cout {
             let bias = Zmm::splat(bias.map_or(0.0, |b| b[co]));
             let base = m[co * tpad + tq..].as_ptr();
-            let mut y = [[_mm512_setzero_ps(); f43::TILE]; f43::TILE];
+            let oc = out.wrapping_add(co * plane);
+            // Each output row is stored as soon as its four columns are done:
+            // a 4x4 array of registers for the tile was a `memset` per channel.
+            let mut row = [_mm512_setzero_ps(); f43::TILE];
             f43::tile_transform(
                 // SAFETY: the chunk's 16 lanes of channel `co` at position (i, j) lie
                 // inside `m` (asserted above).
                 |i, j| {
                     lanes(unsafe { _mm512_loadu_ps(base.add((i * f43::PATCH + j) * xi_stride)) })
                 },
-                |a, b, value| y[a][b] = register(value + bias),
-            );
-            let oc = out.wrapping_add(co * plane);
-            for (a, ya) in y.iter().enumerate() {
-                let pixels = interleaver.row(ya);
-                for run in runs.iter().filter(|run| run.rows[a]) {
-                    let p = oc.wrapping_offset(run.offsets[a]);
-                    for (k, value) in pixels.into_iter().enumerate() {
-                        // SAFETY: the stores are masked to the pixels of the run's tiles
-                        // in output row a of the tile row, which the caller lets us write.
-                        unsafe { store(p.wrapping_add(16 * k), run.stores[k], value) };
+                |a, b, value| {
+                    row[b] = register(value + bias);
+                    if b + 1 == f43::TILE {
+                        // SAFETY: as this function's: the tiles' pixels of row `a`.
+                        unsafe { store_row(&interleaver, &runs, oc, a, &row) };
                     }
-                }
-            }
+                },
+            );
+        }
+    }
+}
+
+/// Output row `a` of the chunk's tiles, `y[b][l]` for column `b` of tile `l`,
+/// into the runs' pixels of the channel plane at `oc`.
+///
+/// # Safety
+/// The CPU must have AVX-512F; `oc` must be valid for writes at those pixels.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn store_row(
+    interleaver: &Interleaver,
+    runs: &[OutRun],
+    oc: *mut f32,
+    a: usize,
+    y: &[__m512; f43::TILE],
+) {
+    let pixels = interleaver.row(y);
+    for run in runs.iter().filter(|run| run.rows[a]) {
+        let p = oc.wrapping_offset(run.offsets[a]);
+        for (k, value) in pixels.into_iter().enumerate() {
+            // SAFETY: the stores are masked to the pixels of the run's tiles in
+            // output row a of the tile row, which the caller lets us write.
+            unsafe { store(p.wrapping_add(16 * k), run.stores[k], value) };
         }
     }
 }
