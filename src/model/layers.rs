@@ -77,7 +77,8 @@ impl Conv2d {
                 WINOGRAD_TILE,
             )?)),
             Route::F64 if same3x3 => {
-                ConvKernel::WinogradF64(Arc::new(kernels::Conv3x3F64::new(&weight, bias.as_ref())?))
+                let conv = kernels::Conv3x3F64::new(&weight, bias.as_ref(), tier)?;
+                ConvKernel::WinogradF64(Arc::new(conv))
             }
             _ => ConvKernel::Im2col {
                 conv: kernels::Im2colConv::new(weight, stride, padding)?,

@@ -11,8 +11,8 @@
 //!         [0  4  0 -5  0  1]       [ 0     0     1   ]
 //! ```
 //!
-//! The input and output transforms are generic over [`Arith`], so that the f32
-//! kernel runs them on a whole vector of tiles at once ([`Lanes`]) with the
+//! The input and output transforms are generic over [`Arith`], so that both
+//! kernels run them on a whole vector of tiles at once ([`Lanes`]) with the
 //! same operations, in the same order, as on one value: Rust never contracts a
 //! multiply and an add into an FMA, so every tier gets the same bits.
 
@@ -143,27 +143,28 @@ pub(crate) fn filter_transform(g: [f64; 9]) -> [f64; POSITIONS] {
     u
 }
 
-/// `N` f32 side by side, one per tile: the transforms' arithmetic lane by lane.
+/// `N` floats side by side, one per tile: the transforms' arithmetic lane by
+/// lane (f32 for `winograd`, f64 for `winograd_f64`).
 #[derive(Clone, Copy)]
-pub(crate) struct Lanes<const N: usize>(pub [f32; N]);
+pub(crate) struct Lanes<const N: usize, T = f32>(pub [T; N]);
 
-impl<const N: usize> Lanes<N> {
+impl<const N: usize, T: Arith> Lanes<N, T> {
     /// The first `N` values of `from`.
     #[inline(always)]
-    pub(crate) fn load(from: &[f32]) -> Self {
-        let mut lanes = [0f32; N];
+    pub(crate) fn load(from: &[T]) -> Self {
+        let mut lanes = [T::splat(0.0); N];
         lanes.copy_from_slice(&from[..N]);
         Lanes(lanes)
     }
 
     /// Writes the lanes to the first `N` values of `to`.
     #[inline(always)]
-    pub(crate) fn store(self, to: &mut [f32]) {
+    pub(crate) fn store(self, to: &mut [T]) {
         to[..N].copy_from_slice(&self.0);
     }
 
     #[inline(always)]
-    fn zip(mut self, other: Self, f: impl Fn(f32, f32) -> f32) -> Self {
+    fn zip(mut self, other: Self, f: impl Fn(T, T) -> T) -> Self {
         for (a, b) in self.0.iter_mut().zip(other.0) {
             *a = f(*a, b);
         }
@@ -171,7 +172,7 @@ impl<const N: usize> Lanes<N> {
     }
 }
 
-impl<const N: usize> Add for Lanes<N> {
+impl<const N: usize, T: Arith> Add for Lanes<N, T> {
     type Output = Self;
     #[inline(always)]
     fn add(self, other: Self) -> Self {
@@ -179,7 +180,7 @@ impl<const N: usize> Add for Lanes<N> {
     }
 }
 
-impl<const N: usize> Sub for Lanes<N> {
+impl<const N: usize, T: Arith> Sub for Lanes<N, T> {
     type Output = Self;
     #[inline(always)]
     fn sub(self, other: Self) -> Self {
@@ -187,7 +188,7 @@ impl<const N: usize> Sub for Lanes<N> {
     }
 }
 
-impl<const N: usize> Mul for Lanes<N> {
+impl<const N: usize, T: Arith> Mul for Lanes<N, T> {
     type Output = Self;
     #[inline(always)]
     fn mul(self, other: Self) -> Self {
@@ -195,9 +196,9 @@ impl<const N: usize> Mul for Lanes<N> {
     }
 }
 
-impl<const N: usize> Arith for Lanes<N> {
+impl<const N: usize, T: Arith> Arith for Lanes<N, T> {
     #[inline(always)]
     fn splat(c: f32) -> Self {
-        Lanes([c; N])
+        Lanes([T::splat(c); N])
     }
 }

@@ -3,7 +3,10 @@
 //! 384x1248 as an im2col GEMM, the largest single layer of the exact path.
 //!
 //! The output is cut into 4x4 tiles, each computed from a 6x6 input patch,
-//! with the transforms of [`super::f43`].
+//! with the transforms of [`super::f43`], run on up to `GROUP` tiles of a
+//! tile row at once ([`super::f43::Lanes`]) and compiled for the SIMD tier:
+//! the same operations in the same order as on one tile, so every tier gives
+//! the bits of a tile-by-tile, pixel-by-pixel transform (tested).
 //!
 //! A tile is `Y = A^T [ sum_ci (G g G^T) ⊙ (B^T d B) ] A`: for each of the 36
 //! positions of the transformed domain, one GEMM `M = U (Cout x Cin) · V (Cin x
@@ -16,18 +19,38 @@
 //! are the `gemm` crate's, one per position and block of tile rows, blocks in
 //! parallel.
 
+use std::cell::RefCell;
+use std::mem::MaybeUninit;
+
 use candle_core::{bail, DType, Device, Result, Tensor};
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::f43::{filter_transform, patch_transform, tile_transform, PATCH, POSITIONS, TILE};
+use super::f43::{
+    filter_transform, patch_transform, tile_transform, Lanes, PATCH, POSITIONS, TILE,
+};
+use super::isa::{self, Tier};
 use super::matmul::gemm_into;
-use super::{with_cpu_slices, zeroed, SendPtr};
+use super::with_cpu_slices;
 
 /// Tile rows per block: a block's transformed input and products take
 /// 2 * 36 * 256 * 156 * 8 bytes = 22 MiB per worker for `conv1` at 384x1248
 /// (156 tiles: two rows of 78).
 const TILE_ROWS_PER_BLOCK: usize = 2;
+
+/// Tiles of a tile row transformed side by side: one AVX-512 register of f64.
+const GROUP: usize = 8;
+
+/// The input columns `4 tx - 1 ..` of one row under a group's tiles, zero
+/// outside the image.
+type Segment = [f64; TILE * GROUP + 2];
+
+/// The output pixels of one row of a group's tiles.
+type OutputRow = [f64; TILE * GROUP];
+
+/// Output rows of one channel a block writes: `4 * TILE_ROWS_PER_BLOCK` rows
+/// of W pixels (fewer at the bottom), not yet written.
+type Rows<'a> = &'a mut [MaybeUninit<f64>];
 
 /// `F.conv2d(x, weight, bias, padding=1)` for a 3x3 weight, in f64, with the
 /// weights transformed once.
@@ -38,11 +61,14 @@ pub struct Conv3x3F64 {
     bias: Option<Vec<f64>>,
     c_in: usize,
     c_out: usize,
+    /// Compiles the transforms for; every tier gives the same bits.
+    tier: Tier,
 }
 
 impl Conv3x3F64 {
-    /// `weight` (Cout, Cin, 3, 3) and `bias` (Cout), any float dtype, on any device.
-    pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> Result<Self> {
+    /// `weight` (Cout, Cin, 3, 3) and `bias` (Cout), any float dtype, on any
+    /// device; the transforms run on `tier`.
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>, tier: Tier) -> Result<Self> {
         let (c_out, c_in, kh, kw) = weight.dims4()?;
         if (kh, kw) != (3, 3) {
             bail!(
@@ -71,11 +97,21 @@ impl Conv3x3F64 {
             bias,
             c_in,
             c_out,
+            tier,
         })
     }
 
     /// `x` (B, Cin, H, W), f64 on the CPU.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let transforms = Transforms {
+            input: input_for(self.tier),
+            output: output_for(self.tier),
+        };
+        self.forward_with(x, transforms)
+    }
+
+    /// [`Self::forward`] with the transforms `transforms`.
+    fn forward_with(&self, x: &Tensor, transforms: Transforms) -> Result<Tensor> {
         let (b, c_in, h, w) = x.dims4()?;
         if c_in != self.c_in || x.dtype() != DType::F64 || !x.device().is_cpu() {
             bail!(
@@ -85,50 +121,79 @@ impl Conv3x3F64 {
                 x.dims()
             );
         }
-        let mut out = zeroed::<f64>(b * self.c_out * h * w);
-        if !out.is_empty() {
-            let dst = SendPtr(out.as_mut_ptr());
-            with_cpu_slices::<f64, 1, _>([x], "Conv3x3F64", |[data]| {
-                self.run_blocks(data, dst, (b, h, w))
-            })?;
+        let n = b * self.c_out * h * w;
+        if n == 0 {
+            return Tensor::zeros((b, self.c_out, h, w), DType::F64, &Device::Cpu);
         }
+        // Not zeroed first: the blocks write every element (below).
+        let mut out = Vec::<f64>::with_capacity(n);
+        with_cpu_slices::<f64, 1, _>([x], "Conv3x3F64", |[data]| {
+            self.run_blocks(
+                data,
+                &mut out.spare_capacity_mut()[..n],
+                (b, h, w),
+                transforms,
+            )
+        })?;
+        // SAFETY: the capacity is `n`, and `run_blocks` hands each of its
+        // elements to one block's output transform, which writes them all.
+        unsafe { out.set_len(n) };
         Tensor::from_vec(out, (b, self.c_out, h, w), &Device::Cpu)
     }
 
-    /// Every block of tile rows of every image, in parallel, into `dst`, a
-    /// (B, Cout, H, W) buffer.
-    fn run_blocks(&self, x: &[f64], dst: SendPtr<f64>, (b, h, w): (usize, usize, usize)) {
-        let tile_rows = h.div_ceil(TILE);
-        let blocks_per_image = tile_rows.div_ceil(TILE_ROWS_PER_BLOCK);
+    /// Every block of tile rows of every image, in parallel, into `out`, the
+    /// (B, Cout, H, W) output.
+    fn run_blocks(
+        &self,
+        x: &[f64],
+        out: &mut [MaybeUninit<f64>],
+        (b, h, w): (usize, usize, usize),
+        transforms: Transforms,
+    ) {
+        let blocks_per_image = h.div_ceil(TILE).div_ceil(TILE_ROWS_PER_BLOCK);
         let plane = h * w;
-        (0..b * blocks_per_image).into_par_iter().for_each_init(
-            Scratch::default,
-            |scratch, job| {
+        // The rows of each output plane, cut at the blocks' edges, by block.
+        let mut jobs: Vec<Vec<Rows>> = (0..b * blocks_per_image)
+            .map(|_| Vec::with_capacity(self.c_out))
+            .collect();
+        for (index, channel) in out.chunks_mut(plane).enumerate() {
+            let first_job = index / self.c_out * blocks_per_image;
+            let rows = channel.chunks_mut(TILE * TILE_ROWS_PER_BLOCK * w);
+            for (job, rows) in jobs[first_job..].iter_mut().zip(rows) {
+                job.push(rows);
+            }
+        }
+        jobs.into_par_iter()
+            .enumerate()
+            .for_each(|(job, mut rows)| {
                 let (image, block) = (job / blocks_per_image, job % blocks_per_image);
-                let rows =
-                    block * TILE_ROWS_PER_BLOCK..((block + 1) * TILE_ROWS_PER_BLOCK).min(tile_rows);
+                let first = block * TILE_ROWS_PER_BLOCK;
+                let block = Block {
+                    rows: first..(first + TILE_ROWS_PER_BLOCK).min(h.div_ceil(TILE)),
+                    h,
+                    w,
+                };
                 let input = &x[image * self.c_in * plane..(image + 1) * self.c_in * plane];
-                let block = Block { rows, h, w };
-                // SAFETY: `dst` holds B * Cout * H * W elements, and this
-                // image's planes start at `image * Cout * H * W`. The block
-                // writes only output rows `4 * rows`, which no other block
-                // of this image writes, and nothing reads `dst` meanwhile.
-                let out = unsafe { dst.ptr().add(image * self.c_out * plane) };
-                self.run_block(input, SendPtr(out), &block, scratch);
-            },
-        );
+                SCRATCH.with_borrow_mut(|scratch| {
+                    self.run_block(input, &mut rows, &block, scratch, transforms)
+                });
+            });
     }
 
-    fn run_block(&self, input: &[f64], out: SendPtr<f64>, block: &Block, scratch: &mut Scratch) {
+    fn run_block(
+        &self,
+        input: &[f64],
+        out: &mut [Rows],
+        block: &Block,
+        scratch: &mut Scratch,
+        transforms: Transforms,
+    ) {
         let tiles = block.tiles();
         scratch.resize(POSITIONS * self.c_in.max(self.c_out) * tiles);
         let (v, m) = (&mut scratch.v, &mut scratch.m);
-        input_transform(
-            input,
-            self.c_in,
-            block,
-            &mut v[..POSITIONS * self.c_in * tiles],
-        );
+        let v = &mut v[..POSITIONS * self.c_in * tiles];
+        // SAFETY: picked for `self.tier`, which this CPU runs.
+        unsafe { (transforms.input)(input, self.c_in, block, v) };
         for p in 0..POSITIONS {
             let u = &self.transformed[p * self.c_out * self.c_in..(p + 1) * self.c_out * self.c_in];
             let vp = &v[p * self.c_in * tiles..(p + 1) * self.c_in * tiles];
@@ -144,14 +209,16 @@ impl Conv3x3F64 {
                 )
             };
         }
-        output_transform(
-            &m[..POSITIONS * self.c_out * tiles],
-            self.c_out,
-            self.bias.as_deref(),
-            block,
-            out,
-        );
+        let m = &m[..POSITIONS * self.c_out * tiles];
+        // SAFETY: picked for `self.tier`, which this CPU runs.
+        unsafe { (transforms.output)(m, self.bias.as_deref(), block, out) };
     }
+}
+
+thread_local! {
+    /// Each worker's scratch, kept from call to call: it is as large as the
+    /// output of a block's channels, and a fresh one per block was a `memset`.
+    static SCRATCH: RefCell<Scratch> = RefCell::default();
 }
 
 /// One worker's transformed inputs `v` and products `m`, (36, C, tiles) each.
@@ -164,8 +231,8 @@ struct Scratch {
 impl Scratch {
     fn resize(&mut self, len: usize) {
         if self.v.len() < len {
-            self.v.resize(len, 0.0);
-            self.m.resize(len, 0.0);
+            self.v = vec![0.0; len];
+            self.m = vec![0.0; len];
         }
     }
 }
@@ -186,133 +253,160 @@ impl Block {
         self.rows.len() * self.tile_cols()
     }
 
-    /// (tile row, tile column) of each tile, in the order of its column in
-    /// `v` and `m`.
-    fn tile_positions(&self) -> impl Iterator<Item = (usize, usize)> {
+    /// Each tile row of the block with the (first tile column, tiles) of its
+    /// groups, and the column in `v` and `m` of its first tile.
+    fn groups(&self) -> impl Iterator<Item = (usize, usize, usize, usize)> {
         let cols = self.tile_cols();
-        self.rows
-            .clone()
-            .flat_map(move |ty| (0..cols).map(move |tx| (ty, tx)))
+        let first_row = self.rows.start;
+        self.rows.clone().flat_map(move |ty| {
+            (0..cols).step_by(GROUP).map(move |tx| {
+                let t = (ty - first_row) * cols + tx;
+                (ty, tx, (cols - tx).min(GROUP), t)
+            })
+        })
     }
 }
 
-/// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles).
+/// The input and output transforms of one tier.
+#[derive(Clone, Copy)]
+struct Transforms {
+    input: InputTransform,
+    output: OutputTransform,
+}
+
+/// `(input, c_in, block, v)`: see [`input_transform`].
+type InputTransform = unsafe fn(&[f64], usize, &Block, &mut [f64]);
+/// `(m, bias, block, out)`: see [`output_transform`].
+type OutputTransform = unsafe fn(&[f64], Option<&[f64]>, &Block, &mut [Rows]);
+
+isa::tiered! {
+    /// [`input_transform`] for a tier.
+    fn input_for(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) => input_transform, Winograd
+}
+
+isa::tiered! {
+    /// [`output_transform`] for a tier.
+    fn output_for(m: &[f64], bias: Option<&[f64]>, block: &Block, out: &mut [Rows]) => output_transform, Winograd
+}
+
+/// `B^T d B` of every 6x6 patch of the block, into `v` as (36, Cin, tiles):
+/// the patches of up to `GROUP` tiles of a tile row side by side.
+#[inline(always)]
 fn input_transform(input: &[f64], c_in: usize, block: &Block, v: &mut [f64]) {
     let (h, w) = (block.h, block.w);
     let tiles = block.tiles();
-    for ci in 0..c_in {
-        let plane = &input[ci * h * w..(ci + 1) * h * w];
-        for (t, (ty, tx)) in block.tile_positions().enumerate() {
+    // The rows of a patch at the image's edges, zero-padded.
+    let mut padded = [[0.0; TILE * GROUP + 2]; PATCH];
+    for (ci, plane) in input.chunks_exact(h * w).enumerate() {
+        for (ty, tx, n, t) in block.groups() {
             // The patch starts one pixel up and left of its tile.
-            let (y0, x0) = (ty * TILE, tx * TILE);
-            let inside = y0 >= 1 && x0 >= 1 && y0 + PATCH - 1 <= h && x0 + PATCH - 1 <= w;
-            let mut put = |p: usize, value: f64| v[(p * c_in + ci) * tiles + t] = value;
-            if inside {
-                let origin = (y0 - 1) * w + x0 - 1;
-                patch_transform(|i, j| plane[origin + i * w + j], &mut put);
-            } else {
-                // Zero padding outside the image.
-                let at = |i: usize, j: usize| {
-                    let (y, x) = ((y0 + i).wrapping_sub(1), (x0 + j).wrapping_sub(1));
-                    if y < h && x < w {
-                        plane[y * w + x]
-                    } else {
-                        0.0
-                    }
-                };
-                patch_transform(at, &mut put);
-            }
+            let mut i = 0;
+            let rows = padded.each_mut().map(|pad| {
+                let y = (TILE * ty + i).wrapping_sub(1);
+                i += 1;
+                segment(plane, (h, w), y, TILE * tx, pad)
+            });
+            patch_transform(
+                |i, j| Lanes(std::array::from_fn(|l| rows[i][TILE * l + j])),
+                |p, value: Lanes<GROUP, f64>| {
+                    copy_lanes(&mut v[(p * c_in + ci) * tiles + t..], &value.0, n);
+                },
+            );
         }
     }
 }
 
+/// Row `y` of `plane` (H x W), columns `x0 - 1 ..`: the row itself where they
+/// all lie inside the image, else `pad` filled with them, zero outside.
+#[inline(always)]
+fn segment<'a>(
+    plane: &'a [f64],
+    (h, w): (usize, usize),
+    y: usize,
+    x0: usize,
+    pad: &'a mut Segment,
+) -> &'a Segment {
+    let row = (y < h).then(|| &plane[y * w..(y + 1) * w]);
+    let inside = |row: &'a [f64]| row.get(x0.checked_sub(1)?..x0 - 1 + pad.len());
+    if let Some(inside) = row.and_then(inside) {
+        return inside.try_into().expect("a segment's length");
+    }
+    pad.fill(0.0);
+    let Some(row) = row else {
+        return pad;
+    };
+    // Columns x0 - 1 + k for k in lo..hi lie inside.
+    let lo = usize::from(x0 == 0);
+    let hi = pad.len().min(w + 1 - x0);
+    pad[lo..hi].copy_from_slice(&row[x0 + lo - 1..x0 + hi - 1]);
+    pad
+}
+
+/// The first `n` (at most `GROUP`) of `src` into `dst`: a whole group in one
+/// fixed-size copy (a copy of a length known only at run time calls `memcpy`).
+#[inline(always)]
+fn copy_lanes(dst: &mut [f64], src: &[f64], n: usize) {
+    if n == GROUP {
+        dst[..GROUP].copy_from_slice(&src[..GROUP]);
+    } else {
+        dst[..n].copy_from_slice(&src[..n]);
+    }
+}
+
 /// `A^T m A` of every tile's products `m` (36, Cout, tiles), plus the bias,
-/// into the block's output rows of `out`, (Cout, H, W).
-fn output_transform(
-    m: &[f64],
-    c_out: usize,
-    bias: Option<&[f64]>,
-    block: &Block,
-    out: SendPtr<f64>,
-) {
+/// into the block's rows `out` of each output channel, up to `GROUP` tiles of
+/// a tile row side by side: straight into the output where all their pixels
+/// lie inside the image, else through a buffer of the tiles' rows.
+#[inline(always)]
+fn output_transform(m: &[f64], bias: Option<&[f64]>, block: &Block, out: &mut [Rows]) {
     let (h, w) = (block.h, block.w);
-    let tiles = block.tiles();
-    for co in 0..c_out {
-        let b = bias.map_or(0.0, |b| b[co]);
-        for (t, (ty, tx)) in block.tile_positions().enumerate() {
-            let (y0, x0) = (ty * TILE, tx * TILE);
-            let at = |i: usize, j: usize| m[((i * PATCH + j) * c_out + co) * tiles + t];
-            tile_transform(at, |i, j, value| {
-                let (y, x) = (y0 + i, x0 + j);
-                if y < h && x < w {
-                    // SAFETY: (co, y, x) lies in this block's output rows of
-                    // the (Cout, H, W) planes `out` points to (see `run_blocks`).
-                    unsafe { *out.ptr().add((co * h + y) * w + x) = value + b };
+    let (c_out, tiles) = (out.len(), block.tiles());
+    let first_y = TILE * block.rows.start;
+    for (co, rows) in out.iter_mut().enumerate() {
+        let b = Lanes::<GROUP, f64>([bias.map_or(0.0, |b| b[co]); GROUP]);
+        for (ty, tx, n, t) in block.groups() {
+            let at = |i: usize, j: usize| {
+                let mut lanes = [0.0; GROUP];
+                copy_lanes(
+                    &mut lanes,
+                    &m[((i * PATCH + j) * c_out + co) * tiles + t..],
+                    n,
+                );
+                Lanes(lanes)
+            };
+            let x0 = TILE * tx;
+            let width = (TILE * n).min(w - x0);
+            // The output rows of this tile row inside the image, up to 4.
+            let mut lines = rows[(TILE * ty - first_y) * w..]
+                .chunks_exact_mut(w)
+                .take(TILE)
+                .map(|line| &mut line[x0..x0 + width]);
+            let whole = width == TILE * GROUP && TILE * ty + TILE <= h;
+            if whole {
+                let mut dst: [&mut [MaybeUninit<f64>; TILE * GROUP]; TILE] =
+                    std::array::from_fn(|_| {
+                        let line = lines.next().expect("four rows inside");
+                        line.try_into().expect("a whole group's width")
+                    });
+                tile_transform(at, |i, j, value: Lanes<GROUP, f64>| {
+                    for (l, value) in (value + b).0.into_iter().enumerate() {
+                        dst[i][TILE * l + j].write(value);
+                    }
+                });
+            } else {
+                let mut pixels: [OutputRow; TILE] = [[0.0; TILE * GROUP]; TILE];
+                tile_transform(at, |i, j, value: Lanes<GROUP, f64>| {
+                    for (l, value) in (value + b).0.into_iter().enumerate() {
+                        pixels[i][TILE * l + j] = value;
+                    }
+                });
+                for (line, row) in lines.zip(&pixels) {
+                    line.write_copy_of_slice(&row[..width]);
                 }
-            });
+            }
         }
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use candle_core::{DType, Device, Result, Tensor};
-
-    use super::Conv3x3F64;
-    use crate::test_util::max_abs_diff;
-
-    /// Against candle's f64 conv2d, at sizes that leave partial tiles and
-    /// blocks, `conv1`'s channels among them, with and without bias, on one
-    /// and two threads. The bound is on the largest error over the largest
-    /// output: 2.2e-14 at 256 channels, 32x64, when this was written.
-    #[test]
-    fn matches_a_direct_convolution() -> Result<()> {
-        let dev = Device::Cpu;
-        let cases = [
-            (1, 3, 5, 1, 1),
-            (1, 256, 256, 12, 20),
-            (2, 8, 4, 9, 14),
-            (1, 16, 24, 20, 33),
-            (1, 5, 7, 4, 4),
-        ];
-        for threads in crate::testing::thread_counts([1, 2]) {
-            for &(b, c_in, c_out, h, w) in &cases {
-                let x = Tensor::randn(0f64, 1.0, (b, c_in, h, w), &dev)?;
-                let weight = Tensor::randn(0f64, 1.0, (c_out, c_in, 3, 3), &dev)?;
-                let bias = Tensor::randn(0f64, 1.0, c_out, &dev)?;
-                for bias in [None, Some(&bias)] {
-                    let conv = Conv3x3F64::new(&weight, bias)?;
-                    let ours = crate::testing::on_threads(threads, || conv.forward(&x))?;
-                    let mut want = x.conv2d(&weight, 1, 1, 1, 1)?;
-                    if let Some(bias) = bias {
-                        want = want.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
-                    }
-                    let scale = want.abs()?.max_all()?.to_scalar::<f64>()?;
-                    let err = max_abs_diff(&ours, &want)? / scale;
-                    assert!(
-                        err < 1e-13,
-                        "{:?}: relative error {err:e}",
-                        (b, c_in, c_out, h, w)
-                    );
-                }
-            }
-        }
-        Ok(())
-    }
-
-    #[test]
-    fn refuses_other_inputs() -> Result<()> {
-        let dev = Device::Cpu;
-        let conv = Conv3x3F64::new(&Tensor::zeros((2, 3, 3, 3), DType::F64, &dev)?, None)?;
-        assert!(conv
-            .forward(&Tensor::zeros((1, 3, 4, 4), DType::F32, &dev)?)
-            .is_err());
-        assert!(conv
-            .forward(&Tensor::zeros((1, 4, 4, 4), DType::F64, &dev)?)
-            .is_err());
-        assert!(Conv3x3F64::new(&Tensor::zeros((2, 3, 2, 2), DType::F64, &dev)?, None).is_err());
-        let empty = conv.forward(&Tensor::zeros((1, 3, 0, 4), DType::F64, &dev)?)?;
-        assert_eq!(empty.dims(), [1, 2, 0, 4]);
-        Ok(())
-    }
-}
+mod tests;
