@@ -40,15 +40,44 @@ pub(crate) fn fill_uninit<T: WithDType>(
     chunk: usize,
     fill: impl Fn(usize, &mut [T]) + Sync,
 ) {
-    let chunk = chunk.max(1);
-    dst.par_chunks_mut(chunk).enumerate().for_each(|(i, c)| {
-        let at = i * chunk;
+    let zeroed_then_filled = |at, c: &mut [MaybeUninit<T>]| {
         c.fill(MaybeUninit::new(T::zero()));
         // SAFETY: every element of `c` was written on the line above, and
         // `MaybeUninit<T>` has the layout of `T`.
         let c = unsafe { &mut *(c as *mut [MaybeUninit<T>] as *mut [T]) };
         fill(at, c);
-    });
+    };
+    write_chunks(dst, chunk, zeroed_then_filled);
+}
+
+/// [`filled`] without the zeros, for the ops that plainly write each element
+/// of each chunk themselves: the zeroing was a `memset` per output.
+///
+/// # Safety
+/// `fill(offset, chunk)` must write every element of `chunk`.
+pub(crate) unsafe fn written<T: Send>(
+    n: usize,
+    chunk: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<T>]) + Sync,
+) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    write_chunks(&mut v.spare_capacity_mut()[..n], chunk, fill);
+    // SAFETY: the capacity is at least `n`, and the caller vouches that
+    // `fill` wrote each of the first `n` elements.
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// `fill(offset, chunk)` for the chunks of `chunk` elements of `dst`, in parallel.
+fn write_chunks<T: Send>(
+    dst: &mut [MaybeUninit<T>],
+    chunk: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<T>]) + Sync,
+) {
+    let chunk = chunk.max(1);
+    dst.par_chunks_mut(chunk)
+        .enumerate()
+        .for_each(|(i, c)| fill(i * chunk, c));
 }
 
 /// A pointer into an output buffer, handed to the rayon workers that write
@@ -97,6 +126,22 @@ mod tests {
                 }
             });
             let want: Vec<f32> = (0..n).map(|i| i as f32).collect();
+            assert_eq!(v, want, "n = {n}, chunk = {chunk}");
+        }
+    }
+
+    #[test]
+    fn written_hands_each_chunk_its_offset() {
+        for (n, chunk) in [(0, 4), (10, 4), (12, 4), (7, 100), (5, 0)] {
+            // SAFETY: the loop writes each element of each chunk.
+            let v = unsafe {
+                written::<u64>(n, chunk, |at, c| {
+                    for (i, x) in c.iter_mut().enumerate() {
+                        x.write((at + i) as u64);
+                    }
+                })
+            };
+            let want: Vec<u64> = (0..n as u64).collect();
             assert_eq!(v, want, "n = {n}, chunk = {chunk}");
         }
     }

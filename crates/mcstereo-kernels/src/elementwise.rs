@@ -13,19 +13,27 @@
 //! GELU has code per tier (it takes the tier as an argument); every tier gives
 //! the same bits.
 
+use std::mem::MaybeUninit;
+
 use candle_core::op::{Relu, Tanh, UnaryOpT};
 use candle_core::{bail, CpuStorage, InplaceOp1, Layout, Result, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::float::{build, Float, CHUNK};
+use super::float::{build, build_written, Float, CHUNK};
 use super::isa::Tier;
 use super::{gelu_fn, route, with_cpu_slices, Route, Takes};
 
 fn unary_typed<T: Float, O: UnaryOpT>(x: &Tensor) -> Result<Tensor> {
     with_cpu_slices([x], "unary", |[xs]: [&[T]; 1]| {
-        build(x.shape().clone(), CHUNK, |at, out| {
-            T::apply::<O>(&xs[at..at + out.len()], out)
-        })
+        // SAFETY: the loop writes each element of `out`, as `xs` holds as many.
+        unsafe {
+            build_written(x.shape().clone(), CHUNK, |at, out| {
+                let xs = &xs[at..at + out.len()];
+                for (o, &x) in out.iter_mut().zip(xs) {
+                    o.write(T::unary::<O>(x));
+                }
+            })
+        }
     })?
 }
 
@@ -63,11 +71,14 @@ fn gelu_typed<T: Float>(x: &Tensor, tier: Tier) -> Result<Tensor> {
 
 fn zip_typed<T: Float>(a: &Tensor, b: &Tensor, f: impl Fn(T, T) -> T + Sync) -> Result<Tensor> {
     with_cpu_slices([a, b], "zip", |[xa, xb]: [&[T]; 2]| {
-        build(a.shape().clone(), CHUNK, |at, out| {
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = f(xa[at + i], xb[at + i]);
-            }
-        })
+        // SAFETY: the loop writes each element of `out`.
+        unsafe {
+            build_written(a.shape().clone(), CHUNK, |at, out| {
+                for (i, o) in out.iter_mut().enumerate() {
+                    o.write(f(xa[at + i], xb[at + i]));
+                }
+            })
+        }
     })?
 }
 
@@ -340,7 +351,7 @@ fn layer_scale_residual_typed<T: Float>(
         inputs,
         "layer_scale_residual",
         |[bs, gs, ys, xs]: [&[T]; 4]| {
-            build(x.shape().clone(), group * plane, |at, out| {
+            let fill = |at: usize, out: &mut [MaybeUninit<T>]| {
                 let (img, ch0) = (at / (c * plane), (at / plane) % c);
                 let rows = &ys[img * plane * c..(img + 1) * plane * c];
                 // A tile's lines of `y` stay in cache while the group's planes read them.
@@ -349,11 +360,14 @@ fn layer_scale_residual_typed<T: Float>(
                     for (g, ch) in (ch0..ch0 + group).enumerate() {
                         let (o, x) = (&mut out[g * plane..], &xs[at + g * plane..]);
                         for p in tile.clone() {
-                            o[p] = (rows[p * c + ch] + bs[ch]) * gs[ch] + x[p];
+                            o[p].write((rows[p * c + ch] + bs[ch]) * gs[ch] + x[p]);
                         }
                     }
                 }
-            })
+            };
+            // SAFETY: a chunk is `group` whole planes; the tiles cover a plane,
+            // so `fill` writes each pixel of each of them.
+            unsafe { build_written(x.shape().clone(), group * plane, fill) }
         },
     )?
 }

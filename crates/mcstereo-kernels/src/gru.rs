@@ -7,9 +7,11 @@
 //! keeps the tier it was made for). Every tier gives the same bits; against the
 //! candle references (libm's `expf` and `tanhf`) results differ by a few ulp.
 
+use std::mem::MaybeUninit;
+
 use super::isa::{self, Tier};
 use super::simd_math::{sigmoid, tanh};
-use super::{filled, route, with_cpu_slices, zeroed, Route, Takes};
+use super::{filled, route, with_cpu_slices, Route, Takes};
 use candle_core::{bail, Result, Tensor};
 use rayon::prelude::*;
 
@@ -58,11 +60,12 @@ impl Gru {
             h.contiguous()?,
         );
         let n = h.elem_count();
-        let mut out = zeroed::<f32>(2 * n);
+        // Not zeroed first: the passes write every element (below).
+        let mut out = Vec::with_capacity(2 * n);
         let pass = gates_for(self.tier);
         with_cpu_slices([&zr, &cz, &cr, &h], "gru_gates", |s: [&[f32]; 4]| {
             let (zr, cz, cr, h) = (s[0], s[1], s[2], s[3]);
-            let (z_out, rh_out) = out.split_at_mut(n);
+            let (z_out, rh_out) = out.spare_capacity_mut()[..2 * n].split_at_mut(n);
             z_out
                 .par_chunks_mut(CHUNK)
                 .zip(rh_out.par_chunks_mut(CHUNK))
@@ -80,6 +83,9 @@ impl Gru {
                     unsafe { pass(inputs, z, rh) };
                 });
         })?;
+        // SAFETY: the capacity is 2n; the chunks cover both halves, and the
+        // pass writes each element of its `z` and `rh` chunks.
+        unsafe { out.set_len(2 * n) };
         Tensor::from_vec(out, (b, c2, hh, w), zr.device())
     }
 
@@ -117,7 +123,7 @@ impl Gru {
 
 isa::tiered! {
     /// `([zr_z, zr_r, cz, cr, h], z, rh)`, all of one length.
-    fn gates_for(inputs: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) => gates_pass, Gru
+    fn gates_for(inputs: [&[f32]; 5], z: &mut [MaybeUninit<f32>], rh: &mut [MaybeUninit<f32>]) => gates_pass, Gru
 }
 
 isa::tiered! {
@@ -126,7 +132,11 @@ isa::tiered! {
 }
 
 #[inline(always)]
-fn gates_pass([zz, zr, cz, cr, h]: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
+fn gates_pass(
+    [zz, zr, cz, cr, h]: [&[f32]; 5],
+    z: &mut [MaybeUninit<f32>],
+    rh: &mut [MaybeUninit<f32>],
+) {
     let n = z.len();
     let (zz, zr, cz, cr, h, rh) = (
         &zz[..n],
@@ -137,8 +147,8 @@ fn gates_pass([zz, zr, cz, cr, h]: [&[f32]; 5], z: &mut [f32], rh: &mut [f32]) {
         &mut rh[..n],
     );
     for j in 0..n {
-        z[j] = sigmoid(zz[j] + cz[j]);
-        rh[j] = sigmoid(zr[j] + cr[j]) * h[j];
+        z[j].write(sigmoid(zz[j] + cz[j]));
+        rh[j].write(sigmoid(zr[j] + cr[j]) * h[j]);
     }
 }
 

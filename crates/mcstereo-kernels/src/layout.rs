@@ -2,9 +2,11 @@
 //! copies strided data on one thread, a serial stretch the other cores wait
 //! out.
 
+use std::mem::MaybeUninit;
+
 use candle_core::{Result, Tensor};
 
-use super::float::{build, Float};
+use super::float::{build_written, Float};
 use super::with_cpu_slice_list;
 
 /// `Tensor::cat(ts, 1)` for NCHW tensors of one batch and image size, copied in
@@ -35,12 +37,15 @@ fn cat_channels_typed<T: Float>(ts: &[&Tensor]) -> Result<Tensor> {
         .flat_map(|(i, &c)| (0..c).map(move |ch| (i, ch)))
         .collect();
     with_cpu_slice_list(ts, "cat_channels", |srcs: &[&[T]]| {
-        build((b, total, h, w), plane.max(1), |at, out| {
-            let (img, ch) = (at / (total * plane), (at / plane) % total);
-            let (i, c) = sources[ch];
-            let start = (img * channels[i] + c) * plane;
-            out.copy_from_slice(&srcs[i][start..start + plane]);
-        })
+        // SAFETY: each chunk is one plane, which the copy writes whole.
+        unsafe {
+            build_written((b, total, h, w), plane.max(1), |at, out| {
+                let (img, ch) = (at / (total * plane), (at / plane) % total);
+                let (i, c) = sources[ch];
+                let start = (img * channels[i] + c) * plane;
+                out.write_copy_of_slice(&srcs[i][start..start + plane]);
+            })
+        }
     })?
 }
 
@@ -68,7 +73,7 @@ fn channels_last_typed<T: Float>(x: &Tensor) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
     let plane = h * w;
     super::with_cpu_slices([x], "channels_last", |[xs]: [&[T]; 1]| {
-        build((b, h, w, c), PIXELS * c, |at, out| {
+        let fill = |at: usize, out: &mut [MaybeUninit<T>]| {
             let first = at / c;
             for c0 in (0..c).step_by(CHANNELS) {
                 let c1 = (c0 + CHANNELS).min(c);
@@ -76,11 +81,14 @@ fn channels_last_typed<T: Float>(x: &Tensor) -> Result<Tensor> {
                     let (img, p) = (q / plane, q % plane);
                     let src = &xs[img * c * plane + p..];
                     for (ch, o) in (c0..c1).zip(&mut row[c0..c1]) {
-                        *o = src[ch * plane];
+                        o.write(src[ch * plane]);
                     }
                 }
             }
-        })
+        };
+        // SAFETY: a chunk is whole rows of `c` channels, and the sweeps of
+        // `CHANNELS` cover the channels of each row.
+        unsafe { build_written((b, h, w, c), PIXELS * c, fill) }
     })?
 }
 

@@ -120,7 +120,7 @@ pub use {
     winograd::conv3x3_reference,
 };
 
-pub(crate) use buffer::{fill_uninit, filled, zeroed, SendPtr};
+pub(crate) use buffer::{fill_uninit, filled, written, zeroed, SendPtr};
 pub(crate) use erf::{gelu_fn, Fdlibm};
 
 use candle_core::backend::BackendStorage;

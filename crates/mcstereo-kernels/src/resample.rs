@@ -7,7 +7,9 @@
 //! channel planes over rayon and repeat candle's arithmetic term for term, so
 //! they give its bits.
 
-use super::{filled, route, with_cpu_slices, Route, Takes};
+use super::{filled, route, with_cpu_slices, written, Route, Takes};
+use std::mem::MaybeUninit;
+
 use candle_core::{Result, Tensor};
 
 /// `avg_pool2d(x, 3, stride 2, padding 1)` with the padding counted, (B, C,
@@ -20,9 +22,12 @@ pub fn avg_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
     let (ho, wo) = (h.div_ceil(2), w.div_ceil(2));
     let x = x.contiguous()?;
     let out = with_cpu_slices([&x], "avg_pool3x3_s2", |[src]: [&[f32]; 1]| {
-        filled(b * c * ho * wo, ho * wo, |at, dst| {
-            pool_plane(input_plane(src, at, ho * wo, h * w), h, w, dst, wo)
-        })
+        // SAFETY: each chunk is one output plane, which `pool_plane` writes whole.
+        unsafe {
+            written(b * c * ho * wo, ho * wo, |at, dst| {
+                pool_plane(input_plane(src, at, ho * wo, h * w), h, w, dst, wo)
+            })
+        }
     })?;
     Tensor::from_vec(out, (b, c, ho, wo), x.device())
 }
@@ -32,11 +37,11 @@ fn input_plane(src: &[f32], at: usize, out_plane: usize, in_plane: usize) -> &[f
     &src[at / out_plane * in_plane..][..in_plane]
 }
 
-/// One plane of the pool. The window runs over padded rows and columns
+/// One plane of the pool, every pixel of `dst`. The window runs over padded rows and columns
 /// `2y-1..2y+2` and `2x-1..2x+2` in candle's order; the padding's terms are
 /// skipped, which leaves the sum's bits alone (the sum starts at +0 and adding
 /// +0 to anything but -0 is exact, and a sum started at +0 is never -0).
-fn pool_plane(plane: &[f32], h: usize, w: usize, dst: &mut [f32], wo: usize) {
+fn pool_plane(plane: &[f32], h: usize, w: usize, dst: &mut [MaybeUninit<f32>], wo: usize) {
     let scale = (1f64 / 9.0) as f32; // candle's T::from_f64(1 / 9)
     for (y, row) in dst.chunks_exact_mut(wo).enumerate() {
         for (x, o) in row.iter_mut().enumerate() {
@@ -46,7 +51,7 @@ fn pool_plane(plane: &[f32], h: usize, w: usize, dst: &mut [f32], wo: usize) {
                     sum += plane[yy * w + xx];
                 }
             }
-            *o = sum * scale;
+            o.write(sum * scale);
         }
     }
 }
