@@ -5,7 +5,7 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::float::{build, Float, CHUNK};
+use super::float::{build, build_written, Float, CHUNK};
 use super::with_cpu_slices;
 
 /// LayerNorm over the channels of `x`: the last dim of a (..., C) tensor
@@ -125,13 +125,16 @@ fn norm_nchw<T: Float>(
             })
             .collect();
         // Pass 2, per output plane.
-        build(x.shape().clone(), plane, |at, out| {
-            let (img, ch) = (at / (c * plane), (at / plane) % c);
-            let px = &pixels[img * plane..(img + 1) * plane];
-            for ((o, &v), &(mean, std)) in out.iter_mut().zip(&xs[at..]).zip(px) {
-                *o = (v - mean) / std * ws[ch] + bs[ch];
-            }
-        })
+        // SAFETY: a chunk is one plane, and the loop writes each of its pixels.
+        unsafe {
+            build_written(x.shape().clone(), plane, |at, out| {
+                let (img, ch) = (at / (c * plane), (at / plane) % c);
+                let px = &pixels[img * plane..(img + 1) * plane];
+                for ((o, &v), &(mean, std)) in out.iter_mut().zip(&xs[at..]).zip(px) {
+                    o.write((v - mean) / std * ws[ch] + bs[ch]);
+                }
+            })
+        }
     })?
 }
 

@@ -7,7 +7,7 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::float::{build, Float};
+use super::float::{build_written, Float};
 use super::with_cpu_slices;
 
 /// `softmax(x, 1)` of an NCHW tensor, as candle-nn computes it: per pixel the
@@ -66,10 +66,13 @@ fn per_pixel<T: Float>(x: &Tensor, f: fn(&mut [T])) -> Result<Tensor> {
             })
             .collect();
         // Rows back into NCHW: row (img, y) holds channel ch at [ch * w..].
-        build(x.shape().clone(), w, |at, out| {
-            let (img, ch, y) = (at / (c * plane), (at / plane) % c, (at % plane) / w);
-            out.copy_from_slice(&rows[img * h + y][ch * w..(ch + 1) * w]);
-        })
+        // SAFETY: a chunk is one image row of one channel, copied whole.
+        unsafe {
+            build_written(x.shape().clone(), w, |at, out| {
+                let (img, ch, y) = (at / (c * plane), (at / plane) % c, (at % plane) / w);
+                out.write_copy_of_slice(&rows[img * h + y][ch * w..(ch + 1) * w]);
+            })
+        }
     })?
 }
 
@@ -103,16 +106,19 @@ fn expectation_typed<T: Float>(
     let plane = h * w;
     with_cpu_slices([prob, samples], "expectation", |[ps, ss]: [&[T]; 2]| {
         // One image row per task.
-        build((b, 1, h, w), w, |at, out| {
-            let (img, offset) = (at / plane, at % plane);
-            let base = img * c * plane + offset;
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = (0..c).fold(T::zero(), |s, ch| {
-                    let k = base + ch * plane + i;
-                    s + ps[k] * ss[k]
-                });
-            }
-        })
+        // SAFETY: the loop writes each element of the chunk.
+        unsafe {
+            build_written((b, 1, h, w), w, |at, out| {
+                let (img, offset) = (at / plane, at % plane);
+                let base = img * c * plane + offset;
+                for (i, o) in out.iter_mut().enumerate() {
+                    o.write((0..c).fold(T::zero(), |s, ch| {
+                        let k = base + ch * plane + i;
+                        s + ps[k] * ss[k]
+                    }));
+                }
+            })
+        }
     })?
 }
 
