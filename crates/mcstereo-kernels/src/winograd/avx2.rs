@@ -29,7 +29,8 @@ pub(super) static CODE: TierCode = TierCode {
         transforms::output_4x4,
         PANEL,
         // A closure in the tier's `#[target_feature]` function, whose features it has.
-        |seg: &transforms::Segment, out: &mut transforms::Windows| windows(seg, out);
+        |seg: &transforms::Segment, out: &mut transforms::Windows| windows(seg, out),
+        write_tiles_4x4;
         "avx2,fma"
     ),
 };
@@ -221,6 +222,71 @@ fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
         }
     }
     transforms::shifted_windows(seg, out);
+}
+
+/// `transforms::write_tiles` for F(4x4) tiles by shuffles: 8 tiles of a run at
+/// a time, while they lie inside the image, as 32 consecutive pixels of each of
+/// their rows (four stores), the rest pixel by pixel.
+///
+/// # Safety
+/// The CPU must have AVX2; as `transforms::TileWriter`.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn write_tiles_4x4(
+    oc: *mut f32,
+    geo: &Geometry,
+    runs: &[super::Run],
+    y: &transforms::TilePixels,
+) {
+    let (h, w) = (geo.h, geo.w);
+    for run in runs {
+        let end = run.lane + run.len;
+        // The first pixel column of lane `l`'s tile.
+        let ox = |l: usize| 4 * (run.tx + l - run.lane);
+        for (a, row) in y.iter().enumerate() {
+            let oy = 4 * run.ty + a;
+            if oy >= h {
+                continue;
+            }
+            let mut l = run.lane;
+            while l + W <= end && ox(l + W) <= w {
+                let p = oc.wrapping_add(oy * w + ox(l));
+                for (k, pixels) in tile_rows(row, l).into_iter().enumerate() {
+                    // SAFETY: pixels of tiles l .. l + 8 of the run in row oy, inside
+                    // the image, which the caller lets us write.
+                    unsafe { _mm256_storeu_ps(p.add(W * k), pixels) };
+                }
+                l += W;
+            }
+            for l in l..end {
+                for b in 0..4.min(w - ox(l)) {
+                    // SAFETY: (oy, ox(l) + b) is a pixel of the run's tiles inside the image.
+                    unsafe { *oc.add(oy * w + ox(l) + b) = row[b][l] };
+                }
+            }
+        }
+    }
+}
+
+/// Lanes `l .. l + 8` of one output row `[column][lane]` of F(4x4) tiles as 32
+/// consecutive pixels: `[4 t + b] = row[b][l + t]`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn tile_rows(row: &[[f32; LANES]; 4], l: usize) -> [__m256; 4] {
+    // SAFETY: `l + 8 <= 16` (the caller's loop), so each load reads 8 of the 16 lanes.
+    let [y0, y1, y2, y3] = [0, 1, 2, 3].map(|b| unsafe { _mm256_loadu_ps(row[b][l..].as_ptr()) });
+    let (t0, t1) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
+    let (t2, t3) = (_mm256_unpacklo_ps(y2, y3), _mm256_unpackhi_ps(y2, y3));
+    // Tiles 0 | 4, 1 | 5, 2 | 6 and 3 | 7, four pixels each.
+    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    [
+        _mm256_permute2f128_ps::<0x20>(u0, u1),
+        _mm256_permute2f128_ps::<0x20>(u2, u3),
+        _mm256_permute2f128_ps::<0x31>(u0, u1),
+        _mm256_permute2f128_ps::<0x31>(u2, u3),
+    ]
 }
 
 /// One 8-lane store of an output row: plain where all 8 pixels belong to the

@@ -15,7 +15,8 @@ pub(super) static CODE: TierCode = TierCode {
         transforms::input_4x4,
         transforms::output_4x4,
         PANEL,
-        transforms::windows
+        transforms::windows,
+        transforms::write_tiles::<4>
     ),
 };
 

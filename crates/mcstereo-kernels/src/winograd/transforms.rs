@@ -147,7 +147,7 @@ pub(super) unsafe fn output(
 /// # Safety
 /// `oc` must be valid for writes at the pixels of these tiles inside the plane.
 #[inline(always)]
-unsafe fn write_tiles<const S: usize>(
+pub(super) unsafe fn write_tiles<const S: usize>(
     oc: *mut f32,
     geo: &Geometry,
     runs: &[Run],
@@ -271,6 +271,7 @@ pub(super) unsafe fn output_4x4(
     tpad: usize,
     cout: usize,
     bias: Option<&[f32]>,
+    write: TileWriter,
 ) {
     let (h, w) = (geo.h, geo.w);
     let plane = h * w;
@@ -282,7 +283,7 @@ pub(super) unsafe fn output_4x4(
             let bias = Lanes::<GROUP>::splat(bias.map_or(0.0, |b| b[co]));
             let base = co * tpad + tq;
             // The 4x4 pixels of every lane's tile.
-            let mut y = [[[0f32; LANES]; f43::TILE]; f43::TILE];
+            let mut y: TilePixels = [[[0f32; LANES]; f43::TILE]; f43::TILE];
             for g in (0..LANES).step_by(GROUP) {
                 let at = |i: usize, j: usize| {
                     Lanes::<GROUP>::load(&m[base + (i * f43::PATCH + j) * xi_stride + g..])
@@ -290,19 +291,26 @@ pub(super) unsafe fn output_4x4(
                 f43::tile_transform(at, |a, b, value| (value + bias).store(&mut y[a][b][g..]));
             }
             // SAFETY: the caller guarantees `out` covers channel `co` of the image,
-            // whose pixels of these tiles `write_tiles` writes.
-            unsafe { write_tiles(out.add(co * plane), geo, &runs[..nruns], &y) };
+            // whose pixels of these tiles `write` writes.
+            unsafe { write(out.add(co * plane), geo, &runs[..nruns], &y) };
         }
     }
 }
 
+/// The 4x4 pixels `[row][col][lane]` of each lane's F(4x4) tile.
+pub(super) type TilePixels = [[[f32; LANES]; f43::TILE]; f43::TILE];
+
+/// `write(oc, geo, runs, y)`: [`write_tiles`] for F(4x4), or a tier's own that
+/// writes the same pixels. Safety: as [`write_tiles`].
+pub(super) type TileWriter = unsafe fn(*mut f32, &Geometry, &[Run], &TilePixels);
+
 /// The [`super::Transforms`] of the plain `$input` and `$output` of this module for a
 /// tier with `$panel` tiles per panel, compiled for the target features `$features`
 /// (none: the build target's baseline) so that their lane loops use the tier's vectors.
-/// `$input` gets `$windows` after the panel where given (F(4x4): the tier's
-/// [`windows`]).
+/// `$input` gets `$windows` after the panel and `$output` gets `$write` where
+/// given (F(4x4): the tier's [`windows`] and [`TileWriter`]).
 macro_rules! plain_transforms {
-    ($input:path, $output:path, $panel:expr $(, $windows:expr)? $(; $features:literal)?) => {{
+    ($input:path, $output:path, $panel:expr $(, $windows:expr, $write:expr)? $(; $features:literal)?) => {{
         /// See `super::InputTransform`.
         ///
         /// # Safety
@@ -337,7 +345,7 @@ macro_rules! plain_transforms {
             bias: Option<&[f32]>,
         ) {
             // SAFETY: the caller's guarantees are those of `$output`.
-            unsafe { $output(m, out, geo, t0, tn, tpad, cout, bias) }
+            unsafe { $output(m, out, geo, t0, tn, tpad, cout, bias $(, $write)?) }
         }
 
         super::Transforms { input, output }
