@@ -101,20 +101,11 @@ fn simd_tiers_give_the_same_bits() {
         (Tile::F2x2, 0x1371_3738, 0x4833_E0EE),
         (Tile::F4x4, 0xC260_05A0, 0x3A73_9EAC),
     ];
-    let wrong: Vec<String> = DIGESTS
-        .into_iter()
-        .flat_map(|(tile, simd, portable)| {
-            Tier::available().into_iter().filter_map(move |tier| {
-                let fma = !matches!(tier.isa(), isa::Isa::Portable | isa::Isa::Simd128);
-                let want = if fma { simd } else { portable };
-                let got = three_shapes_digest(tier, tile);
-                println!(
-                    "winograd simd_tiers_give_the_same_bits: tier {tier}, {tile:?}, digest {got:#010X}"
-                );
-                (got != want).then(|| format!("{tier} {tile:?}: {got:#010X}, committed {want:#010X}"))
-            })
-        })
-        .collect();
+    let wrong = changed_digests(
+        "simd_tiers_give_the_same_bits",
+        DIGESTS,
+        three_shapes_digest,
+    );
     assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
 }
 
@@ -129,21 +120,34 @@ fn wide_rows_give_the_same_bits() {
         (Tile::F4x4, 0xA3DE_952C, 0xF112_1840),
     ];
     let shapes = [(8, 16, 9, 161), (24, 9, 13, 130), (5, 3, 4, 256)];
-    let wrong: Vec<String> = DIGESTS
-        .into_iter()
-        .flat_map(|(tile, simd, portable)| {
-            Tier::available().into_iter().filter_map(move |tier| {
-                let fma = !matches!(tier.isa(), isa::Isa::Portable | isa::Isa::Simd128);
-                let want = if fma { simd } else { portable };
-                let got = shapes_digest(tier, tile, &shapes);
-                println!(
-                    "winograd wide_rows_give_the_same_bits: tier {tier}, {tile:?}, digest {got:#010X}"
-                );
-                (got != want).then(|| format!("{tier} {tile:?}: {got:#010X}, committed {want:#010X}"))
-            })
-        })
-        .collect();
+    let digest = |tier, tile| shapes_digest(tier, tile, &shapes);
+    let wrong = changed_digests("wide_rows_give_the_same_bits", DIGESTS, digest);
     assert!(wrong.is_empty(), "outputs changed: {wrong:?}");
+}
+
+/// The tiers and tiles whose `digest(tier, tile)` is not the committed one
+/// of `digests` (tile, SIMD tiers' digest, portable digest), each printed
+/// under the test's name.
+fn changed_digests(
+    test: &str,
+    digests: [(Tile, u32, u32); 2],
+    digest: impl Fn(Tier, Tile) -> u32,
+) -> Vec<String> {
+    let mut wrong = Vec::new();
+    for (tile, simd, portable) in digests {
+        for tier in Tier::available() {
+            let fma = !matches!(tier.isa(), isa::Isa::Portable | isa::Isa::Simd128);
+            let want = if fma { simd } else { portable };
+            let got = digest(tier, tile);
+            println!("winograd {test}: tier {tier}, {tile:?}, digest {got:#010X}");
+            if got != want {
+                wrong.push(format!(
+                    "{tier} {tile:?}: {got:#010X}, committed {want:#010X}"
+                ));
+            }
+        }
+    }
+    wrong
 }
 
 /// CRC-32 of the little-endian output bits of three convolutions with bias, cut into
