@@ -29,7 +29,8 @@ pub struct UpdateBlockConfig {
 /// The precision of the feature encoder `fnet` and the correlation volume on
 /// the CPU (other devices always use f32). The rest of the network is f32.
 /// Each is a set of float64 layers ([`Precision::split`]). The default is
-/// the split of [`DEFAULT_F64_LAYERS`].
+/// `split:conv1`: `conv1` alone in float64 (docs/parity.md, "Precision split,
+/// layer by layer").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum Precision {
