@@ -203,6 +203,9 @@ pub(super) fn input_4x4(
     // all tiles, one for a last chunk with lanes past `tn`, which stay zero. Every other
     // value is written for every channel (zeros outside the image).
     let mut patches = [[[[0f32; LANES]; f43::PATCH]; f43::PATCH]; 2];
+    // A row segment that crosses the image's edge, copied with zeros outside: zeroing
+    // all of it for every row, as a fresh array, took 1.5 % of an AVX2 frame in `memset`.
+    let mut padded: Segment = [0f32; f43::TILE * LANES + 2];
     for c in 0..cin {
         let xc = &x[c * plane..(c + 1) * plane];
         // The same pixels `PREFETCH_AHEAD` channels on, a row segment at a time.
@@ -216,9 +219,8 @@ pub(super) fn input_4x4(
                 for (r, dr) in d.iter_mut().enumerate() {
                     // Input columns ix0 .. ix0 + 66 of row 4ty - 1 + r, zero outside: the
                     // row itself where they all lie inside, else a zero-padded copy.
-                    let mut padded: Segment = [0f32; f43::TILE * LANES + 2];
                     let iy = (f43::TILE * run.ty + r) as isize - 1;
-                    let mut seg = &padded;
+                    let mut seg = &ZERO_SEGMENT;
                     if iy >= 0 && iy < h as isize {
                         let start = iy as usize * w + (ix0 + lo as isize) as usize;
                         let pixels = start..start + hi - lo;
@@ -228,7 +230,9 @@ pub(super) fn input_4x4(
                                 seg = inside.try_into().expect("a segment's length");
                             }
                             _ => {
+                                padded[..lo].fill(0.0);
                                 padded[lo..hi].copy_from_slice(&xc[pixels]);
+                                padded[hi..].fill(0.0);
                                 seg = &padded;
                             }
                         }
@@ -276,14 +280,15 @@ pub(super) unsafe fn output_4x4(
     let (h, w) = (geo.h, geo.w);
     let plane = h * w;
     let xi_stride = xi_stride(cout, tpad);
+    // The 4x4 pixels of every lane's tile, all of them written for every channel: a
+    // fresh array per channel took 0.9 % of an AVX2 frame in `memset`.
+    let mut y: TilePixels = [[[0f32; LANES]; f43::TILE]; f43::TILE];
     for q in 0..tn.div_ceil(LANES) {
         let tq = q * LANES;
         let (runs, nruns) = chunk_runs(geo, t0, tn, tq);
         for co in 0..cout {
             let bias = Lanes::<GROUP>::splat(bias.map_or(0.0, |b| b[co]));
             let base = co * tpad + tq;
-            // The 4x4 pixels of every lane's tile.
-            let mut y: TilePixels = [[[0f32; LANES]; f43::TILE]; f43::TILE];
             for g in (0..LANES).step_by(GROUP) {
                 let at = |i: usize, j: usize| {
                     Lanes::<GROUP>::load(&m[base + (i * f43::PATCH + j) * xi_stride + g..])
@@ -356,6 +361,8 @@ pub(super) use plain_transforms;
 /// The input columns `4 tx - 1 ..` of one row under the `LANES` tiles of a chunk
 /// (zero outside the image).
 pub(super) type Segment = [f32; f43::TILE * LANES + 2];
+/// The segment of a row above or below the image.
+static ZERO_SEGMENT: Segment = [0f32; f43::TILE * LANES + 2];
 /// A segment's 6-pixel windows by column and tile: `[k][l] = seg[4l + k]`.
 pub(super) type Windows = [[f32; LANES]; f43::PATCH];
 
