@@ -231,16 +231,14 @@ impl Module for FeatureEncoder {
     /// Each input is dropped as soon as it is used: at 512x768 in f64 the 1/4
     /// tensors of this tail are 24-48 MiB each.
     fn forward(&self, image: &Tensor) -> Result<Tensor> {
-        let both = {
+        let fused = {
             let (x4, x8) = self.backbone.forward(image)?;
             let x8 = x8.to_dtype(self.deconv8_4.weight().dtype())?;
             let up = norm_act(&self.deconv8_4.forward(&x8)?)?;
             drop(x8);
             let (x4, up) = (x4.to_dtype(self.dtype())?, up.to_dtype(self.dtype())?);
-            kernels::cat_channels(&[&x4, &up])?
+            self.conv1.forward_cat(&[&x4, &up])?
         };
-        let fused = self.conv1.forward(&both)?;
-        drop(both);
         norm_act(&fused)
     }
 }

@@ -151,6 +151,17 @@ fn stacked_parts(c_in: usize, c_out: usize, vbs: &[VarBuilder]) -> Result<(Tenso
     Ok((Tensor::cat(&weights, 0)?, Tensor::cat(&biases, 0)?))
 }
 
+impl Conv2d {
+    /// The convolution of the channel concatenation of `parts`: the f32 Winograd
+    /// convolutions read the parts in place, the others convolve their copy.
+    pub fn forward_cat(&self, parts: &[&Tensor]) -> Result<Tensor> {
+        match &self.kernel {
+            ConvKernel::Winograd(conv) => conv.forward_cat(parts),
+            _ => self.forward(&kernels::cat_channels(parts)?),
+        }
+    }
+}
+
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         match &self.kernel {

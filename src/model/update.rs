@@ -90,16 +90,13 @@ impl ConvGru {
 
     pub fn forward(&self, h: &Tensor, ctx: &GateContext, inputs: &[&Tensor]) -> Result<Tensor> {
         let hidden = h.dim(1)?;
-        let with_inputs = |first: &Tensor| {
-            let all: Vec<&Tensor> = std::iter::once(first)
-                .chain(inputs.iter().copied())
-                .collect();
-            kernels::cat_channels(&all)
-        };
-        let zr = self.convzr.forward(&with_inputs(h)?)?;
+        // The gates read `h` (then `r * h`) and the inputs as one, never concatenated.
+        let mut parts: Vec<&Tensor> = std::iter::once(h).chain(inputs.iter().copied()).collect();
+        let zr = self.convzr.forward_cat(&parts)?;
         let z_rh = self.math.gates(&zr, &ctx.cz, &ctx.cr, h)?;
         let (z, rh) = (z_rh.narrow(1, 0, hidden)?, z_rh.narrow(1, hidden, hidden)?);
-        let q = self.convq.forward(&with_inputs(&rh)?)?;
+        parts[0] = &rh;
+        let q = self.convq.forward_cat(&parts)?;
         self.math.blend(&q, &ctx.cq, &z, h)
     }
 }
@@ -141,7 +138,7 @@ impl MotionEncoder {
                 .convd2
                 .forward(&kernels::relu(&self.convd1.forward(disp_topk)?)?)?,
         )?;
-        kernels::relu(&self.conv.forward(&kernels::cat_channels(&[&c, &d])?)?)
+        kernels::relu(&self.conv.forward_cat(&[&c, &d])?)
     }
 }
 

@@ -120,7 +120,7 @@ impl Half {
 /// values.
 #[target_feature(enable = "avx2,fma")]
 unsafe fn input_transform(
-    x: &[f32],
+    x: &super::Planes,
     geo: &Geometry,
     t0: usize,
     tn: usize,
@@ -129,7 +129,6 @@ unsafe fn input_transform(
     v: &mut [f32],
 ) {
     let (h, w) = (geo.h as isize, geo.w as isize);
-    let plane = geo.h * geo.w;
     let xi_stride = super::xi_stride(cin, tpad);
     let halves: Vec<Half> = (0..tpad / W)
         .map(|q| Half::new(geo, t0, tn, tpad, cin, q * W))
@@ -137,9 +136,9 @@ unsafe fn input_transform(
     let vp = v.as_mut_ptr();
     let span = super::input_span(geo, t0, tn);
     for c in 0..cin {
-        let xc = x[c * plane..].as_ptr();
+        let xc = x.channel(c).as_ptr();
         if c + PREFETCH_AHEAD < cin {
-            prefetch(&x[(c + PREFETCH_AHEAD) * plane..][span.clone()]);
+            prefetch(&x.channel(c + PREFETCH_AHEAD)[span.clone()]);
         }
         for hf in &halves {
             let z = _mm256_setzero_ps();

@@ -46,10 +46,10 @@ pub(super) fn idx(f: impl Fn(i32) -> i32) -> __m512i {
 /// See `super::InputTransform` and `transforms::input` (same arithmetic).
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `x` holds (cin, h, w), `v` 16 * xi_stride(cin, tpad) values.
+/// The CPU must have AVX-512F; `x` has cin planes, `v` 16 * xi_stride(cin, tpad) values.
 #[target_feature(enable = "avx512f")]
 unsafe fn input_transform(
-    x: &[f32],
+    x: &super::Planes,
     geo: &Geometry,
     t0: usize,
     tn: usize,
@@ -58,7 +58,6 @@ unsafe fn input_transform(
     v: &mut [f32],
 ) {
     let (h, w) = (geo.h as isize, geo.w as isize);
-    let plane = geo.h * geo.w;
     let xi_stride = super::xi_stride(cin, tpad);
     let even = idx(|e| 2 * e);
     let odd = idx(|e| 2 * e + 1);
@@ -67,9 +66,13 @@ unsafe fn input_transform(
         .map(|q| Chunk::new(geo, t0, tn, tpad, cin, q * LANES))
         .collect();
     for c in 0..cin {
-        let xc = x[c * plane..].as_ptr();
-        // The rows of the next channel, for the prefetcher (a plane away).
-        let next = if c + 1 < cin { plane } else { 0 };
+        let xc = x.channel(c).as_ptr();
+        // The rows of the next channel, for the prefetcher.
+        let xn = if c + 1 < cin {
+            x.channel(c + 1).as_ptr()
+        } else {
+            xc
+        };
         for ch in &chunks {
             let z = _mm512_setzero_ps();
             let mut hr = [[z; 4]; 4];
@@ -80,7 +83,7 @@ unsafe fn input_transform(
                         continue;
                     }
                     let pr = xc.wrapping_offset(iy * w + ch.col0[i]);
-                    let pn = pr.wrapping_add(next) as *const i8;
+                    let pn = xn.wrapping_offset(iy * w + ch.col0[i]) as *const i8;
                     _mm_prefetch::<_MM_HINT_T0>(pn);
                     _mm_prefetch::<_MM_HINT_T0>(pn.wrapping_add(64));
                     _mm_prefetch::<_MM_HINT_T0>(pn.wrapping_add(128));

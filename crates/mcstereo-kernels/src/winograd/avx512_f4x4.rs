@@ -128,7 +128,7 @@ impl InChunk {
 /// The CPU must have AVX-512F; `x` holds (cin, h, w), `v` 36 * xi_stride(cin, tpad) values.
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn input(
-    x: &[f32],
+    x: &super::Planes,
     geo: &Geometry,
     t0: usize,
     tn: usize,
@@ -136,8 +136,7 @@ pub(super) unsafe fn input(
     cin: usize,
     v: &mut [f32],
 ) {
-    let plane = geo.h * geo.w;
-    assert!(x.len() >= cin * plane && v.len() >= f43::POSITIONS * super::xi_stride(cin, tpad));
+    assert!(x.channels() == cin && v.len() >= f43::POSITIONS * super::xi_stride(cin, tpad));
     let xi_stride = super::xi_stride(cin, tpad);
     let cutter = Cutter::new();
     let chunks: Vec<InChunk> = (0..tpad / LANES)
@@ -145,14 +144,14 @@ pub(super) unsafe fn input(
         .collect();
     let vp = v.as_mut_ptr();
     for c in 0..cin {
-        let xc = x[c * plane..].as_ptr();
+        let xc = x.channel(c).as_ptr();
         let ahead = if c + PREFETCH_AHEAD < cin {
-            PREFETCH_AHEAD * plane
+            x.channel(c + PREFETCH_AHEAD).as_ptr()
         } else {
-            0
+            xc
         };
         for chunk in &chunks {
-            // SAFETY: `xc` is channel `c` of `x`; `ahead` stays inside `x`.
+            // SAFETY: `xc` and `ahead` are channel planes of `x`.
             let d = unsafe { chunk_patches(&cutter, chunk, xc, ahead, geo) };
             let dst = vp.wrapping_add(chunk.dst + c * chunk.width);
             f43::patch_transform(
@@ -170,14 +169,14 @@ pub(super) unsafe fn input(
 ///
 /// # Safety
 /// The CPU must have AVX-512F; `xc` must point at an (h, w) plane of `geo`,
-/// and `xc + ahead` at one too.
+/// and `ahead` at one too (which is only prefetched).
 #[inline]
 #[target_feature(enable = "avx512f")]
 unsafe fn chunk_patches(
     cutter: &Cutter,
     chunk: &InChunk,
     xc: *const f32,
-    ahead: usize,
+    ahead: *const f32,
     geo: &Geometry,
 ) -> [[__m512; f43::PATCH]; f43::PATCH] {
     // Row by row into uninitialised memory: a zeroed array was a `memset` per
@@ -202,7 +201,7 @@ unsafe fn chunk_row(
     cutter: &Cutter,
     chunk: &InChunk,
     xc: *const f32,
-    ahead: usize,
+    ahead: *const f32,
     geo: &Geometry,
     r: usize,
 ) -> [__m512; f43::PATCH] {
@@ -214,7 +213,7 @@ unsafe fn chunk_row(
             continue;
         }
         let p = xc.wrapping_offset(iy * w + run.col0);
-        let pn = p.wrapping_add(ahead).cast::<i8>();
+        let pn = ahead.wrapping_offset(iy * w + run.col0).cast::<i8>();
         for line in 0..5 {
             _mm_prefetch::<_MM_HINT_T0>(pn.wrapping_add(64 * line));
         }

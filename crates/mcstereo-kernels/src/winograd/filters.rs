@@ -6,7 +6,8 @@ use std::sync::{Mutex, OnceLock, PoisonError};
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::{f43, with_cpu_slices, Tile, MR};
+use super::{f43, Tile, MR};
+use crate::with_cpu_slices;
 
 /// A convolution's filters: the raw weights until the first call transforms
 /// them, then the transformed ones alone. A model loads faster this way, and

@@ -61,7 +61,7 @@ mod transforms;
 use self::filters::Filters;
 use super::f43;
 use super::isa::{self, Tier};
-use super::{with_cpu_slices, SendPtr};
+use super::{with_cpu_slice_list, SendPtr};
 use candle_core::{bail, DType, Device, Result, Tensor};
 use rayon::prelude::*;
 use std::cell::RefCell;
@@ -236,22 +236,35 @@ impl Conv3x3 {
 
     /// x: (B, Cin, H, W) f32. Returns (B, Cout, H, W) (stride 1, zero padding 1, bias added).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let dims = x.dims();
-        if dims.len() != 4 {
-            bail!("Conv3x3: input must be (B, Cin, H, W), got {:?}", dims);
+        self.forward_cat(&[x])
+    }
+
+    /// The convolution of the concatenation of `parts` along the channels, without
+    /// making it: each part is (B, Ci, H, W) f32 with the same B, H and W, and the Ci
+    /// add up to Cin. A GRU's gates read the hidden state and the update's inputs this
+    /// way, where `Tensor::cat` copied them all for each of its two convolutions.
+    pub fn forward_cat(&self, parts: &[&Tensor]) -> Result<Tensor> {
+        let Some(first) = parts.first() else {
+            bail!("Conv3x3: no input");
+        };
+        let (b, h, w) = input_image(first)?;
+        let mut cin = 0;
+        for part in parts {
+            let dims = part.dims();
+            if input_image(part)? != (b, h, w) {
+                bail!(
+                    "Conv3x3: inputs to concatenate differ in (B, H, W): {:?} and {:?}",
+                    first.dims(),
+                    dims
+                );
+            }
+            cin += dims[1];
         }
-        if x.dtype() != DType::F32 {
-            bail!("Conv3x3: input must be f32, got {:?}", x.dtype());
-        }
-        let (b, cin, h, w) = (dims[0], dims[1], dims[2], dims[3]);
         if cin != self.cin {
             bail!(
                 "Conv3x3: input has {cin} channels, weight expects {}",
                 self.cin
             );
-        }
-        if !x.device().is_cpu() {
-            bail!("Conv3x3: input must be on the CPU");
         }
         let cout = self.cout;
         if b == 0 || h == 0 || w == 0 {
@@ -259,12 +272,11 @@ impl Conv3x3 {
         }
         let u = self.filters.transformed()?;
         isa::record(isa::Kernel::Winograd, self.tier);
-        let x = x.contiguous()?;
         // Not zeroed first: the blocks write every output element (below).
         let n = b * cout * h * w;
         let mut out = Vec::<f32>::with_capacity(n);
         let dst = out.spare_capacity_mut()[..n].as_mut_ptr().cast::<f32>();
-        with_cpu_slices::<f32, 1, _>([&x], "Conv3x3", |[data]| {
+        with_cpu_slice_list::<f32, _>(parts, "Conv3x3", |data| {
             // SAFETY: `dst` has room for the (B, Cout, H, W) output.
             unsafe { self.run_blocks(u, data, dst, b, h, w) }
         })?;
@@ -276,7 +288,8 @@ impl Conv3x3 {
     }
 
     /// All blocks of all images, in parallel, with the transformed filters `u`.
-    /// `data`: (B, Cin, H, W), `out`: (B, Cout, H, W).
+    /// `parts`: the (B, Ci, H, W) inputs whose channels follow each other, `out`:
+    /// (B, Cout, H, W).
     ///
     /// # Safety
     /// `out` must be valid for writes of B * Cout * H * W floats that nothing else
@@ -284,28 +297,26 @@ impl Conv3x3 {
     unsafe fn run_blocks(
         &self,
         u: &[f32],
-        data: &[f32],
+        parts: &[&[f32]],
         out: *mut f32,
         b: usize,
         h: usize,
         w: usize,
     ) {
-        let (cin, cout) = (self.cin, self.cout);
         let geo = Geometry::new(h, w, self.tile.side());
         let blocks = self.blocks(geo.tiles_y * geo.tiles_x, b);
         let nblk = blocks.len();
         let out_ptr = SendPtr(out);
-        let in_plane = cin * h * w;
-        let out_plane = cout * h * w;
+        let out_plane = self.cout * h * w;
         (0..b * nblk).into_par_iter().for_each(|job| {
             let (bi, tiles) = (job / nblk, &blocks[job % nblk]);
-            let xb = &data[bi * in_plane..(bi + 1) * in_plane];
+            let x = Planes::of_image(parts, bi, b, h * w);
             SCRATCH.with(|s| {
                 let mut s = s.borrow_mut();
                 // SAFETY: blocks write disjoint output pixels of image `bi`, inside `out`.
                 unsafe {
                     let out = out_ptr.ptr().add(bi * out_plane);
-                    self.process_block(u, xb, out, &geo, tiles, &mut s)
+                    self.process_block(u, &x, out, &geo, tiles, &mut s)
                 }
             });
         });
@@ -361,7 +372,7 @@ impl Conv3x3 {
     unsafe fn process_block(
         &self,
         u: &[f32],
-        x: &[f32],
+        x: &Planes,
         out: *mut f32,
         geo: &Geometry,
         tiles: &Range<usize>,
@@ -380,7 +391,7 @@ impl Conv3x3 {
         // Align V (and, as v_len is a multiple of 16, M) to 64 bytes.
         let skew = (scratch.as_ptr() as usize / 4).wrapping_neg() % 16;
         let (v, m) = scratch[skew..skew + v_len + m_len].split_at_mut(v_len);
-        assert!(x.len() >= cin * geo.h * geo.w);
+        assert!(x.channels() == cin && x.plane == geo.h * geo.w);
         // SAFETY: the code is `self.tier`'s, which this CPU runs; `x` holds the image and
         // `v`, `m` the sizes the transforms need (above); `out` is the caller's.
         unsafe {
@@ -561,10 +572,65 @@ type Kernel = unsafe fn(usize, *const f32, *const f32, *mut f32, usize);
 /// `[R - 1][NV - 1]`: the micro-kernel for R output channels and NV vectors of 16 tiles,
 /// for every NV up to the tier's panel.
 type KernelTable = [&'static [Kernel]; MR];
+/// The (B, H, W) of a convolution input `x`, which must be (B, C, H, W) f32 on the CPU.
+fn input_image(x: &Tensor) -> Result<(usize, usize, usize)> {
+    let dims = x.dims();
+    if dims.len() != 4 {
+        bail!("Conv3x3: input must be (B, Cin, H, W), got {:?}", dims);
+    }
+    if x.dtype() != DType::F32 {
+        bail!("Conv3x3: input must be f32, got {:?}", x.dtype());
+    }
+    if !x.device().is_cpu() {
+        bail!("Conv3x3: input must be on the CPU");
+    }
+    Ok((dims[0], dims[2], dims[3]))
+}
+
 /// `(x, geo, t0, tn, tpad, cin, v)`: V for tiles `t0 .. t0 + tn` of the (cin, h, w) image
-/// `x` (see `transforms::input`). Safety: `x` holds cin * h * w values, `v` positions *
+/// `x` (see `transforms::input`). Safety: `x` has cin planes of h * w values, `v` positions *
 /// xi_stride(cin, tpad).
-type InputTransform = unsafe fn(&[f32], &Geometry, usize, usize, usize, usize, &mut [f32]);
+type InputTransform = unsafe fn(&Planes, &Geometry, usize, usize, usize, usize, &mut [f32]);
+
+/// The (h, w) channel planes of one image of a convolution's input, taken in turn
+/// from the parts whose channels follow each other.
+pub(super) struct Planes<'a> {
+    /// Each part's channels of the image: a whole number of planes.
+    parts: Vec<&'a [f32]>,
+    plane: usize,
+}
+
+impl<'a> Planes<'a> {
+    /// Image `bi` of the `batch` images of each (batch, Ci, h, w) part.
+    fn of_image(parts: &[&'a [f32]], bi: usize, batch: usize, plane: usize) -> Self {
+        let parts = parts
+            .iter()
+            .map(|part| {
+                let image = part.len() / batch;
+                &part[bi * image..(bi + 1) * image]
+            })
+            .collect();
+        Planes { parts, plane }
+    }
+
+    fn channels(&self) -> usize {
+        self.parts.iter().map(|part| part.len() / self.plane).sum()
+    }
+
+    /// Channel `c`'s plane; empty past the last channel (a prefetch that reaches
+    /// beyond the input asks for nothing).
+    #[inline(always)]
+    fn channel(&self, mut c: usize) -> &'a [f32] {
+        for part in &self.parts {
+            let planes = part.len() / self.plane;
+            if c < planes {
+                return &part[c * self.plane..(c + 1) * self.plane];
+            }
+            c -= planes;
+        }
+        &[]
+    }
+}
 /// `(m, out, geo, t0, tn, tpad, cout, bias)`: Y = A^T M A plus bias into the (cout, h, w)
 /// image at `out`. Safety: as `transforms::output` (`output_4x4` for F(4x4)).
 type OutputTransform =

@@ -303,6 +303,52 @@ fn non_contiguous_input() {
     }
 }
 
+/// A convolution of parts gives the bits of the convolution of their concatenation,
+/// on every tier and tile, with parts of one channel and of many, a non-contiguous
+/// part, two images, and sizes with partial tiles.
+#[test]
+fn parts_give_the_bits_of_their_concatenation() {
+    let mut rng = Rng::new(77);
+    let dev = Device::Cpu;
+    let (b, h, w) = (2, 13, 37);
+    let wt = Tensor::from_vec(rng.uniform_vec(5 * 40 * 9, 0.1), (5, 40, 3, 3), &dev).unwrap();
+    let bias = Tensor::from_vec(rng.uniform_vec(5, 0.5), 5, &dev).unwrap();
+    let mut part = |c: usize| {
+        Tensor::from_vec(rng.uniform_vec(b * c * h * w, 1.0), (b, c, h, w), &dev).unwrap()
+    };
+    let (a, one) = (part(20), part(1));
+    let transposed = Tensor::from_vec(rng.uniform_vec(b * 19 * h * w, 1.0), (b, 19, w, h), &dev)
+        .unwrap()
+        .transpose(2, 3)
+        .unwrap();
+    let parts = [&a, &one, &transposed];
+    let whole = Tensor::cat(&parts, 1).unwrap();
+    for (tier, tile) in tiers_and(&Tile::ALL) {
+        println!("winograd parts_give_the_bits_of_their_concatenation: tier {tier}, {tile:?}");
+        let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
+        let y = conv.forward_cat(&parts).unwrap().flatten_all().unwrap();
+        let y: Vec<u32> = y
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
+        assert_eq!(y, output_bits(&conv, &whole), "{tier} {tile:?}");
+    }
+}
+
+#[test]
+fn parts_that_do_not_fit_are_errors() {
+    let dev = Device::Cpu;
+    let wt = Tensor::zeros((4, 3, 3, 3), DType::F32, &dev).unwrap();
+    let conv = Conv3x3::new(&wt, None, Tier::available()[0], Tile::F4x4).unwrap();
+    let x = |c: usize, h: usize| Tensor::zeros((1, c, h, 5), DType::F32, &dev).unwrap();
+    assert!(conv.forward_cat(&[]).is_err());
+    assert!(conv.forward_cat(&[&x(1, 5), &x(1, 5)]).is_err());
+    assert!(conv.forward_cat(&[&x(1, 5), &x(2, 6)]).is_err());
+    assert!(conv.forward_cat(&[&x(1, 5), &x(1, 5), &x(1, 5)]).is_ok());
+}
+
 #[test]
 fn errors_instead_of_panics() {
     let dev = Device::Cpu;

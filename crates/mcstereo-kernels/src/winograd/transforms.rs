@@ -7,7 +7,9 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use super::{chunk_runs, panel_slot, prefetch, xi_stride, Geometry, Run, LANES, PREFETCH_AHEAD};
+use super::{
+    chunk_runs, panel_slot, prefetch, xi_stride, Geometry, Planes, Run, LANES, PREFETCH_AHEAD,
+};
 use crate::f43::{self, Arith, Lanes};
 
 /// Lanes per step of the F(4x4, 3x3) transforms: one AVX2 register (a whole
@@ -19,7 +21,7 @@ const GROUP: usize = 8;
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn input(
-    x: &[f32],
+    x: &Planes,
     geo: &Geometry,
     t0: usize,
     tn: usize,
@@ -29,7 +31,6 @@ pub(super) fn input(
     panel: usize,
 ) {
     let (h, w) = (geo.h, geo.w);
-    let plane = h * w;
     let xi_stride = xi_stride(cin, tpad);
     for q in 0..tpad / LANES {
         let tq = q * LANES;
@@ -38,7 +39,7 @@ pub(super) fn input(
         // Lanes past `tn` are never written and stay zero.
         let mut hbuf = [[[0f32; LANES]; 4]; 4];
         for c in 0..cin {
-            let xc = &x[c * plane..(c + 1) * plane];
+            let xc = x.channel(c);
             for run in &runs[..nruns] {
                 let (l0, n) = (run.lane, run.len);
                 let ix0 = 2 * run.tx as isize - 1;
@@ -178,7 +179,7 @@ pub(super) unsafe fn write_tiles<const S: usize>(
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn input_4x4(
-    x: &[f32],
+    x: &Planes,
     geo: &Geometry,
     t0: usize,
     tn: usize,
@@ -189,7 +190,6 @@ pub(super) fn input_4x4(
     windows: impl Fn(&Segment, &mut Windows),
 ) {
     let (h, w) = (geo.h, geo.w);
-    let plane = h * w;
     let xi_stride = xi_stride(cin, tpad);
     let chunks: Vec<_> = (0..tpad / LANES)
         .map(|q| {
@@ -207,9 +207,9 @@ pub(super) fn input_4x4(
     // all of it for every row, as a fresh array, took 1.5 % of an AVX2 frame in `memset`.
     let mut padded: Segment = [0f32; f43::TILE * LANES + 2];
     for c in 0..cin {
-        let xc = &x[c * plane..(c + 1) * plane];
+        let xc = x.channel(c);
         // The same pixels `PREFETCH_AHEAD` channels on, a row segment at a time.
-        let ahead = x.get((c + PREFETCH_AHEAD) * plane..).unwrap_or(&[]);
+        let ahead = x.channel(c + PREFETCH_AHEAD);
         for (q, (slot, (runs, nruns))) in chunks.iter().enumerate() {
             let d = &mut patches[usize::from(tn < (q + 1) * LANES)];
             for run in &runs[..*nruns] {
@@ -322,7 +322,7 @@ macro_rules! plain_transforms {
         /// The CPU must have the tier's features; sizes are bounds-checked.
         $(#[target_feature(enable = $features)])?
         unsafe fn input(
-            x: &[f32],
+            x: &super::Planes,
             geo: &super::Geometry,
             t0: usize,
             tn: usize,
