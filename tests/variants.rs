@@ -10,7 +10,6 @@ mod common;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use common::seeded::{listing, write_pth};
 use mcstereo::candle::{DType, Device, Tensor};
@@ -75,16 +74,21 @@ fn fixture(variant: &Variant) -> PathBuf {
 }
 
 /// The variant's checkpoint as the original writes it, made once per test
-/// binary in a scratch folder that lives as long as it.
+/// binary in one folder under the target dir that every run rewrites. (A
+/// scratch folder held in a static is never dropped: each run left its 312 MB
+/// of checkpoints in the temp dir.) Written under a name of this process and
+/// renamed, so that a run beside this one never reads half a file.
 fn checkpoint(variant: &Variant) -> PathBuf {
-    static DIR: OnceLock<mcstereo::testing::TempDir> = OnceLock::new();
-    let dir = DIR.get_or_init(|| common::bin::scratch("variants"));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("variants");
     let path = dir.join(format!("{}.pth", variant.name));
     static WRITTEN: std::sync::Mutex<Vec<&str>> = std::sync::Mutex::new(Vec::new());
     let mut written = WRITTEN.lock().unwrap_or_else(|e| e.into_inner());
     if !written.contains(&variant.name) {
         let text = std::fs::read_to_string(fixture(variant).join("state_dict.txt")).unwrap();
-        write_pth(&path, &listing(&text), SEED);
+        std::fs::create_dir_all(&dir).unwrap();
+        let partial = dir.join(format!("{}.pth.{}", variant.name, std::process::id()));
+        write_pth(&partial, &listing(&text), SEED);
+        std::fs::rename(&partial, &path).unwrap();
         written.push(variant.name);
     }
     path
