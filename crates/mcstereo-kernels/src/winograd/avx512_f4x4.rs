@@ -125,7 +125,7 @@ impl InChunk {
 /// same values in V, lanes past `tn` zero).
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `x` holds (cin, h, w), `v` 36 * xi_stride(cin, tpad) values.
+/// The CPU must have AVX-512F; `x` has cin planes, `v` 36 * xi_stride(cin, tpad) values.
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn input(
     x: &super::Planes,

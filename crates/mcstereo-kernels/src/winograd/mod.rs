@@ -248,17 +248,16 @@ impl Conv3x3 {
             bail!("Conv3x3: no input");
         };
         let (b, h, w) = input_image(first)?;
-        let mut cin = 0;
-        for part in parts {
-            let dims = part.dims();
+        let mut cin = first.dims()[1];
+        for part in &parts[1..] {
             if input_image(part)? != (b, h, w) {
                 bail!(
                     "Conv3x3: inputs to concatenate differ in (B, H, W): {:?} and {:?}",
                     first.dims(),
-                    dims
+                    part.dims()
                 );
             }
-            cin += dims[1];
+            cin += part.dims()[1];
         }
         if cin != self.cin {
             bail!(
@@ -572,25 +571,22 @@ type Kernel = unsafe fn(usize, *const f32, *const f32, *mut f32, usize);
 /// `[R - 1][NV - 1]`: the micro-kernel for R output channels and NV vectors of 16 tiles,
 /// for every NV up to the tier's panel.
 type KernelTable = [&'static [Kernel]; MR];
-/// The (B, H, W) of a convolution input `x`, which must be (B, C, H, W) f32 on the CPU.
-fn input_image(x: &Tensor) -> Result<(usize, usize, usize)> {
-    let dims = x.dims();
-    if dims.len() != 4 {
-        bail!("Conv3x3: input must be (B, Cin, H, W), got {:?}", dims);
-    }
-    if x.dtype() != DType::F32 {
-        bail!("Conv3x3: input must be f32, got {:?}", x.dtype());
-    }
-    if !x.device().is_cpu() {
-        bail!("Conv3x3: input must be on the CPU");
-    }
-    Ok((dims[0], dims[2], dims[3]))
-}
 
 /// `(x, geo, t0, tn, tpad, cin, v)`: V for tiles `t0 .. t0 + tn` of the (cin, h, w) image
 /// `x` (see `transforms::input`). Safety: `x` has cin planes of h * w values, `v` positions *
 /// xi_stride(cin, tpad).
 type InputTransform = unsafe fn(&Planes, &Geometry, usize, usize, usize, usize, &mut [f32]);
+
+/// `(m, out, geo, t0, tn, tpad, cout, bias)`: Y = A^T M A plus bias into the (cout, h, w)
+/// image at `out`. Safety: as `transforms::output` (`output_4x4` for F(4x4)).
+type OutputTransform =
+    unsafe fn(&[f32], *mut f32, &Geometry, usize, usize, usize, usize, Option<&[f32]>);
+
+/// The input and output transforms of one tile size.
+struct Transforms {
+    input: InputTransform,
+    output: OutputTransform,
+}
 
 /// The (h, w) channel planes of one image of a convolution's input, taken in turn
 /// from the parts whose channels follow each other.
@@ -631,15 +627,20 @@ impl<'a> Planes<'a> {
         &[]
     }
 }
-/// `(m, out, geo, t0, tn, tpad, cout, bias)`: Y = A^T M A plus bias into the (cout, h, w)
-/// image at `out`. Safety: as `transforms::output` (`output_4x4` for F(4x4)).
-type OutputTransform =
-    unsafe fn(&[f32], *mut f32, &Geometry, usize, usize, usize, usize, Option<&[f32]>);
 
-/// The input and output transforms of one tile size.
-struct Transforms {
-    input: InputTransform,
-    output: OutputTransform,
+/// The (B, H, W) of a convolution input `x`, which must be (B, C, H, W) f32 on the CPU.
+fn input_image(x: &Tensor) -> Result<(usize, usize, usize)> {
+    let dims = x.dims();
+    if dims.len() != 4 {
+        bail!("Conv3x3: input must be (B, Cin, H, W), got {:?}", dims);
+    }
+    if x.dtype() != DType::F32 {
+        bail!("Conv3x3: input must be f32, got {:?}", x.dtype());
+    }
+    if !x.device().is_cpu() {
+        bail!("Conv3x3: input must be on the CPU");
+    }
+    Ok((dims[0], dims[2], dims[3]))
 }
 
 /// One tier's functions. Safety: call them only when the CPU runs the tier.

@@ -326,13 +326,7 @@ fn parts_give_the_bits_of_their_concatenation() {
     for (tier, tile) in tiers_and(&Tile::ALL) {
         println!("winograd parts_give_the_bits_of_their_concatenation: tier {tier}, {tile:?}");
         let conv = Conv3x3::new(&wt, Some(&bias), tier, tile).unwrap();
-        let y = conv.forward_cat(&parts).unwrap().flatten_all().unwrap();
-        let y: Vec<u32> = y
-            .to_vec1::<f32>()
-            .unwrap()
-            .iter()
-            .map(|v| v.to_bits())
-            .collect();
+        let y = bits(&conv.forward_cat(&parts).unwrap());
         assert_eq!(y, output_bits(&conv, &whole), "{tier} {tile:?}");
     }
 }
@@ -512,7 +506,11 @@ fn each_thread_gets_an_equal_share_of_tiles() {
 }
 
 fn output_bits(conv: &Conv3x3, x: &Tensor) -> Vec<u32> {
-    let y = conv.forward(x).unwrap().flatten_all().unwrap();
+    bits(&conv.forward(x).unwrap())
+}
+
+fn bits(y: &Tensor) -> Vec<u32> {
+    let y = y.flatten_all().unwrap();
     y.to_vec1::<f32>()
         .unwrap()
         .iter()
