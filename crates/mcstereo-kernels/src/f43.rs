@@ -19,6 +19,7 @@
 // The transposes index two arrays with one subscript.
 #![allow(clippy::needless_range_loop)]
 
+use std::mem::MaybeUninit;
 use std::ops::{Add, Mul, Sub};
 
 /// Output tile side.
@@ -113,13 +114,19 @@ fn separable<T: Arith, const N: usize, D: OneD<N>>(
     x: impl Fn(usize, usize) -> T,
     mut put: impl FnMut(usize, usize, T),
 ) {
-    let mut rows = [[T::splat(0.0); PATCH]; N];
+    // Uninitialised, not zeroed: for the AVX2 output transform the compiler kept
+    // the zeroing of a fresh array, a `memset` per call.
+    let mut rows = MaybeUninit::<[[T; PATCH]; N]>::uninit();
+    let values = rows.as_mut_ptr().cast::<T>();
     for j in 0..PATCH {
         let column = D::apply([x(0, j), x(1, j), x(2, j), x(3, j), x(4, j), x(5, j)]);
         for i in 0..N {
-            rows[i][j] = column[i];
+            // SAFETY: value (i, j) of the N x PATCH array.
+            unsafe { values.add(i * PATCH + j).write(column[i]) };
         }
     }
+    // SAFETY: all N x PATCH values were written above.
+    let rows = unsafe { rows.assume_init() };
     for (i, row) in rows.iter().enumerate() {
         for (j, value) in D::apply(*row).into_iter().enumerate() {
             put(i, j, value);

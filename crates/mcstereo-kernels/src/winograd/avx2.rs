@@ -12,9 +12,7 @@
 //! 32-tile panels ran faster than 48 or 64 on every shape of
 //! `cargo run --release --example conv3x3` on a Zen 3 EPYC.
 
-use super::{
-    lane_runs, panel_slot, prefetch, transforms, Geometry, TierCode, LANES, MR, PREFETCH_AHEAD,
-};
+use super::{lane_runs, panel_slot, prefetch, Geometry, TierCode, LANES, MR, PREFETCH_AHEAD};
 use std::arch::x86_64::*;
 
 pub(super) static CODE: TierCode = TierCode {
@@ -24,21 +22,16 @@ pub(super) static CODE: TierCode = TierCode {
         input: input_transform,
         output: output_transform,
     },
-    f4x4: transforms::plain_transforms!(
-        transforms::input_4x4,
-        transforms::output_4x4,
-        PANEL,
-        // A closure in the tier's `#[target_feature]` function, whose features it has.
-        |seg: &transforms::Segment, out: &mut transforms::Windows| windows(seg, out),
-        write_tiles_4x4;
-        "avx2,fma"
-    ),
+    f4x4: super::Transforms {
+        input: super::avx2_f4x4::input,
+        output: super::avx2_f4x4::output,
+    },
 };
 
 /// f32 per register.
-const W: usize = 8;
+pub(super) const W: usize = 8;
 /// Tiles per full panel: 4 registers (see the module comment).
-const PANEL: usize = 32;
+pub(super) const PANEL: usize = 32;
 /// Rows and registers of one block.
 const BR: usize = 6;
 const BC: usize = 2;
@@ -46,7 +39,7 @@ const BC: usize = 2;
 /// The lanes `lo <= s + e < hi` of 8, as a load or blend mask.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn range_mask(s: isize, lo: isize, hi: isize) -> __m256i {
+pub(super) fn range_mask(s: isize, lo: isize, hi: isize) -> __m256i {
     let m: [i32; W] = std::array::from_fn(|e| -i32::from((lo..hi).contains(&(s + e as isize))));
     // SAFETY: reads the 8 values of m.
     unsafe { _mm256_loadu_si256(m.as_ptr().cast()) }
@@ -191,101 +184,6 @@ unsafe fn input_transform(
             }
         }
     }
-}
-
-/// `transforms::windows` by shuffles: per 8 tiles, the four columns of their
-/// 32 pixels transposed in registers (the plain loops compile to one scalar move
-/// per value).
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn windows(seg: &transforms::Segment, out: &mut transforms::Windows) {
-    // [l0 l2 l4 l6 l1 l3 l5 l7] back to [l0 .. l7].
-    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
-    for half in 0..LANES / W {
-        // Tiles 8 half .. 8 half + 8: pixels 4l .. 4l + 4 each.
-        let p = seg[4 * W * half..].as_ptr();
-        // SAFETY: each load reads 8 of the 66 values of `seg`, at most up to value 63.
-        let [a, b, c, d] = [0, 1, 2, 3].map(|i| unsafe { _mm256_loadu_ps(p.add(W * i)) });
-        let (t0, t1) = (_mm256_unpacklo_ps(a, b), _mm256_unpackhi_ps(a, b));
-        let (t2, t3) = (_mm256_unpacklo_ps(c, d), _mm256_unpackhi_ps(c, d));
-        let columns = [
-            _mm256_shuffle_ps::<0x44>(t0, t2),
-            _mm256_shuffle_ps::<0xEE>(t0, t2),
-            _mm256_shuffle_ps::<0x44>(t1, t3),
-            _mm256_shuffle_ps::<0xEE>(t1, t3),
-        ];
-        for (k, column) in columns.into_iter().enumerate() {
-            let dst = out[k][W * half..].as_mut_ptr();
-            // SAFETY: writes lanes 8 half .. 8 half + 8 of the 16 of row k of `out`.
-            unsafe { _mm256_storeu_ps(dst, _mm256_permutevar8x32_ps(column, order)) };
-        }
-    }
-    transforms::shifted_windows(seg, out);
-}
-
-/// `transforms::write_tiles` for F(4x4) tiles by shuffles: 8 tiles of a run at
-/// a time, while they lie inside the image, as 32 consecutive pixels of each of
-/// their rows (four stores), the rest pixel by pixel.
-///
-/// # Safety
-/// The CPU must have AVX2; as `transforms::TileWriter`.
-#[target_feature(enable = "avx2,fma")]
-unsafe fn write_tiles_4x4(
-    oc: *mut f32,
-    geo: &Geometry,
-    runs: &[super::Run],
-    y: &transforms::TilePixels,
-) {
-    let (h, w) = (geo.h, geo.w);
-    for run in runs {
-        let end = run.lane + run.len;
-        // The first pixel column of lane `l`'s tile.
-        let ox = |l: usize| 4 * (run.tx + l - run.lane);
-        for (a, row) in y.iter().enumerate() {
-            let oy = 4 * run.ty + a;
-            if oy >= h {
-                continue;
-            }
-            let mut l = run.lane;
-            while l + W <= end && ox(l + W) <= w {
-                let p = oc.wrapping_add(oy * w + ox(l));
-                for (k, pixels) in tile_rows(row, l).into_iter().enumerate() {
-                    // SAFETY: pixels of tiles l .. l + 8 of the run in row oy, inside
-                    // the image, which the caller lets us write.
-                    unsafe { _mm256_storeu_ps(p.add(W * k), pixels) };
-                }
-                l += W;
-            }
-            for l in l..end {
-                for b in 0..4.min(w - ox(l)) {
-                    // SAFETY: (oy, ox(l) + b) is a pixel of the run's tiles inside the image.
-                    unsafe { *oc.add(oy * w + ox(l) + b) = row[b][l] };
-                }
-            }
-        }
-    }
-}
-
-/// Lanes `l .. l + 8` of one output row `[column][lane]` of F(4x4) tiles as 32
-/// consecutive pixels: `[4 t + b] = row[b][l + t]`.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn tile_rows(row: &[[f32; LANES]; 4], l: usize) -> [__m256; 4] {
-    // SAFETY: `l + 8 <= 16` (the caller's loop), so each load reads 8 of the 16 lanes.
-    let [y0, y1, y2, y3] = [0, 1, 2, 3].map(|b| unsafe { _mm256_loadu_ps(row[b][l..].as_ptr()) });
-    let (t0, t1) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
-    let (t2, t3) = (_mm256_unpacklo_ps(y2, y3), _mm256_unpackhi_ps(y2, y3));
-    // Tiles 0 | 4, 1 | 5, 2 | 6 and 3 | 7, four pixels each.
-    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
-    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
-    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
-    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
-    [
-        _mm256_permute2f128_ps::<0x20>(u0, u1),
-        _mm256_permute2f128_ps::<0x20>(u2, u3),
-        _mm256_permute2f128_ps::<0x31>(u0, u1),
-        _mm256_permute2f128_ps::<0x31>(u2, u3),
-    ]
 }
 
 /// One 8-lane store of an output row: plain where all 8 pixels belong to the

@@ -21,9 +21,10 @@
 //! outputs (1.78x fewer again), for 4.4e-6 on the same data (11x the direct convolution's).
 //! The model runs it (`model::layers`): every parity case keeps every pick with it, on
 //! every tier and precision (docs/journal/2026-12-22-winograd-f4x4.md). Its input
-//! transform gathers each tile's 6x6 patch (by shuffles on AVX2, `windows`) and
-//! transforms 8 tiles at a time in plain Rust, compiled for each tier; AVX-512 has
-//! its own (`avx512_f4x4`), 16 tiles to a register, with the same arithmetic.
+//! transform gathers each tile's 6x6 patch and transforms 8 tiles at a time in
+//! plain Rust, compiled for each tier; AVX-512 and AVX2 have their own
+//! (`avx512_f4x4`, `avx2_f4x4`), 16 and 8 tiles to a register, cut from the
+//! image by masked loads, with the same arithmetic.
 //!
 //! Work is split into blocks of tiles (parallel over blocks with rayon). For each block the
 //! input transform writes `V` directly in the panel layout of the matrix micro-kernel, the
@@ -44,6 +45,8 @@
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx2_f4x4;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 #[cfg(target_arch = "x86_64")]

@@ -11,13 +11,7 @@ pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
     kernels: kernel_table!(kernel; 1, 2, 3),
     f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL),
-    f4x4: transforms::plain_transforms!(
-        transforms::input_4x4,
-        transforms::output_4x4,
-        PANEL,
-        transforms::windows,
-        transforms::write_tiles::<4>
-    ),
+    f4x4: transforms::plain_transforms!(transforms::input_4x4, transforms::output_4x4, PANEL),
 };
 
 /// R x NV*16 accumulators; the compiler vectorizes the lane loops. Multiply and add are

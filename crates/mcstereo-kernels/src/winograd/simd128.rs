@@ -16,14 +16,7 @@ pub(super) static CODE: TierCode = TierCode {
     panel: PANEL,
     kernels: super::kernel_table!(kernel; 1, 2, 3),
     f2x2: transforms::plain_transforms!(transforms::input, transforms::output, PANEL; "simd128"),
-    f4x4: transforms::plain_transforms!(
-        transforms::input_4x4,
-        transforms::output_4x4,
-        PANEL,
-        transforms::windows,
-        transforms::write_tiles::<4>;
-        "simd128"
-    ),
+    f4x4: transforms::plain_transforms!(transforms::input_4x4, transforms::output_4x4, PANEL; "simd128"),
 };
 
 /// f32 per register.

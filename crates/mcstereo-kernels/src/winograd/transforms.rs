@@ -1,5 +1,6 @@
 //! The input and output transforms in plain Rust: F(2x2, 3x3)'s for the tiers
-//! without hand-written ones, F(4x4, 3x3)'s for all but AVX-512 (`avx512_f4x4`). They are `#[inline(always)]` so that each tier's
+//! without hand-written ones, F(4x4, 3x3)'s for all but AVX-512 and AVX2
+//! (`avx512_f4x4`, `avx2_f4x4`). They are `#[inline(always)]` so that each tier's
 //! `#[target_feature]` wrapper compiles them for its own vector width; Rust
 //! never contracts a multiply and an add into an FMA, so every compilation
 //! gives the same bits as the hand-written AVX-512 transforms (additions and
@@ -187,7 +188,6 @@ pub(super) fn input_4x4(
     cin: usize,
     v: &mut [f32],
     panel: usize,
-    windows: impl Fn(&Segment, &mut Windows),
 ) {
     let (h, w) = (geo.h, geo.w);
     let xi_stride = xi_stride(cin, tpad);
@@ -275,7 +275,6 @@ pub(super) unsafe fn output_4x4(
     tpad: usize,
     cout: usize,
     bias: Option<&[f32]>,
-    write: TileWriter,
 ) {
     let (h, w) = (geo.h, geo.w);
     let plane = h * w;
@@ -296,26 +295,20 @@ pub(super) unsafe fn output_4x4(
                 f43::tile_transform(at, |a, b, value| (value + bias).store(&mut y[a][b][g..]));
             }
             // SAFETY: the caller guarantees `out` covers channel `co` of the image,
-            // whose pixels of these tiles `write` writes.
-            unsafe { write(out.add(co * plane), geo, &runs[..nruns], &y) };
+            // whose pixels of these tiles `write_tiles` writes.
+            unsafe { write_tiles(out.add(co * plane), geo, &runs[..nruns], &y) };
         }
     }
 }
 
 /// The 4x4 pixels `[row][col][lane]` of each lane's F(4x4) tile.
-pub(super) type TilePixels = [[[f32; LANES]; f43::TILE]; f43::TILE];
-
-/// `write(oc, geo, runs, y)`: [`write_tiles`] for F(4x4), or a tier's own that
-/// writes the same pixels. Safety: as [`write_tiles`].
-pub(super) type TileWriter = unsafe fn(*mut f32, &Geometry, &[Run], &TilePixels);
+type TilePixels = [[[f32; LANES]; f43::TILE]; f43::TILE];
 
 /// The [`super::Transforms`] of the plain `$input` and `$output` of this module for a
 /// tier with `$panel` tiles per panel, compiled for the target features `$features`
 /// (none: the build target's baseline) so that their lane loops use the tier's vectors.
-/// `$input` gets `$windows` after the panel and `$output` gets `$write` where
-/// given (F(4x4): the tier's [`windows`] and [`TileWriter`]).
 macro_rules! plain_transforms {
-    ($input:path, $output:path, $panel:expr $(, $windows:expr, $write:expr)? $(; $features:literal)?) => {{
+    ($input:path, $output:path, $panel:expr $(; $features:literal)?) => {{
         /// See `super::InputTransform`.
         ///
         /// # Safety
@@ -330,7 +323,7 @@ macro_rules! plain_transforms {
             cin: usize,
             v: &mut [f32],
         ) {
-            $input(x, geo, t0, tn, tpad, cin, v, $panel $(, $windows)?)
+            $input(x, geo, t0, tn, tpad, cin, v, $panel)
         }
 
         /// See `super::OutputTransform`.
@@ -350,7 +343,7 @@ macro_rules! plain_transforms {
             bias: Option<&[f32]>,
         ) {
             // SAFETY: the caller's guarantees are those of `$output`.
-            unsafe { $output(m, out, geo, t0, tn, tpad, cout, bias $(, $write)?) }
+            unsafe { $output(m, out, geo, t0, tn, tpad, cout, bias) }
         }
 
         super::Transforms { input, output }
@@ -360,15 +353,15 @@ pub(super) use plain_transforms;
 
 /// The input columns `4 tx - 1 ..` of one row under the `LANES` tiles of a chunk
 /// (zero outside the image).
-pub(super) type Segment = [f32; f43::TILE * LANES + 2];
+type Segment = [f32; f43::TILE * LANES + 2];
 /// The segment of a row above or below the image.
 static ZERO_SEGMENT: Segment = [0f32; f43::TILE * LANES + 2];
 /// A segment's 6-pixel windows by column and tile: `[k][l] = seg[4l + k]`.
-pub(super) type Windows = [[f32; LANES]; f43::PATCH];
+type Windows = [[f32; LANES]; f43::PATCH];
 
-/// The [`Windows`] of `seg`, for the tiers without a de-interleave of their own.
+/// The [`Windows`] of `seg`.
 #[inline(always)]
-pub(super) fn windows(seg: &Segment, out: &mut Windows) {
+fn windows(seg: &Segment, out: &mut Windows) {
     for l in 0..LANES {
         for k in 0..f43::TILE {
             out[k][l] = seg[f43::TILE * l + k];
@@ -379,7 +372,7 @@ pub(super) fn windows(seg: &Segment, out: &mut Windows) {
 
 /// Columns 4 and 5 of the windows from columns 0 and 1: they are those of the next tile.
 #[inline(always)]
-pub(super) fn shifted_windows(seg: &Segment, out: &mut Windows) {
+fn shifted_windows(seg: &Segment, out: &mut Windows) {
     for k in 0..2 {
         for l in 0..LANES - 1 {
             out[f43::TILE + k][l] = out[k][l + 1];
