@@ -10,10 +10,9 @@
 //! bits are those of every other tier with FMA.
 
 use super::avx2::{range_mask, PANEL, W};
-use super::{lane_runs, panel_slot, xi_stride, Geometry, Planes, PREFETCH_AHEAD};
+use super::{lane_runs, panel_slot, xi_stride, Geometry, Planes};
 use crate::f43::{self, Arith, Lanes};
 use std::arch::x86_64::*;
-use std::mem::MaybeUninit;
 
 /// 8 f32, one per tile: plain Rust arithmetic, which the
 /// `#[target_feature(enable = "avx2,fma")]` functions here compile to one
@@ -148,14 +147,10 @@ pub(super) unsafe fn input(
     let vp = v.as_mut_ptr();
     for c in 0..cin {
         let xc = x.channel(c).as_ptr();
-        let ahead = if c + PREFETCH_AHEAD < cin {
-            x.channel(c + PREFETCH_AHEAD).as_ptr()
-        } else {
-            xc
-        };
+        let ahead = x.ahead_of(c).as_ptr();
         for half in &halves {
-            // SAFETY: `xc` and `ahead` are channel planes of `x`.
-            let d = unsafe { half_patches(half, xc, ahead, geo) };
+            // SAFETY (each row): `xc` and `ahead` are channel planes of `x`.
+            let d = super::patch_rows(|r| unsafe { half_row(half, xc, ahead, geo, r) });
             let dst = vp.wrapping_add(half.dst + c * half.width);
             f43::patch_transform(
                 |i, j| lanes(d[i][j]),
@@ -167,31 +162,12 @@ pub(super) unsafe fn input(
     }
 }
 
-/// The 6x6 patches `[row][column]` of the half's tiles in the channel plane at
+/// Row `r` of the 6x6 patches of the half's tiles in the channel plane at
 /// `xc`, zero outside the image and in lanes of no run.
 ///
 /// # Safety
 /// The CPU must have AVX2; `xc` must point at an (h, w) plane of `geo`, and
 /// `ahead` at one too (which is only prefetched).
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn half_patches(
-    half: &InHalf,
-    xc: *const f32,
-    ahead: *const f32,
-    geo: &Geometry,
-) -> [[__m256; f43::PATCH]; f43::PATCH] {
-    let mut d = MaybeUninit::<[[__m256; f43::PATCH]; f43::PATCH]>::uninit();
-    let rows = d.as_mut_ptr().cast::<[__m256; f43::PATCH]>();
-    for r in 0..f43::PATCH {
-        // SAFETY: `r` < PATCH rows; the caller's guarantees are `half_row`'s.
-        unsafe { rows.add(r).write(half_row(half, xc, ahead, geo, r)) };
-    }
-    // SAFETY: every row was written above.
-    unsafe { d.assume_init() }
-}
-
-/// Row `r` of the half's patches (see [`half_patches`], whose contract this shares).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn half_row(
@@ -224,7 +200,7 @@ unsafe fn half_row(
 /// the row lies above or below the image.
 ///
 /// # Safety
-/// As [`half_patches`].
+/// As [`half_row`].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn run_row(

@@ -12,10 +12,9 @@
 
 use super::avx512::{idx, range_mask};
 use super::LANES;
-use super::{chunk_runs, panel_slot, Geometry, PREFETCH_AHEAD};
+use super::{chunk_runs, panel_slot, Geometry};
 use crate::f43::{self, Arith, Lanes};
 use std::arch::x86_64::*;
-use std::mem::MaybeUninit;
 
 /// 16 f32, one per tile of a chunk: plain Rust arithmetic, which the
 /// `#[target_feature(enable = "avx512f")]` functions here compile to one
@@ -145,14 +144,10 @@ pub(super) unsafe fn input(
     let vp = v.as_mut_ptr();
     for c in 0..cin {
         let xc = x.channel(c).as_ptr();
-        let ahead = if c + PREFETCH_AHEAD < cin {
-            x.channel(c + PREFETCH_AHEAD).as_ptr()
-        } else {
-            xc
-        };
+        let ahead = x.ahead_of(c).as_ptr();
         for chunk in &chunks {
-            // SAFETY: `xc` and `ahead` are channel planes of `x`.
-            let d = unsafe { chunk_patches(&cutter, chunk, xc, ahead, geo) };
+            // SAFETY (each row): `xc` and `ahead` are channel planes of `x`.
+            let d = super::patch_rows(|r| unsafe { chunk_row(&cutter, chunk, xc, ahead, geo, r) });
             let dst = vp.wrapping_add(chunk.dst + c * chunk.width);
             f43::patch_transform(
                 |i, j| lanes(d[i][j]),
@@ -164,37 +159,12 @@ pub(super) unsafe fn input(
     }
 }
 
-/// The 6x6 patches `[row][column]` of the chunk's tiles in the channel plane
-/// at `xc`, zero outside the image and in lanes of no run.
+/// Row `r` of the 6x6 patches of the chunk's tiles in the channel plane at
+/// `xc`, zero outside the image and in lanes of no run.
 ///
 /// # Safety
-/// The CPU must have AVX-512F; `xc` must point at an (h, w) plane of `geo`,
-/// and `ahead` at one too (which is only prefetched).
-#[inline]
-#[target_feature(enable = "avx512f")]
-unsafe fn chunk_patches(
-    cutter: &Cutter,
-    chunk: &InChunk,
-    xc: *const f32,
-    ahead: *const f32,
-    geo: &Geometry,
-) -> [[__m512; f43::PATCH]; f43::PATCH] {
-    // Row by row into uninitialised memory: a zeroed array was a `memset` per
-    // chunk and channel.
-    let mut d = MaybeUninit::<[[__m512; f43::PATCH]; f43::PATCH]>::uninit();
-    let rows = d.as_mut_ptr().cast::<[__m512; f43::PATCH]>();
-    for r in 0..f43::PATCH {
-        // SAFETY: `r` < PATCH rows; the caller's guarantees are `chunk_row`'s.
-        unsafe {
-            rows.add(r)
-                .write(chunk_row(cutter, chunk, xc, ahead, geo, r))
-        };
-    }
-    // SAFETY: every row was written above.
-    unsafe { d.assume_init() }
-}
-
-/// Row `r` of the chunk's patches (see [`chunk_patches`], whose contract this shares).
+/// The CPU must have AVX-512F; `xc` must point at an (h, w) plane of `geo`, and
+/// `ahead` at one too (which is only prefetched).
 #[inline]
 #[target_feature(enable = "avx512f")]
 unsafe fn chunk_row(

@@ -629,6 +629,34 @@ impl<'a> Planes<'a> {
         }
         &[]
     }
+
+    /// The plane whose pixels are prefetched while channel `c` is transformed:
+    /// `PREFETCH_AHEAD` channels on, or `c`'s own near the end.
+    #[inline(always)]
+    fn ahead_of(&self, c: usize) -> &'a [f32] {
+        match self.channel(c + PREFETCH_AHEAD) {
+            [] => self.channel(c),
+            ahead => ahead,
+        }
+    }
+}
+
+/// The 6x6 patches of a group of F(4x4) tiles, `[row][column]` of registers
+/// `R`, row by row into uninitialised memory: a zeroed array was a `memset`
+/// per group and channel, and `std::array::from_fn` a call per row.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn patch_rows<R: Copy>(
+    mut row: impl FnMut(usize) -> [R; f43::PATCH],
+) -> [[R; f43::PATCH]; f43::PATCH] {
+    let mut d = std::mem::MaybeUninit::<[[R; f43::PATCH]; f43::PATCH]>::uninit();
+    let rows = d.as_mut_ptr().cast::<[R; f43::PATCH]>();
+    for r in 0..f43::PATCH {
+        // SAFETY: row `r` < PATCH of the array.
+        unsafe { rows.add(r).write(row(r)) };
+    }
+    // SAFETY: every row was written above.
+    unsafe { d.assume_init() }
 }
 
 /// The (B, H, W) of a convolution input `x`, which must be (B, C, H, W) f32 on the CPU.
