@@ -631,7 +631,9 @@ impl<'a> Planes<'a> {
     }
 
     /// The plane whose pixels are prefetched while channel `c` is transformed:
-    /// `PREFETCH_AHEAD` channels on, or `c`'s own near the end.
+    /// `PREFETCH_AHEAD` channels on, or `c`'s own near the end (for the x86_64
+    /// transforms, which prefetch by pointer).
+    #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     fn ahead_of(&self, c: usize) -> &'a [f32] {
         match self.channel(c + PREFETCH_AHEAD) {
