@@ -92,6 +92,7 @@ impl InHalf {
         let w = geo.w as isize;
         let slot = panel_slot(tq, PANEL, tpad, cin);
         let (runs, nruns) = lane_runs(geo, t0, tn, tq, W);
+        let single = nruns == 1 && runs[0].len == W;
         let tile = f43::TILE as isize;
         let runs: Vec<InRun> = runs[..nruns]
             .iter()
@@ -111,17 +112,10 @@ impl InHalf {
         InHalf {
             dst: slot.start + slot.column,
             width: slot.width,
-            single: nruns == 1 && runs_cover_all(&runs),
+            single,
             runs,
         }
     }
-}
-
-/// Whether the only run of `runs` has all 8 lanes.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn runs_cover_all(runs: &[InRun]) -> bool {
-    _mm256_movemask_ps(runs[0].lanes) == 0xff
 }
 
 /// See `super::InputTransform` and `transforms::input_4x4` (same arithmetic,
