@@ -265,10 +265,9 @@ impl Module for BatchNorm {
 /// `nn.Linear` applied to the last dimension of a tensor of any rank, as one GEMM.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight_t: Tensor,
+    /// The weight, transposed to (in, out), and packed for the tier.
+    dense: kernels::Dense,
     bias: Tensor,
-    /// The tier of the GELU in [`Linear::forward_gelu`].
-    tier: Tier,
 }
 
 impl Linear {
@@ -281,9 +280,8 @@ impl Linear {
             .reshape((c_in, c_out))?;
         let bias = vb.get(c_out, "bias")?;
         Ok(Self {
-            weight_t,
+            dense: kernels::Dense::new(weight_t, tier)?,
             bias,
-            tier,
         })
     }
 }
@@ -291,9 +289,7 @@ impl Linear {
 impl Linear {
     /// The GEMM alone: `x` flattened to rows (rows, in) times the weight, (rows, out).
     pub fn gemm(&self, x: &Tensor) -> Result<Tensor> {
-        let c_in = x.dim(D::Minus1)?;
-        let rows = x.elem_count() / c_in.max(1);
-        kernels::matmul(&x.reshape((rows, c_in))?, &self.weight_t)
+        self.dense.forward(&rows(x)?, None, false)
     }
 
     pub fn bias(&self) -> &Tensor {
@@ -307,10 +303,16 @@ impl Linear {
 
     fn with_bias(&self, x: &Tensor, gelu: bool) -> Result<Tensor> {
         let mut dims = x.dims().to_vec();
-        let y = kernels::bias_add(self.gemm(x)?, &self.bias, gelu, self.tier)?;
+        let y = self.dense.forward(&rows(x)?, Some(&self.bias), gelu)?;
         *dims.last_mut().expect("rank >= 1") = self.bias.dim(0)?;
         y.reshape(dims)
     }
+}
+
+/// `x` flattened to rows of its last dimension.
+fn rows(x: &Tensor) -> Result<Tensor> {
+    let c_in = x.dim(D::Minus1)?;
+    x.reshape((x.elem_count() / c_in.max(1), c_in))
 }
 
 impl Module for Linear {

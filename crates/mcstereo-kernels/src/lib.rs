@@ -50,6 +50,7 @@ mod conv;
 mod convex;
 mod correlation;
 mod deconv;
+mod dense;
 mod dwconv;
 mod elementwise;
 mod erf;
@@ -79,6 +80,7 @@ pub use conv::{conv2d, Im2colConv};
 pub use convex::convex_upsample;
 pub use correlation::correlation_volume;
 pub use deconv::{conv_transpose2d_s2, ConvTranspose4x4S2};
+pub use dense::Dense;
 pub use dwconv::depthwise_conv2d;
 pub use elementwise::{
     add, add_relu, bias_add, channel_affine, channel_bias, gelu_erf, layer_scale_residual,
