@@ -27,7 +27,7 @@ use candle_core::{bail, Result, Tensor};
 
 use crate::isa::{Isa, Tier};
 #[cfg(target_arch = "x86_64")]
-use crate::{gelu_fn, written};
+use crate::{gelu_fn, with_cpu_slice_list, written};
 use crate::{route, with_cpu_slices, Route, Takes};
 
 /// Columns per weight panel: two AVX2 registers.
@@ -113,15 +113,16 @@ impl Dense {
         m: usize,
     ) -> Result<Tensor> {
         let (k, n) = self.weight_t.dims2()?;
-        let bias = bias.map(|b| b.to_vec1::<f32>()).transpose()?;
-        if bias.as_ref().is_some_and(|b| b.len() != n) {
-            bail!(
-                "Dense: bias of {} values for {n} outputs",
-                bias.map_or(0, |b| b.len())
-            );
+        if let Some(b) = bias {
+            let values = b.dims1()?;
+            if values != n {
+                bail!("Dense: bias of {values} values for {n} outputs");
+            }
         }
         let gelu = gelu.then(|| gelu_fn::<f32>(self.tier));
-        let y = with_cpu_slices([x], "Dense", |[x]: [&[f32]; 1]| {
+        let inputs: Vec<&Tensor> = std::iter::once(x).chain(bias).collect();
+        let y = with_cpu_slice_list(&inputs, "Dense", |slices: &[&[f32]]| {
+            let (x, bias) = (slices[0], slices.get(1).copied());
             let fill = |at: usize, out: &mut [std::mem::MaybeUninit<f32>]| {
                 let r0 = at / n;
                 let rows = out.len() / n;
@@ -130,7 +131,7 @@ impl Dense {
                 // SAFETY: the tier is AVX2 (`new` packed only then), which this CPU runs;
                 // `xs` holds `rows` rows of k, `panels` n / NR panels of k x NR, `out`
                 // room for rows x n.
-                unsafe { avx2::block(xs, rows, k, panels, n, bias.as_deref(), out) };
+                unsafe { avx2::block(xs, rows, k, panels, n, bias, out) };
                 if let Some(gelu) = gelu {
                     // SAFETY: `block` wrote all rows x n values of `out`; the GELU is
                     // the tier's, which this CPU runs.
