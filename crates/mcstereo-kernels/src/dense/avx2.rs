@@ -4,8 +4,12 @@
 
 use std::arch::x86_64::*;
 
-use super::NR;
+use super::Code;
 
+pub(super) static CODE: Code = Code { nr: NR, block };
+
+/// Columns per weight panel: two registers.
+const NR: usize = 2 * W;
 /// Rows per tile.
 const MR: usize = 6;
 /// f32 per register.
@@ -18,7 +22,7 @@ const W: usize = 8;
 /// `n / NR` panels of `super::pack` (k x NR each), `bias` (if any) `n` values,
 /// and `out` must be valid for writes of `rows * n` values.
 #[target_feature(enable = "avx2,fma")]
-pub(super) unsafe fn block(
+unsafe fn block(
     xs: &[f32],
     rows: usize,
     k: usize,

@@ -3,9 +3,10 @@
 //!
 //! `gemm` packs both operands again on every call, and its output went
 //! through a second pass for the bias and the GELU. Here the weights are kept
-//! in panels of [`NR`] columns, each (row tile, panel) product is summed in
-//! registers straight from the row-major `x`, and a block's bias and GELU run
-//! while its rows are still in cache.
+//! in panels of two registers' width, each (row tile, panel) product is summed
+//! in registers straight from the row-major `x`, and a block's bias and GELU
+//! run while its rows are still in cache. AVX-512 and AVX2 have a micro-kernel
+//! each.
 //!
 //! The bits are gemm's (the tests compare them): gemm sums each output over
 //! `k` in order with one FMA per product, from zero, in blocks of at least
@@ -18,6 +19,8 @@
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests;
 
@@ -25,28 +28,52 @@ use std::sync::Arc;
 
 use candle_core::{bail, Result, Tensor};
 
-use crate::isa::{Isa, Tier};
-#[cfg(target_arch = "x86_64")]
-use crate::{gelu_fn, with_cpu_slice_list, written};
-use crate::{route, with_cpu_slices, Route, Takes};
+use crate::isa::Tier;
+use crate::{gelu_fn, route, with_cpu_slice_list, with_cpu_slices, written, Route, Takes};
 
-/// Columns per weight panel: two AVX2 registers.
-const NR: usize = 16;
 /// The longest sum gemm does in one pass (see the module comment).
 const MAX_K: usize = 512;
-/// Rows per block: each weight panel is read from L1 by the block's row
-/// tiles in turn, and the block's bias and GELU run while it is in cache.
-#[cfg(target_arch = "x86_64")]
+/// Rows per block (a multiple of every tier's tile rows): each weight panel is
+/// read from L1 by the block's row tiles in turn, and the block's bias and
+/// GELU run while it is in cache.
 const BLOCK_ROWS: usize = 48;
+
+/// `block(xs, rows, k, panels, n, bias, out)`: `out = xs · w (+ bias)` for `rows` rows.
+/// Safety: the CPU runs the tier; `xs` holds `rows` rows of `k`, `panels` the `n / nr`
+/// panels of [`pack`], `bias` (if any) `n` values; `out` takes writes of `rows * n`.
+type Block = unsafe fn(&[f32], usize, usize, &[f32], usize, Option<&[f32]>, *mut f32);
+
+/// One tier's micro-kernel and its panel width.
+struct Code {
+    /// Columns per weight panel.
+    nr: usize,
+    block: Block,
+}
+
+impl std::fmt::Debug for Code {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Code {{ nr: {} }}", self.nr)
+    }
+}
+
+/// The micro-kernel of `tier`, where it has one.
+fn code(tier: Tier) -> Option<&'static Code> {
+    crate::isa::dispatch!(tier => {
+        avx512: Some(&avx512::CODE),
+        avx2: Some(&avx2::CODE),
+        neon: None,
+        simd128: None,
+        portable: None,
+    })
+}
 
 /// A linear layer's weight, `(k, n)` (input by output channels).
 #[derive(Debug, Clone)]
 pub struct Dense {
     weight_t: Tensor,
-    /// `panels[(p * k + kk) * NR + j] = weight_t[kk][p * NR + j]`, where this tier has a
-    /// kernel (`weight_t` stays for the shapes that take gemm); shared by clones, as the
-    /// tensors are.
-    panels: Option<Arc<[f32]>>,
+    /// The weight in the tier's panels (`pack`), where the tier has a kernel; `weight_t`
+    /// stays for the shapes that take gemm. Shared by clones, as the tensors are.
+    packed: Option<(&'static Code, Arc<[f32]>)>,
     tier: Tier,
 }
 
@@ -54,23 +81,21 @@ impl Dense {
     /// `weight_t` is `(k, n)`, as `x · weight_t` multiplies.
     pub fn new(weight_t: Tensor, tier: Tier) -> Result<Self> {
         let (k, n) = weight_t.dims2()?;
-        let packs = cfg!(target_arch = "x86_64")
-            && tier.isa() == Isa::Avx2
-            && route(&[&weight_t], Takes::F32) == Route::F32
-            && k <= MAX_K
-            && n.is_multiple_of(NR);
-        let panels = if packs {
-            Some(with_cpu_slices(
-                [&weight_t],
-                "Dense",
-                |[w]: [&[f32]; 1]| Arc::from(pack(w, k, n)),
-            )?)
-        } else {
-            None
+        let code = code(tier).filter(|c| {
+            route(&[&weight_t], Takes::F32) == Route::F32 && k <= MAX_K && n.is_multiple_of(c.nr)
+        });
+        let packed = match code {
+            Some(c) => Some((
+                c,
+                with_cpu_slices([&weight_t], "Dense", |[w]: [&[f32]; 1]| {
+                    Arc::from(pack(w, k, n, c.nr))
+                })?,
+            )),
+            None => None,
         };
         Ok(Self {
             weight_t,
-            panels,
+            packed,
             tier,
         })
     }
@@ -81,17 +106,17 @@ impl Dense {
             bail!("Dense: GELU comes after a bias");
         }
         let (m, k) = x.dims2()?;
-        let packed = self.panels.as_ref().filter(|_| {
+        let n = self.weight_t.dim(1)?;
+        let packed = self.packed.as_ref().filter(|_| {
             k == self.weight_t.dim(0).unwrap_or(0)
-                && one_pass_in_gemm(m, k, self.weight_t.dim(1).unwrap_or(0))
+                && one_pass_in_gemm(m, k, n)
                 && x.is_contiguous()
                 && route(&[x], Takes::F32) == Route::F32
                 && bias.is_none_or(|b| route(&[b], Takes::F32) == Route::F32)
         });
         match packed {
-            #[cfg(target_arch = "x86_64")]
-            Some(panels) => self.packed(x, panels, bias, gelu, m),
-            _ => self.by_gemm(x, bias, gelu),
+            Some((code, panels)) => self.by_panels(code, panels, x, bias, gelu),
+            None => self.by_gemm(x, bias, gelu),
         }
     }
 
@@ -103,16 +128,16 @@ impl Dense {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
-    fn packed(
+    fn by_panels(
         &self,
-        x: &Tensor,
+        code: &Code,
         panels: &[f32],
+        x: &Tensor,
         bias: Option<&Tensor>,
         gelu: bool,
-        m: usize,
     ) -> Result<Tensor> {
-        let (k, n) = self.weight_t.dims2()?;
+        let (m, k) = x.dims2()?;
+        let n = self.weight_t.dim(1)?;
         if let Some(b) = bias {
             let values = b.dims1()?;
             if values != n {
@@ -124,14 +149,12 @@ impl Dense {
         let y = with_cpu_slice_list(&inputs, "Dense", |slices: &[&[f32]]| {
             let (x, bias) = (slices[0], slices.get(1).copied());
             let fill = |at: usize, out: &mut [std::mem::MaybeUninit<f32>]| {
-                let r0 = at / n;
-                let rows = out.len() / n;
-                let xs = &x[r0 * k..(r0 + rows) * k];
+                let (r0, rows) = (at / n, out.len() / n);
                 let out = out.as_mut_ptr().cast::<f32>();
-                // SAFETY: the tier is AVX2 (`new` packed only then), which this CPU runs;
-                // `xs` holds `rows` rows of k, `panels` n / NR panels of k x NR, `out`
-                // room for rows x n.
-                unsafe { avx2::block(xs, rows, k, panels, n, bias, out) };
+                // SAFETY: `code` is this tier's (see `code`), which this CPU runs; `x`
+                // holds `rows` rows of k from row r0, `panels` the n / nr panels of `pack`,
+                // `bias` n values (checked), `out` room for rows x n.
+                unsafe { (code.block)(&x[r0 * k..(r0 + rows) * k], rows, k, panels, n, bias, out) };
                 if let Some(gelu) = gelu {
                     // SAFETY: `block` wrote all rows x n values of `out`; the GELU is
                     // the tier's, which this CPU runs.
@@ -151,12 +174,13 @@ fn one_pass_in_gemm(m: usize, k: usize, n: usize) -> bool {
     (3..=MAX_K).contains(&k) && m >= 2 && n >= 2 && m * n > 256
 }
 
-/// `w` (k x n, row-major) in panels of NR columns, each k x NR.
-fn pack(w: &[f32], k: usize, n: usize) -> Vec<f32> {
+/// `w` (k x n, row-major) in panels of `nr` columns, each k x nr:
+/// `panels[(p * k + kk) * nr + j] = w[kk][p * nr + j]`.
+fn pack(w: &[f32], k: usize, n: usize, nr: usize) -> Vec<f32> {
     let mut panels = Vec::with_capacity(k * n);
-    for p in 0..n / NR {
+    for p in 0..n / nr {
         for row in w.chunks_exact(n).take(k) {
-            panels.extend_from_slice(&row[p * NR..(p + 1) * NR]);
+            panels.extend_from_slice(&row[p * nr..(p + 1) * nr]);
         }
     }
     panels

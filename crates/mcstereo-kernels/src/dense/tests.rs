@@ -14,42 +14,46 @@ fn bits(t: &Tensor) -> Result<Vec<u32>> {
 
 /// The ConvNeXt MLP shapes (128 -> 512 -> 128, 256 -> 1024 -> 256: the last has k = 1024 and
 /// takes gemm), row counts that leave partial tiles and blocks, and gemm's small-matrix edge
-/// (16 rows x 16 columns), with and without bias and GELU, on 1 and 2 threads: the bits of
-/// gemm followed by `bias_add`.
+/// (8 rows x 32 columns), with and without bias and GELU, on 1 and 2 threads, on AVX2 and
+/// (where the CPU has it) AVX-512: the bits of gemm followed by `bias_add`.
 #[test]
 fn gives_gemms_bits_then_bias_adds() -> Result<()> {
-    let Some(tier) = Tier::try_new(Isa::Avx2) else {
-        panic!("this test needs a CPU with AVX2 and FMA");
-    };
+    let tiers: Vec<Tier> = [Isa::Avx512, Isa::Avx2]
+        .into_iter()
+        .filter_map(Tier::try_new)
+        .collect();
+    assert!(!tiers.is_empty(), "this test needs a CPU with AVX2 and FMA");
     let mut rng = Rng::new(42);
     let shapes = [
         (4096, 128, 512),
         (1000, 512, 128),
         (97, 256, 1024),
         (5, 32, 64),
-        (17, 3, 16),
-        (16, 40, 16),
+        (17, 3, 32),
+        (8, 40, 32),
     ];
-    for (m, k, n) in shapes {
-        let x = random_tensor(&mut rng, (m, k), 1.0, DType::F32);
-        let w = random_tensor(&mut rng, (k, n), 1.0 / (k as f32).sqrt(), DType::F32);
-        let b = random_tensor(&mut rng, n, 0.5, DType::F32);
-        let dense = Dense::new(w.clone(), tier)?;
-        assert_eq!(dense.panels.is_some(), k <= 512, "{k}x{n}: packed");
-        for threads in thread_counts([1, 2]) {
-            for (bias, gelu) in [(None, false), (Some(&b), false), (Some(&b), true)] {
-                let ours = on_threads(threads, || dense.forward(&x, bias, gelu))?;
-                let gemm = crate::matmul::matmul_reference(&x, &w)?;
-                let want = match bias {
-                    Some(b) => crate::bias_add(gemm, b, gelu, tier)?,
-                    None => gemm,
-                };
-                assert_eq!(ours.dims(), &[m, n]);
-                assert!(
-                    bits(&ours)? == bits(&want)?,
-                    "{m}x{k}x{n}, bias {}, gelu {gelu}, {threads} threads",
-                    bias.is_some()
-                );
+    for tier in tiers {
+        for (m, k, n) in shapes {
+            let x = random_tensor(&mut rng, (m, k), 1.0, DType::F32);
+            let w = random_tensor(&mut rng, (k, n), 1.0 / (k as f32).sqrt(), DType::F32);
+            let b = random_tensor(&mut rng, n, 0.5, DType::F32);
+            let dense = Dense::new(w.clone(), tier)?;
+            assert_eq!(dense.packed.is_some(), k <= 512, "{tier} {k}x{n}: packed");
+            for threads in thread_counts([1, 2]) {
+                for (bias, gelu) in [(None, false), (Some(&b), false), (Some(&b), true)] {
+                    let ours = on_threads(threads, || dense.forward(&x, bias, gelu))?;
+                    let gemm = crate::matmul::matmul_reference(&x, &w)?;
+                    let want = match bias {
+                        Some(b) => crate::bias_add(gemm, b, gelu, tier)?,
+                        None => gemm,
+                    };
+                    assert_eq!(ours.dims(), &[m, n]);
+                    assert!(
+                        bits(&ours)? == bits(&want)?,
+                        "{tier} {m}x{k}x{n}, bias {}, gelu {gelu}, {threads} threads",
+                        bias.is_some()
+                    );
+                }
             }
         }
     }
