@@ -4,9 +4,12 @@
 
 use std::arch::x86_64::*;
 
-use super::Code;
+use super::{Code, Tile};
 
-pub(super) static CODE: Code = Code { nr: NR, block };
+pub(super) static CODE: Code = Code {
+    nr: NR,
+    tiles: &TILES,
+};
 
 /// Columns per weight panel: two registers.
 const NR: usize = 2 * W;
@@ -14,37 +17,6 @@ const NR: usize = 2 * W;
 const MR: usize = 12;
 /// f32 per register.
 const W: usize = 16;
-
-/// `out = xs · w (+ bias)` for `rows` rows.
-///
-/// # Safety
-/// The CPU must have AVX-512F. `xs` holds `rows` rows of `k`, `panels` the
-/// `n / NR` panels of `super::pack` (k x NR each), `bias` (if any) `n` values,
-/// and `out` must be valid for writes of `rows * n` values.
-#[target_feature(enable = "avx512f")]
-unsafe fn block(
-    xs: &[f32],
-    rows: usize,
-    k: usize,
-    panels: &[f32],
-    n: usize,
-    bias: Option<&[f32]>,
-    out: *mut f32,
-) {
-    for p in 0..n / NR {
-        let w = &panels[p * k * NR..(p + 1) * k * NR];
-        let b = bias.map(|b| &b[p * NR..(p + 1) * NR]);
-        for r0 in (0..rows).step_by(MR) {
-            let x = &xs[r0 * k..];
-            // SAFETY: rows r0 .. r0 + R of `out`, columns p * NR .. + NR (see above).
-            let o = unsafe { out.add(r0 * n + p * NR) };
-            // SAFETY: `x` holds R rows of k, `w` k x NR; AVX-512F as the caller says.
-            unsafe { TILES[(rows - r0).min(MR) - 1](k, x, w, b, o, n) };
-        }
-    }
-}
-
-type Tile = unsafe fn(usize, &[f32], &[f32], Option<&[f32]>, *mut f32, usize);
 
 /// `[R - 1]`.
 const TILES: [Tile; MR] = [

@@ -38,21 +38,24 @@ const MAX_K: usize = 512;
 /// GELU run while it is in cache.
 const BLOCK_ROWS: usize = 48;
 
-/// `block(xs, rows, k, panels, n, bias, out)`: `out = xs · w (+ bias)` for `rows` rows.
-/// Safety: the CPU runs the tier; `xs` holds `rows` rows of `k`, `panels` the `n / nr`
-/// panels of [`pack`], `bias` (if any) `n` values; `out` takes writes of `rows * n`.
-type Block = unsafe fn(&[f32], usize, usize, &[f32], usize, Option<&[f32]>, *mut f32);
+/// `tile(k, x, w, bias, out, ldo)`: R rows of `x` (stride k) times a k x nr weight panel
+/// `w`, plus `bias` (nr values, if any), into R rows of nr of `out` at stride `ldo`; R is
+/// the tile's place in [`Code::tiles`] plus one.
+/// Safety: the CPU runs the tile's tier; `x` holds R rows of k, `w` k x nr values; `out`
+/// takes writes of R rows of nr at stride `ldo`.
+type Tile = unsafe fn(usize, &[f32], &[f32], Option<&[f32]>, *mut f32, usize);
 
-/// One tier's micro-kernel and its panel width.
+/// One tier's micro-kernels and their panel width.
 struct Code {
     /// Columns per weight panel.
     nr: usize,
-    block: Block,
+    /// The tiles of 1, 2, .. rows, up to the tier's tile height.
+    tiles: &'static [Tile],
 }
 
 impl std::fmt::Debug for Code {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Code {{ nr: {} }}", self.nr)
+        write!(f, "Code {{ nr: {}, rows: {} }}", self.nr, self.tiles.len())
     }
 }
 
@@ -151,10 +154,11 @@ impl Dense {
             let fill = |at: usize, out: &mut [std::mem::MaybeUninit<f32>]| {
                 let (r0, rows) = (at / n, out.len() / n);
                 let out = out.as_mut_ptr().cast::<f32>();
-                // SAFETY: `code` is this tier's (see `code`), which this CPU runs; `x`
-                // holds `rows` rows of k from row r0, `panels` the n / nr panels of `pack`,
-                // `bias` n values (checked), `out` room for rows x n.
-                unsafe { (code.block)(&x[r0 * k..(r0 + rows) * k], rows, k, panels, n, bias, out) };
+                let xs = &x[r0 * k..(r0 + rows) * k];
+                // SAFETY: `code` is this tier's (see `code`), which this CPU runs; `panels`
+                // are `pack`'s of the (k, n) weight, `bias` n values (checked), `out` room
+                // for rows x n.
+                unsafe { block(code, xs, k, panels, bias, out) };
                 if let Some(gelu) = gelu {
                     // SAFETY: `block` wrote all rows x n values of `out`; the GELU is
                     // the tier's, which this CPU runs.
@@ -165,6 +169,35 @@ impl Dense {
             unsafe { written(m * n, BLOCK_ROWS * n, fill) }
         })?;
         Tensor::from_vec(y, (m, n), &candle_core::Device::Cpu)
+    }
+}
+
+/// `out = xs · w (+ bias)` for the rows of `xs` (k each): each weight panel in turn, times
+/// each tile of rows.
+///
+/// # Safety
+/// `code` is the micro-kernels of a tier this CPU runs; `panels` holds the panels of
+/// [`pack`] (k x n in all), `bias` (if any) n values, and `out` must be valid for writes of
+/// `xs.len() / k * n` values.
+unsafe fn block(
+    code: &Code,
+    xs: &[f32],
+    k: usize,
+    panels: &[f32],
+    bias: Option<&[f32]>,
+    out: *mut f32,
+) {
+    let (nr, height) = (code.nr, code.tiles.len());
+    let (rows, n) = (xs.len() / k, panels.len() / k);
+    for p in 0..n / nr {
+        let w = &panels[p * k * nr..(p + 1) * k * nr];
+        let b = bias.map(|b| &b[p * nr..(p + 1) * nr]);
+        for r0 in (0..rows).step_by(height) {
+            // SAFETY: rows r0 .. r0 + R of `out`, columns p * nr .. + nr (see above).
+            let o = unsafe { out.add(r0 * n + p * nr) };
+            // SAFETY: `xs` from row r0 holds R rows of k, `w` k x nr; the tier is the CPU's.
+            unsafe { code.tiles[(rows - r0).min(height) - 1](k, &xs[r0 * k..], w, b, o, n) };
+        }
     }
 }
 
