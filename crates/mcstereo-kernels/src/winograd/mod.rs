@@ -352,9 +352,9 @@ impl Conv3x3 {
         let in_l2 = (262144 / (positions * self.cin)).clamp(32, 192);
         // Every block reads all of U. Where U is larger than what stays in a shared L3
         // from one block to the next, each block streams it from memory, so blocks grow
-        // until that stream is at most 64 KiB per tile: gru08's 384 -> 256 (14 MiB of U)
+        // until that stream is at most 64 KiB per tile: gru08's 384 -> 256 (13.5 MiB of U)
         // at 120x160 ran 18-22 % faster at 192-256 tiles than at 32-48, on AVX2 and
-        // AVX-512, while 384 -> 128 (7 MiB) and 128 -> 256 were as fast or faster at 32-48.
+        // AVX-512, while 384 -> 128 (6.75 MiB) and 128 -> 256 were as fast or faster at 32-48.
         const U_STAYS_IN_L3: usize = 8 << 20;
         let u_bytes = positions * self.cin * self.cout * std::mem::size_of::<f32>();
         let target = if u_bytes > U_STAYS_IN_L3 {
