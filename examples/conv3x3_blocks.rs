@@ -44,26 +44,15 @@ fn main() -> mcstereo::candle::Result<()> {
         .collect();
     let mut times = vec![vec![]; tpbs.len()];
     pool.install(|| {
-        for c in &convs {
-            c.forward(&x).unwrap();
-        }
-        let r0 = convs[0]
-            .forward(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
-        for c in &convs {
-            assert_eq!(
-                c.forward(&x)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap(),
-                r0
-            );
+        let bits = |c: &Conv3x3| {
+            c.forward(&x)
+                .and_then(|y| y.flatten_all()?.to_vec1::<f32>())
+                .unwrap()
+        };
+        // Also the warm-up: each size's first call transforms its filters and sizes its scratch.
+        let first = bits(&convs[0]);
+        for (c, t) in convs.iter().zip(&tpbs) {
+            assert_eq!(bits(c), first, "{t} tiles per block changed the bits");
         }
         for r in 0..rounds {
             for i in 0..convs.len() {
@@ -76,7 +65,7 @@ fn main() -> mcstereo::candle::Result<()> {
     });
     println!("isa {tier} threads {nt} shape {cin}x{cout}x{h}x{w}");
     for (t, v) in tpbs.iter().zip(times.iter_mut()) {
-        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        v.sort_by(f64::total_cmp);
         println!(
             "tpb {t:>4}: median {:.2} ms, min {:.2}",
             v[v.len() / 2],
