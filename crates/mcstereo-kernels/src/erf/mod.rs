@@ -2,16 +2,17 @@
 //! in f64 (the feature encoder) and f32 (the context encoder).
 //!
 //! candle computes it per element with the `libm` crate's `erf` and `erff`,
-//! scalar calls with branches. [`erf_ranges`] here follows the same algorithm
-//! (fdlibm's `s_erf.c`/`s_erff.c` and `e_exp.c`/`e_expf.c`, which `libm`
-//! ports), written once for both widths, with every branch computed and the
-//! right one selected per lane, so a loop over it vectorises. It gives
-//! `libm`'s bits: the same IEEE operations in the same order, no FMA (tested
-//! against `libm` over dense sweeps and at every branch boundary).
+//! scalar calls with branches. [`erf_near`] and [`erf_tail`] here follow the
+//! same algorithm (fdlibm's `s_erf.c`/`s_erff.c` and `e_exp.c`/`e_expf.c`,
+//! which `libm` ports), written once for both widths, with every branch
+//! computed and the right one selected per lane, so a loop over them
+//! vectorises. They give `libm`'s bits: the same IEEE operations in the same
+//! order, no FMA (tested against `libm` over dense sweeps and at every branch
+//! boundary).
 //!
-//! Computing every branch costs five vector divisions per value, slow in f64,
-//! so [`gelu_pass`] sends only the values that need erf's tail (hardly any,
-//! with the released weights) through them. On AVX2 the f64 pass stayed
+//! The tail (|x| >= 1.25) costs five vector divisions per value, slow in f64,
+//! so [`gelu_pass`] sends only the values that need it (hardly any with the
+//! released weights, about 29 % with the original's random init) through it. On AVX2 the f64 pass stayed
 //! scalar until its range tests became float comparisons ([`Fdlibm::below`]).
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
@@ -103,52 +104,64 @@ impl<T: Fdlibm, const N: usize, const M: usize> Ratio<T, N, M> {
     }
 }
 
-/// erf(x), bit for bit as `libm::erf` (f64) or `libm::erff` (f32), when
-/// `TAIL` is set; without it, only where `x` needs no tail (`|x| < 1.25`,
-/// [`needs_tail`] false), for a division instead of five: the lanes that need
-/// the tail come out wrong, for the caller to overwrite.
+/// erf(x), bit for bit as `libm::erf` (f64) or `libm::erff` (f32), where
+/// `x` needs no tail (`|x| < 1.25`, [`needs_tail`] false); the lanes that need
+/// it come out wrong, for the caller to overwrite with [`erf_tail`].
 ///
-/// Each of libm's three ranges below 6 ends in one division of two
-/// polynomials; the lane's pair is selected first, so one vector division
-/// serves all three (a division is the slowest instruction here).
+/// Each of libm's two ranges here ends in one division of two polynomials;
+/// the lane's pair is selected first, so one vector division serves both (a
+/// division is the slowest instruction here).
 #[inline(always)]
-fn erf_ranges<T: Fdlibm, const TAIL: bool>(x: T) -> T {
+fn erf_near<T: Fdlibm>(x: T) -> T {
     let b = T::ERF;
-    let a = x.abs();
     let (num, den) = if x.below(b.small) {
         T::SMALL.at(x * x)
-    } else if !TAIL || x.below(b.near_one) {
-        T::NEAR_ONE.at(a - T::ONE)
     } else {
-        let s = T::ONE / (a * a);
-        if x.below(b.tail_split) {
-            T::TAIL_A.at(s)
-        } else {
-            T::TAIL_B.at(s)
-        }
+        T::NEAR_ONE.at(x.abs() - T::ONE)
     };
     let ratio = num / den;
-    let erfc = if !TAIL || x.below(b.near_one) {
-        T::ONE - T::ERX - ratio
+    if x.below(b.tiny) {
+        T::EIGHTH * (T::EIGHT * x + T::EFX8 * x)
+    } else if x.below(b.small) {
+        x + x * ratio
     } else {
-        let z = a.truncated();
-        exp(-z * z - T::TAIL_SHIFT) * exp((z - a) * (z + a) + ratio) / a
+        let y = T::ONE - (T::ONE - T::ERX - ratio);
+        if x.is_sign_negative() {
+            -y
+        } else {
+            y
+        }
+    }
+}
+
+/// erf(x), bit for bit as libm, where `x` needs the tail (`|x| >= 1.25`, NaN
+/// and infinities included, [`needs_tail`] true); other lanes come out wrong.
+/// Five divisions and two exps: the reason the tail values are done apart.
+#[inline(always)]
+fn erf_tail<T: Fdlibm>(x: T) -> T {
+    let b = T::ERF;
+    let a = x.abs();
+    let s = T::ONE / (a * a);
+    let (num, den) = if x.below(b.tail_split) {
+        T::TAIL_A.at(s)
+    } else {
+        T::TAIL_B.at(s)
     };
+    let ratio = num / den;
+    let z = a.truncated();
+    let erfc = exp(-z * z - T::TAIL_SHIFT) * exp((z - a) * (z + a) + ratio) / a;
+    // ±1 from 6 on, infinities included.
     let y = if x.below(b.one) {
         T::ONE - erfc
     } else {
         T::ONE
     };
-    let signed = if x.is_sign_negative() { -y } else { y };
-    if x.below(b.tiny) {
-        T::EIGHTH * (T::EIGHT * x + T::EFX8 * x)
-    } else if x.below(b.small) {
-        x + x * ratio
-    } else if x.is_nan() {
+    if x.is_nan() {
         x + x
+    } else if x.is_sign_negative() {
+        -y
     } else {
-        // ±1 from 6 on, infinities included.
-        signed
+        y
     }
 }
 
@@ -160,7 +173,7 @@ fn needs_tail<T: Fdlibm>(x: T) -> bool {
 
 /// e^x as libm's `exp`/`expf` where the result is a normal number (erf's
 /// arguments lie in -37..1; other inputs give a wrong value, never a trap,
-/// which [`erf_ranges`] does not select).
+/// which [`erf_tail`] does not select).
 #[inline(always)]
 fn exp<T: Fdlibm>(x: T) -> T {
     let b = T::EXP;
@@ -197,6 +210,11 @@ fn exp<T: Fdlibm>(x: T) -> T {
 /// Values per block of [`gelu_pass`], whose tail values it gathers on the stack.
 const BLOCK: usize = 256;
 
+/// The tail pass runs on whole groups of this many values, a multiple of
+/// every tier's vector (16 f32 lanes on AVX-512), so that it has no scalar
+/// remainder: one scalar tail value costs about as much as a vector of them.
+const TAIL_GROUP: usize = 16;
+
 /// candle's `gelu_erf`, `(erf(x / √2) + 1) * 0.5 * x`, in place.
 ///
 /// Per block, the values whose erf needs libm's tail are copied aside and
@@ -211,15 +229,19 @@ fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
         // A vectorised count first, so that blocks without a tail value skip
         // the scalar gather below: a gain where tail values are rare (the
         // usual case), a small loss where most blocks have one (see
-        // docs/kernels.md, GELU).
-        let tails = block
+        // docs/kernels.md, GELU). Counted in u32 lanes, twice as many per
+        // vector as usize ones.
+        let tails: u32 = block
             .iter()
-            .filter(|&&x| needs_tail(x * T::FRAC_1_SQRT_2))
-            .count();
+            .map(|&x| u32::from(needs_tail(x * T::FRAC_1_SQRT_2)))
+            .sum();
         if tails == 0 {
             gelu_values::<T, false>(block);
             continue;
         }
+        // Branch-free: visiting only the flagged values, eight flags per
+        // word, mispredicted its loop exits and ran 1.45x slower with 29 %
+        // tail values.
         let mut n = 0;
         for (i, &x) in block.iter().enumerate() {
             // Written every time and kept by advancing n: no branch to mispredict.
@@ -228,19 +250,24 @@ fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
             n += usize::from(needs_tail(x * T::FRAC_1_SQRT_2));
         }
         gelu_values::<T, false>(block);
-        gelu_values::<T, true>(&mut tail[..n]);
+        // The values past n are stale; their results are never read.
+        gelu_values::<T, true>(&mut tail[..n.next_multiple_of(TAIL_GROUP)]);
         for (&i, &y) in at[..n].iter().zip(&tail[..n]) {
             block[usize::from(i)] = y;
         }
     }
 }
 
-/// GELU of each value with [`erf_ranges`]`::<T, TAIL>`.
+/// GELU of each value, with [`erf_tail`] if `TAIL`, else [`erf_near`]. A
+/// const rather than a function argument: a function passed in is not inlined
+/// into the tier's `#[target_feature]` body, and the loop stays scalar.
 #[inline(always)]
 fn gelu_values<T: Fdlibm, const TAIL: bool>(xs: &mut [T]) {
     for v in xs.iter_mut() {
         let x = *v;
-        *v = (erf_ranges::<T, TAIL>(x * T::FRAC_1_SQRT_2) + T::ONE) * T::HALF * x;
+        let s = x * T::FRAC_1_SQRT_2;
+        let erf = if TAIL { erf_tail(s) } else { erf_near(s) };
+        *v = (erf + T::ONE) * T::HALF * x;
     }
 }
 

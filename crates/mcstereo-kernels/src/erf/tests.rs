@@ -4,9 +4,13 @@ use candle_core::{Device, Tensor};
 use super::*;
 use crate::isa::Tier;
 
-/// erf with libm's tail, the whole function.
+/// The whole function, each range as [`gelu_pass`] picks it.
 fn erf<T: Fdlibm>(x: T) -> T {
-    erf_ranges::<T, true>(x)
+    if needs_tail(x) {
+        erf_tail(x)
+    } else {
+        erf_near(x)
+    }
 }
 
 fn check64(x: f64) {
