@@ -4,8 +4,9 @@
 //!     MCSTEREO_ISA=avx2 cargo run --release --example gelu [-- RUNS]
 //!
 //! Inputs: 1M values uniform in ±scale, the scales picked for 0 %, 7 % and
-//! 29 % tail values (29 %: what the original's random init gives `fnet` and
-//! `cnet` at 480x640). Prints the median nanoseconds per value, f32 and f64.
+//! 29 % tail values (29 %: what `mcstereo bench --random-weights` gives the
+//! encoders at 480x640, where GELU took 9 % of a 1-thread AVX2 frame against
+//! 3 % with the original's init, which `bench/compare` times). Prints the median nanoseconds per value, f32 and f64.
 use mcstereo::candle::{DType, Result};
 use mcstereo_kernels::testing::{random_tensor, Rng};
 use mcstereo_kernels::{gelu_erf, isa};

@@ -11,9 +11,10 @@
 //! boundary).
 //!
 //! The tail (|x| >= 1.25) costs five vector divisions per value, slow in f64,
-//! so [`gelu_pass`] sends only the values that need it (hardly any with the
-//! released weights, about 29 % with the original's random init) through it. On AVX2 the f64 pass stayed
-//! scalar until its range tests became float comparisons ([`Fdlibm::below`]).
+//! so [`gelu_pass`] sends only the values that need it through it: hardly any
+//! with the released weights, about 29 % with `bench --random-weights` (unit
+//! variance biases). On AVX2 the f64 pass stayed scalar until its range tests
+//! became float comparisons ([`Fdlibm::below`]).
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -239,12 +240,11 @@ fn gelu_pass<T: Fdlibm>(xs: &mut [T]) {
             gelu_values::<T, false>(block);
             continue;
         }
-        // Branch-free: visiting only the flagged values, eight flags per
-        // word, mispredicted its loop exits and ran 1.45x slower with 29 %
-        // tail values.
         let mut n = 0;
         for (i, &x) in block.iter().enumerate() {
-            // Written every time and kept by advancing n: no branch to mispredict.
+            // Written every time and kept by advancing n: no branch to
+            // mispredict. Visiting only the flagged values (eight flags per
+            // word) mispredicted its loop exits: 1.45x slower at 29 % tails.
             tail[n] = x;
             at[n] = i as u16;
             n += usize::from(needs_tail(x * T::FRAC_1_SQRT_2));
